@@ -1,0 +1,1 @@
+//! Segmentation and image metrics (`unilift eval`).

@@ -1,0 +1,1 @@
+//! The wgpu context and generic kernels.

@@ -1,0 +1,1 @@
+//! Initial Gaussians: from SfM points, or random inside the cameras' view frusta.

@@ -1,0 +1,1 @@
+//! Generated benchmark scenes with exact instance ground truth (`unilift synth`).

@@ -1,0 +1,1 @@
+//! Losses, optimizer, densification and the training loop.
