@@ -1,1 +1,7 @@
-//! The wgpu context and generic kernels.
+//! The wgpu context and generic kernels (sort, scan).
+
+pub mod context;
+pub mod kernel;
+
+pub use context::{GpuCaps, GpuContext, GpuError};
+pub use kernel::{Binding, Kernel};

@@ -1,0 +1,146 @@
+//! Adapter choice and device creation. One `GpuContext` owns the device; everything on the GPU
+//! (kernels, buffers) is created from it.
+
+use std::sync::Arc;
+
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("no usable GPU adapter: {0}")]
+    NoAdapter(String),
+    #[error("could not create the GPU device on {adapter}: {message}")]
+    Device { adapter: String, message: String },
+    #[error("GPU readback failed: {0}")]
+    Readback(String),
+    #[error("{0}")]
+    Limit(String),
+}
+
+/// Optional capabilities the kernels use when present.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GpuCaps {
+    /// Native `atomic<f32>` add in storage memory (else a compare-exchange loop).
+    pub float_atomics: bool,
+    /// Subgroup reductions in the backward rasterizer (else per-thread atomics).
+    pub subgroups: bool,
+    pub timestamps: bool,
+}
+
+#[derive(Clone)]
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub caps: GpuCaps,
+    pub limits: wgpu::Limits,
+    /// Pipelines compiled so far, shared by everyone holding this context.
+    pub(crate) kernel_cache: Arc<std::sync::Mutex<std::collections::HashMap<String, Arc<super::kernel::Kernel>>>>,
+}
+
+fn type_rank(t: wgpu::DeviceType) -> u32 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    }
+}
+
+pub fn describe(info: &wgpu::AdapterInfo) -> String {
+    format!("{} ({:?}, {:?}, driver {} {})", info.name, info.device_type, info.backend, info.driver, info.driver_info)
+}
+
+impl GpuContext {
+    /// Picks an adapter (discrete > integrated > virtual > CPU) or the one whose name contains
+    /// `wanted` (case-insensitive), or the one with that index in `list_adapters()`.
+    pub fn new(wanted: Option<&str>) -> Result<GpuContext, GpuError> {
+        pollster::block_on(Self::new_async(wanted))
+    }
+
+    /// Every adapter wgpu can see, in the order `--adapter <index>` uses.
+    pub fn list_adapters() -> Vec<wgpu::AdapterInfo> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+            .iter()
+            .map(|a| a.get_info())
+            .collect()
+    }
+
+    async fn new_async(wanted: Option<&str>) -> Result<GpuContext, GpuError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let mut adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
+        if adapters.is_empty() {
+            return Err(GpuError::NoAdapter(
+                "wgpu found no Vulkan/Metal/DX12 adapter. On Debian/Ubuntu without a GPU install lavapipe: \
+                 `apt-get install mesa-vulkan-drivers libvulkan1`"
+                    .into(),
+            ));
+        }
+        let adapter = match wanted {
+            Some(w) => {
+                let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                let idx = match w.parse::<usize>() {
+                    Ok(i) if i < adapters.len() => Some(i),
+                    _ => names.iter().position(|n| n.to_lowercase().contains(&w.to_lowercase())),
+                };
+                let Some(i) = idx else {
+                    return Err(GpuError::NoAdapter(format!("no adapter matches `{w}`; available: {}", names.join(", "))));
+                };
+                adapters.swap_remove(i)
+            }
+            None => {
+                adapters.sort_by_key(|a| type_rank(a.get_info().device_type));
+                adapters.remove(0)
+            }
+        };
+        let info = adapter.get_info();
+        if info.backend == wgpu::Backend::Gl {
+            return Err(GpuError::NoAdapter(format!(
+                "{} runs on the OpenGL fallback, which lacks float atomics and is ~100x slower; \
+                 install the Vulkan driver (`apt-get install mesa-vulkan-drivers libvulkan1`)",
+                describe(&info)
+            )));
+        }
+        let available = adapter.features();
+        let wanted_features = wgpu::Features::SHADER_FLOAT32_ATOMIC
+            | wgpu::Features::SUBGROUP
+            | wgpu::Features::TIMESTAMP_QUERY
+            | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+        let required_features = available & wanted_features;
+        let caps = GpuCaps {
+            float_atomics: required_features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC)
+                && std::env::var_os("UNILIFT_NO_FLOAT_ATOMICS").is_none(),
+            subgroups: required_features.contains(wgpu::Features::SUBGROUP)
+                && std::env::var_os("UNILIFT_NO_SUBGROUPS").is_none(),
+            timestamps: required_features.contains(wgpu::Features::TIMESTAMP_QUERY),
+        };
+        let limits = adapter.limits();
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("unilift"),
+                required_features,
+                required_limits: limits.clone(),
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| GpuError::Device { adapter: describe(&info), message: e.to_string() })?;
+        Ok(GpuContext {
+            device,
+            queue,
+            info,
+            caps,
+            limits,
+            kernel_cache: Default::default(),
+        })
+    }
+
+    pub fn describe(&self) -> String {
+        describe(&self.info)
+    }
+
+    /// Largest storage binding the kernels may use; bindings beyond it silently read garbage on
+    /// some drivers, so buffer growth checks against it.
+    pub fn max_binding_bytes(&self) -> u64 {
+        self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
+    }
+}

@@ -1,0 +1,251 @@
+//! Compute kernels: WGSL preprocessing, pipelines with explicit layouts, buffers and dispatch.
+
+use std::sync::Arc;
+
+use wgpu::util::DeviceExt;
+
+use super::context::GpuContext;
+
+/// Threads per workgroup of every 1-D kernel.
+pub const WG: u32 = 256;
+/// Largest workgroup count per dispatch dimension (WebGPU's minimum limit).
+const MAX_GROUPS_PER_DIM: u32 = 65_535;
+
+/// How a kernel sees one binding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Binding {
+    Uniform,
+    Read,
+    ReadWrite,
+}
+
+/// Expands `//#if NAME` / `//#else` / `//#endif` blocks (flags) and `{{KEY}}` substitutions.
+pub fn preprocess(source: &str, flags: &[&str], values: &[(&str, String)]) -> String {
+    let mut out = String::with_capacity(source.len());
+    // Each entry: (this block is active, some enclosing block is inactive).
+    let mut stack: Vec<(bool, bool)> = Vec::new();
+    let active = |stack: &Vec<(bool, bool)>| stack.iter().all(|&(on, _)| on);
+    for line in source.lines() {
+        let t = line.trim();
+        if let Some(name) = t.strip_prefix("//#if ") {
+            let parent_off = !active(&stack);
+            stack.push((flags.contains(&name.trim()), parent_off));
+            continue;
+        }
+        if t == "//#else" {
+            if let Some(top) = stack.last_mut() {
+                top.0 = !top.0;
+            }
+            continue;
+        }
+        if t == "//#endif" {
+            stack.pop();
+            continue;
+        }
+        if active(&stack) {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    for (key, value) in values {
+        out = out.replace(&format!("{{{{{key}}}}}"), value);
+    }
+    out
+}
+
+pub struct Kernel {
+    pub pipeline: wgpu::ComputePipeline,
+    pub layout: wgpu::BindGroupLayout,
+    pub bindings: Vec<Binding>,
+    pub name: String,
+}
+
+impl Kernel {
+    /// Compiles `entry` of an already preprocessed WGSL source, cached on the context by
+    /// `cache_key` so that tests and the app share pipelines (first dispatch compiles lazily).
+    pub fn get(ctx: &GpuContext, cache_key: &str, source: &str, entry: &str, bindings: &[Binding]) -> Arc<Kernel> {
+        let key = format!("{cache_key}::{entry}");
+        if let Some(k) = ctx.kernel_cache.lock().expect("kernel cache poisoned").get(&key) {
+            return k.clone();
+        }
+        let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(cache_key),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupLayoutEntry {
+                binding: i as u32,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: match b {
+                        Binding::Uniform => wgpu::BufferBindingType::Uniform,
+                        Binding::Read => wgpu::BufferBindingType::Storage { read_only: true },
+                        Binding::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+                    },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            })
+            .collect();
+        let layout = ctx.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(&key), entries: &entries });
+        let pipeline_layout = ctx.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(&key),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(&key),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some(entry),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        let kernel = Arc::new(Kernel { pipeline, layout, bindings: bindings.to_vec(), name: key.clone() });
+        ctx.kernel_cache.lock().expect("kernel cache poisoned").insert(key, kernel.clone());
+        kernel
+    }
+
+    pub fn bind(&self, ctx: &GpuContext, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        assert_eq!(buffers.len(), self.bindings.len(), "{}: wrong number of bindings", self.name);
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .collect();
+        ctx.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(&self.name), layout: &self.layout, entries: &entries })
+    }
+
+    /// Records one dispatch of `groups` workgroups (x, y, z as given).
+    pub fn dispatch(&self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, buffers: &[&wgpu::Buffer], groups: [u32; 3]) {
+        if groups.iter().any(|&g| g == 0) {
+            return;
+        }
+        let bind_group = self.bind(ctx, buffers);
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&self.name), timestamp_writes: None });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &bind_group, &[]);
+        pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+    }
+
+    /// Dispatches enough `WG`-wide workgroups for `threads` threads, folded into 2-D when needed;
+    /// kernels recover the linear index with `linear_id(gid, nwg)`.
+    pub fn dispatch_1d(&self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, buffers: &[&wgpu::Buffer], threads: u32) {
+        self.dispatch(ctx, encoder, buffers, groups_1d(threads));
+    }
+}
+
+pub fn groups_1d(threads: u32) -> [u32; 3] {
+    let groups = threads.div_ceil(WG);
+    if groups <= MAX_GROUPS_PER_DIM {
+        [groups, 1, 1]
+    } else {
+        [MAX_GROUPS_PER_DIM, groups.div_ceil(MAX_GROUPS_PER_DIM), 1]
+    }
+}
+
+pub const STORAGE: wgpu::BufferUsages =
+    wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
+
+/// A zeroed storage buffer of at least 4 bytes (zero-sized bindings are invalid).
+pub fn storage_buffer(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
+    ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16).next_multiple_of(4),
+        usage: STORAGE,
+        mapped_at_creation: false,
+    })
+}
+
+pub fn storage_from<T: bytemuck::Pod>(ctx: &GpuContext, label: &str, data: &[T]) -> wgpu::Buffer {
+    if data.is_empty() {
+        return storage_buffer(ctx, label, 16);
+    }
+    ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: bytemuck::cast_slice(data), usage: STORAGE })
+}
+
+pub fn uniform_from<T: bytemuck::Pod>(ctx: &GpuContext, label: &str, value: &T) -> wgpu::Buffer {
+    ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some(label),
+        contents: bytemuck::bytes_of(value),
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+    })
+}
+
+/// Copies `bytes` bytes from the start of each buffer to the CPU in one submission.
+pub fn read_buffers(ctx: &GpuContext, encoder: wgpu::CommandEncoder, sources: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>, super::GpuError> {
+    let mut encoder = encoder;
+    let staging: Vec<(wgpu::Buffer, u64)> = sources
+        .iter()
+        .map(|&(src, bytes)| {
+            let size = bytes.max(4).next_multiple_of(4);
+            let dst = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("readback"),
+                size,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            if bytes > 0 {
+                encoder.copy_buffer_to_buffer(src, 0, &dst, 0, size.min(src.size()));
+            }
+            (dst, bytes)
+        })
+        .collect();
+    ctx.queue.submit([encoder.finish()]);
+    let (tx, rx) = std::sync::mpsc::channel();
+    for (i, (dst, _)) in staging.iter().enumerate() {
+        let tx = tx.clone();
+        dst.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send((i, r));
+        });
+    }
+    ctx.device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| super::GpuError::Readback(e.to_string()))?;
+    drop(tx);
+    for (_, r) in rx.iter() {
+        r.map_err(|e| super::GpuError::Readback(e.to_string()))?;
+    }
+    let mut out = Vec::with_capacity(staging.len());
+    for (dst, bytes) in &staging {
+        let view = dst.slice(..).get_mapped_range().map_err(|e| super::GpuError::Readback(e.to_string()))?;
+        out.push(view[..*bytes as usize].to_vec());
+        drop(view);
+        dst.unmap();
+    }
+    Ok(out)
+}
+
+pub fn read_f32(ctx: &GpuContext, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<f32>, super::GpuError> {
+    let encoder = ctx.device.create_command_encoder(&Default::default());
+    let bytes = read_buffers(ctx, encoder, &[(buffer, (count * 4) as u64)])?;
+    Ok(bytemuck::cast_slice(&bytes[0]).to_vec())
+}
+
+pub fn read_u32(ctx: &GpuContext, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<u32>, super::GpuError> {
+    let encoder = ctx.device.create_command_encoder(&Default::default());
+    let bytes = read_buffers(ctx, encoder, &[(buffer, (count * 4) as u64)])?;
+    Ok(bytemuck::cast_slice(&bytes[0]).to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preprocess_flags_and_values() {
+        let src = "a\n//#if X\nb {{N}}\n//#else\nc\n//#endif\n//#if Y\nd\n//#endif\n";
+        assert_eq!(preprocess(src, &["X"], &[("N", "3".into())]), "a\nb 3\n");
+        assert_eq!(preprocess(src, &["Y"], &[]), "a\nc\nd\n");
+    }
+
+    #[test]
+    fn groups_fold_into_2d() {
+        assert_eq!(groups_1d(1), [1, 1, 1]);
+        assert_eq!(groups_1d(256 * 65_535), [65_535, 1, 1]);
+        assert_eq!(groups_1d(256 * 65_536), [65_535, 2, 1]);
+    }
+}
