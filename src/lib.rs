@@ -9,6 +9,7 @@
 //! - [`synth`]: generated benchmark scenes with ground-truth instances.
 //! - [`eval`]: the published segmentation and image metrics.
 
+pub mod cli;
 pub mod eval;
 pub mod gpu;
 pub mod model;

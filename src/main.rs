@@ -3,7 +3,16 @@
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "unilift", version, about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks")]
+#[command(
+    name = "unilift",
+    version,
+    about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks",
+    long_about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks.\n\n\
+        Headless jobs: `train` a scene folder, `render` a trained model, `bench` the GPU kernels, \
+        `synth` benchmark scenes with ground truth, `eval` segmentation metrics. \
+        GPU work runs through wgpu (Vulkan/Metal/DX12); without a GPU install lavapipe \
+        (`apt-get install mesa-vulkan-drivers`)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
@@ -11,7 +20,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    // Subcommands are added here, one line each, delegating to their domain module.
+    /// Train a Gaussian Splatting model from a scene folder.
+    Train(unilift::cli::train::TrainArgs),
+    /// Render a trained model from a scene's cameras to PNG files.
+    Render(unilift::cli::render::RenderArgs),
+    /// Time the rasterizer, the sort and training.
+    Bench(unilift::cli::bench::BenchArgs),
+    /// List the GPU adapters wgpu can use (for `--adapter`).
+    Adapters,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -21,7 +37,14 @@ fn main() -> anyhow::Result<()> {
             println!("unilift: run `unilift --help` for the commands");
             Ok(())
         }
-        #[allow(unreachable_patterns)]
-        Some(_) => Ok(()),
+        Some(Command::Train(args)) => unilift::cli::train::run(&args),
+        Some(Command::Render(args)) => unilift::cli::render::run(&args),
+        Some(Command::Bench(args)) => unilift::cli::bench::run(&args),
+        Some(Command::Adapters) => {
+            for (i, info) in unilift::gpu::GpuContext::list_adapters().iter().enumerate() {
+                println!("{i}: {}", unilift::gpu::context::describe(info));
+            }
+            Ok(())
+        }
     }
 }

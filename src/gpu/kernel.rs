@@ -131,6 +131,26 @@ impl Kernel {
         pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
     }
 
+    /// Like [`Kernel::dispatch`], but each binding may be a range of its buffer (for buffers larger
+    /// than the data or than the binding limit); see [`prefix_binding`].
+    pub fn dispatch_bindings(&self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, buffers: &[wgpu::BufferBinding<'_>], groups: [u32; 3]) {
+        if groups.iter().any(|&g| g == 0) {
+            return;
+        }
+        assert_eq!(buffers.len(), self.bindings.len(), "{}: wrong number of bindings", self.name);
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: wgpu::BindingResource::Buffer(b.clone()) })
+            .collect();
+        let bind_group =
+            ctx.device.create_bind_group(&wgpu::BindGroupDescriptor { label: Some(&self.name), layout: &self.layout, entries: &entries });
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&self.name), timestamp_writes: None });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &bind_group, &[]);
+        pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+    }
+
     /// Dispatches enough `WG`-wide workgroups for `threads` threads, folded into 2-D when needed;
     /// kernels recover the linear index with `linear_id(gid, nwg)`.
     pub fn dispatch_1d(&self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, buffers: &[&wgpu::Buffer], threads: u32) {
@@ -145,6 +165,13 @@ pub fn groups_1d(threads: u32) -> [u32; 3] {
     } else {
         [MAX_GROUPS_PER_DIM, groups.div_ceil(MAX_GROUPS_PER_DIM), 1]
     }
+}
+
+/// The first `bytes` bytes of `buffer` (at least 4, rounded up to 4, at most the whole buffer)
+/// as a binding.
+pub fn prefix_binding(buffer: &wgpu::Buffer, bytes: u64) -> wgpu::BufferBinding<'_> {
+    let size = bytes.max(4).next_multiple_of(4).min(buffer.size());
+    wgpu::BufferBinding { buffer, offset: 0, size: wgpu::BufferSize::new(size) }
 }
 
 pub const STORAGE: wgpu::BufferUsages =
@@ -222,13 +249,13 @@ pub fn read_buffers(ctx: &GpuContext, encoder: wgpu::CommandEncoder, sources: &[
 pub fn read_f32(ctx: &GpuContext, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<f32>, super::GpuError> {
     let encoder = ctx.device.create_command_encoder(&Default::default());
     let bytes = read_buffers(ctx, encoder, &[(buffer, (count * 4) as u64)])?;
-    Ok(bytemuck::cast_slice(&bytes[0]).to_vec())
+    Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
 }
 
 pub fn read_u32(ctx: &GpuContext, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<u32>, super::GpuError> {
     let encoder = ctx.device.create_command_encoder(&Default::default());
     let bytes = read_buffers(ctx, encoder, &[(buffer, (count * 4) as u64)])?;
-    Ok(bytemuck::cast_slice(&bytes[0]).to_vec())
+    Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
 }
 
 #[cfg(test)]

@@ -1,1 +1,10 @@
 //! Losses, optimizer, densification and the training loop.
+
+pub mod adam;
+pub mod config;
+pub mod densify;
+pub mod loss;
+pub mod trainer;
+
+pub use config::TrainConfig;
+pub use trainer::{Checkpoint, ImageView, StepStats, TrainError, Trainer, ViewMetrics};

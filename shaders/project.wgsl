@@ -1,0 +1,94 @@
+// Projection of every Gaussian into the current camera (EWA splatting, 3DGS conventions).
+// Reads:  uniforms, means[3N], log_scales[3N], quats[4N], opacity_logits[N], sh_dc[3N], sh_rest[45N].
+// Writes: splats[N] (pixel mean, depth, radius, conic, opacity, colour), depth_keys[N] (f32 depth
+//         bits, 0xffffffff when culled), depth_vals[N] (= index), tiles_touched[N].
+// Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
+
+@group(0) @binding(0) var<uniform> u: RenderUniforms;
+@group(0) @binding(1) var<storage, read> means: array<f32>;
+@group(0) @binding(2) var<storage, read> log_scales: array<f32>;
+@group(0) @binding(3) var<storage, read> quats: array<f32>;
+@group(0) @binding(4) var<storage, read> opacity_logits: array<f32>;
+@group(0) @binding(5) var<storage, read> sh_dc: array<f32>;
+@group(0) @binding(6) var<storage, read> sh_rest: array<f32>;
+@group(0) @binding(7) var<storage, read_write> splats: array<Splat2D>;
+@group(0) @binding(8) var<storage, read_write> depth_keys: array<u32>;
+@group(0) @binding(9) var<storage, read_write> depth_vals: array<u32>;
+@group(0) @binding(10) var<storage, read_write> tiles_touched: array<u32>;
+
+fn culled(i: u32) {
+    splats[i] = Splat2D(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
+    depth_keys[i] = 0xffffffffu;
+    depth_vals[i] = i;
+    tiles_touched[i] = 0u;
+}
+
+@compute @workgroup_size(256, 1, 1)
+fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = linear_id(gid, nwg);
+    let n = u.counts.x;
+    if i >= n {
+        return;
+    }
+    let p = vec3<f32>(means[3u * i], means[3u * i + 1u], means[3u * i + 2u]);
+    let R = view_rotation(u);
+    let t = R * p + vec3<f32>(u.view0.w, u.view1.w, u.view2.w);
+    if !(t.z > NEAR) {
+        culled(i);
+        return;
+    }
+    let fx = u.focal.x; let fy = u.focal.y;
+    let W = f32(u.image.x); let H = f32(u.image.y);
+    let xy = vec2<f32>(fx * t.x / t.z + u.focal.z, fy * t.y / t.z + u.focal.w);
+
+    // 3-D covariance from scale and rotation.
+    let s = exp(vec3<f32>(log_scales[3u * i], log_scales[3u * i + 1u], log_scales[3u * i + 2u]));
+    let q = vec4<f32>(quats[4u * i], quats[4u * i + 1u], quats[4u * i + 2u], quats[4u * i + 3u]);
+    let M = quat_to_mat(q) * mat3x3<f32>(vec3<f32>(s.x, 0.0, 0.0), vec3<f32>(0.0, s.y, 0.0), vec3<f32>(0.0, 0.0, s.z));
+    let sigma = M * transpose(M);
+
+    // EWA: Jacobian of the perspective projection, clamped as in 3DGS.
+    let limx = 1.3 * 0.5 * W / fx;
+    let limy = 1.3 * 0.5 * H / fy;
+    let tx = clamp(t.x / t.z, -limx, limx) * t.z;
+    let ty = clamp(t.y / t.z, -limy, limy) * t.z;
+    // J as 3 columns of a 2x3 matrix: mat3x2 (3 columns, 2 rows).
+    let J = mat3x2<f32>(vec2<f32>(fx / t.z, 0.0), vec2<f32>(0.0, fy / t.z), vec2<f32>(-fx * tx / (t.z * t.z), -fy * ty / (t.z * t.z)));
+    let T = J * R; // 2x3
+    let cov = T * sigma * transpose(T); // 2x2
+    let a = cov[0][0] + LOW_PASS;
+    let b = cov[0][1];
+    let c = cov[1][1] + LOW_PASS;
+    let det = a * c - b * b;
+    if !(det > 0.0) {
+        culled(i);
+        return;
+    }
+    let conic = vec3<f32>(c / det, -b / det, a / det);
+    let mid = 0.5 * (a + c);
+    let lambda = mid + sqrt(max(0.1, mid * mid - det));
+    let radius = ceil(3.0 * sqrt(lambda));
+    let rect = tile_rect(xy, radius, u.image.zw);
+    let touched = (rect.z - rect.x) * (rect.w - rect.y);
+    if touched == 0u {
+        culled(i);
+        return;
+    }
+
+    // View-dependent colour.
+    let dir = normalize(p - u.center.xyz);
+    let y = sh_basis(dir, u.counts.y);
+    var rgb = y[0] * vec3<f32>(sh_dc[3u * i], sh_dc[3u * i + 1u], sh_dc[3u * i + 2u]);
+    let kmax = (u.counts.y + 1u) * (u.counts.y + 1u);
+    for (var k = 1u; k < kmax; k++) {
+        let o = i * SH_REST + (k - 1u) * 3u;
+        rgb += y[k] * vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]);
+    }
+    rgb = max(rgb + 0.5, vec3<f32>(0.0));
+
+    let opacity = sigmoid(opacity_logits[i]);
+    splats[i] = Splat2D(vec4<f32>(xy, t.z, radius), vec4<f32>(conic, opacity), vec4<f32>(rgb, 0.0));
+    depth_keys[i] = bitcast<u32>(t.z);
+    depth_vals[i] = i;
+    tiles_touched[i] = touched;
+}

@@ -1,0 +1,181 @@
+//! `unilift bench`: timings of the rasterizer, the sort and training, printed as a table.
+//! Numbers only: nothing here asserts a speed.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use rand::{Rng, SeedableRng};
+
+use crate::gpu::GpuContext;
+use crate::model::gaussians::{inverse_sigmoid, SH_C0};
+use crate::model::GaussianCloud;
+use crate::render::{GpuGaussians, GpuGradients, Rasterizer, RenderSettings};
+use crate::scene::Camera;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// Gaussian counts to time the rasterizer with.
+    #[arg(long, value_delimiter = ',', default_value = "10000,100000,500000")]
+    pub gaussians: Vec<usize>,
+    /// Square image sizes.
+    #[arg(long, value_delimiter = ',', default_value = "256,512")]
+    pub sizes: Vec<u32>,
+    /// Extra channel counts.
+    #[arg(long, value_delimiter = ',', default_value = "0,16")]
+    pub channels: Vec<usize>,
+    /// Timed repetitions per case (median reported).
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
+    /// Also time training on this scene (e.g. ../shared/data/fox).
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    #[arg(long, default_value_t = 256)]
+    pub train_max_side: u32,
+    #[arg(long, default_value_t = 200)]
+    pub train_iters: u32,
+    /// Extra channels while timing training.
+    #[arg(long, value_delimiter = ',', default_value = "0,16")]
+    pub train_channels: Vec<usize>,
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+/// A camera at distance 4 looking at the origin down +z.
+pub fn bench_camera(size: u32) -> Camera {
+    Camera {
+        width: size,
+        height: size,
+        fx: size as f32,
+        fy: size as f32,
+        cx: size as f32 / 2.0,
+        cy: size as f32 / 2.0,
+        rotation: glam::Mat3::IDENTITY,
+        translation: glam::Vec3::new(0.0, 0.0, 4.0),
+    }
+}
+
+/// `n` random Gaussians in a unit-radius ball, sized so the scene is covered several times.
+pub fn bench_cloud(n: usize, extra_channels: usize, seed: u64) -> GaussianCloud {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+    let scale = (0.02 * (10_000.0 / n as f32).cbrt()).ln();
+    let mut cloud = GaussianCloud { sh_degree: 3, extra_channels, ..Default::default() };
+    for _ in 0..n {
+        let p = loop {
+            let v = glam::Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            if v.length_squared() <= 1.0 {
+                break v;
+            }
+        };
+        cloud.means.push(p.to_array());
+        cloud.log_scales.push([scale + rng.random_range(-0.5..0.5), scale + rng.random_range(-0.5..0.5), scale + rng.random_range(-0.5..0.5)]);
+        cloud.rotations.push([1.0, rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5)]);
+        cloud.opacity_logits.push(inverse_sigmoid(rng.random_range(0.2..0.9)));
+        for k in 0..16 {
+            for _ in 0..3 {
+                let v: f32 = rng.random_range(0.0..1.0);
+                cloud.sh.push(if k == 0 { (v - 0.5) / SH_C0 } else { 0.1 * (v - 0.5) });
+            }
+        }
+        for _ in 0..extra_channels {
+            cloud.extra.push(rng.random_range(-1.0..1.0));
+        }
+    }
+    cloud
+}
+
+fn wait(ctx: &GpuContext) {
+    let _ = ctx.device.poll(wgpu::PollType::wait_indefinitely());
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    v[v.len() / 2]
+}
+
+/// (forward ms, forward + backward ms, intersections) for one case.
+pub fn time_rasterizer(ctx: &GpuContext, n: usize, size: u32, channels: usize, reps: usize) -> anyhow::Result<(f64, f64, u32)> {
+    let cloud = bench_cloud(n, channels, 1);
+    let model = GpuGaussians::upload(ctx, &cloud)?;
+    let grads = GpuGradients::new(ctx, n, channels);
+    let mut rasterizer = Rasterizer::new(ctx, channels);
+    let cam = bench_camera(size);
+    let settings = RenderSettings::default();
+    let pixels = (size * size) as usize;
+    let v_rgb = crate::gpu::kernel::storage_from(ctx, "bench v_rgb", &vec![1e-3f32; pixels * 3]);
+    let v_extra = crate::gpu::kernel::storage_from(ctx, "bench v_extra", &vec![1e-3f32; pixels * channels.max(1)]);
+    let mut fwd = Vec::new();
+    let mut both = Vec::new();
+    let mut isects = 0;
+    for rep in 0..reps + 1 {
+        let t = Instant::now();
+        isects = rasterizer.forward(&model, &cam, &settings)?.num_intersections;
+        wait(ctx);
+        let f = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        rasterizer.forward(&model, &cam, &settings)?;
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        rasterizer.backward(&mut encoder, &model, &grads, &v_rgb, &v_extra);
+        ctx.queue.submit([encoder.finish()]);
+        wait(ctx);
+        let b = t.elapsed().as_secs_f64() * 1e3;
+        // The first repetition compiles pipelines.
+        if rep > 0 {
+            fwd.push(f);
+            both.push(b);
+        }
+    }
+    Ok((median(fwd), median(both), isects))
+}
+
+pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+    let ctx = super::gpu(args.adapter.as_deref())?;
+    println!("adapter: {}", ctx.describe());
+    println!("caps: {:?}", ctx.caps);
+    println!();
+    println!("| Gaussians | image | C | intersections | forward ms | forward+backward ms |");
+    println!("|---:|---:|---:|---:|---:|---:|");
+    for &n in &args.gaussians {
+        for &size in &args.sizes {
+            for &c in &args.channels {
+                let (f, b, m) = time_rasterizer(&ctx, n, size, c, args.reps.max(1))
+                    .with_context(|| format!("{n} Gaussians at {size}², C = {c}"))?;
+                println!("| {n} | {size}² | {c} | {m} | {f:.1} | {b:.1} |");
+            }
+        }
+    }
+    println!();
+    println!("| sort | keys | ms |");
+    println!("|---|---:|---:|");
+    for (n, bits) in [(1_000_000u32, 32u32), (4_000_000, 32), (4_000_000, 10)] {
+        println!("| {bits}-bit | {n} | {:.1} |", crate::gpu::sort::bench_sort_bits(&ctx, n, bits));
+    }
+    if let Some(scene) = &args.scene {
+        println!();
+        println!("| training | C | iterations | it/s | Gaussians |");
+        println!("|---|---:|---:|---:|---:|");
+        for &c in &args.train_channels {
+            let (rate, n) = time_training(&ctx, scene, args.train_max_side, args.train_iters, c)?;
+            println!("| {} at max side {} | {c} | {} | {rate:.2} | {n} |", scene.display(), args.train_max_side, args.train_iters);
+        }
+    }
+    Ok(())
+}
+
+/// Iterations per second of training (after 10 warm-up iterations).
+pub fn time_training(ctx: &GpuContext, scene_dir: &std::path::Path, max_side: u32, iters: u32, channels: usize) -> anyhow::Result<(f64, usize)> {
+    let opts = crate::scene::LoadOptions { max_side: Some(max_side), ..Default::default() };
+    let scene = crate::scene::load_scene(scene_dir, &opts)?;
+    let views = super::train::load_images(&scene.train)?;
+    let config = crate::train::TrainConfig { iterations: iters + 10, extra_channels: channels, ..Default::default() };
+    let cloud = super::train::initial_cloud(&scene, &config);
+    let mut trainer = crate::train::Trainer::new(ctx, &cloud, views, config)?;
+    for _ in 0..10 {
+        trainer.step()?;
+    }
+    let t = Instant::now();
+    for _ in 0..iters {
+        trainer.step()?;
+    }
+    Ok((iters as f64 / t.elapsed().as_secs_f64(), trainer.num_gaussians()))
+}

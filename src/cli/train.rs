@@ -1,0 +1,264 @@
+//! `unilift train`: train a scene folder headless, with progress, checkpoints and resume.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use rayon::prelude::*;
+
+use super::write_atomic;
+use crate::model::{init, ply, GaussianCloud};
+use crate::scene::{self, LoadOptions, Scene};
+use crate::train::{Checkpoint, ImageView, TrainConfig, Trainer, ViewMetrics};
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Scene folder: COLMAP (`sparse/0` + `images/`) or NeRF (`transforms.json`), optionally with
+    /// `object_mask*/` instance masks and `splits.json`.
+    pub scene: PathBuf,
+    /// Run folder to write (config.json, checkpoint, point_cloud.ply, metrics.json).
+    #[arg(long, default_value = "run")]
+    pub out: PathBuf,
+    /// Training iterations [default: 30000, or the config file's].
+    #[arg(long)]
+    pub iters: Option<u32>,
+    /// Resize images so the longer side is at most this many pixels.
+    #[arg(long)]
+    pub max_side: Option<u32>,
+    /// Divide image resolution by this factor.
+    #[arg(long)]
+    pub downscale: Option<u32>,
+    /// Image folder inside the scene (e.g. `images_4`).
+    #[arg(long)]
+    pub images: Option<String>,
+    /// Without splits.json or transforms_test.json, every N-th view is held out for testing.
+    #[arg(long, default_value_t = 8)]
+    pub eval_every: usize,
+    /// Random seed (initialisation, view order).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// JSON file with `TrainConfig` fields (any subset; see config.json of a run for all).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Extra per-Gaussian channels to blend (instance features; 0 = RGB only).
+    #[arg(long)]
+    pub channels: Option<usize>,
+    /// Save a resumable checkpoint every N iterations (0 = only at the end and on Ctrl-C).
+    #[arg(long, default_value_t = 0)]
+    pub save_every: u32,
+    /// Continue the run in this folder from its checkpoint (its config.json is reused).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// GPU adapter: index or part of the name (see `unilift adapters`).
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// No progress bar (log lines every 100 iterations instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl TrainArgs {
+    pub fn load_options(&self) -> LoadOptions {
+        LoadOptions { images_dir: self.images.clone(), max_side: self.max_side, downscale: self.downscale, eval_every: self.eval_every }
+    }
+}
+
+/// The results a run writes to `metrics.json`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunMetrics {
+    pub scene: String,
+    pub iterations: u32,
+    pub wall_seconds: f64,
+    pub iterations_per_second: f64,
+    pub num_gaussians: usize,
+    pub adapter: String,
+    pub train_views: usize,
+    pub test_views: usize,
+    pub test: Option<ViewMetrics>,
+    pub train: ViewMetrics,
+    pub resolution: [u32; 2],
+}
+
+pub fn load_images(views: &[scene::View]) -> anyhow::Result<Vec<ImageView>> {
+    views
+        .par_iter()
+        .map(|v| {
+            let image = scene::load_image(v)?;
+            Ok(ImageView { stem: v.stem.clone(), camera: v.camera.clone(), image })
+        })
+        .collect()
+}
+
+/// Initial Gaussians: the scene's points, or random points in the cameras' frusta.
+pub fn initial_cloud(scene: &Scene, config: &TrainConfig) -> GaussianCloud {
+    let points = match &scene.points {
+        Some(p) if !p.positions.is_empty() => p.clone(),
+        _ => {
+            let cams: Vec<_> = scene.train.iter().map(|v| v.camera.clone()).collect();
+            eprintln!("no SfM points in the scene: {} random points inside the camera frusta", config.random_init_points);
+            init::random_in_frusta(&cams, config.random_init_points, config.seed)
+        }
+    };
+    let mut cloud = init::from_points(&points, config.sh_degree);
+    if config.extra_channels > 0 {
+        cloud.extra_channels = config.extra_channels;
+        cloud.extra = random_features(cloud.len() * config.extra_channels, config.seed);
+    }
+    cloud
+}
+
+/// Instance features start uniform in ±1.7725 (released Unified-Lift code).
+pub fn random_features(count: usize, seed: u64) -> Vec<f32> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(seed ^ 0xfea7);
+    (0..count).map(|_| rng.random_range(-1.7725f32..1.7725)).collect()
+}
+
+fn load_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
+    let from_file = |p: &Path| -> anyhow::Result<TrainConfig> {
+        let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{}: not a valid training configuration", p.display()))
+    };
+    let mut config = match (&args.resume, &args.config) {
+        (_, Some(p)) => from_file(p)?,
+        (Some(run), None) => from_file(&run.join("config.json"))?,
+        (None, None) => TrainConfig::default(),
+    };
+    if let Some(i) = args.iters {
+        config.iterations = i;
+    }
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(c) = args.channels {
+        config.extra_channels = c;
+    }
+    config.validate().map_err(|e| anyhow::anyhow!("invalid configuration: {e}"))?;
+    Ok(config)
+}
+
+pub fn save_checkpoint(out: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
+    write_atomic(&out.join("checkpoint.bin"), &ckpt.to_bytes()).with_context(|| format!("writing {}", out.join("checkpoint.bin").display()))
+}
+
+pub fn load_checkpoint(run: &Path) -> anyhow::Result<Checkpoint> {
+    let path = run.join("checkpoint.bin");
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    Checkpoint::from_bytes(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    let config = load_config(args)?;
+    let out = args.resume.clone().unwrap_or_else(|| args.out.clone());
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let ctx = super::gpu(args.adapter.as_deref())?;
+
+    let scene = scene::load_scene(&args.scene, &args.load_options())?;
+    for w in &scene.warnings {
+        eprintln!("warning: {w}");
+    }
+    if scene.train.is_empty() {
+        bail!("{}: the scene has no training views", args.scene.display());
+    }
+    let first = &scene.train[0].camera;
+    eprintln!(
+        "scene: {} training and {} test views at {}x{}",
+        scene.train.len(),
+        scene.test.len(),
+        first.width,
+        first.height
+    );
+    let train_views = load_images(&scene.train)?;
+    let test_views = load_images(&scene.test)?;
+
+    let cloud = initial_cloud(&scene, &config);
+    let mut trainer = Trainer::new(&ctx, &cloud, train_views.clone(), config.clone())?;
+    if args.resume.is_some() {
+        let ckpt = load_checkpoint(&out)?;
+        trainer.restore(&ckpt)?;
+        eprintln!("resumed at iteration {} with {} Gaussians", ckpt.step, ckpt.params.count);
+    }
+    write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes())?;
+
+    let interrupted = Arc::new(AtomicBool::new(false));
+    {
+        let flag = interrupted.clone();
+        // A second handler registration (tests calling run twice) is harmless to ignore.
+        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
+    }
+
+    let start_step = trainer.step_count();
+    let bar = if args.quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(config.iterations as u64) };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}")
+            .expect("valid template"),
+    );
+    bar.set_position(start_step as u64);
+    let started = Instant::now();
+    let mut last_psnr = 0.0;
+    while !trainer.is_done() {
+        if interrupted.load(Ordering::SeqCst) {
+            bar.abandon_with_message("interrupted");
+            save_checkpoint(&out, &trainer.checkpoint()?)?;
+            eprintln!("interrupted at iteration {}: checkpoint saved; continue with `unilift train {} --resume {}`",
+                trainer.step_count(), args.scene.display(), out.display());
+            return Ok(());
+        }
+        let stats = trainer.step()?;
+        last_psnr = 0.9 * last_psnr + 0.1 * stats.loss.psnr();
+        let done = (stats.step - start_step) as f64;
+        let rate = done / started.elapsed().as_secs_f64().max(1e-9);
+        bar.set_position(stats.step as u64);
+        if stats.step % 10 == 0 || stats.step == config.iterations {
+            bar.set_message(format!(
+                "loss {:.4} psnr {:.2} gaussians {} {:.2} it/s",
+                stats.loss.loss, last_psnr, stats.num_gaussians, rate
+            ));
+        }
+        if args.quiet && stats.step % 100 == 0 {
+            eprintln!("iteration {} loss {:.4} psnr {:.2} gaussians {} {:.2} it/s", stats.step, stats.loss.loss, last_psnr, stats.num_gaussians, rate);
+        }
+        if args.save_every > 0 && stats.step % args.save_every == 0 {
+            save_checkpoint(&out, &trainer.checkpoint()?)?;
+        }
+    }
+    bar.finish();
+    let wall = started.elapsed().as_secs_f64();
+    let iterations_done = trainer.step_count() - start_step;
+
+    save_checkpoint(&out, &trainer.checkpoint()?)?;
+    let model = trainer.cloud()?;
+    ply::write_ply(&out.join("point_cloud.ply"), &model)?;
+    let test = if test_views.is_empty() { None } else { Some(trainer.evaluate(&test_views)?) };
+    let train_subset: Vec<ImageView> = train_views.iter().step_by((train_views.len() / 16).max(1)).cloned().collect();
+    let train = trainer.evaluate(&train_subset)?;
+    let metrics = RunMetrics {
+        scene: args.scene.display().to_string(),
+        iterations: trainer.step_count(),
+        wall_seconds: wall,
+        iterations_per_second: iterations_done as f64 / wall.max(1e-9),
+        num_gaussians: trainer.num_gaussians(),
+        adapter: ctx.describe(),
+        train_views: scene.train.len(),
+        test_views: scene.test.len(),
+        test,
+        train,
+        resolution: [first.width, first.height],
+    };
+    write_atomic(&out.join("metrics.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+    match test {
+        Some(t) => eprintln!("test views: PSNR {:.2} dB, SSIM {:.4} ({} views)", t.psnr, t.ssim, t.views),
+        None => eprintln!("no test views; training views: PSNR {:.2} dB", train.psnr),
+    }
+    eprintln!(
+        "{} iterations in {:.1} s ({:.2} it/s), {} Gaussians; wrote {}",
+        iterations_done,
+        wall,
+        metrics.iterations_per_second,
+        metrics.num_gaussians,
+        out.display()
+    );
+    Ok(())
+}

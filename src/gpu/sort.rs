@@ -1,0 +1,403 @@
+//! Stable LSD radix sort of (u32 key, u32 value) pairs on the GPU (`shaders/sort.wgsl`), 4 bits
+//! per pass, reduce-then-scan with a fixed number of workgroups: per pass a per-workgroup digit
+//! histogram (`count`), one workgroup's exclusive scan of the 16 x G histogram (`scan`), and an
+//! in-order stable scatter of each workgroup's chunk (`scatter`). No global atomics; the result
+//! is deterministic.
+
+use std::sync::Arc;
+
+use super::context::{GpuContext, GpuError};
+use super::kernel::{groups_1d, prefix_binding, storage_buffer, uniform_from, Binding, Kernel};
+use super::scan::chunking;
+
+const SOURCE: &str = include_str!("../../shaders/sort.wgsl");
+
+/// Keys per scatter block (256 threads x 8); chunks are multiples of it.
+const BLOCK: u32 = 2048;
+/// Workgroups per pass for large inputs.
+const MAX_GROUPS: u32 = 1024;
+/// Largest chunk: the count kernel's packed 16-bit counters must not overflow.
+const MAX_CHUNK: u32 = 31 * BLOCK;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    n: u32,
+    shift: u32,
+    mask: u32,
+    groups: u32,
+    chunk: u32,
+    entries: u32,
+    _pad: [u32; 2],
+}
+
+/// (workgroups, keys per workgroup) for sorting `n` keys.
+fn layout(n: u32) -> (u32, u32) {
+    let max_groups = MAX_GROUPS.max(n.div_ceil(MAX_CHUNK));
+    let (groups, chunk) = chunking(n, BLOCK, max_groups, BLOCK);
+    debug_assert!(chunk <= MAX_CHUNK && groups <= 65_535);
+    (groups, chunk)
+}
+
+fn kernel(ctx: &GpuContext, flag: &str, entry: &str, bindings: &[Binding]) -> Arc<Kernel> {
+    Kernel::get(ctx, &format!("sort[{flag}]"), &super::kernel::preprocess(SOURCE, &[flag], &[]), entry, bindings)
+}
+
+pub struct RadixSort {
+    count: Arc<Kernel>,
+    scan: Arc<Kernel>,
+    scatter: Arc<Kernel>,
+    copy: Arc<Kernel>,
+    /// Ping-pong keys and values, `capacity` pairs each.
+    tmp_keys: wgpu::Buffer,
+    tmp_vals: wgpu::Buffer,
+    capacity: u64,
+    /// 16 x G digit counts, then their exclusive scan.
+    hist: wgpu::Buffer,
+    hist_entries: u64,
+}
+
+impl RadixSort {
+    pub fn new(ctx: &GpuContext) -> RadixSort {
+        use Binding::*;
+        RadixSort {
+            count: kernel(ctx, "COUNT", "count", &[Uniform, Read, ReadWrite]),
+            scan: kernel(ctx, "SCAN", "scan", &[Uniform, ReadWrite]),
+            scatter: kernel(ctx, "SCATTER", "scatter", &[Uniform, Read, Read, Read, ReadWrite, ReadWrite]),
+            copy: kernel(ctx, "COPY", "copy", &[Uniform, Read, Read, ReadWrite, ReadWrite]),
+            tmp_keys: storage_buffer(ctx, "sort tmp keys", 16),
+            tmp_vals: storage_buffer(ctx, "sort tmp values", 16),
+            capacity: 0,
+            hist: storage_buffer(ctx, "sort histogram", 16 * MAX_GROUPS as u64 * 4),
+            hist_entries: 16 * MAX_GROUPS as u64,
+        }
+    }
+
+    /// Records a stable sort of the first `n` pairs of `keys`/`values` (in place: results end up
+    /// in `keys`/`values`), by the low `bits` bits of each key (1..=32; 0 is a no-op). Keys keep
+    /// their high bits. Params go in buffers created per call, so several sorts may be recorded
+    /// into one encoder (they share the scratch buffers, which is fine in submission order).
+    pub fn sort(
+        &mut self,
+        ctx: &GpuContext,
+        encoder: &mut wgpu::CommandEncoder,
+        keys: &wgpu::Buffer,
+        values: &wgpu::Buffer,
+        n: u32,
+        bits: u32,
+    ) -> Result<(), GpuError> {
+        if bits > 32 {
+            return Err(GpuError::Limit(format!("radix sort by {bits} bits: keys have only 32")));
+        }
+        if n == 0 || bits == 0 {
+            return Ok(());
+        }
+        if keys == values {
+            return Err(GpuError::Limit("radix sort: keys and values must be different buffers".into()));
+        }
+        let bytes = n as u64 * 4;
+        let max = ctx.max_binding_bytes();
+        if bytes > max {
+            return Err(GpuError::Limit(format!(
+                "radix sort of {n} pairs needs {bytes}-byte key and value buffers (and as much scratch each), \
+                 over this device's storage binding limit of {max} bytes"
+            )));
+        }
+        for (name, buffer) in [("keys", keys), ("values", values)] {
+            if buffer.size() < bytes {
+                return Err(GpuError::Limit(format!("radix sort of {n} pairs: the {name} buffer holds only {} bytes", buffer.size())));
+            }
+        }
+        if (n as u64) > self.capacity {
+            let grown = (n as u64).max(self.capacity + self.capacity / 2).min(max / 4);
+            self.tmp_keys = storage_buffer(ctx, "sort tmp keys", grown * 4);
+            self.tmp_vals = storage_buffer(ctx, "sort tmp values", grown * 4);
+            self.capacity = grown;
+        }
+        let (groups, chunk) = layout(n);
+        let entries = 16 * groups as u64;
+        if entries > self.hist_entries {
+            self.hist = storage_buffer(ctx, "sort histogram", entries * 4);
+            self.hist_entries = entries;
+        }
+
+        let keys_b = prefix_binding(keys, bytes);
+        let vals_b = prefix_binding(values, bytes);
+        let tk_b = prefix_binding(&self.tmp_keys, bytes);
+        let tv_b = prefix_binding(&self.tmp_vals, bytes);
+        let hist_b = self.hist.as_entire_buffer_binding();
+        let passes = bits.div_ceil(4);
+        for pass in 0..passes {
+            let shift = 4 * pass;
+            let width = (bits - shift).min(4);
+            let params = uniform_from(
+                ctx,
+                "sort params",
+                &Params { n, shift, mask: (1 << width) - 1, groups, chunk, entries: entries as u32, _pad: [0; 2] },
+            );
+            let p = params.as_entire_buffer_binding();
+            let (sk, sv, dk, dv) =
+                if pass % 2 == 0 { (&keys_b, &vals_b, &tk_b, &tv_b) } else { (&tk_b, &tv_b, &keys_b, &vals_b) };
+            self.count.dispatch_bindings(ctx, encoder, &[p.clone(), sk.clone(), hist_b.clone()], [groups, 1, 1]);
+            self.scan.dispatch_bindings(ctx, encoder, &[p.clone(), hist_b.clone()], [1, 1, 1]);
+            self.scatter.dispatch_bindings(
+                ctx,
+                encoder,
+                &[p, sk.clone(), sv.clone(), hist_b.clone(), dk.clone(), dv.clone()],
+                [groups, 1, 1],
+            );
+        }
+        if passes % 2 == 1 {
+            let copy_dst = wgpu::BufferUsages::COPY_DST;
+            if keys.usage().contains(copy_dst) && values.usage().contains(copy_dst) {
+                encoder.copy_buffer_to_buffer(&self.tmp_keys, 0, keys, 0, bytes);
+                encoder.copy_buffer_to_buffer(&self.tmp_vals, 0, values, 0, bytes);
+            } else {
+                let params = uniform_from(ctx, "sort params", &Params { n, shift: 0, mask: 0, groups, chunk, entries: 0, _pad: [0; 2] });
+                self.copy.dispatch_bindings(
+                    ctx,
+                    encoder,
+                    &[params.as_entire_buffer_binding(), tk_b, tv_b, keys_b, vals_b],
+                    groups_1d(n),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Milliseconds per sort of `n` random 32-bit keys (median of a few runs; each run is one
+/// submission waited on with `device.poll`, after a warm-up sort that compiles the pipelines).
+pub fn bench_sort(ctx: &GpuContext, n: u32) -> f64 {
+    bench_sort_bits(ctx, n, 32)
+}
+
+/// [`bench_sort`] with random keys of `bits` bits, sorted by those bits.
+pub fn bench_sort_bits(ctx: &GpuContext, n: u32, bits: u32) -> f64 {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+    let mask = if bits >= 32 { u32::MAX } else { (1u32 << bits) - 1 };
+    let keys: Vec<u32> = (0..n).map(|_| rng.random::<u32>() & mask).collect();
+    let values: Vec<u32> = (0..n).collect();
+    let source_keys = super::kernel::storage_from(ctx, "bench keys", &keys);
+    let source_vals = super::kernel::storage_from(ctx, "bench values", &values);
+    let bytes = (n as u64 * 4).max(4);
+    let k = storage_buffer(ctx, "bench sort keys", bytes);
+    let v = storage_buffer(ctx, "bench sort values", bytes);
+    let mut sorter = RadixSort::new(ctx);
+    let wait = || {
+        ctx.device.poll(wgpu::PollType::wait_indefinitely()).expect("device poll failed");
+    };
+    let mut times = Vec::new();
+    for run in 0..6 {
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(&source_keys, 0, &k, 0, n as u64 * 4);
+        encoder.copy_buffer_to_buffer(&source_vals, 0, &v, 0, n as u64 * 4);
+        ctx.queue.submit([encoder.finish()]);
+        wait();
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        sorter.sort(ctx, &mut encoder, &k, &v, n, bits).expect("bench sort");
+        let t = std::time::Instant::now();
+        ctx.queue.submit([encoder.finish()]);
+        wait();
+        if run > 0 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    times[times.len() / 2]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::kernel::{read_u32, storage_from, STORAGE};
+    use crate::gpu::test_context;
+    use rand::{Rng, SeedableRng};
+
+    fn cpu_sort(keys: &[u32], values: &[u32], bits: u32) -> (Vec<u32>, Vec<u32>) {
+        let mask = if bits >= 32 { u32::MAX } else { (1u32 << bits) - 1 };
+        let mut pairs: Vec<(u32, u32)> = keys.iter().copied().zip(values.iter().copied()).collect();
+        pairs.sort_by_key(|&(k, _)| k & mask);
+        pairs.into_iter().unzip()
+    }
+
+    /// Sorts on the GPU (values = 0..n, so they show stability) and compares with the CPU.
+    fn check_with(ctx: &GpuContext, sorter: &mut RadixSort, keys: &[u32], bits: u32, usage: wgpu::BufferUsages, what: &str) {
+        let n = keys.len();
+        let values: Vec<u32> = (0..n as u32).collect();
+        let make = |label: &str, data: &[u32]| {
+            use wgpu::util::DeviceExt;
+            let contents: &[u8] = if data.is_empty() { &[0; 16] } else { bytemuck::cast_slice(data) };
+            ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
+        };
+        let kb = make("test keys", keys);
+        let vb = make("test values", &values);
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        sorter.sort(ctx, &mut encoder, &kb, &vb, n as u32, bits).unwrap();
+        ctx.queue.submit([encoder.finish()]);
+        let got_k = read_u32(ctx, &kb, n).unwrap();
+        let got_v = read_u32(ctx, &vb, n).unwrap();
+        let (want_k, want_v) = cpu_sort(keys, &values, bits);
+        if let Some(i) = (0..n).find(|&i| got_k[i] != want_k[i] || got_v[i] != want_v[i]) {
+            panic!(
+                "{what} (n = {n}, bits = {bits}): first mismatch at {i}: got ({:#x}, {}), want ({:#x}, {})",
+                got_k[i], got_v[i], want_k[i], want_v[i]
+            );
+        }
+    }
+
+    fn check(ctx: &GpuContext, sorter: &mut RadixSort, keys: &[u32], bits: u32, what: &str) {
+        check_with(ctx, sorter, keys, bits, STORAGE, what);
+    }
+
+    #[test]
+    fn sort_small_and_edge_cases() {
+        let Some(ctx) = test_context() else { return };
+        let mut sorter = RadixSort::new(ctx);
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(42);
+        check(ctx, &mut sorter, &[], 32, "empty");
+        check(ctx, &mut sorter, &[0xDEAD_BEEF], 32, "one key");
+        check(ctx, &mut sorter, &[5, 3], 32, "two keys");
+        for n in [100usize, 2047, 2048, 2049, 5000, 70_001] {
+            let keys: Vec<u32> = (0..n).map(|_| rng.random()).collect();
+            check(ctx, &mut sorter, &keys, 32, "random");
+            let dup: Vec<u32> = (0..n).map(|_| rng.random_range(0..7u32) * 0x1111_1111).collect();
+            check(ctx, &mut sorter, &dup, 32, "many duplicates");
+        }
+        let n = 100_003;
+        check(ctx, &mut sorter, &vec![0xABCD_1234; n], 32, "all equal");
+        check(ctx, &mut sorter, &vec![0; n], 32, "all zero");
+        let sorted: Vec<u32> = (0..n as u32).map(|i| i * 37).collect();
+        check(ctx, &mut sorter, &sorted, 32, "already sorted");
+        let reversed: Vec<u32> = sorted.iter().rev().copied().collect();
+        check(ctx, &mut sorter, &reversed, 32, "reverse sorted");
+        let floats: Vec<u32> = (0..n).map(|_| rng.random_range(0.1f32..100.0).to_bits()).collect();
+        check(ctx, &mut sorter, &floats, 32, "positive float depths");
+    }
+
+    #[test]
+    fn sort_low_bits_ignores_high_bits() {
+        let Some(ctx) = test_context() else { return };
+        let mut sorter = RadixSort::new(ctx);
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
+        for bits in [1u32, 4, 5, 10, 11, 16, 31] {
+            // Tile-id-like keys with many duplicates in the low bits and junk above them.
+            let keys: Vec<u32> = (0..50_000).map(|_| rng.random_range(0..600u32) | (rng.random::<u32>() << 11)).collect();
+            check(ctx, &mut sorter, &keys, bits, "junk high bits");
+        }
+        // Odd pass count into buffers without COPY_DST (copy kernel instead of a buffer copy).
+        let keys: Vec<u32> = (0..30_000).map(|_| rng.random()).collect();
+        check_with(ctx, &mut sorter, &keys, 10, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC, "no COPY_DST");
+        check(ctx, &mut sorter, &keys, 0, "bits = 0 (no-op)");
+    }
+
+    #[test]
+    fn sort_one_million() {
+        let Some(ctx) = test_context() else { return };
+        let mut sorter = RadixSort::new(ctx);
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
+        let keys: Vec<u32> = (0..1_000_000).map(|_| rng.random()).collect();
+        check(ctx, &mut sorter, &keys, 32, "1M random");
+        let tiles: Vec<u32> = (0..1_000_000).map(|_| rng.random_range(0..1024u32) | (rng.random::<u32>() << 10)).collect();
+        check(ctx, &mut sorter, &tiles, 10, "1M tile ids");
+    }
+
+    #[test]
+    fn several_sorts_in_one_encoder_and_errors() {
+        let Some(ctx) = test_context() else { return };
+        let mut sorter = RadixSort::new(ctx);
+        let a: Vec<u32> = (0..3000u32).map(|i| (i * 7919) % 1000).collect();
+        let b: Vec<u32> = (0..9000u32).map(|i| (i * 104_729) % 5003).collect();
+        let va: Vec<u32> = (0..3000).collect();
+        let vb: Vec<u32> = (0..9000).collect();
+        let (ka_buf, va_buf) = (storage_from(ctx, "ka", &a), storage_from(ctx, "va", &va));
+        let (kb_buf, vb_buf) = (storage_from(ctx, "kb", &b), storage_from(ctx, "vb", &vb));
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        sorter.sort(ctx, &mut encoder, &ka_buf, &va_buf, 3000, 32).unwrap();
+        // Grows the scratch buffers after the first sort was recorded.
+        sorter.sort(ctx, &mut encoder, &kb_buf, &vb_buf, 9000, 13).unwrap();
+        ctx.queue.submit([encoder.finish()]);
+        let (wa, wva) = cpu_sort(&a, &va, 32);
+        let (wb, wvb) = cpu_sort(&b, &vb, 13);
+        assert_eq!(read_u32(ctx, &ka_buf, 3000).unwrap(), wa);
+        assert_eq!(read_u32(ctx, &va_buf, 3000).unwrap(), wva);
+        assert_eq!(read_u32(ctx, &kb_buf, 9000).unwrap(), wb);
+        assert_eq!(read_u32(ctx, &vb_buf, 9000).unwrap(), wvb);
+
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let err = sorter.sort(ctx, &mut encoder, &ka_buf, &va_buf, 3001, 32).unwrap_err();
+        assert!(err.to_string().contains("holds only"), "{err}");
+        let huge = (ctx.max_binding_bytes() / 4 + 1).min(u32::MAX as u64) as u32;
+        if (huge as u64) * 4 > ctx.max_binding_bytes() {
+            let err = sorter.sort(ctx, &mut encoder, &ka_buf, &va_buf, huge, 32).unwrap_err();
+            assert!(err.to_string().contains("binding limit"), "{err}");
+        }
+    }
+
+    #[test]
+    fn layout_limits() {
+        assert_eq!(layout(1), (1, BLOCK));
+        assert_eq!(layout(1_000_000), (489, BLOCK));
+        let (g, c) = layout(30_000_000);
+        assert!(g <= MAX_GROUPS && c <= MAX_CHUNK && g as u64 * c as u64 >= 30_000_000);
+        // 2 GiB of keys, the most any binding holds.
+        let (g, c) = layout(1 << 29);
+        assert!(c <= MAX_CHUNK && g <= 65_535 && g as u64 * c as u64 >= 1 << 29);
+    }
+
+    #[test]
+    #[ignore = "benchmark: cargo test --lib gpu::sort::tests::bench -- --ignored --nocapture"]
+    fn bench() {
+        let Some(ctx) = test_context() else { return };
+        for (n, bits) in [(1_000_000, 32), (4_000_000, 32), (4_000_000, 10)] {
+            eprintln!("sort {n} keys, {bits} bits: {:.1} ms", bench_sort_bits(ctx, n, bits));
+        }
+    }
+}
+
+#[cfg(test)]
+mod profile_tmp {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn profile_bits() {
+        let ctx = crate::gpu::test_context().unwrap();
+        for bits in [4, 8, 12, 16, 32] {
+            eprintln!("1M bits={bits}: {:.1} ms", bench_sort_bits(ctx, 1_000_000, bits));
+        }
+    }
+    #[test]
+    #[ignore]
+    fn profile_kernels() {
+        let ctx = crate::gpu::test_context().unwrap();
+        let s = RadixSort::new(ctx);
+        for (n, chunk) in [(1_000_000u32, 2048u32), (1_000_000, 8192), (1_000_000, 63488), (4_000_000, 4096), (4_000_000, 63488)] {
+            let groups = n.div_ceil(chunk);
+            eprintln!("chunk {chunk}");
+            let keys: Vec<u32> = (0..n).map(|i| i.wrapping_mul(2654435761)).collect();
+            let k = super::super::kernel::storage_from(ctx, "k", &keys);
+            let v = super::super::kernel::storage_from(ctx, "v", &keys);
+            let tk = storage_buffer(ctx, "tk", n as u64 * 4);
+            let tv = storage_buffer(ctx, "tv", n as u64 * 4);
+            let hist = storage_buffer(ctx, "h", 16 * 1024 * 4);
+            let params = uniform_from(ctx, "p", &Params { n, shift: 0, mask: 15, groups, chunk, entries: 16 * groups, _pad: [0; 2] });
+            let time = |name: &str, f: &dyn Fn(&mut wgpu::CommandEncoder)| {
+                let mut best = f64::MAX;
+                for _ in 0..8 {
+                    let mut e = ctx.device.create_command_encoder(&Default::default());
+                    f(&mut e);
+                    let t = std::time::Instant::now();
+                    ctx.queue.submit([e.finish()]);
+                    ctx.device.poll(wgpu::PollType::wait_indefinitely()).unwrap();
+                    best = best.min(t.elapsed().as_secs_f64() * 1e3);
+                }
+                eprintln!("n={n} {name}: {best:.1} ms");
+            };
+            time("count", &|e| s.count.dispatch(ctx, e, &[&params, &k, &hist], [groups, 1, 1]));
+            time("scan", &|e| s.scan.dispatch(ctx, e, &[&params, &hist], [1, 1, 1]));
+            time("scatter", &|e| s.scatter.dispatch(ctx, e, &[&params, &k, &v, &hist, &tk, &tv], [groups, 1, 1]));
+            time("copy", &|e| s.copy.dispatch(ctx, e, &[&params, &k, &v, &tk, &tv], groups_1d(n)));
+        }
+    }
+}

@@ -1,0 +1,508 @@
+//! The tile rasterizer: projection, depth sort, tile binning, blending (forward), and the
+//! matching backward pass. Knows cameras and Gaussians; nothing of losses or optimizers.
+
+use std::sync::Arc;
+
+use super::gaussians_gpu::{GpuGaussians, ParamGroup};
+use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, uniform_from, Binding, Kernel};
+use crate::gpu::scan::PrefixSum;
+use crate::gpu::sort::RadixSort;
+use crate::gpu::{GpuContext, GpuError};
+use crate::scene::Camera;
+
+pub const TILE: u32 = 16;
+
+/// Mirrors `RenderUniforms` in shaders/common.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct RenderUniforms {
+    pub view: [[f32; 4]; 3],
+    pub center: [f32; 4],
+    pub focal: [f32; 4],
+    pub image: [u32; 4],
+    pub background: [f32; 4],
+    pub counts: [u32; 4],
+}
+
+/// Mirrors `Splat2D` in shaders/common.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Splat2D {
+    pub xy: [f32; 2],
+    pub depth: f32,
+    pub radius: f32,
+    pub conic: [f32; 3],
+    pub opacity: f32,
+    pub rgb: [f32; 3],
+    pub _pad: f32,
+}
+
+/// Mirrors `BinParams` in shaders/tiles.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct BinParams {
+    num_gaussians: u32,
+    num_intersections: u32,
+    tiles_x: u32,
+    tiles_y: u32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RenderSettings {
+    pub background: [f32; 3],
+    /// Active SH degree (bands above are ignored).
+    pub sh_degree: u32,
+    /// Whether gradients of the extra channels reach opacity and geometry (backward only).
+    pub feature_geometry: bool,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        RenderSettings { background: [0.0; 3], sh_degree: 3, feature_geometry: false }
+    }
+}
+
+/// What the last forward pass did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameStats {
+    pub width: u32,
+    pub height: u32,
+    pub num_gaussians: u32,
+    pub num_intersections: u32,
+}
+
+pub fn render_uniforms(cam: &Camera, settings: &RenderSettings, num_gaussians: usize) -> RenderUniforms {
+    let r = cam.rotation;
+    let t = cam.translation;
+    let row = |i: usize| [r.col(0)[i], r.col(1)[i], r.col(2)[i], t[i]];
+    let c = cam.center();
+    RenderUniforms {
+        view: [row(0), row(1), row(2)],
+        center: [c.x, c.y, c.z, 0.0],
+        focal: [cam.fx, cam.fy, cam.cx, cam.cy],
+        image: [cam.width, cam.height, cam.width.div_ceil(TILE), cam.height.div_ceil(TILE)],
+        background: [settings.background[0], settings.background[1], settings.background[2], 0.0],
+        counts: [num_gaussians as u32, settings.sh_degree.min(3), settings.feature_geometry as u32, 0],
+    }
+}
+
+/// Forward outputs, valid after `forward` until the next call.
+pub struct FrameBuffers {
+    /// Interleaved RGB with background, `3 · pixels`.
+    pub rgb: wgpu::Buffer,
+    /// Blended extra channels, `C · pixels`.
+    pub extra: wgpu::Buffer,
+    pub depth: wgpu::Buffer,
+    pub transmittance: wgpu::Buffer,
+    pub count: wgpu::Buffer,
+}
+
+/// Gradients the backward pass produces, indexed like `ParamGroup::ALL`, plus the
+/// densification statistics it accumulates.
+pub struct GpuGradients {
+    pub params: [wgpu::Buffer; 7],
+    pub grad2d: wgpu::Buffer,
+    pub grad_accum: wgpu::Buffer,
+    pub grad_count: wgpu::Buffer,
+    pub max_radius: wgpu::Buffer,
+}
+
+impl GpuGradients {
+    pub fn new(ctx: &GpuContext, count: usize, extra_channels: usize) -> GpuGradients {
+        let n = count as u64;
+        GpuGradients {
+            params: GpuGaussians::zeros_like(ctx, count, extra_channels, "grad"),
+            grad2d: storage_buffer(ctx, "grad2d", n * 9 * 4),
+            grad_accum: storage_buffer(ctx, "grad_accum", n * 4),
+            grad_count: storage_buffer(ctx, "grad_count", n * 4),
+            max_radius: storage_buffer(ctx, "max_radius", n * 4),
+        }
+    }
+
+    pub fn param(&self, group: ParamGroup) -> &wgpu::Buffer {
+        &self.params[group as usize]
+    }
+}
+
+/// A buffer that is replaced by a larger one when a frame needs more room.
+struct Scratch {
+    label: &'static str,
+    buffer: wgpu::Buffer,
+}
+
+impl Scratch {
+    fn new(ctx: &GpuContext, label: &'static str) -> Scratch {
+        Scratch { label, buffer: storage_buffer(ctx, label, 16) }
+    }
+
+    fn ensure(&mut self, ctx: &GpuContext, bytes: u64) -> Result<(), GpuError> {
+        let bytes = bytes.max(16);
+        if self.buffer.size() >= bytes {
+            return Ok(());
+        }
+        let max = ctx.max_binding_bytes();
+        if bytes > max {
+            return Err(GpuError::Limit(format!(
+                "{} needs {bytes} bytes, above this GPU's {max}-byte storage binding limit (fewer Gaussians or a smaller image)",
+                self.label
+            )));
+        }
+        let grown = (bytes + bytes / 2).min(max).next_multiple_of(16);
+        self.buffer = storage_buffer(ctx, self.label, grown);
+        Ok(())
+    }
+}
+
+struct Kernels {
+    project: Arc<Kernel>,
+    gather_counts: Arc<Kernel>,
+    emit: Arc<Kernel>,
+    clear_ranges: Arc<Kernel>,
+    tile_ranges: Arc<Kernel>,
+    rasterize: Arc<Kernel>,
+    rasterize_backward: Arc<Kernel>,
+    project_backward: Arc<Kernel>,
+}
+
+const COMMON: &str = include_str!("../../shaders/common.wgsl");
+
+fn with_common(src: &str) -> String {
+    format!("{COMMON}\n{src}")
+}
+
+impl Kernels {
+    fn new(ctx: &GpuContext, extra_channels: usize) -> Kernels {
+        use Binding::{Read as R, ReadWrite as W, Uniform as U};
+        let project_src = with_common(include_str!("../../shaders/project.wgsl"));
+        let tiles_src = with_common(include_str!("../../shaders/tiles.wgsl"));
+        let c = extra_channels.to_string();
+        let c_alloc = extra_channels.max(1).to_string();
+        let values = [("C", c.clone()), ("C_ALLOC", c_alloc)];
+        let raster_src = preprocess(&with_common(include_str!("../../shaders/rasterize.wgsl")), &[], &values);
+        let mut flags = Vec::new();
+        if ctx.caps.float_atomics {
+            flags.push("FLOAT_ATOMICS");
+        }
+        if ctx.caps.subgroups {
+            flags.push("SUBGROUPS");
+        }
+        let bwd_src = preprocess(&with_common(include_str!("../../shaders/rasterize_backward.wgsl")), &flags, &values);
+        let pbwd_src = with_common(include_str!("../../shaders/project_backward.wgsl"));
+        let tiles_bindings = [U, R, R, R, W, W, W, W];
+        Kernels {
+            project: Kernel::get(ctx, "project", &project_src, "project", &[U, R, R, R, R, R, R, W, W, W, W]),
+            gather_counts: Kernel::get(ctx, "tiles", &tiles_src, "gather_counts", &tiles_bindings),
+            emit: Kernel::get(ctx, "tiles", &tiles_src, "emit", &tiles_bindings),
+            clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
+            tile_ranges: Kernel::get(ctx, "tiles", &tiles_src, "tile_ranges", &tiles_bindings),
+            rasterize: Kernel::get(ctx, &format!("rasterize_c{c}"), &raster_src, "rasterize", &[U, R, R, R, R, W, W, W, W, W]),
+            rasterize_backward: Kernel::get(
+                ctx,
+                &format!("rasterize_backward_c{c}_{}", flags.join("_")),
+                &bwd_src,
+                "rasterize_backward",
+                &[U, R, R, R, R, R, R, R, R, R, R, W, W],
+            ),
+            project_backward: Kernel::get(
+                ctx,
+                "project_backward",
+                &pbwd_src,
+                "project_backward",
+                &[U, R, R, R, R, R, R, R, R, W, W, W, W, W, W, W, W, W],
+            ),
+        }
+    }
+}
+
+pub struct Rasterizer {
+    ctx: GpuContext,
+    extra_channels: usize,
+    kernels: Kernels,
+    depth_sort: RadixSort,
+    tile_sort: RadixSort,
+    scan: PrefixSum,
+    uniforms: wgpu::Buffer,
+    bin_params: wgpu::Buffer,
+    splats: Scratch,
+    depth_keys: Scratch,
+    depth_vals: Scratch,
+    tiles_touched: Scratch,
+    counts: Scratch,
+    offsets: Scratch,
+    total: Scratch,
+    isect_tiles: Scratch,
+    isect_ids: Scratch,
+    ranges: Scratch,
+    out_rgb: Scratch,
+    out_extra: Scratch,
+    out_depth: Scratch,
+    out_transmittance: Scratch,
+    out_count: Scratch,
+    last: FrameStats,
+}
+
+impl Rasterizer {
+    /// A rasterizer for models with `extra_channels` channels per Gaussian.
+    pub fn new(ctx: &GpuContext, extra_channels: usize) -> Rasterizer {
+        Rasterizer {
+            ctx: ctx.clone(),
+            extra_channels,
+            kernels: Kernels::new(ctx, extra_channels),
+            depth_sort: RadixSort::new(ctx),
+            tile_sort: RadixSort::new(ctx),
+            scan: PrefixSum::new(ctx),
+            uniforms: uniform_from(ctx, "render uniforms", &RenderUniforms::default()),
+            bin_params: uniform_from(ctx, "bin params", &BinParams::default()),
+            splats: Scratch::new(ctx, "splats"),
+            depth_keys: Scratch::new(ctx, "depth keys"),
+            depth_vals: Scratch::new(ctx, "depth values"),
+            tiles_touched: Scratch::new(ctx, "tiles touched"),
+            counts: Scratch::new(ctx, "tile counts"),
+            offsets: Scratch::new(ctx, "tile offsets"),
+            total: Scratch::new(ctx, "intersection total"),
+            isect_tiles: Scratch::new(ctx, "intersection tiles"),
+            isect_ids: Scratch::new(ctx, "intersection ids"),
+            ranges: Scratch::new(ctx, "tile ranges"),
+            out_rgb: Scratch::new(ctx, "rgb image"),
+            out_extra: Scratch::new(ctx, "extra image"),
+            out_depth: Scratch::new(ctx, "depth image"),
+            out_transmittance: Scratch::new(ctx, "transmittance image"),
+            out_count: Scratch::new(ctx, "count image"),
+            last: FrameStats::default(),
+        }
+    }
+
+    pub fn extra_channels(&self) -> usize {
+        self.extra_channels
+    }
+
+    pub fn last_frame(&self) -> FrameStats {
+        self.last
+    }
+
+    pub fn outputs(&self) -> FrameBuffers {
+        FrameBuffers {
+            rgb: self.out_rgb.buffer.clone(),
+            extra: self.out_extra.buffer.clone(),
+            depth: self.out_depth.buffer.clone(),
+            transmittance: self.out_transmittance.buffer.clone(),
+            count: self.out_count.buffer.clone(),
+        }
+    }
+
+    /// Renders `model` from `cam`. Submits its work; one small readback (the intersection count)
+    /// sits between binning and blending.
+    pub fn forward(&mut self, model: &GpuGaussians, cam: &Camera, settings: &RenderSettings) -> Result<FrameStats, GpuError> {
+        assert_eq!(model.extra_channels, self.extra_channels, "rasterizer built for another channel count");
+        let ctx = self.ctx.clone();
+        let n = model.count as u64;
+        let pixels = cam.width as u64 * cam.height as u64;
+        let tiles_x = cam.width.div_ceil(TILE);
+        let tiles_y = cam.height.div_ceil(TILE);
+        let tiles = (tiles_x * tiles_y) as u64;
+        let c = self.extra_channels as u64;
+        self.splats.ensure(&ctx, n * 48)?;
+        for s in [&mut self.depth_keys, &mut self.depth_vals, &mut self.tiles_touched, &mut self.counts, &mut self.offsets] {
+            s.ensure(&ctx, n * 4)?;
+        }
+        self.total.ensure(&ctx, 16)?;
+        self.ranges.ensure(&ctx, tiles * 8)?;
+        self.out_rgb.ensure(&ctx, pixels * 12)?;
+        self.out_extra.ensure(&ctx, pixels * c * 4)?;
+        for s in [&mut self.out_depth, &mut self.out_transmittance, &mut self.out_count] {
+            s.ensure(&ctx, pixels * 4)?;
+        }
+
+        ctx.queue.write_buffer(&self.uniforms, 0, bytemuck::bytes_of(&render_uniforms(cam, settings, model.count)));
+        let mut bin = BinParams { num_gaussians: n as u32, num_intersections: 0, tiles_x, tiles_y };
+        ctx.queue.write_buffer(&self.bin_params, 0, bytemuck::bytes_of(&bin));
+
+        let p = |g: ParamGroup| model.buffer(g);
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        self.kernels.project.dispatch_1d(
+            &ctx,
+            &mut encoder,
+            &[
+                &self.uniforms,
+                p(ParamGroup::Means),
+                p(ParamGroup::LogScales),
+                p(ParamGroup::Quats),
+                p(ParamGroup::Opacity),
+                p(ParamGroup::ShDc),
+                p(ParamGroup::ShRest),
+                &self.splats.buffer,
+                &self.depth_keys.buffer,
+                &self.depth_vals.buffer,
+                &self.tiles_touched.buffer,
+            ],
+            n as u32,
+        );
+        self.depth_sort.sort(&ctx, &mut encoder, &self.depth_keys.buffer, &self.depth_vals.buffer, n as u32, 32)?;
+        let tiles_bind = |counts: &wgpu::Buffer, s: &Self| {
+            [
+                s.bin_params.clone(),
+                s.splats.buffer.clone(),
+                s.depth_vals.buffer.clone(),
+                s.tiles_touched.buffer.clone(),
+                counts.clone(),
+                s.isect_tiles.buffer.clone(),
+                s.isect_ids.buffer.clone(),
+                s.ranges.buffer.clone(),
+            ]
+        };
+        let b = tiles_bind(&self.counts.buffer, self);
+        self.kernels.gather_counts.dispatch_1d(&ctx, &mut encoder, &b.iter().collect::<Vec<_>>(), n as u32);
+        self.scan.scan(&ctx, &mut encoder, &self.counts.buffer, &self.offsets.buffer, n as u32, &self.total.buffer)?;
+        let total = read_buffers(&ctx, encoder, &[(&self.total.buffer, 4)])?;
+        let m = u32::from_le_bytes([total[0][0], total[0][1], total[0][2], total[0][3]]);
+
+        self.isect_tiles.ensure(&ctx, m as u64 * 4)?;
+        self.isect_ids.ensure(&ctx, m as u64 * 4)?;
+        bin.num_intersections = m;
+        ctx.queue.write_buffer(&self.bin_params, 0, bytemuck::bytes_of(&bin));
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let b = tiles_bind(&self.offsets.buffer, self);
+        let b: Vec<&wgpu::Buffer> = b.iter().collect();
+        self.kernels.emit.dispatch_1d(&ctx, &mut encoder, &b, n as u32);
+        let tile_bits = (32 - (tiles as u32).saturating_sub(1).leading_zeros()).max(1);
+        self.tile_sort.sort(&ctx, &mut encoder, &self.isect_tiles.buffer, &self.isect_ids.buffer, m, tile_bits)?;
+        self.kernels.clear_ranges.dispatch_1d(&ctx, &mut encoder, &b, 2 * tiles as u32);
+        self.kernels.tile_ranges.dispatch_1d(&ctx, &mut encoder, &b, m);
+        self.kernels.rasterize.dispatch(
+            &ctx,
+            &mut encoder,
+            &[
+                &self.uniforms,
+                &self.splats.buffer,
+                &self.isect_ids.buffer,
+                &self.ranges.buffer,
+                p(ParamGroup::Extra),
+                &self.out_rgb.buffer,
+                &self.out_extra.buffer,
+                &self.out_depth.buffer,
+                &self.out_transmittance.buffer,
+                &self.out_count.buffer,
+            ],
+            [tiles_x, tiles_y, 1],
+        );
+        ctx.queue.submit([encoder.finish()]);
+        self.last = FrameStats { width: cam.width, height: cam.height, num_gaussians: n as u32, num_intersections: m };
+        Ok(self.last)
+    }
+
+    /// Records the backward pass of the last `forward` into `encoder`: `v_rgb` (3 · pixels) and
+    /// `v_extra` (C · pixels) are the loss gradients of the outputs. Parameter gradients are
+    /// overwritten; densification statistics accumulate.
+    pub fn backward(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        model: &GpuGaussians,
+        grads: &GpuGradients,
+        v_rgb: &wgpu::Buffer,
+        v_extra: &wgpu::Buffer,
+    ) {
+        let ctx = &self.ctx;
+        let p = |g: ParamGroup| model.buffer(g);
+        let tiles = [self.last.width.div_ceil(TILE), self.last.height.div_ceil(TILE), 1];
+        encoder.clear_buffer(&grads.grad2d, 0, None);
+        encoder.clear_buffer(grads.param(ParamGroup::Extra), 0, None);
+        self.kernels.rasterize_backward.dispatch(
+            ctx,
+            encoder,
+            &[
+                &self.uniforms,
+                &self.splats.buffer,
+                &self.isect_ids.buffer,
+                &self.ranges.buffer,
+                p(ParamGroup::Extra),
+                &self.out_rgb.buffer,
+                &self.out_extra.buffer,
+                &self.out_transmittance.buffer,
+                &self.out_count.buffer,
+                v_rgb,
+                v_extra,
+                &grads.grad2d,
+                grads.param(ParamGroup::Extra),
+            ],
+            tiles,
+        );
+        let g = |gr: ParamGroup| grads.param(gr);
+        self.kernels.project_backward.dispatch(
+            ctx,
+            encoder,
+            &[
+                &self.uniforms,
+                p(ParamGroup::Means),
+                p(ParamGroup::LogScales),
+                p(ParamGroup::Quats),
+                p(ParamGroup::Opacity),
+                p(ParamGroup::ShDc),
+                p(ParamGroup::ShRest),
+                &self.splats.buffer,
+                &grads.grad2d,
+                g(ParamGroup::Means),
+                g(ParamGroup::LogScales),
+                g(ParamGroup::Quats),
+                g(ParamGroup::Opacity),
+                g(ParamGroup::ShDc),
+                g(ParamGroup::ShRest),
+                &grads.grad_accum,
+                &grads.grad_count,
+                &grads.max_radius,
+            ],
+            groups_1d(model.count as u32),
+        );
+    }
+
+    /// Reads the last frame's images back: (rgb, extra, depth, alpha).
+    pub fn read_frame(&self) -> Result<FrameImages, GpuError> {
+        let pixels = self.last.width as u64 * self.last.height as u64;
+        let c = self.extra_channels as u64;
+        let encoder = self.ctx.device.create_command_encoder(&Default::default());
+        let bytes = read_buffers(
+            &self.ctx,
+            encoder,
+            &[
+                (&self.out_rgb.buffer, pixels * 12),
+                (&self.out_extra.buffer, pixels * c * 4),
+                (&self.out_depth.buffer, pixels * 4),
+                (&self.out_transmittance.buffer, pixels * 4),
+                (&self.out_count.buffer, pixels * 4),
+            ],
+        )?;
+        let f = |b: &Vec<u8>| bytemuck::pod_collect_to_vec::<u8, f32>(b);
+        Ok(FrameImages {
+            width: self.last.width,
+            height: self.last.height,
+            rgb: f(&bytes[0]),
+            extra: f(&bytes[1]),
+            depth: f(&bytes[2]),
+            alpha: f(&bytes[3]).iter().map(|t| 1.0 - t).collect(),
+            count: bytemuck::pod_collect_to_vec::<u8, u32>(&bytes[4]),
+        })
+    }
+}
+
+/// A frame read back to the CPU.
+#[derive(Clone, Debug)]
+pub struct FrameImages {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<f32>,
+    pub extra: Vec<f32>,
+    pub depth: Vec<f32>,
+    pub alpha: Vec<f32>,
+    pub count: Vec<u32>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shared_struct_sizes_match_wgsl() {
+        assert_eq!(std::mem::size_of::<RenderUniforms>(), 128);
+        assert_eq!(std::mem::size_of::<Splat2D>(), 48);
+        assert_eq!(std::mem::size_of::<BinParams>(), 16);
+    }
+}

@@ -1,0 +1,152 @@
+//! The training configuration: one serde struct, defaults from the released 3DGS / Unified-Lift
+//! code (METHOD.md §3). Written as `config.json` next to every run.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Training iterations (released: 30,000).
+    pub iterations: u32,
+    /// Seed for initialisation and view order.
+    pub seed: u64,
+    /// Highest SH degree; one band is added every `sh_degree_interval` iterations.
+    pub sh_degree: u32,
+    pub sh_degree_interval: u32,
+    /// Background colour blended behind the Gaussians.
+    pub background: [f32; 3],
+    /// Weight of the D-SSIM term: loss = (1 − λ)·L1 + λ·(1 − SSIM).
+    pub ssim_weight: f32,
+    /// Learning rate of positions at the start, times the scene extent.
+    pub position_lr_init: f32,
+    /// ... and at the end (exponential decay in between).
+    pub position_lr_final: f32,
+    pub sh_dc_lr: f32,
+    pub sh_rest_lr: f32,
+    pub opacity_lr: f32,
+    pub scale_lr: f32,
+    pub rotation_lr: f32,
+    /// Learning rate of the extra per-Gaussian channels (instance features).
+    pub feature_lr: f32,
+    pub adam_beta1: f32,
+    pub adam_beta2: f32,
+    pub adam_eps: f32,
+    /// Densification runs every `densify_interval` iterations in [densify_from, densify_until).
+    pub densify_from: u32,
+    pub densify_until: u32,
+    pub densify_interval: u32,
+    /// Mean view-space (NDC) positional gradient above which a Gaussian is cloned or split.
+    pub densify_grad_threshold: f32,
+    /// Gaussians larger than this fraction of the extent are split, smaller ones cloned.
+    pub percent_dense: f32,
+    /// Prune Gaussians whose opacity falls below this.
+    pub prune_opacity: f32,
+    /// After the first opacity reset, prune Gaussians wider than this on screen (pixels)...
+    pub prune_screen_size: f32,
+    /// ... or than this fraction of the extent in world space.
+    pub prune_world_size: f32,
+    /// Reset opacities to at most `opacity_reset_value` every this many iterations.
+    pub opacity_reset_interval: u32,
+    pub opacity_reset_value: f32,
+    /// Never grow beyond this many Gaussians.
+    pub max_gaussians: usize,
+    /// Number of random initial points when the scene has none (SfM points are used otherwise).
+    pub random_init_points: usize,
+    /// Extra channels per Gaussian (0 for RGB-only training; instance features later).
+    pub extra_channels: usize,
+    /// Whether extra-channel gradients reach opacity and geometry (released code: no).
+    pub feature_geometry: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            iterations: 30_000,
+            seed: 0,
+            sh_degree: 3,
+            sh_degree_interval: 1000,
+            background: [0.0, 0.0, 0.0],
+            ssim_weight: 0.2,
+            position_lr_init: 1.6e-4,
+            position_lr_final: 1.6e-6,
+            sh_dc_lr: 2.5e-3,
+            sh_rest_lr: 2.5e-3 / 20.0,
+            opacity_lr: 0.05,
+            scale_lr: 5e-3,
+            rotation_lr: 1e-3,
+            feature_lr: 2.5e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-15,
+            densify_from: 500,
+            densify_until: 10_000,
+            densify_interval: 100,
+            densify_grad_threshold: 2e-4,
+            percent_dense: 0.01,
+            prune_opacity: 0.005,
+            prune_screen_size: 20.0,
+            prune_world_size: 0.1,
+            opacity_reset_interval: 3000,
+            opacity_reset_value: 0.01,
+            max_gaussians: 3_000_000,
+            random_init_points: 10_000,
+            extra_channels: 0,
+            feature_geometry: false,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Position learning rate at `step` (log-linear from init to final over all iterations).
+    pub fn position_lr(&self, step: u32, extent: f32) -> f32 {
+        let t = (step as f32 / self.iterations.max(1) as f32).clamp(0.0, 1.0);
+        let lr = (self.position_lr_init.ln() * (1.0 - t) + self.position_lr_final.ln() * t).exp();
+        lr * extent
+    }
+
+    /// SH degree active at `step` (0-based).
+    pub fn active_sh_degree(&self, step: u32) -> u32 {
+        (step / self.sh_degree_interval.max(1)).min(self.sh_degree)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if self.iterations == 0 {
+            return Err("iterations must be at least 1".into());
+        }
+        if self.sh_degree > 3 {
+            return Err(format!("sh_degree {} is above 3", self.sh_degree));
+        }
+        if !(0.0..=1.0).contains(&self.ssim_weight) {
+            return Err("ssim_weight must be in [0, 1]".into());
+        }
+        if self.densify_interval == 0 || self.opacity_reset_interval == 0 {
+            return Err("densify_interval and opacity_reset_interval must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedules() {
+        let c = TrainConfig { iterations: 100, ..Default::default() };
+        assert!((c.position_lr(0, 2.0) - 3.2e-4).abs() < 1e-9);
+        assert!((c.position_lr(100, 2.0) - 3.2e-6).abs() < 1e-10);
+        assert_eq!(c.active_sh_degree(0), 0);
+        assert_eq!(c.active_sh_degree(2500), 2);
+        assert_eq!(c.active_sh_degree(99_999), 3);
+    }
+
+    #[test]
+    fn json_round_trip_and_partial_files() {
+        let c = TrainConfig::default();
+        let back: TrainConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(c, back);
+        let partial: TrainConfig = serde_json::from_str(r#"{"iterations": 7}"#).unwrap();
+        assert_eq!(partial.iterations, 7);
+        assert!(serde_json::from_str::<TrainConfig>(r#"{"iteratons": 7}"#).is_err());
+    }
+}

@@ -1,0 +1,410 @@
+//! One training run on the GPU: view sampling, forward, loss, backward, Adam, densification.
+//! Owns every GPU buffer of the run; talks to nobody (callers poll `step` and read stats).
+
+use rand::rngs::SmallRng;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+
+use super::adam::{Adam, AdamState};
+use super::config::TrainConfig;
+use super::densify::{densify_and_prune, reset_opacity, DensifyReport, DensifyStats};
+use super::loss::{LossValues, PhotometricLoss};
+use crate::gpu::kernel::{read_buffers, storage_buffer, storage_from};
+use crate::gpu::{GpuContext, GpuError};
+use crate::model::GaussianCloud;
+use crate::render::gaussians_gpu::download_groups;
+use crate::render::{FlatParams, GpuGaussians, GpuGradients, ParamGroup, Rasterizer, RenderSettings};
+use crate::scene::{Camera, RgbImage};
+
+/// A training or test view with its photo in memory.
+#[derive(Clone, Debug)]
+pub struct ImageView {
+    pub stem: String,
+    pub camera: Camera,
+    pub image: RgbImage,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    #[error("the loss became {value} at iteration {step} (view {view}); the last checkpoint is unaffected — try a lower learning rate")]
+    NonFinite { step: u32, view: String, value: f64 },
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error("{0}")]
+    Input(String),
+}
+
+/// What one iteration measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepStats {
+    pub step: u32,
+    pub loss: LossValues,
+    pub num_gaussians: usize,
+    pub num_intersections: u32,
+    pub densified: Option<DensifyReport>,
+}
+
+/// Image quality over a set of views.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ViewMetrics {
+    pub psnr: f64,
+    pub ssim: f64,
+    pub l1: f64,
+    pub views: usize,
+}
+
+/// `extent = 1.1 × max camera distance from the cameras' mean` (3DGS's scene radius).
+pub fn camera_extent(cameras: &[Camera]) -> f32 {
+    if cameras.is_empty() {
+        return 1.0;
+    }
+    let centers: Vec<glam::Vec3> = cameras.iter().map(|c| c.center()).collect();
+    let mean = centers.iter().copied().sum::<glam::Vec3>() / centers.len() as f32;
+    let max = centers.iter().map(|c| c.distance(mean)).fold(0.0f32, f32::max);
+    (1.1 * max).max(1e-3)
+}
+
+pub struct Trainer {
+    ctx: GpuContext,
+    pub config: TrainConfig,
+    pub extent: f32,
+    views: Vec<ImageView>,
+    order: Vec<usize>,
+    rng: SmallRng,
+    rasterizer: Rasterizer,
+    loss: PhotometricLoss,
+    adam: Adam,
+    model: GpuGaussians,
+    adam_state: AdamState,
+    grads: GpuGradients,
+    target: wgpu::Buffer,
+    zero_extra_grad: wgpu::Buffer,
+    step: u32,
+}
+
+impl Trainer {
+    pub fn new(ctx: &GpuContext, cloud: &GaussianCloud, views: Vec<ImageView>, config: TrainConfig) -> Result<Trainer, TrainError> {
+        config.validate().map_err(TrainError::Config)?;
+        if views.is_empty() {
+            return Err(TrainError::Input("no training views".into()));
+        }
+        if cloud.is_empty() {
+            return Err(TrainError::Input("the initial model has no Gaussians".into()));
+        }
+        let mut flat = FlatParams::from_cloud(cloud);
+        if flat.extra_channels != config.extra_channels {
+            return Err(TrainError::Config(format!(
+                "the model has {} extra channels but the configuration asks for {}",
+                flat.extra_channels, config.extra_channels
+            )));
+        }
+        flat.count = cloud.len();
+        let extent = camera_extent(&views.iter().map(|v| v.camera.clone()).collect::<Vec<_>>());
+        let model = GpuGaussians::upload_flat(ctx, &flat)?;
+        let adam = Adam::new(ctx, config.adam_beta1, config.adam_beta2, config.adam_eps);
+        let adam_state = adam.new_state(model.count, model.extra_channels);
+        let grads = GpuGradients::new(ctx, model.count, model.extra_channels);
+        let rasterizer = Rasterizer::new(ctx, config.extra_channels);
+        let rng = SmallRng::seed_from_u64(config.seed ^ 0x5eed);
+        Ok(Trainer {
+            ctx: ctx.clone(),
+            extent,
+            views,
+            order: Vec::new(),
+            rng,
+            rasterizer,
+            loss: PhotometricLoss::new(ctx),
+            adam,
+            model,
+            adam_state,
+            grads,
+            target: storage_buffer(ctx, "target image", 16),
+            zero_extra_grad: storage_buffer(ctx, "zero extra gradient", 16),
+            step: 0,
+            config,
+        })
+    }
+
+    pub fn step_count(&self) -> u32 {
+        self.step
+    }
+
+    pub fn num_gaussians(&self) -> usize {
+        self.model.count
+    }
+
+    pub fn model(&self) -> &GpuGaussians {
+        &self.model
+    }
+
+    pub fn rasterizer(&mut self) -> &mut Rasterizer {
+        &mut self.rasterizer
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.step >= self.config.iterations
+    }
+
+    fn settings(&self) -> RenderSettings {
+        RenderSettings {
+            background: self.config.background,
+            sh_degree: self.config.active_sh_degree(self.step),
+            feature_geometry: self.config.feature_geometry,
+        }
+    }
+
+    fn learning_rates(&self) -> [f32; 7] {
+        let c = &self.config;
+        let mut lrs = [0.0; 7];
+        lrs[ParamGroup::Means as usize] = c.position_lr(self.step, self.extent);
+        lrs[ParamGroup::LogScales as usize] = c.scale_lr;
+        lrs[ParamGroup::Quats as usize] = c.rotation_lr;
+        lrs[ParamGroup::Opacity as usize] = c.opacity_lr;
+        lrs[ParamGroup::ShDc as usize] = c.sh_dc_lr;
+        lrs[ParamGroup::ShRest as usize] = c.sh_rest_lr;
+        lrs[ParamGroup::Extra as usize] = c.feature_lr;
+        lrs
+    }
+
+    fn upload_target(&mut self, image: &RgbImage) {
+        let bytes = (image.data.len() * 4) as u64;
+        if self.target.size() < bytes {
+            self.target = storage_buffer(&self.ctx, "target image", bytes);
+        }
+        self.ctx.queue.write_buffer(&self.target, 0, bytemuck::cast_slice(&image.data));
+    }
+
+    fn ensure_zero_extra_grad(&mut self, pixels: u64) {
+        let bytes = pixels * self.config.extra_channels as u64 * 4;
+        if self.zero_extra_grad.size() < bytes.max(16) {
+            self.zero_extra_grad = storage_buffer(&self.ctx, "zero extra gradient", bytes);
+        }
+    }
+
+    fn next_view(&mut self) -> usize {
+        if self.order.is_empty() {
+            self.order = (0..self.views.len()).collect();
+            self.order.shuffle(&mut self.rng);
+        }
+        self.order.pop().unwrap_or(0)
+    }
+
+    /// One iteration. Returns what it measured; a non-finite loss is an error.
+    pub fn step(&mut self) -> Result<StepStats, TrainError> {
+        let vi = self.next_view();
+        let view = self.views[vi].clone();
+        let cam = &view.camera;
+        self.upload_target(&view.image);
+        let pixels = cam.width as u64 * cam.height as u64;
+        self.ensure_zero_extra_grad(pixels);
+        let settings = self.settings();
+        let frame = self.rasterizer.forward(&self.model, cam, &settings)?;
+        let out = self.rasterizer.outputs();
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.loss.record(&mut encoder, &out.rgb, &self.target, cam.width, cam.height, self.config.ssim_weight);
+        self.rasterizer.backward(&mut encoder, &self.model, &self.grads, &self.loss.grad, &self.zero_extra_grad);
+        let lrs = self.learning_rates();
+        self.adam.record(&mut encoder, &self.model, &self.grads.params, &mut self.adam_state, &lrs);
+        let partials_len = self.loss.partials_len();
+        let bytes = read_buffers(&self.ctx, encoder, &[(&self.loss.partials, (partials_len * 4) as u64)])?;
+        let loss = LossValues::from_partials(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), cam.width * cam.height, self.config.ssim_weight);
+        self.step += 1;
+        if !loss.loss.is_finite() {
+            return Err(TrainError::NonFinite { step: self.step, view: view.stem.clone(), value: loss.loss });
+        }
+        let densified = self.maybe_densify()?;
+        Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified })
+    }
+
+    /// 3DGS's schedule, with `step` counted from 1 after the iteration that just ran.
+    fn maybe_densify(&mut self) -> Result<Option<DensifyReport>, TrainError> {
+        let c = &self.config;
+        let it = self.step;
+        if it >= c.densify_until {
+            return Ok(None);
+        }
+        let densify = it > c.densify_from && it % c.densify_interval == 0;
+        let reset = it % c.opacity_reset_interval == 0;
+        if !densify && !reset {
+            return Ok(None);
+        }
+        let n = self.model.count;
+        let ch = self.model.extra_channels;
+        let mut params = self.model.download_flat(&self.ctx)?;
+        let mut m = download_groups(&self.ctx, &self.adam_state.m, n, ch)?;
+        let mut v = download_groups(&self.ctx, &self.adam_state.v, n, ch)?;
+        let mut report = None;
+        if densify {
+            let f = |b: &wgpu::Buffer| crate::gpu::kernel::read_f32(&self.ctx, b, n);
+            let stats = DensifyStats { grad_accum: f(&self.grads.grad_accum)?, grad_count: f(&self.grads.grad_count)?, max_radius: f(&self.grads.max_radius)? };
+            let prune_big = it > c.opacity_reset_interval;
+            let (p2, [m2, v2], r) = densify_and_prune(&params, [&m, &v], &stats, c, self.extent, prune_big, &mut self.rng);
+            params = p2;
+            m = m2;
+            v = v2;
+            report = Some(r);
+        }
+        if reset {
+            reset_opacity(&mut params, [&mut m, &mut v], c.opacity_reset_value);
+        }
+        self.replace_model(&params, &m, &v)?;
+        Ok(report)
+    }
+
+    fn replace_model(&mut self, params: &FlatParams, m: &FlatParams, v: &FlatParams) -> Result<(), TrainError> {
+        if params.count == 0 {
+            return Err(TrainError::Input(format!("densification pruned every Gaussian at iteration {}", self.step)));
+        }
+        self.model = GpuGaussians::upload_flat(&self.ctx, params)?;
+        self.adam_state.m = GpuGaussians::upload_groups(&self.ctx, m, "adam m");
+        self.adam_state.v = GpuGaussians::upload_groups(&self.ctx, v, "adam v");
+        self.grads = GpuGradients::new(&self.ctx, params.count, params.extra_channels);
+        Ok(())
+    }
+
+    /// The current model (SH stored at the configured degree).
+    pub fn cloud(&self) -> Result<GaussianCloud, GpuError> {
+        self.model.download(&self.ctx, self.config.sh_degree)
+    }
+
+    /// PSNR / SSIM / L1 of renders against `views`' photos.
+    pub fn evaluate(&mut self, views: &[ImageView]) -> Result<ViewMetrics, GpuError> {
+        let mut total = ViewMetrics::default();
+        let settings = self.settings();
+        for view in views {
+            self.upload_target(&view.image);
+            self.rasterizer.forward(&self.model, &view.camera, &settings)?;
+            let out = self.rasterizer.outputs();
+            let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+            let (w, h) = (view.camera.width, view.camera.height);
+            self.loss.record(&mut encoder, &out.rgb, &self.target, w, h, self.config.ssim_weight);
+            let len = self.loss.partials_len();
+            let bytes = read_buffers(&self.ctx, encoder, &[(&self.loss.partials, (len * 4) as u64)])?;
+            let l = LossValues::from_partials(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), w * h, self.config.ssim_weight);
+            total.psnr += l.psnr();
+            total.ssim += l.ssim;
+            total.l1 += l.l1;
+            total.views += 1;
+        }
+        if total.views > 0 {
+            let n = total.views as f64;
+            total.psnr /= n;
+            total.ssim /= n;
+            total.l1 /= n;
+        }
+        Ok(total)
+    }
+
+    /// Everything needed to resume: parameters, Adam moments, the step.
+    pub fn checkpoint(&self) -> Result<Checkpoint, GpuError> {
+        let n = self.model.count;
+        let c = self.model.extra_channels;
+        Ok(Checkpoint {
+            step: self.step,
+            adam_step: self.adam_state.step,
+            params: self.model.download_flat(&self.ctx)?,
+            m: download_groups(&self.ctx, &self.adam_state.m, n, c)?,
+            v: download_groups(&self.ctx, &self.adam_state.v, n, c)?,
+        })
+    }
+
+    pub fn restore(&mut self, ckpt: &Checkpoint) -> Result<(), TrainError> {
+        if ckpt.params.extra_channels != self.config.extra_channels {
+            return Err(TrainError::Config("the checkpoint has a different number of extra channels".into()));
+        }
+        self.replace_model(&ckpt.params, &ckpt.m, &ckpt.v)?;
+        self.step = ckpt.step;
+        self.adam_state.step = ckpt.adam_step;
+        Ok(())
+    }
+
+    /// Uploads arbitrary flat data as a storage buffer on this trainer's device (used by tools).
+    pub fn upload(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
+        storage_from(&self.ctx, label, data)
+    }
+}
+
+/// A resumable snapshot of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Checkpoint {
+    pub step: u32,
+    pub adam_step: u32,
+    pub params: FlatParams,
+    pub m: FlatParams,
+    pub v: FlatParams,
+}
+
+const CHECKPOINT_MAGIC: &[u8; 8] = b"ULCKPT01";
+
+impl Checkpoint {
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        out.extend_from_slice(CHECKPOINT_MAGIC);
+        for v in [self.step, self.adam_step, self.params.count as u32, self.params.extra_channels as u32] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for flat in [&self.params, &self.m, &self.v] {
+            for g in &flat.groups {
+                out.extend_from_slice(bytemuck::cast_slice(g));
+            }
+        }
+        out
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
+        if bytes.len() < 24 || &bytes[..8] != CHECKPOINT_MAGIC {
+            return Err("not a unilift checkpoint (bad magic)".into());
+        }
+        let word = |i: usize| u32::from_le_bytes([bytes[8 + 4 * i], bytes[9 + 4 * i], bytes[10 + 4 * i], bytes[11 + 4 * i]]);
+        let (step, adam_step, count, c) = (word(0), word(1), word(2) as usize, word(3) as usize);
+        let per: usize = ParamGroup::ALL.iter().map(|g| g.width(c)).sum();
+        let expected = 24 + 3 * count * per * 4;
+        if bytes.len() != expected {
+            return Err(format!("checkpoint is {} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)", bytes.len()));
+        }
+        let mut offset = 24;
+        let mut read_flat = || {
+            let groups = std::array::from_fn(|i| {
+                let len = count * ParamGroup::ALL[i].width(c) * 4;
+                let v: Vec<f32> = bytes[offset..offset + len].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                offset += len;
+                v
+            });
+            FlatParams { count, extra_channels: c, groups }
+        };
+        let params = read_flat();
+        let m = read_flat();
+        let v = read_flat();
+        Ok(Checkpoint { step, adam_step, params, m, v })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checkpoint_bytes_round_trip_and_reject_truncation() {
+        let mut p = FlatParams::zeros(3, 2);
+        p.groups[0][4] = 1.5;
+        let ck = Checkpoint { step: 7, adam_step: 7, params: p.clone(), m: p.clone(), v: FlatParams::zeros(3, 2) };
+        let bytes = ck.to_bytes();
+        assert_eq!(Checkpoint::from_bytes(&bytes).unwrap(), ck);
+        assert!(Checkpoint::from_bytes(&bytes[..bytes.len() - 4]).is_err());
+        assert!(Checkpoint::from_bytes(b"nope").is_err());
+    }
+
+    #[test]
+    fn extent_of_a_ring() {
+        let cams: Vec<Camera> = (0..4)
+            .map(|i| {
+                let a = i as f32 * std::f32::consts::FRAC_PI_2;
+                let c = glam::Vec3::new(a.cos() * 2.0, 0.0, a.sin() * 2.0);
+                Camera { width: 4, height: 4, fx: 1.0, fy: 1.0, cx: 2.0, cy: 2.0, rotation: glam::Mat3::IDENTITY, translation: -c }
+            })
+            .collect();
+        assert!((camera_extent(&cams) - 2.2).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,54 @@
+//! One GPU context per test binary, and helpers to run the real rasterizer on a cloud.
+//! Without an adapter the GPU tests skip with a printed reason, unless `UNILIFT_REQUIRE_GPU` is
+//! set (CI sets it), in which case they fail.
+
+use std::sync::OnceLock;
+
+use unilift::gpu::GpuContext;
+use unilift::model::GaussianCloud;
+use unilift::render::gaussians_gpu::download_groups;
+use unilift::render::{FlatParams, FrameImages, GpuGaussians, GpuGradients, Rasterizer, RenderSettings};
+use unilift::scene::Camera;
+
+pub fn context() -> Option<&'static GpuContext> {
+    static CTX: OnceLock<Option<GpuContext>> = OnceLock::new();
+    CTX.get_or_init(|| match GpuContext::new(None) {
+        Ok(ctx) => {
+            eprintln!("GPU: {}", ctx.describe());
+            Some(ctx)
+        }
+        Err(e) => {
+            if std::env::var_os("UNILIFT_REQUIRE_GPU").is_some() {
+                panic!("UNILIFT_REQUIRE_GPU is set but no GPU is usable: {e}");
+            }
+            eprintln!("skipping GPU test: {e}");
+            None
+        }
+    })
+    .as_ref()
+}
+
+pub fn settings(sh_degree: u32, background: [f64; 3], feature_geometry: bool) -> RenderSettings {
+    RenderSettings { background: background.map(|v| v as f32), sh_degree, feature_geometry }
+}
+
+pub fn render(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &RenderSettings) -> FrameImages {
+    let model = GpuGaussians::upload(ctx, cloud).expect("upload");
+    let mut r = Rasterizer::new(ctx, cloud.extra_channels);
+    r.forward(&model, cam, settings).expect("forward");
+    r.read_frame().expect("readback")
+}
+
+/// Forward + backward with the given output gradients; returns parameter gradients (GPU layout).
+pub fn gradients(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &RenderSettings, v_rgb: &[f32], v_extra: &[f32]) -> FlatParams {
+    let model = GpuGaussians::upload(ctx, cloud).expect("upload");
+    let mut r = Rasterizer::new(ctx, cloud.extra_channels);
+    r.forward(&model, cam, settings).expect("forward");
+    let grads = GpuGradients::new(ctx, cloud.len(), cloud.extra_channels);
+    let v_rgb = unilift::gpu::kernel::storage_from(ctx, "v_rgb", v_rgb);
+    let v_extra = unilift::gpu::kernel::storage_from(ctx, "v_extra", v_extra);
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    r.backward(&mut encoder, &model, &grads, &v_rgb, &v_extra);
+    ctx.queue.submit([encoder.finish()]);
+    download_groups(ctx, &grads.params, cloud.len(), cloud.extra_channels).expect("readback")
+}

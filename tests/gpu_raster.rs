@@ -1,0 +1,127 @@
+//! The GPU rasterizer against the CPU f64 reference: forward images and backward gradients
+//! (central finite differences of the reference).
+
+mod common;
+
+use common::fd::{group_gradient, relative_error, Group, ImageWeights};
+use common::reference::{fragile_pixels, render_f64, CloudF64};
+use common::scenes::{random_scene, SceneKind};
+use unilift::model::gaussians::sh_coeffs;
+use unilift::render::{FlatParams, ParamGroup};
+
+fn max_err(gpu: &[f32], reference: &[f64], skip: &dyn Fn(usize) -> bool) -> (f64, usize) {
+    let mut worst = (0.0, 0);
+    for (i, (g, r)) in gpu.iter().zip(reference).enumerate() {
+        if skip(i) {
+            continue;
+        }
+        let e = (*g as f64 - r).abs();
+        if e > worst.0 || e.is_nan() {
+            worst = (e, i);
+        }
+    }
+    worst
+}
+
+#[test]
+fn forward_matches_reference_on_stress_scenes() {
+    let Some(ctx) = common::gpu::context() else { return };
+    for (seed, n, c) in [(7u64, 300usize, 16usize), (11, 200, 0), (23, 400, 16)] {
+        let scene = random_scene(seed, n, 3, c, SceneKind::Stress);
+        let cloud64 = CloudF64::new(&scene.cloud);
+        let reference = render_f64(&cloud64, &scene.camera, scene.active_sh_degree, scene.background);
+        let fragile = fragile_pixels(&cloud64, &scene.camera, scene.active_sh_degree, 1e-4, 1e-3);
+        let settings = common::gpu::settings(scene.active_sh_degree, scene.background, false);
+        let gpu = common::gpu::render(ctx, &scene.cloud, &scene.camera, &settings);
+        assert_eq!((gpu.width, gpu.height), (reference.width as u32, reference.height as u32));
+        let skipped = fragile.iter().filter(|&&f| f).count();
+        assert!(skipped * 50 < fragile.len(), "seed {seed}: {skipped} fragile pixels, the scene is badly conditioned");
+        let (e, i) = max_err(&gpu.rgb, &reference.rgb, &|i| fragile[i / 3]);
+        assert!(e <= 1e-3, "seed {seed}: rgb differs by {e} at pixel {} channel {}", i / 3, i % 3);
+        let (e, i) = max_err(&gpu.alpha, &reference.alpha, &|i| fragile[i]);
+        assert!(e <= 1e-3, "seed {seed}: alpha differs by {e} at pixel {i}");
+        let (e, i) = max_err(&gpu.depth, &reference.depth, &|i| fragile[i]);
+        assert!(e <= 1e-3 * (1.0 + reference.depth[i].abs()), "seed {seed}: depth differs by {e} at pixel {i}");
+        if c > 0 {
+            let (e, i) = max_err(&gpu.extra, &reference.extra, &|i| fragile[i / c]);
+            assert!(e <= 1e-3, "seed {seed}: extra channel differs by {e} at pixel {} channel {}", i / c, i % c);
+        }
+        // Not a trivially empty picture.
+        let covered = gpu.alpha.iter().filter(|&&a| a > 0.1).count();
+        assert!(covered * 4 > gpu.alpha.len(), "seed {seed}: only {covered} pixels covered");
+    }
+}
+
+/// GPU gradients in the reference's group layout.
+fn gpu_group(flat: &FlatParams, group: Group, sh_degree: u32) -> Vec<f64> {
+    let g = |p: ParamGroup| flat.groups[p as usize].iter().map(|&v| v as f64).collect::<Vec<f64>>();
+    match group {
+        Group::Means => g(ParamGroup::Means),
+        Group::LogScales => g(ParamGroup::LogScales),
+        Group::Rotations => g(ParamGroup::Quats),
+        Group::Opacity => g(ParamGroup::Opacity),
+        Group::Extra => g(ParamGroup::Extra),
+        Group::Sh => {
+            let k = sh_coeffs(sh_degree);
+            let dc = g(ParamGroup::ShDc);
+            let rest = g(ParamGroup::ShRest);
+            let mut out = Vec::new();
+            for i in 0..flat.count {
+                out.extend_from_slice(&dc[3 * i..3 * i + 3]);
+                out.extend_from_slice(&rest[45 * i..45 * i + 3 * (k - 1)]);
+            }
+            out
+        }
+    }
+}
+
+fn check_gradients(seed: u64, channels: usize, feature_geometry: bool) {
+    let Some(ctx) = common::gpu::context() else { return };
+    let scene = random_scene(seed, 6, 3, channels, SceneKind::WellConditioned);
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let full = ImageWeights::random_rgb(seed + 100, w, h, channels);
+    let mut with_extra = full.clone();
+    with_extra.extra = ImageWeights::random(seed + 200, w, h, channels).extra;
+    let mut rgb_only = with_extra.clone();
+    rgb_only.extra.fill(0.0);
+
+    let settings = common::gpu::settings(scene.active_sh_degree, scene.background, feature_geometry);
+    let v_rgb: Vec<f32> = with_extra.rgb.iter().map(|&v| v as f32).collect();
+    let v_extra: Vec<f32> = with_extra.extra.iter().map(|&v| v as f32).collect();
+    let gpu = common::gpu::gradients(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra);
+
+    let cloud64 = CloudF64::new(&scene.cloud);
+    let deg = scene.active_sh_degree;
+    let bg = scene.background;
+    for group in Group::ALL {
+        if group == Group::Extra && channels == 0 {
+            continue;
+        }
+        // Without the flag, feature gradients do not reach geometry: compare geometry with the
+        // RGB part of the loss only.
+        let weights = if group == Group::Extra || feature_geometry { &with_extra } else { &rgb_only };
+        let fd = group_gradient(&cloud64, group, 1e-4, |c| weights.dot(&render_f64(c, &scene.camera, deg, bg)));
+        let got = gpu_group(&gpu, group, scene.cloud.sh_degree);
+        assert_eq!(got.len(), fd.len(), "{group:?}: gradient length");
+        let norm = fd.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let err = relative_error(&got, &fd, 1e-6);
+        eprintln!("seed {seed} C={channels} geometry={feature_geometry} {group:?}: relative error {err:.2e} (|fd| = {norm:.3e})");
+        assert!(norm > 1e-6, "{group:?}: finite differences are zero, the test scene is degenerate");
+        assert!(err <= 1e-2, "{group:?}: GPU gradient differs from finite differences by {err:.3e}\n gpu {got:?}\n fd  {fd:?}");
+    }
+}
+
+#[test]
+fn backward_matches_finite_differences_rgb_only() {
+    check_gradients(3, 0, false);
+}
+
+#[test]
+fn backward_matches_finite_differences_with_features() {
+    check_gradients(5, 16, false);
+}
+
+#[test]
+fn backward_matches_finite_differences_features_reach_geometry() {
+    check_gradients(9, 16, true);
+}
