@@ -33,8 +33,9 @@ struct Splat2D {
     xy_depth_radius: vec4<f32>,
     // Conic (inverse 2-D covariance: a, b, c) and activated opacity.
     conic_opacity: vec4<f32>,
-    // Clamped colour, unused.
-    rgb: vec4<f32>,
+    // Clamped colour, and ln(1 / (255 · opacity)): a pixel with a smaller exponent has α < 1/255,
+    // so blending can skip exp() for it.
+    rgb_power_min: vec4<f32>,
 }
 
 const SH_C0: f32 = 0.28209479177387814;
@@ -107,12 +108,13 @@ fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 
 fn load3(buf_index: u32) -> u32 { return buf_index * 3u; }
 
-// Tile rectangle [min, max) touched by a splat with pixel mean `xy` and radius `r` (as 3DGS).
-fn tile_rect(xy: vec2<f32>, r: f32, tiles: vec2<u32>) -> vec4<u32> {
+// Tile rectangle [min, max) touched by a splat with pixel mean `xy` and per-axis half extents
+// `r` (3DGS uses 3·sqrt(λmax) on both axes).
+fn tile_rect(xy: vec2<f32>, r: vec2<f32>, tiles: vec2<u32>) -> vec4<u32> {
     // Clamp in float first: splats just past the near plane have huge means and radii.
     let t = vec2<f32>(tiles);
-    let lo = clamp((xy - vec2<f32>(r)) / f32(TILE), vec2<f32>(0.0), t);
-    let hi = clamp((xy + vec2<f32>(r + f32(TILE) - 1.0)) / f32(TILE), vec2<f32>(0.0), t);
+    let lo = clamp((xy - r) / f32(TILE), vec2<f32>(0.0), t);
+    let hi = clamp((xy + r + vec2<f32>(f32(TILE) - 1.0)) / f32(TILE), vec2<f32>(0.0), t);
     // Truncation toward zero matches 3DGS's (int) casts once clamped at 0.
     return vec4<u32>(u32(lo.x), u32(lo.y), u32(hi.x), u32(hi.y));
 }

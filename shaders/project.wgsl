@@ -1,7 +1,10 @@
 // Projection of every Gaussian into the current camera (EWA splatting, 3DGS conventions).
 // Reads:  uniforms, means[3N], log_scales[3N], quats[4N], opacity_logits[N], sh_dc[3N], sh_rest[45N].
 // Writes: splats[N] (pixel mean, depth, radius, conic, opacity, colour), depth_keys[N] (f32 depth
-//         bits, 0xffffffff when culled), depth_vals[N] (= index), tiles_touched[N].
+//         bits, 0xffffffff when culled), depth_vals[N] (= index), tiles_touched[N], rects[N]
+//         (tiles [x0, y0, x1, y1) the splat is binned into).
+// The rect is 3DGS's 3σ square intersected with the bounding box of the ellipse where α ≥ 1/255:
+// tiles outside it receive nothing in either case, so the output is the same with fewer pairs.
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
 
 @group(0) @binding(0) var<uniform> u: RenderUniforms;
@@ -15,12 +18,14 @@
 @group(0) @binding(8) var<storage, read_write> depth_keys: array<u32>;
 @group(0) @binding(9) var<storage, read_write> depth_vals: array<u32>;
 @group(0) @binding(10) var<storage, read_write> tiles_touched: array<u32>;
+@group(0) @binding(11) var<storage, read_write> rects: array<vec4<u32>>;
 
 fn culled(i: u32) {
     splats[i] = Splat2D(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
     depth_keys[i] = 0xffffffffu;
     depth_vals[i] = i;
     tiles_touched[i] = 0u;
+    rects[i] = vec4<u32>(0u);
 }
 
 @compute @workgroup_size(256, 1, 1)
@@ -68,12 +73,21 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let mid = 0.5 * (a + c);
     let lambda = mid + sqrt(max(0.1, mid * mid - det));
     let radius = ceil(3.0 * sqrt(lambda));
-    let rect = tile_rect(xy, radius, u.image.zw);
-    let touched = (rect.z - rect.x) * (rect.w - rect.y);
-    if touched == 0u {
+    let opacity = sigmoid(opacity_logits[i]);
+    // Where o·exp(-q/2) ≥ 1/255: q ≤ tau, an ellipse with half extents sqrt(tau·Σxx), sqrt(tau·Σyy).
+    let tau = 2.0 * log(255.0 * opacity);
+    if !(tau > 0.0) {
         culled(i);
         return;
     }
+    let r3 = tile_rect(xy, vec2<f32>(radius), u.image.zw);
+    let re = tile_rect(xy, vec2<f32>(sqrt(tau * a), sqrt(tau * c)), u.image.zw);
+    let rect = vec4<u32>(max(r3.xy, re.xy), min(r3.zw, re.zw));
+    if rect.z <= rect.x || rect.w <= rect.y {
+        culled(i);
+        return;
+    }
+    let touched = (rect.z - rect.x) * (rect.w - rect.y);
 
     // View-dependent colour.
     let dir = normalize(p - u.center.xyz);
@@ -86,9 +100,9 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     }
     rgb = max(rgb + 0.5, vec3<f32>(0.0));
 
-    let opacity = sigmoid(opacity_logits[i]);
-    splats[i] = Splat2D(vec4<f32>(xy, t.z, radius), vec4<f32>(conic, opacity), vec4<f32>(rgb, 0.0));
+    splats[i] = Splat2D(vec4<f32>(xy, t.z, radius), vec4<f32>(conic, opacity), vec4<f32>(rgb, -0.5 * tau));
     depth_keys[i] = bitcast<u32>(t.z);
     depth_vals[i] = i;
     tiles_touched[i] = touched;
+    rects[i] = rect;
 }

@@ -9,15 +9,18 @@
 
 const C: u32 = {{C}}u;
 const C_ALLOC: u32 = {{C_ALLOC}}u;
+// Extra channels are handled as vec4 (C is a multiple of 4) so the loops stay short and unroll.
+const C4: u32 = {{C4}}u;
+const C4_ALLOC: u32 = {{C4_ALLOC}}u;
 const BATCH: u32 = 256u;
 
 @group(0) @binding(0) var<uniform> u: RenderUniforms;
 @group(0) @binding(1) var<storage, read> splats: array<Splat2D>;
 @group(0) @binding(2) var<storage, read> isect_ids: array<u32>;
 @group(0) @binding(3) var<storage, read> ranges: array<u32>;
-@group(0) @binding(4) var<storage, read> extra: array<f32>;
+@group(0) @binding(4) var<storage, read> extra: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read_write> out_rgb: array<f32>;
-@group(0) @binding(6) var<storage, read_write> out_extra: array<f32>;
+@group(0) @binding(6) var<storage, read_write> out_extra: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> out_depth: array<f32>;
 @group(0) @binding(8) var<storage, read_write> out_transmittance: array<f32>;
 @group(0) @binding(9) var<storage, read_write> out_count: array<u32>;
@@ -44,7 +47,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
     var done = !inside;
     var rgb = vec3<f32>(0.0);
     var depth = 0.0;
-    var feat: array<f32, C_ALLOC>;
+    var feat: array<vec4<f32>, C4_ALLOC>;
     var last = 0u;
 
     for (var b = 0u; b < batches; b++) {
@@ -65,7 +68,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
             let s = splats[g];
             batch_xy_depth[li] = s.xy_depth_radius;
             batch_conic_opacity[li] = s.conic_opacity;
-            batch_rgb[li] = s.rgb;
+            batch_rgb[li] = s.rgb_power_min;
             batch_ids[li] = g;
         }
         workgroupBarrier();
@@ -78,7 +81,8 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
             let co = batch_conic_opacity[j];
             let d = xyd.xy - centre;
             let power = -0.5 * (co.x * d.x * d.x + co.z * d.y * d.y) - co.y * d.x * d.y;
-            if power > 0.0 {
+            // power < ln(1/(255·o)) means α < 1/255: skip before paying for exp().
+            if power > 0.0 || power < batch_rgb[j].w {
                 continue;
             }
             let alpha = min(ALPHA_MAX, co.w * exp(power));
@@ -93,8 +97,8 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
             let w = alpha * T;
             rgb += w * batch_rgb[j].xyz;
             depth += w * xyd.z;
-            let base = batch_ids[j] * C;
-            for (var c = 0u; c < C; c++) {
+            let base = batch_ids[j] * C4;
+            for (var c = 0u; c < C4; c++) {
                 feat[c] += w * extra[base + c];
             }
             T = next_T;
@@ -111,8 +115,8 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
         out_depth[pix] = depth;
         out_transmittance[pix] = T;
         out_count[pix] = last;
-        for (var c = 0u; c < C; c++) {
-            out_extra[pix * C + c] = feat[c];
+        for (var c = 0u; c < C4; c++) {
+            out_extra[pix * C4 + c] = feat[c];
         }
     }
 }

@@ -1,7 +1,8 @@
 // Stable LSD radix sort of (u32 key, u32 value) pairs, one 4-bit digit per pass
 // (digit = (key >> shift) & mask), reduce-then-scan with a fixed number G of workgroups.
-// Each entry point is compiled alone (preprocessor flag COUNT, SCAN, SCATTER or COPY), so every
-// entry point's bindings are numbered 0.. in the order the Rust side passes them.
+// Each entry point is compiled alone (preprocessor flag COUNT, SCAN, SCATTER or COPY, plus
+// optionally SUBGROUPS for scatter), so every entry point's bindings are numbered 0.. in the
+// order the Rust side passes them.
 //
 // count   (flag COUNT), G workgroups of 256 threads:
 //           reads  src_keys[n] (workgroup g: keys [g*chunk, min((g+1)*chunk, n)) )
@@ -16,13 +17,15 @@
 // scatter (flag SCATTER), G workgroups of 256 threads:
 //           reads  src_keys[n], src_vals[n], hist[16 * G] (scanned)
 //           writes dst_keys[n], dst_vals[n] (every key to its stable rank for this digit).
-//           A workgroup walks its chunk in order in blocks of BLOCK = 2048 keys; thread t owns
-//           the 8 consecutive keys t*8 .. t*8+7 of a block. Ranks inside a block come from a
-//           raking exclusive scan (3 barriers) of packed per-digit counters (16 digits x 16 bits
-//           in 8 words per thread); the block is then reordered by digit in workgroup memory
-//           (keys, then values, through the same 9 KiB array) so global writes are contiguous
-//           per digit. 7 barriers per block; no atomics, no subgroup operations: the result is
-//           deterministic.
+//           A workgroup walks its chunk in order in blocks of BLOCK = 2048 keys; the thread in
+//           slot t owns the 8 consecutive keys t*8 .. t*8+7 of a block. Ranks inside a block come from an
+//           exclusive scan of packed per-digit counters (16 digits x 16 bits in 8 words per
+//           thread): raking in workgroup memory (3 barriers), or with flag SUBGROUPS
+//           subgroupExclusiveAdd plus a scan of the subgroup totals (threads then take their
+//           block slot in subgroup-major order; needs full subgroups of 4..128). The block is
+//           then reordered by digit in workgroup memory (keys, then values, through the same
+//           9 KiB array) so global writes are contiguous per digit. No atomics: the result is
+//           deterministic and the same with or without SUBGROUPS.
 // copy    (flag COPY), ceil(n / 256) threads in 256-wide workgroups, 2-D folded:
 //           reads src_keys[n], src_vals[n]; writes dst_keys[n], dst_vals[n] (a plain copy, used
 //           after an odd number of passes when the caller's buffers lack COPY_DST).
@@ -69,6 +72,19 @@ fn field(lo: vec4<u32>, hi: vec4<u32>, d: u32) -> u32 {
 // row(w, r). One padding word every 8 rows keeps the raking pattern (thread q of a word sums
 // rows q*8 .. q*8+7) free of bank conflicts.
 const ROWS: u32 = 288u; // WG + WG / 8
+
+// Exclusive prefix over the 8 packed 16-bit fields of `t` (in digit order), plus `base`.
+fn digit_starts(t: vec4<u32>, base: u32) -> vec4<u32> {
+    let even = t & vec4<u32>(0xFFFFu);
+    let pair = even + (t >> vec4<u32>(16u));
+    let p = vec4<u32>(base, base + pair.x, base + pair.x + pair.y, base + pair.x + pair.y + pair.z);
+    return p | ((p + even) << vec4<u32>(16u));
+}
+
+fn block_sum(t: vec4<u32>) -> u32 {
+    let pair = (t & vec4<u32>(0xFFFFu)) + (t >> vec4<u32>(16u));
+    return pair.x + pair.y + pair.z + pair.w;
+}
 
 fn row(w: u32, r: u32) -> u32 {
     return w * ROWS + r + (r >> 3u);
@@ -159,14 +175,34 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
 @group(0) @binding(4) var<storage, read_write> dst_keys: array<u32>;
 @group(0) @binding(5) var<storage, read_write> dst_vals: array<u32>;
 
-// Packed per-thread counters (row(w, t)), then the block's keys, then its values, by digit.
+// Packed per-thread counters (row(w, slot); not with SUBGROUPS), then the block's keys, then its
+// values, in digit order.
 var<workgroup> sh: array<u32, 2304>;    // 8 * ROWS >= BLOCK
-var<workgroup> seg: array<u32, WG>;     // [w * 32 + q]: rows q*8 .. q*8+7 of word w, then scanned
 var<workgroup> tot: array<u32, 8>;      // packed digit totals of the block
 var<workgroup> sh_run: array<u32, 16>;  // next global slot of each digit for this workgroup
+//#if SUBGROUPS
+var<workgroup> sgt: array<u32, 512>;    // [s * 8 + w]: word w of subgroup s's counters, then scanned
+//#else
+var<workgroup> seg: array<u32, WG>;     // [w * 32 + q]: rows q*8 .. q*8+7 of word w, then scanned
+//#endif
 
 @compute @workgroup_size(256, 1, 1)
+//#if SUBGROUPS
+fn scatter(
+    @builtin(local_invocation_index) lid: u32,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(subgroup_invocation_id) sub_lane: u32,
+    @builtin(subgroup_size) sub_size: u32,
+    @builtin(subgroup_id) sub_id: u32,
+    @builtin(num_subgroups) num_subs: u32,
+) {
+    // This thread's slot in block order is subgroup-major, so that subgroup scans follow the
+    // key order whatever the driver's mapping of invocations to subgroups (full subgroups).
+    let slot = sub_id * sub_size + sub_lane;
+//#else
 fn scatter(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: vec3<u32>) {
+    let slot = lid;
+//#endif
     let g = wid.x;
     let start = g * P.chunk;
     let end = min(start + P.chunk, P.n);
@@ -182,7 +218,7 @@ fn scatter(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid
         var lo = vec4<u32>(0u);
         var hi = vec4<u32>(0u);
         for (var j = 0u; j < K; j++) {
-            let i = lid * K + j;
+            let i = slot * K + j;
             info[j] = INVALID;
             if i < count {
                 let k = src_keys[base + i];
@@ -195,11 +231,39 @@ fn scatter(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid
             }
         }
 
-        // Exclusive scan of the packed counters over the 256 threads (raking, 3 barriers).
-        workgroupBarrier(); // the previous block is done with sh
+        // Exclusive scan (ex_lo, ex_hi) of the packed counters over the slots, totals in tot.
+//#if SUBGROUPS
+        let sx_lo = subgroupExclusiveAdd(lo);
+        let sx_hi = subgroupExclusiveAdd(hi);
+        workgroupBarrier(); // the previous block is done with sh, sgt, tot
+        if sub_lane == sub_size - 1u {
+            let a_lo = sx_lo + lo;
+            let a_hi = sx_hi + hi;
+            for (var w = 0u; w < 4u; w++) {
+                sgt[sub_id * 8u + w] = a_lo[w];
+                sgt[sub_id * 8u + w + 4u] = a_hi[w];
+            }
+        }
+        workgroupBarrier();
+        if lid < 8u {
+            var s = 0u;
+            for (var q = 0u; q < num_subs; q++) {
+                let v = sgt[q * 8u + lid];
+                sgt[q * 8u + lid] = s;
+                s += v;
+            }
+            tot[lid] = s;
+        }
+        workgroupBarrier();
+        let o8 = sub_id * 8u;
+        let ex_lo = sx_lo + vec4<u32>(sgt[o8], sgt[o8 + 1u], sgt[o8 + 2u], sgt[o8 + 3u]);
+        let ex_hi = sx_hi + vec4<u32>(sgt[o8 + 4u], sgt[o8 + 5u], sgt[o8 + 6u], sgt[o8 + 7u]);
+//#else
+        // Raking: write, 256 threads scan 8 rows each, 8 threads scan the 32 segment sums.
+        workgroupBarrier(); // the previous block is done with sh, seg, tot
         for (var w = 0u; w < 4u; w++) {
-            sh[row(w, lid)] = lo[w];
-            sh[row(w + 4u, lid)] = hi[w];
+            sh[row(w, slot)] = lo[w];
+            sh[row(w + 4u, slot)] = hi[w];
         }
         workgroupBarrier();
         {
@@ -215,8 +279,8 @@ fn scatter(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid
             seg[lid] = s;
         }
         workgroupBarrier();
-        let in_lo = vec4<u32>(sh[row(0u, lid)], sh[row(1u, lid)], sh[row(2u, lid)], sh[row(3u, lid)]);
-        let in_hi = vec4<u32>(sh[row(4u, lid)], sh[row(5u, lid)], sh[row(6u, lid)], sh[row(7u, lid)]);
+        let in_lo = vec4<u32>(sh[row(0u, slot)], sh[row(1u, slot)], sh[row(2u, slot)], sh[row(3u, slot)]);
+        let in_hi = vec4<u32>(sh[row(4u, slot)], sh[row(5u, slot)], sh[row(6u, slot)], sh[row(7u, slot)]);
         if lid < 8u {
             var s = 0u;
             for (var q = 0u; q < 32u; q++) {
@@ -227,20 +291,15 @@ fn scatter(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid
             tot[lid] = s;
         }
         workgroupBarrier();
-        let sq = lid >> 3u;
+        let sq = slot >> 3u;
         let ex_lo = in_lo - lo + vec4<u32>(seg[sq], seg[32u + sq], seg[64u + sq], seg[96u + sq]);
         let ex_hi = in_hi - hi + vec4<u32>(seg[128u + sq], seg[160u + sq], seg[192u + sq], seg[224u + sq]);
+//#endif
         let t_lo = vec4<u32>(tot[0], tot[1], tot[2], tot[3]);
         let t_hi = vec4<u32>(tot[4], tot[5], tot[6], tot[7]);
         // First block-local slot of each digit, packed like the counters.
-        var st_lo = vec4<u32>(0u);
-        var st_hi = vec4<u32>(0u);
-        var s = 0u;
-        for (var d = 0u; d < 16u; d++) {
-            st_lo += inc(d) * s;
-            st_hi += inc(d - 8u) * s;
-            s += field(t_lo, t_hi, d);
-        }
+        let st_lo = digit_starts(t_lo, 0u);
+        let st_hi = digit_starts(t_hi, block_sum(t_lo));
 
         // Reorder the block by digit in workgroup memory: keys first.
         var local_slot: array<u32, K>;

@@ -3,7 +3,7 @@
 // Entry points:
 //  gather_counts: reads sorted_ids[N], tiles_touched[N]; writes counts[N] = tiles touched by the
 //                 i-th nearest Gaussian.
-//  emit:          reads splats, sorted_ids, offsets (exclusive scan of counts); writes
+//  emit:          reads rects, sorted_ids, offsets (exclusive scan of counts); writes
 //                 isect_tiles[M] (tile id) and isect_ids[M] (Gaussian id), M intersections.
 //  clear_ranges / tile_ranges: read isect_tiles[M]; write ranges[2 * tiles] = [start, end).
 // Layout: one thread per Gaussian (or per intersection), 256 per workgroup, 2-D folded dispatch.
@@ -16,7 +16,7 @@ struct BinParams {
 }
 
 @group(0) @binding(0) var<uniform> params: BinParams;
-@group(0) @binding(1) var<storage, read> splats: array<Splat2D>;
+@group(0) @binding(1) var<storage, read> rects: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read> sorted_ids: array<u32>;
 @group(0) @binding(3) var<storage, read> tiles_touched: array<u32>;
 // gather_counts writes per-Gaussian tile counts here; emit reads their exclusive scan here.
@@ -43,8 +43,7 @@ fn emit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if tiles_touched[g] == 0u {
         return;
     }
-    let s = splats[g];
-    let rect = tile_rect(s.xy_depth_radius.xy, s.xy_depth_radius.w, vec2<u32>(params.tiles_x, params.tiles_y));
+    let rect = rects[g];
     var o = counts[i];
     for (var ty = rect.y; ty < rect.w; ty++) {
         for (var tx = rect.x; tx < rect.z; tx++) {

@@ -28,6 +28,8 @@ enum Command {
     Bench(unilift::cli::bench::BenchArgs),
     /// List the GPU adapters wgpu can use (for `--adapter`).
     Adapters,
+    Synth(unilift::synth::SynthArgs),
+    Eval(unilift::eval::EvalArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -40,6 +42,8 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Train(args)) => unilift::cli::train::run(&args),
         Some(Command::Render(args)) => unilift::cli::render::run(&args),
         Some(Command::Bench(args)) => unilift::cli::bench::run(&args),
+        Some(Command::Synth(args)) => unilift::synth::run_synth(&args),
+        Some(Command::Eval(args)) => unilift::eval::run_eval(&args),
         Some(Command::Adapters) => {
             for (i, info) in unilift::gpu::GpuContext::list_adapters().iter().enumerate() {
                 println!("{i}: {}", unilift::gpu::context::describe(info));

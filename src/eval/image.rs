@@ -118,17 +118,44 @@ mod tests {
         assert!((psnr(&a, &b) - 20.0).abs() < 1e-4);
     }
 
+    fn naive_ssim(a: &RgbImage, b: &RgbImage) -> f64 {
+        let g = gaussian();
+        let (w, h) = (a.width as i64, a.height as i64);
+        let at = |im: &RgbImage, x: i64, y: i64, c: usize| -> f64 {
+            if x < 0 || y < 0 || x >= w || y >= h { 0.0 } else { im.data[((y * w + x) * 3) as usize + c] as f64 }
+        };
+        let mut total = 0.0;
+        for c in 0..3 {
+            for y in 0..h {
+                for x in 0..w {
+                    let (mut m1, mut m2, mut s11, mut s22, mut s12) = (0.0, 0.0, 0.0, 0.0, 0.0);
+                    for dy in -5..=5i64 {
+                        for dx in -5..=5i64 {
+                            let k = g[(dy + 5) as usize] * g[(dx + 5) as usize];
+                            let (p, q) = (at(a, x + dx, y + dy, c), at(b, x + dx, y + dy, c));
+                            m1 += k * p;
+                            m2 += k * q;
+                            s11 += k * p * p;
+                            s22 += k * q * q;
+                            s12 += k * p * q;
+                        }
+                    }
+                    let (v1, v2, v12) = (s11 - m1 * m1, s22 - m2 * m2, s12 - m1 * m2);
+                    total += ((2.0 * m1 * m2 + 1e-4) * (2.0 * v12 + 9e-4)) / ((m1 * m1 + m2 * m2 + 1e-4) * (v1 + v2 + 9e-4));
+                }
+            }
+        }
+        total / (3 * w * h) as f64
+    }
+
     #[test]
     fn ssim_properties() {
         let a = img(32, 24, |x, y, c| ((x * 7 + y * 3 + c as u32 * 5) % 11) as f32 / 10.0);
         assert!((ssim(&a, &a) - 1.0).abs() < 1e-9);
-        // Two constant images: only the luminance term is left, the same at every pixel
-        // (the zero padding scales both means alike, but not the constants: check the centre value).
-        let b = img(32, 24, |_, _, _| 0.2);
-        let c = img(32, 24, |_, _, _| 0.4);
-        let s = ssim(&b, &c);
-        let centre = (2.0 * 0.2 * 0.4 + 1e-4) / (0.04 + 0.16 + 1e-4);
-        assert!(s < 1.0 && (s - centre).abs() < 0.05, "{s} vs {centre}");
+        // Against a direct 11×11 window sum with zero padding (the 3DGS conv2d).
+        let b = img(13, 9, |x, y, c| ((x * 5 + y * 11 + c as u32 * 3) % 7) as f32 / 6.0);
+        let c = img(13, 9, |x, y, c| ((x * 3 + y * 7 + c as u32) % 5) as f32 / 4.0);
+        assert!((ssim(&b, &c) - naive_ssim(&b, &c)).abs() < 1e-9);
         // Noise lowers SSIM, more noise lowers it more.
         let n1 = img(32, 24, |x, y, c| (((x * 7 + y * 3 + c as u32 * 5) % 11) as f32 / 10.0 + if (x * 13 + y * 7) % 3 == 0 { 0.1 } else { 0.0 }).min(1.0));
         let n2 = img(32, 24, |x, y, c| (((x * 7 + y * 3 + c as u32 * 5) % 11) as f32 / 10.0 + if (x * 13 + y * 7) % 3 == 0 { 0.4 } else { 0.0 }).min(1.0));

@@ -134,7 +134,7 @@ impl Kernel {
     /// Like [`Kernel::dispatch`], but each binding may be a range of its buffer (for buffers larger
     /// than the data or than the binding limit); see [`prefix_binding`].
     pub fn dispatch_bindings(&self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, buffers: &[wgpu::BufferBinding<'_>], groups: [u32; 3]) {
-        if groups.iter().any(|&g| g == 0) {
+        if groups.contains(&0) {
             return;
         }
         assert_eq!(buffers.len(), self.bindings.len(), "{}: wrong number of bindings", self.name);
@@ -274,5 +274,39 @@ mod tests {
         assert_eq!(groups_1d(1), [1, 1, 1]);
         assert_eq!(groups_1d(256 * 65_535), [65_535, 1, 1]);
         assert_eq!(groups_1d(256 * 65_536), [65_535, 2, 1]);
+    }
+}
+
+/// Per-stage wall-clock timing for development (`UNILIFT_PROFILE=1`): each mark submits the
+/// encoder so far, waits for the GPU and records the time since the previous mark. Disabled, it
+/// costs nothing and changes nothing.
+pub struct StageTimer {
+    enabled: bool,
+    last: std::time::Instant,
+    pub stages: Vec<(&'static str, f64)>,
+}
+
+impl StageTimer {
+    pub fn from_env() -> StageTimer {
+        StageTimer { enabled: std::env::var_os("UNILIFT_PROFILE").is_some(), last: std::time::Instant::now(), stages: Vec::new() }
+    }
+
+    pub fn mark(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, label: &'static str) {
+        if !self.enabled {
+            return;
+        }
+        let done = std::mem::replace(encoder, ctx.device.create_command_encoder(&Default::default()));
+        ctx.queue.submit([done.finish()]);
+        let _ = ctx.device.poll(wgpu::PollType::wait_indefinitely());
+        let now = std::time::Instant::now();
+        self.stages.push((label, (now - self.last).as_secs_f64() * 1e3));
+        self.last = now;
+    }
+
+    pub fn report(&self) {
+        if self.enabled {
+            let parts: Vec<String> = self.stages.iter().map(|(l, ms)| format!("{l} {ms:.1}")).collect();
+            eprintln!("profile ms: {}", parts.join(", "));
+        }
     }
 }

@@ -38,6 +38,8 @@ fn kernel(ctx: &GpuContext, flags: &[&str], entry: &str, bindings: &[Binding]) -
 }
 
 pub struct PrefixSum {
+    /// Smallest chunk per workgroup (larger on CPU adapters, which pay per workgroup).
+    min_chunk: u32,
     reduce: Arc<Kernel>,
     scan_sums: Arc<Kernel>,
     downsweep: Arc<Kernel>,
@@ -48,7 +50,9 @@ pub struct PrefixSum {
 impl PrefixSum {
     pub fn new(ctx: &GpuContext) -> PrefixSum {
         use Binding::*;
+        let min_chunk = if ctx.info.device_type == wgpu::DeviceType::Cpu { 16 * BLOCK } else { BLOCK };
         PrefixSum {
+            min_chunk,
             reduce: kernel(ctx, &["REDUCE"], "reduce", &[Uniform, Read, ReadWrite]),
             scan_sums: kernel(ctx, &["SCAN_SUMS"], "scan_sums", &[Uniform, ReadWrite, ReadWrite]),
             downsweep: kernel(ctx, &["DOWNSWEEP"], "downsweep", &[Uniform, Read, ReadWrite, Read]),
@@ -85,7 +89,7 @@ impl PrefixSum {
         if total.size() < 4 {
             return Err(GpuError::Limit("prefix sum: total buffer is empty".into()));
         }
-        let (groups, chunk) = chunking(n, BLOCK, MAX_GROUPS, BLOCK);
+        let (groups, chunk) = chunking(n, self.min_chunk, MAX_GROUPS, BLOCK);
         let params = uniform_from(ctx, "scan params", &Params { n, groups, chunk, _pad: 0 });
         fn whole(b: &wgpu::Buffer) -> wgpu::BufferBinding<'_> {
             b.as_entire_buffer_binding()
@@ -139,16 +143,19 @@ mod tests {
     #[test]
     fn scan_matches_cpu() {
         let Some(ctx) = test_context() else { return };
-        let mut scan = PrefixSum::new(ctx);
         let mut rng = rand::rngs::SmallRng::seed_from_u64(7);
-        for n in [0usize, 1, 255, 256, 257, 2047, 2048, 2049, 100_000, 3_000_000] {
-            let data: Vec<u32> = (0..n).map(|_| rng.random_range(0..1000)).collect();
+        let mut gpu_like = PrefixSum::new(ctx);
+        gpu_like.min_chunk = BLOCK;
+        for mut scan in [PrefixSum::new(ctx), gpu_like] {
+            for n in [0usize, 1, 255, 256, 257, 2047, 2048, 2049, 100_000, 3_000_000] {
+                let data: Vec<u32> = (0..n).map(|_| rng.random_range(0..1000)).collect();
+                check(ctx, &mut scan, &data, false);
+            }
+            // Wrapping sums and a scan in place.
+            let data: Vec<u32> = (0..50_000).map(|_| rng.random()).collect();
             check(ctx, &mut scan, &data, false);
+            check(ctx, &mut scan, &data, true);
         }
-        // Wrapping sums and a scan in place.
-        let data: Vec<u32> = (0..50_000).map(|_| rng.random()).collect();
-        check(ctx, &mut scan, &data, false);
-        check(ctx, &mut scan, &data, true);
     }
 
     #[test]

@@ -31,16 +31,33 @@ struct Params {
     _pad: [u32; 2],
 }
 
-/// (workgroups, keys per workgroup) for sorting `n` keys.
-fn layout(n: u32) -> (u32, u32) {
+/// (workgroups, keys per workgroup) for sorting `n` keys in chunks of at least `min_chunk`.
+fn layout(n: u32, min_chunk: u32) -> (u32, u32) {
     let max_groups = MAX_GROUPS.max(n.div_ceil(MAX_CHUNK));
-    let (groups, chunk) = chunking(n, BLOCK, max_groups, BLOCK);
+    let (groups, chunk) = chunking(n, min_chunk.clamp(BLOCK, MAX_CHUNK), max_groups, BLOCK);
     debug_assert!(chunk <= MAX_CHUNK && groups <= 65_535);
     (groups, chunk)
 }
 
-fn kernel(ctx: &GpuContext, flag: &str, entry: &str, bindings: &[Binding]) -> Arc<Kernel> {
-    Kernel::get(ctx, &format!("sort[{flag}]"), &super::kernel::preprocess(SOURCE, &[flag], &[]), entry, bindings)
+fn kernel(ctx: &GpuContext, flags: &[&str], entry: &str, bindings: &[Binding]) -> Arc<Kernel> {
+    Kernel::get(ctx, &format!("sort[{}]", flags.join(",")), &super::kernel::preprocess(SOURCE, flags, &[]), entry, bindings)
+}
+
+/// Whether the scatter kernel may use subgroup scans: the feature is on and subgroups are
+/// full in 256-wide workgroups (a power of two from 4 to 128 lanes).
+fn subgroups_usable(ctx: &GpuContext) -> bool {
+    let (lo, hi) = (ctx.info.subgroup_min_size, ctx.info.subgroup_max_size);
+    ctx.caps.subgroups && lo >= 4 && hi <= 128 && lo.is_power_of_two() && hi.is_power_of_two()
+}
+
+/// Smallest chunk per workgroup: a CPU adapter (lavapipe) pays per workgroup and has few
+/// cores, so it gets fewer, longer chunks; a GPU wants many workgroups.
+fn default_min_chunk(ctx: &GpuContext) -> u32 {
+    if ctx.info.device_type == wgpu::DeviceType::Cpu {
+        16 * BLOCK
+    } else {
+        BLOCK
+    }
 }
 
 pub struct RadixSort {
@@ -55,21 +72,30 @@ pub struct RadixSort {
     /// 16 x G digit counts, then their exclusive scan.
     hist: wgpu::Buffer,
     hist_entries: u64,
+    min_chunk: u32,
 }
 
 impl RadixSort {
     pub fn new(ctx: &GpuContext) -> RadixSort {
+        Self::with_options(ctx, subgroups_usable(ctx), default_min_chunk(ctx))
+    }
+
+    /// `new` with the scatter variant and the smallest chunk per workgroup chosen by hand
+    /// (tests run both variants and GPU-like chunking on any adapter).
+    pub fn with_options(ctx: &GpuContext, subgroups: bool, min_chunk: u32) -> RadixSort {
         use Binding::*;
+        let scatter_flags: &[&str] = if subgroups { &["SCATTER", "SUBGROUPS"] } else { &["SCATTER"] };
         RadixSort {
-            count: kernel(ctx, "COUNT", "count", &[Uniform, Read, ReadWrite]),
-            scan: kernel(ctx, "SCAN", "scan", &[Uniform, ReadWrite]),
-            scatter: kernel(ctx, "SCATTER", "scatter", &[Uniform, Read, Read, Read, ReadWrite, ReadWrite]),
-            copy: kernel(ctx, "COPY", "copy", &[Uniform, Read, Read, ReadWrite, ReadWrite]),
+            count: kernel(ctx, &["COUNT"], "count", &[Uniform, Read, ReadWrite]),
+            scan: kernel(ctx, &["SCAN"], "scan", &[Uniform, ReadWrite]),
+            scatter: kernel(ctx, scatter_flags, "scatter", &[Uniform, Read, Read, Read, ReadWrite, ReadWrite]),
+            copy: kernel(ctx, &["COPY"], "copy", &[Uniform, Read, Read, ReadWrite, ReadWrite]),
             tmp_keys: storage_buffer(ctx, "sort tmp keys", 16),
             tmp_vals: storage_buffer(ctx, "sort tmp values", 16),
             capacity: 0,
             hist: storage_buffer(ctx, "sort histogram", 16 * MAX_GROUPS as u64 * 4),
             hist_entries: 16 * MAX_GROUPS as u64,
+            min_chunk,
         }
     }
 
@@ -114,7 +140,7 @@ impl RadixSort {
             self.tmp_vals = storage_buffer(ctx, "sort tmp values", grown * 4);
             self.capacity = grown;
         }
-        let (groups, chunk) = layout(n);
+        let (groups, chunk) = layout(n, self.min_chunk);
         let entries = 16 * groups as u64;
         if entries > self.hist_entries {
             self.hist = storage_buffer(ctx, "sort histogram", entries * 4);
@@ -251,56 +277,80 @@ mod tests {
         check_with(ctx, sorter, keys, bits, STORAGE, what);
     }
 
+    /// The default sorter plus both scatter variants with GPU-sized (smallest) chunks.
+    fn sorters(ctx: &GpuContext) -> Vec<(String, RadixSort)> {
+        let mut v = vec![("default".to_string(), RadixSort::new(ctx)), ("scalar, 2048-key chunks".to_string(), RadixSort::with_options(ctx, false, BLOCK))];
+        if subgroups_usable(ctx) {
+            v.push(("subgroups, 2048-key chunks".to_string(), RadixSort::with_options(ctx, true, BLOCK)));
+        } else {
+            eprintln!("subgroup scatter variant not tested: no usable subgroups on {}", ctx.describe());
+        }
+        v
+    }
+
     #[test]
     fn sort_small_and_edge_cases() {
         let Some(ctx) = test_context() else { return };
-        let mut sorter = RadixSort::new(ctx);
+        for (name, mut sorter) in sorters(ctx) {
+            eprintln!("edge cases: {name}");
+            edge_cases(ctx, &mut sorter);
+        }
+    }
+
+    fn edge_cases(ctx: &GpuContext, sorter: &mut RadixSort) {
         let mut rng = rand::rngs::SmallRng::seed_from_u64(42);
-        check(ctx, &mut sorter, &[], 32, "empty");
-        check(ctx, &mut sorter, &[0xDEAD_BEEF], 32, "one key");
-        check(ctx, &mut sorter, &[5, 3], 32, "two keys");
+        check(ctx, sorter, &[], 32, "empty");
+        check(ctx, sorter, &[0xDEAD_BEEF], 32, "one key");
+        check(ctx, sorter, &[5, 3], 32, "two keys");
         for n in [100usize, 2047, 2048, 2049, 5000, 70_001] {
             let keys: Vec<u32> = (0..n).map(|_| rng.random()).collect();
-            check(ctx, &mut sorter, &keys, 32, "random");
+            check(ctx, sorter, &keys, 32, "random");
             let dup: Vec<u32> = (0..n).map(|_| rng.random_range(0..7u32) * 0x1111_1111).collect();
-            check(ctx, &mut sorter, &dup, 32, "many duplicates");
+            check(ctx, sorter, &dup, 32, "many duplicates");
         }
         let n = 100_003;
-        check(ctx, &mut sorter, &vec![0xABCD_1234; n], 32, "all equal");
-        check(ctx, &mut sorter, &vec![0; n], 32, "all zero");
+        check(ctx, sorter, &vec![0xABCD_1234; n], 32, "all equal");
+        check(ctx, sorter, &vec![0; n], 32, "all zero");
         let sorted: Vec<u32> = (0..n as u32).map(|i| i * 37).collect();
-        check(ctx, &mut sorter, &sorted, 32, "already sorted");
+        check(ctx, sorter, &sorted, 32, "already sorted");
         let reversed: Vec<u32> = sorted.iter().rev().copied().collect();
-        check(ctx, &mut sorter, &reversed, 32, "reverse sorted");
+        check(ctx, sorter, &reversed, 32, "reverse sorted");
         let floats: Vec<u32> = (0..n).map(|_| rng.random_range(0.1f32..100.0).to_bits()).collect();
-        check(ctx, &mut sorter, &floats, 32, "positive float depths");
+        check(ctx, sorter, &floats, 32, "positive float depths");
     }
 
     #[test]
     fn sort_low_bits_ignores_high_bits() {
         let Some(ctx) = test_context() else { return };
-        let mut sorter = RadixSort::new(ctx);
+        for (name, mut sorter) in sorters(ctx) {
+            eprintln!("low bits: {name}");
+            low_bits(ctx, &mut sorter);
+        }
+    }
+
+    fn low_bits(ctx: &GpuContext, sorter: &mut RadixSort) {
         let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
         for bits in [1u32, 4, 5, 10, 11, 16, 31] {
             // Tile-id-like keys with many duplicates in the low bits and junk above them.
             let keys: Vec<u32> = (0..50_000).map(|_| rng.random_range(0..600u32) | (rng.random::<u32>() << 11)).collect();
-            check(ctx, &mut sorter, &keys, bits, "junk high bits");
+            check(ctx, sorter, &keys, bits, "junk high bits");
         }
         // Odd pass count into buffers without COPY_DST (copy kernel instead of a buffer copy).
         let keys: Vec<u32> = (0..30_000).map(|_| rng.random()).collect();
-        check_with(ctx, &mut sorter, &keys, 10, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC, "no COPY_DST");
-        check(ctx, &mut sorter, &keys, 0, "bits = 0 (no-op)");
+        check_with(ctx, sorter, &keys, 10, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC, "no COPY_DST");
+        check(ctx, sorter, &keys, 0, "bits = 0 (no-op)");
     }
 
     #[test]
     fn sort_one_million() {
         let Some(ctx) = test_context() else { return };
-        let mut sorter = RadixSort::new(ctx);
         let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
         let keys: Vec<u32> = (0..1_000_000).map(|_| rng.random()).collect();
-        check(ctx, &mut sorter, &keys, 32, "1M random");
         let tiles: Vec<u32> = (0..1_000_000).map(|_| rng.random_range(0..1024u32) | (rng.random::<u32>() << 10)).collect();
-        check(ctx, &mut sorter, &tiles, 10, "1M tile ids");
+        for (name, mut sorter) in sorters(ctx) {
+            check(ctx, &mut sorter, &keys, 32, &format!("1M random, {name}"));
+            check(ctx, &mut sorter, &tiles, 10, &format!("1M tile ids, {name}"));
+        }
     }
 
     #[test]
@@ -337,12 +387,13 @@ mod tests {
 
     #[test]
     fn layout_limits() {
-        assert_eq!(layout(1), (1, BLOCK));
-        assert_eq!(layout(1_000_000), (489, BLOCK));
-        let (g, c) = layout(30_000_000);
+        assert_eq!(layout(1, BLOCK), (1, BLOCK));
+        assert_eq!(layout(1_000_000, BLOCK), (489, BLOCK));
+        assert_eq!(layout(1_000_000, 16 * BLOCK), (31, 16 * BLOCK));
+        let (g, c) = layout(30_000_000, BLOCK);
         assert!(g <= MAX_GROUPS && c <= MAX_CHUNK && g as u64 * c as u64 >= 30_000_000);
         // 2 GiB of keys, the most any binding holds.
-        let (g, c) = layout(1 << 29);
+        let (g, c) = layout(1 << 29, BLOCK);
         assert!(c <= MAX_CHUNK && g <= 65_535 && g as u64 * c as u64 >= 1 << 29);
     }
 
@@ -352,52 +403,6 @@ mod tests {
         let Some(ctx) = test_context() else { return };
         for (n, bits) in [(1_000_000, 32), (4_000_000, 32), (4_000_000, 10)] {
             eprintln!("sort {n} keys, {bits} bits: {:.1} ms", bench_sort_bits(ctx, n, bits));
-        }
-    }
-}
-
-#[cfg(test)]
-mod profile_tmp {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn profile_bits() {
-        let ctx = crate::gpu::test_context().unwrap();
-        for bits in [4, 8, 12, 16, 32] {
-            eprintln!("1M bits={bits}: {:.1} ms", bench_sort_bits(ctx, 1_000_000, bits));
-        }
-    }
-    #[test]
-    #[ignore]
-    fn profile_kernels() {
-        let ctx = crate::gpu::test_context().unwrap();
-        let s = RadixSort::new(ctx);
-        for (n, chunk) in [(1_000_000u32, 2048u32), (1_000_000, 8192), (1_000_000, 63488), (4_000_000, 4096), (4_000_000, 63488)] {
-            let groups = n.div_ceil(chunk);
-            eprintln!("chunk {chunk}");
-            let keys: Vec<u32> = (0..n).map(|i| i.wrapping_mul(2654435761)).collect();
-            let k = super::super::kernel::storage_from(ctx, "k", &keys);
-            let v = super::super::kernel::storage_from(ctx, "v", &keys);
-            let tk = storage_buffer(ctx, "tk", n as u64 * 4);
-            let tv = storage_buffer(ctx, "tv", n as u64 * 4);
-            let hist = storage_buffer(ctx, "h", 16 * 1024 * 4);
-            let params = uniform_from(ctx, "p", &Params { n, shift: 0, mask: 15, groups, chunk, entries: 16 * groups, _pad: [0; 2] });
-            let time = |name: &str, f: &dyn Fn(&mut wgpu::CommandEncoder)| {
-                let mut best = f64::MAX;
-                for _ in 0..8 {
-                    let mut e = ctx.device.create_command_encoder(&Default::default());
-                    f(&mut e);
-                    let t = std::time::Instant::now();
-                    ctx.queue.submit([e.finish()]);
-                    ctx.device.poll(wgpu::PollType::wait_indefinitely()).unwrap();
-                    best = best.min(t.elapsed().as_secs_f64() * 1e3);
-                }
-                eprintln!("n={n} {name}: {best:.1} ms");
-            };
-            time("count", &|e| s.count.dispatch(ctx, e, &[&params, &k, &hist], [groups, 1, 1]));
-            time("scan", &|e| s.scan.dispatch(ctx, e, &[&params, &hist], [1, 1, 1]));
-            time("scatter", &|e| s.scatter.dispatch(ctx, e, &[&params, &k, &v, &hist, &tk, &tv], [groups, 1, 1]));
-            time("copy", &|e| s.copy.dispatch(ctx, e, &[&params, &k, &v, &tk, &tv], groups_1d(n)));
         }
     }
 }

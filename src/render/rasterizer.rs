@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use super::gaussians_gpu::{GpuGaussians, ParamGroup};
-use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, uniform_from, Binding, Kernel};
+use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, uniform_from, Binding, Kernel, StageTimer};
 use crate::gpu::scan::PrefixSum;
 use crate::gpu::sort::RadixSort;
 use crate::gpu::{GpuContext, GpuError};
@@ -34,7 +34,8 @@ pub struct Splat2D {
     pub conic: [f32; 3],
     pub opacity: f32,
     pub rgb: [f32; 3],
-    pub _pad: f32,
+    /// ln(1 / (255 · opacity)): below this exponent a pixel gets α < 1/255.
+    pub power_min: f32,
 }
 
 /// Mirrors `BinParams` in shaders/tiles.wgsl.
@@ -177,7 +178,12 @@ impl Kernels {
         let tiles_src = with_common(include_str!("../../shaders/tiles.wgsl"));
         let c = extra_channels.to_string();
         let c_alloc = extra_channels.max(1).to_string();
-        let values = [("C", c.clone()), ("C_ALLOC", c_alloc)];
+        let values = [
+            ("C", c.clone()),
+            ("C_ALLOC", c_alloc),
+            ("C4", (extra_channels / 4).to_string()),
+            ("C4_ALLOC", (extra_channels / 4).max(1).to_string()),
+        ];
         let raster_src = preprocess(&with_common(include_str!("../../shaders/rasterize.wgsl")), &[], &values);
         let mut flags = Vec::new();
         if ctx.caps.float_atomics {
@@ -190,7 +196,7 @@ impl Kernels {
         let pbwd_src = with_common(include_str!("../../shaders/project_backward.wgsl"));
         let tiles_bindings = [U, R, R, R, W, W, W, W];
         Kernels {
-            project: Kernel::get(ctx, "project", &project_src, "project", &[U, R, R, R, R, R, R, W, W, W, W]),
+            project: Kernel::get(ctx, "project", &project_src, "project", &[U, R, R, R, R, R, R, W, W, W, W, W]),
             gather_counts: Kernel::get(ctx, "tiles", &tiles_src, "gather_counts", &tiles_bindings),
             emit: Kernel::get(ctx, "tiles", &tiles_src, "emit", &tiles_bindings),
             clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
@@ -227,6 +233,7 @@ pub struct Rasterizer {
     depth_keys: Scratch,
     depth_vals: Scratch,
     tiles_touched: Scratch,
+    rects: Scratch,
     counts: Scratch,
     offsets: Scratch,
     total: Scratch,
@@ -244,6 +251,7 @@ pub struct Rasterizer {
 impl Rasterizer {
     /// A rasterizer for models with `extra_channels` channels per Gaussian.
     pub fn new(ctx: &GpuContext, extra_channels: usize) -> Rasterizer {
+        assert!(extra_channels % 4 == 0, "extra channels must be a multiple of 4 (got {extra_channels})");
         Rasterizer {
             ctx: ctx.clone(),
             extra_channels,
@@ -257,6 +265,7 @@ impl Rasterizer {
             depth_keys: Scratch::new(ctx, "depth keys"),
             depth_vals: Scratch::new(ctx, "depth values"),
             tiles_touched: Scratch::new(ctx, "tiles touched"),
+            rects: Scratch::new(ctx, "tile rects"),
             counts: Scratch::new(ctx, "tile counts"),
             offsets: Scratch::new(ctx, "tile offsets"),
             total: Scratch::new(ctx, "intersection total"),
@@ -302,6 +311,7 @@ impl Rasterizer {
         let tiles = (tiles_x * tiles_y) as u64;
         let c = self.extra_channels as u64;
         self.splats.ensure(&ctx, n * 48)?;
+        self.rects.ensure(&ctx, n * 16)?;
         for s in [&mut self.depth_keys, &mut self.depth_vals, &mut self.tiles_touched, &mut self.counts, &mut self.offsets] {
             s.ensure(&ctx, n * 4)?;
         }
@@ -318,7 +328,9 @@ impl Rasterizer {
         ctx.queue.write_buffer(&self.bin_params, 0, bytemuck::bytes_of(&bin));
 
         let p = |g: ParamGroup| model.buffer(g);
+        let mut timer = StageTimer::from_env();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        timer.mark(&ctx, &mut encoder, "start");
         self.kernels.project.dispatch_1d(
             &ctx,
             &mut encoder,
@@ -334,14 +346,17 @@ impl Rasterizer {
                 &self.depth_keys.buffer,
                 &self.depth_vals.buffer,
                 &self.tiles_touched.buffer,
+                &self.rects.buffer,
             ],
             n as u32,
         );
+        timer.mark(&ctx, &mut encoder, "project");
         self.depth_sort.sort(&ctx, &mut encoder, &self.depth_keys.buffer, &self.depth_vals.buffer, n as u32, 32)?;
+        timer.mark(&ctx, &mut encoder, "depth sort");
         let tiles_bind = |counts: &wgpu::Buffer, s: &Self| {
             [
                 s.bin_params.clone(),
-                s.splats.buffer.clone(),
+                s.rects.buffer.clone(),
                 s.depth_vals.buffer.clone(),
                 s.tiles_touched.buffer.clone(),
                 counts.clone(),
@@ -353,7 +368,9 @@ impl Rasterizer {
         let b = tiles_bind(&self.counts.buffer, self);
         self.kernels.gather_counts.dispatch_1d(&ctx, &mut encoder, &b.iter().collect::<Vec<_>>(), n as u32);
         self.scan.scan(&ctx, &mut encoder, &self.counts.buffer, &self.offsets.buffer, n as u32, &self.total.buffer)?;
+        timer.mark(&ctx, &mut encoder, "count+scan");
         let total = read_buffers(&ctx, encoder, &[(&self.total.buffer, 4)])?;
+        timer.mark(&ctx, &mut ctx.device.create_command_encoder(&Default::default()), "readback");
         let m = u32::from_le_bytes([total[0][0], total[0][1], total[0][2], total[0][3]]);
 
         self.isect_tiles.ensure(&ctx, m as u64 * 4)?;
@@ -364,8 +381,10 @@ impl Rasterizer {
         let b = tiles_bind(&self.offsets.buffer, self);
         let b: Vec<&wgpu::Buffer> = b.iter().collect();
         self.kernels.emit.dispatch_1d(&ctx, &mut encoder, &b, n as u32);
+        timer.mark(&ctx, &mut encoder, "emit");
         let tile_bits = (32 - (tiles as u32).saturating_sub(1).leading_zeros()).max(1);
         self.tile_sort.sort(&ctx, &mut encoder, &self.isect_tiles.buffer, &self.isect_ids.buffer, m, tile_bits)?;
+        timer.mark(&ctx, &mut encoder, "tile sort");
         self.kernels.clear_ranges.dispatch_1d(&ctx, &mut encoder, &b, 2 * tiles as u32);
         self.kernels.tile_ranges.dispatch_1d(&ctx, &mut encoder, &b, m);
         self.kernels.rasterize.dispatch(
@@ -385,6 +404,8 @@ impl Rasterizer {
             ],
             [tiles_x, tiles_y, 1],
         );
+        timer.mark(&ctx, &mut encoder, "ranges+rasterize");
+        timer.report();
         ctx.queue.submit([encoder.finish()]);
         self.last = FrameStats { width: cam.width, height: cam.height, num_gaussians: n as u32, num_intersections: m };
         Ok(self.last)
@@ -404,6 +425,8 @@ impl Rasterizer {
         let ctx = &self.ctx;
         let p = |g: ParamGroup| model.buffer(g);
         let tiles = [self.last.width.div_ceil(TILE), self.last.height.div_ceil(TILE), 1];
+        let mut timer = StageTimer::from_env();
+        timer.mark(ctx, encoder, "start");
         encoder.clear_buffer(&grads.grad2d, 0, None);
         encoder.clear_buffer(grads.param(ParamGroup::Extra), 0, None);
         self.kernels.rasterize_backward.dispatch(
@@ -426,6 +449,7 @@ impl Rasterizer {
             ],
             tiles,
         );
+        timer.mark(ctx, encoder, "rasterize backward");
         let g = |gr: ParamGroup| grads.param(gr);
         self.kernels.project_backward.dispatch(
             ctx,
@@ -452,6 +476,8 @@ impl Rasterizer {
             ],
             groups_1d(model.count as u32),
         );
+        timer.mark(ctx, encoder, "project backward");
+        timer.report();
     }
 
     /// Reads the last frame's images back: (rgb, extra, depth, alpha).

@@ -222,7 +222,8 @@ impl Primitive {
         let o = inv * (ray.origin - self.position);
         let d = inv * ray.dir;
         let (t, n) = self.shape.intersect_local(o, d)?;
-        Some(Hit { t, normal: (self.rotation * n).normalize(), local: o + d * t, prim: index })
+        // The cone's apex has no normal; any direction will do for one point.
+        Some(Hit { t, normal: (self.rotation * n).normalize_or(self.rotation.z_axis), local: o + d * t, prim: index })
     }
 
     pub fn bounds(&self) -> Aabb {

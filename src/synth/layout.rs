@@ -375,8 +375,8 @@ pub fn build(preset: &Preset, objects: usize, views: usize, width: u32, height: 
 
     // 3. Groups: objects that touch or stand on each other, plus close neighbours.
     let mut parent: Vec<usize> = (0..objects).collect();
-    for i in 0..objects {
-        let Some(p) = placed[i] else { continue };
+    for (i, p) in placed.iter().enumerate() {
+        let Some(p) = p else { continue };
         for j in [p.on_top_of, p.touching].into_iter().flatten() {
             let (a, b) = (find_root(&mut parent, i), find_root(&mut parent, j));
             parent[a.max(b)] = a.min(b);

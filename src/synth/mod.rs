@@ -42,9 +42,14 @@ use crate::scene::{colmap, split, transforms, Camera, PointCloud};
 pub use masks::NoiseStats;
 pub use presets::{NoiseParams, Preset};
 
-/// Writes a synthetic benchmark scene: ray-traced photos of a room full of objects, COLMAP and
-/// transforms.json cameras, exact instance ids (`gt_instance/`) and SAM-like noisy masks
-/// (`object_mask/`, `object_mask_fine/`, `object_mask_coarse/`). `--list` shows the presets.
+/// Generate a synthetic benchmark scene with exact instance ground truth and SAM-like masks.
+///
+/// Ray-traces a room full of objects from cameras on two rings and among the objects, and writes
+/// a scene folder: `images/` (PNG), `sparse/0/` (COLMAP text) and `transforms.json` (the same
+/// cameras), `splits.json`, `gt_instance/` (16-bit object ids, consistent across views, 0 = room),
+/// `gt_part/` and `gt_group/`, SAM-like masks `object_mask/` (objects), `object_mask_fine/`
+/// (parts) and `object_mask_coarse/` (groups of objects) with ids shuffled per view, and
+/// `meta.json` (objects, noise parameters and measured noise). `--list` shows the presets.
 #[derive(clap::Args, Debug, Clone)]
 pub struct SynthArgs {
     /// Output scene folder. It must be empty or a scene written by `unilift synth` (whose files
@@ -132,6 +137,8 @@ pub struct SynthReport {
     pub total_seconds: f64,
     /// Noise statistics per mask folder.
     pub noise: BTreeMap<String, NoiseStats>,
+    /// The cameras, in view order (stems "0000", "0001", ...).
+    pub cameras: Vec<Camera>,
 }
 
 /// Mask levels: folder, the unit labels they are made from, and the finer labels they split along.
@@ -255,7 +262,8 @@ pub fn generate(config: &SynthConfig, out: &Path) -> anyhow::Result<SynthReport>
     .collect();
 
     let stems: Vec<String> = (0..config.views).map(|i| format!("{i:04}")).collect();
-    let every = config.preset.test_every.max(2);
+    // Every `every`-th view is a test view; short runs still get one.
+    let every = config.preset.test_every.min(config.views).max(2);
     let is_test = |i: usize| i % every == every / 2;
     let test: Vec<String> = stems.iter().enumerate().filter(|(i, _)| is_test(*i)).map(|(_, s)| s.clone()).collect();
     let train: Vec<String> = stems.iter().enumerate().filter(|(i, _)| !is_test(*i)).map(|(_, s)| s.clone()).collect();
@@ -398,6 +406,7 @@ pub fn generate(config: &SynthConfig, out: &Path) -> anyhow::Result<SynthReport>
         render_seconds,
         total_seconds,
         noise,
+        cameras: layout.cameras,
     })
 }
 
@@ -441,10 +450,10 @@ pub fn run_synth(args: &SynthArgs) -> anyhow::Result<()> {
     for (folder, s) in &r.noise {
         let [lm, lg, lo] = s.logged_rates();
         let [mm, mg, mo] = s.measured_rates();
-        println!(
-            "  {folder:<19} missed small {:.2} (measured {:.2}), merge {:.2} (units merged {:.2}), over-segmented {:.2} (measured {:.2}), {} holes",
-            lm, mm, lg, mg, lo, mo, s.holes
-        );
+        println!("  {folder}: {} unit appearances, {} holes", s.units, s.holes);
+        println!("    missed: {lm:.2} of small units (measured in the masks: {mm:.2})");
+        println!("    merges started by {lg:.2} of units with a neighbour; {mg:.2} of all units end up merged");
+        println!("    over-segmented: {lo:.2} of eligible units; {mo:.2} of all units measured split");
     }
     println!("rendered in {:.1} s, {:.1} s in all", r.render_seconds, r.total_seconds);
     Ok(())

@@ -111,11 +111,7 @@ fn ground_truth_masks_and_cameras_agree() {
     assert_eq!(colmap_scene.test.iter().map(|v| &v.stem).collect::<Vec<_>>(), report.test.iter().collect::<Vec<_>>());
     assert_eq!(json_scene.test.iter().map(|v| &v.stem).collect::<Vec<_>>(), report.test.iter().collect::<Vec<_>>());
     assert_eq!(colmap_scene.mask_levels.len(), 3);
-    let layout_cams = {
-        let mut rng = stream(1, 1, 0);
-        let c = tiny(1);
-        layout::build(&c.preset, c.objects, c.views, c.width, c.height, &mut rng).cameras
-    };
+    let layout_cams = &report.cameras;
     let centres: Vec<glam::Vec3> = meta["object_list"]
         .as_array()
         .unwrap()
