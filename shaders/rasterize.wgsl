@@ -4,15 +4,16 @@
 // Writes: out_rgb[3 * pixels] (with background), out_extra[C * pixels] (no background),
 //         out_depth[pixels] (sum of z·α·T), out_transmittance[pixels], out_count[pixels]
 //         (position in the tile's list just past the last contributor, for the backward pass).
-// Layout: one 256-thread workgroup per 16x16 tile, one thread per pixel; Gaussians are staged through
-//         workgroup memory in batches of 256.
+// Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels (rows y, y+4, y+8,
+//         y+12, kept in separate variables: CPU drivers turn loop-indexed private arrays into
+//         gathers). Gaussians are staged through workgroup memory in batches of 64.
 
 const C: u32 = {{C}}u;
 const C_ALLOC: u32 = {{C_ALLOC}}u;
 // Extra channels are handled as vec4 (C is a multiple of 4) so the loops stay short and unroll.
 const C4: u32 = {{C4}}u;
 const C4_ALLOC: u32 = {{C4_ALLOC}}u;
-const BATCH: u32 = 256u;
+const BATCH: u32 = 64u;
 
 @group(0) @binding(0) var<uniform> u: RenderUniforms;
 @group(0) @binding(1) var<storage, read> splats: array<Splat2D>;
@@ -29,26 +30,93 @@ var<workgroup> batch_xy_depth: array<vec4<f32>, BATCH>;
 var<workgroup> batch_conic_opacity: array<vec4<f32>, BATCH>;
 var<workgroup> batch_rgb: array<vec4<f32>, BATCH>;
 var<workgroup> batch_ids: array<u32, BATCH>;
+// The batch's extra channels, staged like the rest (global loads at a per-splat address cost a
+// gather per lane on CPU drivers).
+var<workgroup> batch_feat: array<vec4<f32>, BATCH * C4_ALLOC>;
 var<workgroup> any_alive: u32;
 
-@compute @workgroup_size(256, 1, 1)
+struct Pixel {
+    centre: vec2<f32>,
+    T: f32,
+    done: bool,
+    rgb: vec3<f32>,
+    depth: f32,
+    last: u32,
+    feat: array<vec4<f32>, C4_ALLOC>,
+}
+
+fn pixel_coords(wg: vec3<u32>, li: u32, row_block: u32) -> vec2<u32> {
+    return vec2<u32>(wg.x * TILE + li % TILE, wg.y * TILE + li / TILE + 4u * row_block);
+}
+
+fn new_pixel(xy: vec2<u32>) -> Pixel {
+    var q: Pixel;
+    q.centre = vec2<f32>(xy) + 0.5;
+    q.T = 1.0;
+    q.done = xy.x >= u.image.x || xy.y >= u.image.y;
+    return q;
+}
+
+// Blends splat j of the batch into pixel q (front to back).
+fn blend(q: ptr<function, Pixel>, j: u32, list_pos: u32) {
+    if (*q).done {
+        return;
+    }
+    let xyd = batch_xy_depth[j];
+    let co = batch_conic_opacity[j];
+    let d = xyd.xy - (*q).centre;
+    let power = -0.5 * (co.x * d.x * d.x + co.z * d.y * d.y) - co.y * d.x * d.y;
+    // power < ln(1/(255·o)) means α < 1/255: skip before paying for exp().
+    if power > 0.0 || power < batch_rgb[j].w {
+        return;
+    }
+    let alpha = min(ALPHA_MAX, co.w * exp(power));
+    if alpha < ALPHA_MIN {
+        return;
+    }
+    let t = (*q).T;
+    let next_T = t * (1.0 - alpha);
+    if next_T < T_MIN {
+        (*q).done = true;
+        return;
+    }
+    let w = alpha * t;
+    (*q).rgb += w * batch_rgb[j].xyz;
+    (*q).depth += w * xyd.z;
+    for (var c = 0u; c < C4; c++) {
+        (*q).feat[c] += w * batch_feat[j * C4 + c];
+    }
+    (*q).T = next_T;
+    (*q).last = list_pos + 1u;
+}
+
+fn store_pixel(q: Pixel, xy: vec2<u32>) {
+    if xy.x >= u.image.x || xy.y >= u.image.y {
+        return;
+    }
+    let pix = xy.y * u.image.x + xy.x;
+    let bg = u.background.xyz;
+    out_rgb[3u * pix] = q.rgb.x + q.T * bg.x;
+    out_rgb[3u * pix + 1u] = q.rgb.y + q.T * bg.y;
+    out_rgb[3u * pix + 2u] = q.rgb.z + q.T * bg.z;
+    out_depth[pix] = q.depth;
+    out_transmittance[pix] = q.T;
+    out_count[pix] = q.last;
+    for (var c = 0u; c < C4; c++) {
+        out_extra[pix * C4 + c] = q.feat[c];
+    }
+}
+
+@compute @workgroup_size(64, 1, 1)
 fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let tile = wg.y * u.image.z + wg.x;
-    // 1-D workgroup (subgroup builtins need one): row-major 16x16 pixels of the tile.
-    let px = wg.x * TILE + li % TILE;
-    let py = wg.y * TILE + li / TILE;
-    let inside = px < u.image.x && py < u.image.y;
-    let centre = vec2<f32>(f32(px) + 0.5, f32(py) + 0.5);
     let start = ranges[2u * tile];
     let end = ranges[2u * tile + 1u];
     let batches = (end - start + BATCH - 1u) / BATCH;
-
-    var T = 1.0;
-    var done = !inside;
-    var rgb = vec3<f32>(0.0);
-    var depth = 0.0;
-    var feat: array<vec4<f32>, C4_ALLOC>;
-    var last = 0u;
+    var q0 = new_pixel(pixel_coords(wg, li, 0u));
+    var q1 = new_pixel(pixel_coords(wg, li, 1u));
+    var q2 = new_pixel(pixel_coords(wg, li, 2u));
+    var q3 = new_pixel(pixel_coords(wg, li, 3u));
 
     for (var b = 0u; b < batches; b++) {
         workgroupBarrier();
@@ -56,7 +124,7 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
             any_alive = 0u;
         }
         workgroupBarrier();
-        if !done {
+        if !(q0.done && q1.done && q2.done && q3.done) {
             any_alive = 1u;
         }
         if workgroupUniformLoad(&any_alive) == 0u {
@@ -70,53 +138,25 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
             batch_conic_opacity[li] = s.conic_opacity;
             batch_rgb[li] = s.rgb_power_min;
             batch_ids[li] = g;
+            for (var c = 0u; c < C4; c++) {
+                batch_feat[li * C4 + c] = extra[g * C4 + c];
+            }
         }
         workgroupBarrier();
         let count = min(BATCH, end - start - b * BATCH);
         for (var j = 0u; j < count; j++) {
-            if done {
+            if q0.done && q1.done && q2.done && q3.done {
                 break;
             }
-            let xyd = batch_xy_depth[j];
-            let co = batch_conic_opacity[j];
-            let d = xyd.xy - centre;
-            let power = -0.5 * (co.x * d.x * d.x + co.z * d.y * d.y) - co.y * d.x * d.y;
-            // power < ln(1/(255·o)) means α < 1/255: skip before paying for exp().
-            if power > 0.0 || power < batch_rgb[j].w {
-                continue;
-            }
-            let alpha = min(ALPHA_MAX, co.w * exp(power));
-            if alpha < ALPHA_MIN {
-                continue;
-            }
-            let next_T = T * (1.0 - alpha);
-            if next_T < T_MIN {
-                done = true;
-                break;
-            }
-            let w = alpha * T;
-            rgb += w * batch_rgb[j].xyz;
-            depth += w * xyd.z;
-            let base = batch_ids[j] * C4;
-            for (var c = 0u; c < C4; c++) {
-                feat[c] += w * extra[base + c];
-            }
-            T = next_T;
-            last = b * BATCH + j + 1u;
+            let list_pos = b * BATCH + j;
+            blend(&q0, j, list_pos);
+            blend(&q1, j, list_pos);
+            blend(&q2, j, list_pos);
+            blend(&q3, j, list_pos);
         }
     }
-
-    if inside {
-        let pix = py * u.image.x + px;
-        let bg = u.background.xyz;
-        out_rgb[3u * pix] = rgb.x + T * bg.x;
-        out_rgb[3u * pix + 1u] = rgb.y + T * bg.y;
-        out_rgb[3u * pix + 2u] = rgb.z + T * bg.z;
-        out_depth[pix] = depth;
-        out_transmittance[pix] = T;
-        out_count[pix] = last;
-        for (var c = 0u; c < C4; c++) {
-            out_extra[pix * C4 + c] = feat[c];
-        }
-    }
+    store_pixel(q0, pixel_coords(wg, li, 0u));
+    store_pixel(q1, pixel_coords(wg, li, 1u));
+    store_pixel(q2, pixel_coords(wg, li, 2u));
+    store_pixel(q3, pixel_coords(wg, li, 3u));
 }
