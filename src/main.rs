@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
     version,
     about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks",
     long_about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks.\n\n\
-        Headless jobs: `train` a scene folder, `render` a trained model, `bench` the GPU kernels, \
+        `demo` runs everything on a generated scene. Headless jobs: `train` a scene folder, `render` a trained model, `bench` the GPU kernels, \
         `synth` benchmark scenes with ground truth, `eval` segmentation metrics. \
         GPU work runs through wgpu (Vulkan/Metal/DX12); without a GPU install lavapipe \
         (`apt-get install mesa-vulkan-drivers`)."
@@ -26,6 +26,8 @@ enum Command {
     Render(unilift::cli::render::RenderArgs),
     /// Time the rasterizer, the sort and training.
     Bench(unilift::cli::bench::BenchArgs),
+    /// The main job on a built-in scene: generate a synthetic room, train it, render test views.
+    Demo(unilift::cli::demo::DemoArgs),
     /// List the GPU adapters wgpu can use (for `--adapter`).
     Adapters,
     Synth(unilift::synth::SynthArgs),
@@ -42,6 +44,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Train(args)) => unilift::cli::train::run(&args),
         Some(Command::Render(args)) => unilift::cli::render::run(&args),
         Some(Command::Bench(args)) => unilift::cli::bench::run(&args),
+        Some(Command::Demo(args)) => unilift::cli::demo::run(&args),
         Some(Command::Synth(args)) => unilift::synth::run_synth(&args),
         Some(Command::Eval(args)) => unilift::eval::run_eval(&args),
         Some(Command::Adapters) => {

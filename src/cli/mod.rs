@@ -2,6 +2,7 @@
 //! arguments and calls into the domain modules; errors carry context for the user (anyhow).
 
 pub mod bench;
+pub mod demo;
 pub mod render;
 pub mod train;
 
@@ -12,4 +13,27 @@ pub fn gpu(adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {
     let ctx = crate::gpu::GpuContext::new(adapter)?;
     eprintln!("GPU: {}", ctx.describe());
     Ok(ctx)
+}
+
+/// How a scene folder is read: the flags `train`, `render` and friends share.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SceneArgs {
+    /// Resize images so the longer side is at most this many pixels.
+    #[arg(long)]
+    pub max_side: Option<u32>,
+    /// Divide image resolution by this factor.
+    #[arg(long)]
+    pub downscale: Option<u32>,
+    /// Image folder inside the scene (e.g. `images_4`).
+    #[arg(long)]
+    pub images: Option<String>,
+    /// Without splits.json or transforms_test.json, every N-th view is held out for testing.
+    #[arg(long, default_value_t = 8)]
+    pub eval_every: usize,
+}
+
+impl SceneArgs {
+    pub fn load_options(&self) -> crate::scene::LoadOptions {
+        crate::scene::LoadOptions { images_dir: self.images.clone(), max_side: self.max_side, downscale: self.downscale, eval_every: self.eval_every }
+    }
 }

@@ -4,10 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 
-use super::write_atomic;
+use super::{write_atomic, SceneArgs};
 use crate::model::{ply, GaussianCloud};
 use crate::render::{FrameImages, GpuGaussians, Rasterizer, RenderSettings};
-use crate::scene::{self, LoadOptions};
+use crate::scene;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Split {
@@ -40,15 +40,9 @@ pub struct RenderArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value_t = Mode::Rgb)]
     pub mode: Mode,
-    /// Resize like training did (`--max-side` of `unilift train`).
-    #[arg(long)]
-    pub max_side: Option<u32>,
-    #[arg(long)]
-    pub downscale: Option<u32>,
-    #[arg(long)]
-    pub images: Option<String>,
-    #[arg(long, default_value_t = 8)]
-    pub eval_every: usize,
+    /// Read the scene as training did (same `--max-side` etc.).
+    #[command(flatten)]
+    pub scene_args: SceneArgs,
     /// Background colour as r,g,b in 0..1.
     #[arg(long, value_delimiter = ',', default_value = "0,0,0")]
     pub background: Vec<f32>,
@@ -99,8 +93,7 @@ pub fn encode_png_rgb8(width: u32, height: u32, rgb: Vec<u8>) -> anyhow::Result<
 
 pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let cloud = load_model(&args.model)?;
-    let opts = LoadOptions { images_dir: args.images.clone(), max_side: args.max_side, downscale: args.downscale, eval_every: args.eval_every };
-    let scene = scene::load_scene(&args.scene, &opts)?;
+    let scene = scene::load_scene(&args.scene, &args.scene_args.load_options())?;
     let views: Vec<&scene::View> = match args.split {
         Split::Train => scene.train.iter().collect(),
         Split::Test => scene.test.iter().collect(),

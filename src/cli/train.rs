@@ -8,9 +8,9 @@ use std::time::Instant;
 use anyhow::{bail, Context};
 use rayon::prelude::*;
 
-use super::write_atomic;
+use super::{write_atomic, SceneArgs};
 use crate::model::{init, ply, GaussianCloud};
-use crate::scene::{self, LoadOptions, Scene};
+use crate::scene::{self, Scene};
 use crate::train::{Checkpoint, ImageView, TrainConfig, Trainer, ViewMetrics};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -24,18 +24,8 @@ pub struct TrainArgs {
     /// Training iterations [default: 30000, or the config file's].
     #[arg(long)]
     pub iters: Option<u32>,
-    /// Resize images so the longer side is at most this many pixels.
-    #[arg(long)]
-    pub max_side: Option<u32>,
-    /// Divide image resolution by this factor.
-    #[arg(long)]
-    pub downscale: Option<u32>,
-    /// Image folder inside the scene (e.g. `images_4`).
-    #[arg(long)]
-    pub images: Option<String>,
-    /// Without splits.json or transforms_test.json, every N-th view is held out for testing.
-    #[arg(long, default_value_t = 8)]
-    pub eval_every: usize,
+    #[command(flatten)]
+    pub scene_args: SceneArgs,
     /// Random seed (initialisation, view order).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -57,12 +47,6 @@ pub struct TrainArgs {
     /// No progress bar (log lines every 100 iterations instead).
     #[arg(long)]
     pub quiet: bool,
-}
-
-impl TrainArgs {
-    pub fn load_options(&self) -> LoadOptions {
-        LoadOptions { images_dir: self.images.clone(), max_side: self.max_side, downscale: self.downscale, eval_every: self.eval_every }
-    }
 }
 
 /// The results a run writes to `metrics.json`.
@@ -155,7 +139,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let ctx = super::gpu(args.adapter.as_deref())?;
 
-    let scene = scene::load_scene(&args.scene, &args.load_options())?;
+    let scene = scene::load_scene(&args.scene, &args.scene_args.load_options())?;
     for w in &scene.warnings {
         eprintln!("warning: {w}");
     }

@@ -134,6 +134,26 @@ impl GpuContext {
         })
     }
 
+    /// Wraps a device someone else created (the viewer's window system), so training and display
+    /// share one device. `features` are those the device was created with; the kernels use only
+    /// what is in them.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo, features: wgpu::Features) -> Result<GpuContext, GpuError> {
+        if info.backend == wgpu::Backend::Gl {
+            return Err(GpuError::NoAdapter(format!(
+                "{} runs on the OpenGL fallback, which lacks float atomics and is ~100x slower; \
+                 install the Vulkan driver (`apt-get install mesa-vulkan-drivers libvulkan1`)",
+                describe(&info)
+            )));
+        }
+        let caps = GpuCaps {
+            float_atomics: features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC) && std::env::var_os("UNILIFT_NO_FLOAT_ATOMICS").is_none(),
+            subgroups: features.contains(wgpu::Features::SUBGROUP) && std::env::var_os("UNILIFT_NO_SUBGROUPS").is_none(),
+            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+        };
+        let limits = device.limits();
+        Ok(GpuContext { device, queue, info, caps, limits, kernel_cache: Default::default() })
+    }
+
     pub fn describe(&self) -> String {
         describe(&self.info)
     }

@@ -2,6 +2,7 @@
 
 pub mod adam;
 pub mod config;
+pub mod contrastive;
 pub mod densify;
 pub mod loss;
 pub mod trainer;

@@ -1,0 +1,152 @@
+//! The viewer without a window: drives `ViewerApp` frame by frame with synthetic input and paints
+//! egui into an offscreen texture with egui-wgpu, on the same device that trains and rasterizes.
+//! Screenshots (`unilift screenshot`) and the app's tests run through it.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use eframe::egui;
+use eframe::egui_wgpu;
+
+use super::recent::RecentFiles;
+use super::viewport::{read_texture, SharedRenderer};
+use super::window::{AppOptions, ViewerApp};
+use crate::gpu::GpuContext;
+
+const TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+
+pub struct Harness {
+    pub egui: egui::Context,
+    pub app: ViewerApp,
+    gpu: GpuContext,
+    renderer: SharedRenderer,
+    size: [u32; 2],
+    time: f64,
+    last_output: Option<egui::FullOutput>,
+}
+
+impl Harness {
+    /// A `width × height` pixel "window" (1 pixel per point). Recent files are not persisted.
+    pub fn new(gpu: &GpuContext, width: u32, height: u32, options: AppOptions) -> Harness {
+        let renderer = egui_wgpu::Renderer::new(&gpu.device, TARGET_FORMAT, egui_wgpu::RendererOptions { dithering: false, ..Default::default() });
+        let renderer: SharedRenderer = Arc::new(egui::mutex::RwLock::new(renderer));
+        let egui = egui::Context::default();
+        let app = ViewerApp::new(gpu, renderer.clone(), &egui, options, RecentFiles::in_memory());
+        Harness { egui, app, gpu: gpu.clone(), renderer, size: [width.max(64), height.max(64)], time: 0.0, last_output: None }
+    }
+
+    /// Runs one frame with the given input events (1/30 s later than the last).
+    pub fn step_with(&mut self, events: Vec<egui::Event>) {
+        let dt = 1.0 / 30.0;
+        self.time += dt as f64;
+        let mut input = egui::RawInput {
+            screen_rect: Some(egui::Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(self.size[0] as f32, self.size[1] as f32))),
+            time: Some(self.time),
+            predicted_dt: dt,
+            events,
+            focused: true,
+            max_texture_side: Some(self.gpu.limits.max_texture_dimension_2d as usize),
+            ..Default::default()
+        };
+        input.viewports.entry(egui::ViewportId::ROOT).or_default().native_pixels_per_point = Some(1.0);
+        // Textures the previous frame released are no longer drawn: free them now.
+        if let Some(prev) = self.last_output.take() {
+            let mut r = self.renderer.write();
+            for id in &prev.textures_delta.free {
+                r.free_texture(id);
+            }
+        }
+        let app = &mut self.app;
+        let output = self.egui.run_ui(input, |ui| app.ui(ui));
+        self.apply_textures(&output.textures_delta);
+        self.last_output = Some(output);
+    }
+
+    pub fn step(&mut self) {
+        self.step_with(Vec::new());
+    }
+
+    /// Steps frames (pausing `interval` between them, so background threads run) until `done`
+    /// holds or `timeout` passes; returns whether `done` held.
+    pub fn run_until(&mut self, timeout: Duration, interval: Duration, mut done: impl FnMut(&ViewerApp) -> bool) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.step();
+            if done(&self.app) {
+                return true;
+            }
+            if Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(interval);
+        }
+    }
+
+    /// Waits until the viewport shows the newest model and camera, then runs two more frames so
+    /// the UI reflects it (sizes, status line).
+    pub fn settle(&mut self, timeout: Duration) {
+        self.step();
+        self.app.wait_for_viewport(timeout);
+        self.step();
+        self.app.wait_for_viewport(timeout);
+        self.step();
+    }
+
+    fn apply_textures(&mut self, delta: &egui::TexturesDelta) {
+        let mut r = self.renderer.write();
+        for (id, image) in &delta.set {
+            r.update_texture(&self.gpu.device, &self.gpu.queue, *id, image);
+        }
+    }
+
+    /// Paints the last frame: RGBA8 pixels, `width × height`.
+    pub fn render(&mut self) -> anyhow::Result<image::RgbaImage> {
+        let output = self.last_output.as_ref().context("no frame to render: call step first")?;
+        let [width, height] = self.size;
+        let primitives = self.egui.tessellate(output.shapes.clone(), output.pixels_per_point);
+        let screen = egui_wgpu::ScreenDescriptor { size_in_pixels: [width, height], pixels_per_point: output.pixels_per_point };
+        let target = self.gpu.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("offscreen ui"),
+            size: wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: TARGET_FORMAT,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+            view_formats: &[],
+        });
+        let view = target.create_view(&Default::default());
+        let mut encoder = self.gpu.device.create_command_encoder(&Default::default());
+        {
+            let mut renderer = self.renderer.write();
+            let user = renderer.update_buffers(&self.gpu.device, &self.gpu.queue, &mut encoder, &primitives, &screen);
+            {
+                let mut pass = encoder
+                    .begin_render_pass(&wgpu::RenderPassDescriptor {
+                        label: Some("offscreen ui"),
+                        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                            view: &view,
+                            resolve_target: None,
+                            ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
+                            depth_slice: None,
+                        })],
+                        ..Default::default()
+                    })
+                    .forget_lifetime();
+                renderer.render(&mut pass, &primitives, &screen);
+            }
+            self.gpu.queue.submit(user.into_iter().chain(std::iter::once(encoder.finish())));
+        }
+        let pixels = read_texture(&self.gpu, &target)?;
+        image::RgbaImage::from_raw(width, height, pixels).context("offscreen frame has the wrong size")
+    }
+
+    /// The viewport's own texture (the 3D render alone), RGBA8.
+    pub fn viewport_pixels(&self) -> anyhow::Result<image::RgbaImage> {
+        let info = self.app.viewport_info().context("nothing is open")?;
+        let texture = info.texture.context("the viewport has not rendered yet")?;
+        let pixels = read_texture(&self.gpu, &texture)?;
+        image::RgbaImage::from_raw(texture.width(), texture.height(), pixels).context("viewport texture has the wrong size")
+    }
+}

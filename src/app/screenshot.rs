@@ -1,0 +1,138 @@
+//! `unilift screenshot`: trains a scene (or opens a model) in the offscreen viewer and writes a
+//! PNG of the whole window. Optionally measures the viewport frame rate while training runs.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+
+use super::offscreen::Harness;
+use super::training_thread::{Command, RunState, Source};
+use super::window::{AppOptions, ViewRef};
+use crate::cli::render::Mode;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct ScreenshotArgs {
+    /// Scene folder (trained first), run folder or PLY file [default: the demo scene].
+    pub source: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = Mode::Rgb)]
+    pub mode: Mode,
+    /// Training iterations before the picture (scene folders).
+    #[arg(long, default_value_t = 200)]
+    pub iters: u32,
+    #[arg(long, default_value = "screenshots/app.png")]
+    pub out: PathBuf,
+    /// Window size in pixels.
+    #[arg(long, default_value_t = 1280)]
+    pub width: u32,
+    #[arg(long, default_value_t = 800)]
+    pub height: u32,
+    /// Snap the viewport to this training view (photo beside the render) instead of the free camera.
+    #[arg(long)]
+    pub view: Option<usize>,
+    /// Longer side of the free-camera render in pixels.
+    #[arg(long, default_value_t = 512)]
+    pub max_side: u32,
+    /// Resize training images so the longer side is at most this many pixels.
+    #[arg(long)]
+    pub image_max_side: Option<u32>,
+    /// After the picture, keep training and print the viewport frame rate over this many seconds
+    /// (the camera orbits every frame).
+    #[arg(long)]
+    pub measure_fps: Option<f64>,
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
+    let gpu = crate::cli::gpu(args.adapter.as_deref())?;
+    let path = match &args.source {
+        Some(p) => p.clone(),
+        None => crate::cli::demo::demo_scene(super::DEMO_PRESET, None)?,
+    };
+    let mut options = AppOptions { eval_every: 100, max_side: args.max_side, mode: args.mode, ..AppOptions::default() };
+    options.config.iterations = args.iters.max(1);
+    options.load.max_side = args.image_max_side;
+    let source = super::classify(&path, &options)?;
+    let trains = source.trains();
+    let mut h = Harness::new(&gpu, args.width, args.height, options);
+    h.app.open(source);
+
+    let started = Instant::now();
+    let settled = h.run_until(Duration::from_secs(3600), Duration::from_millis(50), |app| {
+        app.session.as_ref().is_some_and(|s| matches!(s.state, RunState::Finished | RunState::ViewOnly | RunState::Failed | RunState::Stopped))
+    });
+    let session = h.app.session.as_ref().context("nothing was opened")?;
+    if !settled || session.state == RunState::Failed {
+        bail!("{}: {}", path.display(), h.app.error_popup.clone().unwrap_or_else(|| "did not load in time".into()));
+    }
+    if trains {
+        eprintln!("trained {} iterations in {:.1} s", session.iteration(), started.elapsed().as_secs_f64());
+    }
+    // The last test-PSNR evaluation lands with the final snapshot; one more frame shows both.
+    h.step();
+    if let Some(index) = args.view {
+        let session = h.app.session.as_mut().context("nothing is open")?;
+        if session.view(ViewRef { test: false, index }).is_none() {
+            bail!("--view {index}: there are {} training views", session.views(false).len());
+        }
+        session.snap_to(ViewRef { test: false, index });
+    }
+    h.settle(Duration::from_secs(60));
+    let image = h.render()?;
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut png = Vec::new();
+    image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    crate::cli::write_atomic(&args.out, &png).with_context(|| format!("writing {}", args.out.display()))?;
+    eprintln!("wrote {}", args.out.display());
+
+    if let Some(seconds) = args.measure_fps {
+        measure_fps(&mut h, seconds, trains)?;
+    }
+    Ok(())
+}
+
+/// Orbits the camera every frame for `seconds` while training continues, and reports how many
+/// viewport frames the render thread finished.
+fn measure_fps(h: &mut Harness, seconds: f64, trains: bool) -> anyhow::Result<()> {
+    if trains {
+        h.app.send(Command::SetIterations(u32::MAX / 2));
+        h.app.send(Command::Resume);
+    }
+    let session = h.app.session.as_mut().context("nothing is open")?;
+    session.unsnap();
+    let start_iteration = session.iteration();
+    let frames_before = session.viewport.info().frames;
+    let started = Instant::now();
+    let mut ui_frames = 0u64;
+    while started.elapsed().as_secs_f64() < seconds {
+        if let Some(cam) = h.app.session.as_mut().and_then(|s| s.camera.as_mut()) {
+            cam.rotate(3.0, 0.0);
+        }
+        h.step();
+        ui_frames += 1;
+        // Like a display's frame pacing: the UI does not wait for the viewport.
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    let session = h.app.session.as_ref().context("nothing is open")?;
+    let info = session.viewport.info();
+    let frames = info.frames - frames_before;
+    let iterations = session.iteration() - start_iteration;
+    println!(
+        "viewport: {frames} frames in {elapsed:.1} s = {:.1} fps at {}x{} with {} Gaussians ({:.0} ms per frame); UI {:.0} frames/s; training {:.2} it/s meanwhile",
+        frames as f64 / elapsed,
+        info.width,
+        info.height,
+        info.num_gaussians,
+        info.frame_ms,
+        ui_frames as f64 / elapsed,
+        iterations as f64 / elapsed
+    );
+    if trains {
+        h.app.send(Command::Stop);
+    }
+    Ok(())
+}

@@ -1,0 +1,433 @@
+//! The one narrow channel between the UI and training: a background thread owns the `Trainer`
+//! (or, for a model opened to look at, the loaded cloud); the UI sends `Command`s and receives
+//! `Message`s over `std::sync::mpsc`. Loading runs on the thread too, so nothing the user opens
+//! can block or crash the UI: every failure arrives as `Message::Error`.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+
+use crate::cli::train::{initial_cloud, load_images, save_checkpoint};
+use crate::gpu::GpuContext;
+use crate::model::{ply, GaussianCloud};
+use crate::render::FlatParams;
+use crate::scene::{self, LoadOptions};
+use crate::train::{ImageView, TrainConfig, Trainer, ViewMetrics};
+
+/// How often the model is copied to the viewer while training runs.
+const SNAPSHOT_INTERVAL: Duration = Duration::from_millis(500);
+
+/// What to open.
+#[derive(Clone, Debug)]
+pub enum Source {
+    /// A scene folder: trained from scratch.
+    Scene { path: PathBuf, options: LoadOptions, config: Box<TrainConfig> },
+    /// A PLY file or a run folder (its `point_cloud.ply`): shown, not trained.
+    Model { path: PathBuf },
+}
+
+impl Source {
+    pub fn path(&self) -> &Path {
+        match self {
+            Source::Scene { path, .. } | Source::Model { path } => path,
+        }
+    }
+
+    pub fn trains(&self) -> bool {
+        matches!(self, Source::Scene { .. })
+    }
+}
+
+/// UI → training.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Command {
+    Start,
+    Pause,
+    Resume,
+    /// Ends training for good (the model stays for saving and export).
+    Stop,
+    /// Writes a run folder: checkpoint.bin, config.json, point_cloud.ply.
+    Save(PathBuf),
+    /// Writes the current model as a PLY file.
+    Export(PathBuf),
+    SetIterations(u32),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunState {
+    Loading,
+    /// Loaded, waiting for `Start`.
+    Ready,
+    Running,
+    Paused,
+    /// Reached its iteration count (a larger `SetIterations` continues).
+    Finished,
+    Stopped,
+    /// A model to look at: nothing to train.
+    ViewOnly,
+    /// Loading or training failed.
+    Failed,
+}
+
+/// What was opened, for the camera list and the ground-truth images.
+#[derive(Debug)]
+pub struct Loaded {
+    pub name: String,
+    pub train: Vec<ImageView>,
+    pub test: Vec<ImageView>,
+    pub iterations: u32,
+    pub warnings: Vec<String>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Stats {
+    pub iteration: u32,
+    pub loss: f64,
+    /// PSNR of the training view of this step.
+    pub psnr: f64,
+    pub num_gaussians: usize,
+    pub iterations_per_second: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct Snapshot {
+    pub iteration: u32,
+    pub params: Arc<FlatParams>,
+    pub sh_degree: u32,
+    pub background: [f32; 3],
+}
+
+/// Training → UI.
+#[derive(Debug)]
+pub enum Message {
+    Loaded(Arc<Loaded>),
+    State(RunState),
+    Stats(Stats),
+    Snapshot(Snapshot),
+    /// Mean test-view metrics at an iteration.
+    Eval { iteration: u32, metrics: ViewMetrics },
+    Saved(PathBuf),
+    Error(String),
+    Finished { iteration: u32 },
+}
+
+/// The UI's end of the channel. Dropping it ends the thread (after the current step).
+pub struct TrainingHandle {
+    commands: Sender<Command>,
+    messages: Receiver<Message>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl TrainingHandle {
+    /// Starts the thread on `source`; `wake` is called after every message (egui's
+    /// `request_repaint`). Test metrics are computed every `eval_every` iterations (0 = never).
+    pub fn spawn(gpu: &GpuContext, source: Source, eval_every: u32, wake: Arc<dyn Fn() + Send + Sync>) -> TrainingHandle {
+        let (commands, command_rx) = mpsc::channel();
+        let (message_tx, messages) = mpsc::channel();
+        let out = Outbox { tx: message_tx, wake };
+        let gpu = gpu.clone();
+        let thread = std::thread::Builder::new()
+            .name("unilift-training".into())
+            .spawn(move || {
+                let mut worker = match load(&gpu, &source, &out) {
+                    Ok(w) => w,
+                    Err(e) => {
+                        out.send(Message::Error(format!("{e:#}")));
+                        out.send(Message::State(RunState::Failed));
+                        return;
+                    }
+                };
+                worker.eval_every = eval_every;
+                worker.run(&command_rx, &out);
+            });
+        let thread = match thread {
+            Ok(t) => Some(t),
+            Err(e) => {
+                // No thread, so no one else will say so: queue the error on our own receiver.
+                let (tx, rx) = mpsc::channel();
+                let _ = tx.send(Message::Error(format!("could not start the training thread: {e}")));
+                let _ = tx.send(Message::State(RunState::Failed));
+                return TrainingHandle { commands, messages: rx, thread: None };
+            }
+        };
+        TrainingHandle { commands, messages, thread }
+    }
+
+    pub fn send(&self, command: Command) {
+        // A finished thread has nothing to do with commands; its last messages say why.
+        let _ = self.commands.send(command);
+    }
+
+    /// Every message that arrived since the last call.
+    pub fn drain(&self) -> Vec<Message> {
+        self.messages.try_iter().collect()
+    }
+}
+
+impl Drop for TrainingHandle {
+    fn drop(&mut self) {
+        // Closing the command channel ends the thread's loop after the step in flight.
+        let (dead, _) = mpsc::channel();
+        self.commands = dead;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Outbox {
+    tx: Sender<Message>,
+    wake: Arc<dyn Fn() + Send + Sync>,
+}
+
+impl Outbox {
+    fn send(&self, message: Message) {
+        let _ = self.tx.send(message);
+        (self.wake)();
+    }
+}
+
+enum Job {
+    Train { trainer: Box<Trainer>, test: Vec<ImageView>, config: TrainConfig },
+    View { cloud: GaussianCloud },
+}
+
+struct Worker {
+    gpu: GpuContext,
+    job: Job,
+    state: RunState,
+    eval_every: u32,
+    last_snapshot: Instant,
+    rate: RateMeter,
+}
+
+/// Loads the source, reports what it found, and sends the first snapshot.
+fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worker> {
+    out.send(Message::State(RunState::Loading));
+    let name = source.path().file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| source.path().display().to_string());
+    let (job, loaded) = match source {
+        Source::Scene { path, options, config } => {
+            let scene = scene::load_scene(path, options)?;
+            if scene.train.is_empty() {
+                bail!("{}: the scene has no training views", path.display());
+            }
+            let train = load_images(&scene.train)?;
+            let test = load_images(&scene.test)?;
+            let cloud = initial_cloud(&scene, config);
+            let trainer = Trainer::new(gpu, &cloud, train.clone(), (**config).clone())?;
+            let loaded = Loaded { name, train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings.clone() };
+            (Job::Train { trainer: Box::new(trainer), test, config: (**config).clone() }, loaded)
+        }
+        Source::Model { path } => {
+            let cloud = crate::cli::render::load_model(path)?;
+            if cloud.is_empty() {
+                bail!("{}: the model has no Gaussians", path.display());
+            }
+            let (train, test, warnings) = run_scene_views(path);
+            (Job::View { cloud }, Loaded { name, train, test, iterations: 0, warnings })
+        }
+    };
+    out.send(Message::Loaded(Arc::new(loaded)));
+    let mut worker = Worker { gpu: gpu.clone(), job, state: RunState::Ready, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default() };
+    if matches!(worker.job, Job::View { .. }) {
+        worker.state = RunState::ViewOnly;
+    }
+    out.send(Message::State(worker.state));
+    worker.snapshot(out)?;
+    Ok(worker)
+}
+
+/// A run folder's `metrics.json` names the scene it was trained on: its cameras and photos make
+/// "snap to training camera" work for a finished run too. Any problem only costs the cameras.
+fn run_scene_views(model: &Path) -> (Vec<ImageView>, Vec<ImageView>, Vec<String>) {
+    let attempt = || -> anyhow::Result<(Vec<ImageView>, Vec<ImageView>)> {
+        if !model.is_dir() {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        let metrics_path = model.join("metrics.json");
+        let Ok(text) = std::fs::read_to_string(&metrics_path) else { return Ok((Vec::new(), Vec::new())) };
+        let metrics: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", metrics_path.display()))?;
+        let Some(scene_path) = metrics["scene"].as_str() else { return Ok((Vec::new(), Vec::new())) };
+        let max_side = metrics["resolution"].as_array().and_then(|r| r.iter().filter_map(|v| v.as_u64()).max()).map(|v| v as u32);
+        let options = LoadOptions { max_side, ..LoadOptions::default() };
+        let scene = scene::load_scene(Path::new(scene_path), &options)?;
+        Ok((load_images(&scene.train)?, load_images(&scene.test)?))
+    };
+    match attempt() {
+        Ok((train, test)) => (train, test, Vec::new()),
+        Err(e) => (Vec::new(), Vec::new(), vec![format!("no cameras for this run: {e:#}")]),
+    }
+}
+
+impl Worker {
+    fn run(&mut self, commands: &Receiver<Command>, out: &Outbox) {
+        loop {
+            // Block while idle; between steps only look.
+            let command = if self.state == RunState::Running {
+                match commands.try_recv() {
+                    Ok(c) => Some(c),
+                    Err(TryRecvError::Empty) => None,
+                    Err(TryRecvError::Disconnected) => return,
+                }
+            } else {
+                match commands.recv() {
+                    Ok(c) => Some(c),
+                    Err(_) => return,
+                }
+            };
+            if let Some(c) = command {
+                if let Err(e) = self.handle(c, out) {
+                    out.send(Message::Error(format!("{e:#}")));
+                }
+                continue;
+            }
+            if let Err(e) = self.step(out) {
+                out.send(Message::Error(format!("training stopped: {e:#}")));
+                self.set_state(RunState::Stopped, out);
+            }
+        }
+    }
+
+    fn set_state(&mut self, state: RunState, out: &Outbox) {
+        if self.state != state {
+            self.state = state;
+            out.send(Message::State(state));
+        }
+    }
+
+    fn handle(&mut self, command: Command, out: &Outbox) -> anyhow::Result<()> {
+        let trains = matches!(self.job, Job::Train { .. });
+        match command {
+            Command::Start | Command::Resume if trains && matches!(self.state, RunState::Ready | RunState::Paused) => {
+                self.rate = RateMeter::default();
+                self.set_state(RunState::Running, out);
+            }
+            Command::Pause if self.state == RunState::Running => {
+                self.set_state(RunState::Paused, out);
+                self.snapshot(out)?;
+            }
+            Command::Stop if trains && matches!(self.state, RunState::Ready | RunState::Running | RunState::Paused) => {
+                self.set_state(RunState::Stopped, out);
+                self.snapshot(out)?;
+            }
+            Command::SetIterations(n) => {
+                if let Job::Train { trainer, config, .. } = &mut self.job {
+                    let n = n.max(trainer.step_count()).max(1);
+                    trainer.config.iterations = n;
+                    config.iterations = n;
+                    if self.state == RunState::Finished && !trainer.is_done() {
+                        self.set_state(RunState::Paused, out);
+                    }
+                }
+            }
+            Command::Save(dir) => {
+                let Job::Train { trainer, config, .. } = &self.job else {
+                    bail!("nothing to save: this model is not being trained (use Export PLY)");
+                };
+                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                save_checkpoint(&dir, &trainer.checkpoint()?)?;
+                crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
+                    .with_context(|| format!("writing {}", dir.join("config.json").display()))?;
+                ply::write_ply(&dir.join("point_cloud.ply"), &trainer.cloud()?)?;
+                out.send(Message::Saved(dir));
+            }
+            Command::Export(path) => {
+                match &self.job {
+                    Job::Train { trainer, .. } => ply::write_ply(&path, &trainer.cloud()?)?,
+                    Job::View { cloud } => ply::write_ply(&path, cloud)?,
+                }
+                out.send(Message::Saved(path));
+            }
+            // Commands that do not apply in this state (pause while paused...) change nothing.
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn step(&mut self, out: &Outbox) -> anyhow::Result<()> {
+        let Job::Train { trainer, test, .. } = &mut self.job else {
+            self.state = RunState::ViewOnly;
+            return Ok(());
+        };
+        if trainer.is_done() {
+            let iteration = trainer.step_count();
+            self.set_state(RunState::Finished, out);
+            self.evaluate(out)?;
+            self.snapshot(out)?;
+            out.send(Message::Finished { iteration });
+            return Ok(());
+        }
+        let stats = trainer.step()?;
+        let rate = self.rate.tick(stats.step);
+        out.send(Message::Stats(Stats {
+            iteration: stats.step,
+            loss: stats.loss.loss,
+            psnr: stats.loss.psnr(),
+            num_gaussians: stats.num_gaussians,
+            iterations_per_second: rate,
+        }));
+        let eval_due = self.eval_every > 0 && !test.is_empty() && stats.step % self.eval_every == 0;
+        if eval_due {
+            self.evaluate(out)?;
+        }
+        if self.last_snapshot.elapsed() >= SNAPSHOT_INTERVAL {
+            self.snapshot(out)?;
+        }
+        Ok(())
+    }
+
+    fn evaluate(&mut self, out: &Outbox) -> anyhow::Result<()> {
+        if let Job::Train { trainer, test, .. } = &mut self.job {
+            if !test.is_empty() {
+                let metrics = trainer.evaluate(test)?;
+                out.send(Message::Eval { iteration: trainer.step_count(), metrics });
+            }
+        }
+        Ok(())
+    }
+
+    fn snapshot(&mut self, out: &Outbox) -> anyhow::Result<()> {
+        self.last_snapshot = Instant::now();
+        let snapshot = match &self.job {
+            Job::Train { trainer, config, .. } => Snapshot {
+                iteration: trainer.step_count(),
+                params: Arc::new(trainer.model().download_flat(&self.gpu)?),
+                sh_degree: config.active_sh_degree(trainer.step_count()),
+                background: config.background,
+            },
+            Job::View { cloud } => Snapshot { iteration: 0, params: Arc::new(FlatParams::from_cloud(cloud)), sh_degree: cloud.sh_degree, background: [0.0; 3] },
+        };
+        out.send(Message::Snapshot(snapshot));
+        Ok(())
+    }
+}
+
+/// Iterations per second over roughly the last second.
+#[derive(Default)]
+struct RateMeter {
+    window_start: Option<(Instant, u32)>,
+    rate: f64,
+}
+
+impl RateMeter {
+    fn tick(&mut self, step: u32) -> f64 {
+        let now = Instant::now();
+        match self.window_start {
+            None => self.window_start = Some((now, step)),
+            Some((t0, s0)) => {
+                let dt = now.duration_since(t0).as_secs_f64();
+                if dt >= 1.0 || self.rate == 0.0 && dt > 0.0 {
+                    self.rate = (step - s0) as f64 / dt;
+                }
+                if dt >= 1.0 {
+                    self.window_start = Some((now, step));
+                }
+            }
+        }
+        self.rate
+    }
+}

@@ -1,0 +1,174 @@
+//! The contrastive loss on rendered instance features (shaders/contrastive.wgsl): pixels are
+//! sampled on the CPU, where the mask is, grouped by mask id; everything else runs on the GPU.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use rand::Rng;
+
+use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, Binding, Kernel};
+use crate::gpu::GpuContext;
+
+/// Channels per level.
+pub const FEATURE_DIM: usize = 16;
+/// Clusters with at most this many samples take no part (released OmniSeg3D code).
+pub const MIN_CLUSTER_SAMPLES: usize = 20;
+
+/// Mirrors `ContrastParams` in shaders/contrastive.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ContrastParams {
+    pub num_samples: u32,
+    pub num_clusters: u32,
+    pub channels: u32,
+    pub offset: u32,
+    pub loss_weight: f32,
+    pub norm_weight: f32,
+    pub _pad: [f32; 2],
+}
+
+/// Sampled pixels grouped by cluster (mask id), as the kernels want them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SampleSet {
+    /// Pixel index per sample, cluster by cluster.
+    pub pixels: Vec<u32>,
+    /// Cluster index per sample.
+    pub cluster: Vec<u32>,
+    /// `offsets[k]..offsets[k + 1]` are cluster k's samples.
+    pub offsets: Vec<u32>,
+    /// Mask id of each cluster.
+    pub ids: Vec<u16>,
+}
+
+impl SampleSet {
+    pub fn num_clusters(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// Draws `count` pixels uniformly with replacement and keeps the mask ids with more than
+    /// `MIN_CLUSTER_SAMPLES` samples.
+    pub fn draw(mask: &[u16], count: usize, rng: &mut impl Rng) -> SampleSet {
+        let mut by_id: BTreeMap<u16, Vec<u32>> = BTreeMap::new();
+        if mask.is_empty() {
+            return SampleSet::default();
+        }
+        for _ in 0..count {
+            let p = rng.random_range(0..mask.len());
+            by_id.entry(mask[p]).or_default().push(p as u32);
+        }
+        let mut set = SampleSet { offsets: vec![0], ..Default::default() };
+        for (id, pixels) in by_id {
+            if pixels.len() <= MIN_CLUSTER_SAMPLES {
+                continue;
+            }
+            let k = set.ids.len() as u32;
+            set.cluster.extend(std::iter::repeat_n(k, pixels.len()));
+            set.pixels.extend(pixels);
+            set.offsets.push(set.pixels.len() as u32);
+            set.ids.push(id);
+        }
+        set
+    }
+}
+
+pub struct ContrastiveLoss {
+    ctx: GpuContext,
+    kernels: [Arc<Kernel>; 5],
+    pub partials: wgpu::Buffer,
+    partials_len: usize,
+}
+
+impl ContrastiveLoss {
+    pub fn new(ctx: &GpuContext) -> ContrastiveLoss {
+        use Binding::{Read as R, ReadWrite as W, Uniform as U};
+        let flags: &[&str] = if ctx.caps.float_atomics { &["FLOAT_ATOMICS"] } else { &[] };
+        let src = preprocess(include_str!("../../shaders/contrastive.wgsl"), flags, &[]);
+        let key = format!("contrastive_{}", flags.join("_"));
+        let b = [U, R, R, R, R, W, W, W, W, W, W, W, W];
+        let kernels = ["normalize", "centroids_and_temperatures", "logits", "centroid_grad_kernel", "scatter"]
+            .map(|e| Kernel::get(ctx, &key, &src, e, &b));
+        ContrastiveLoss { ctx: ctx.clone(), kernels, partials: storage_buffer(ctx, "contrastive partials", 16), partials_len: 0 }
+    }
+
+    /// Number of f32 in `partials` (loss partial sums) after the last `record`.
+    pub fn partials_len(&self) -> usize {
+        self.partials_len
+    }
+
+    /// Records the loss for the 16 channels at `offset` of a `channels`-channel feature image,
+    /// adding `loss_weight · dL/dF` (+ the norm regulariser) into `v_extra`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        features: &wgpu::Buffer,
+        v_extra: &wgpu::Buffer,
+        channels: usize,
+        offset: usize,
+        samples: &SampleSet,
+        loss_weight: f32,
+        norm_weight: f32,
+    ) {
+        let s = samples.pixels.len();
+        let k = samples.num_clusters();
+        if s == 0 || k == 0 {
+            self.partials_len = 0;
+            return;
+        }
+        let ctx = &self.ctx;
+        let params = ContrastParams {
+            num_samples: s as u32,
+            num_clusters: k as u32,
+            channels: channels as u32,
+            offset: offset as u32,
+            loss_weight,
+            norm_weight,
+            _pad: [0.0; 2],
+        };
+        let params = uniform_from(ctx, "contrastive params", &params);
+        let pixels = storage_from(ctx, "sample pixels", &samples.pixels);
+        let cluster = storage_from(ctx, "sample clusters", &samples.cluster);
+        let offsets = storage_from(ctx, "cluster offsets", &samples.offsets);
+        let d = FEATURE_DIM as u64 * 4;
+        let fhat = storage_buffer(ctx, "normalised samples", s as u64 * d);
+        let centroids = storage_buffer(ctx, "centroids", k as u64 * d);
+        let phi = storage_buffer(ctx, "temperatures", k as u64 * 4);
+        let sums = storage_buffer(ctx, "sample sums", s as u64 * 4);
+        let sample_grad = storage_buffer(ctx, "sample gradients", s as u64 * d);
+        let centroid_grad = storage_buffer(ctx, "centroid gradients", k as u64 * d);
+        let g = groups_1d(s as u32);
+        self.partials_len = (g[0] * g[1]) as usize;
+        if self.partials.size() < (self.partials_len * 4) as u64 {
+            self.partials = storage_buffer(ctx, "contrastive partials", (self.partials_len * 4) as u64);
+        }
+        let b = [&params, features, &pixels, &cluster, &offsets, &fhat, &centroids, &phi, &sums, &sample_grad, &centroid_grad, v_extra, &self.partials];
+        self.kernels[0].dispatch(ctx, encoder, &b, g);
+        self.kernels[1].dispatch(ctx, encoder, &b, [k as u32, 1, 1]);
+        self.kernels[2].dispatch(ctx, encoder, &b, g);
+        self.kernels[3].dispatch(ctx, encoder, &b, [k as u32, 1, 1]);
+        self.kernels[4].dispatch(ctx, encoder, &b, g);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn draw_groups_by_id_and_drops_small_clusters() {
+        // 90% id 3, 10% id 9 over 1000 pixels; 8 samples of id 9 expected from 80 draws → dropped.
+        let mask: Vec<u16> = (0..1000).map(|i| if i < 900 { 3 } else { 9 }).collect();
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+        let set = SampleSet::draw(&mask, 80, &mut rng);
+        assert_eq!(set.ids, vec![3]);
+        assert_eq!(*set.offsets.last().unwrap() as usize, set.pixels.len());
+        assert!(set.pixels.iter().all(|&p| mask[p as usize] == 3));
+        let big = SampleSet::draw(&mask, 4000, &mut rng);
+        assert_eq!(big.ids, vec![3, 9]);
+        let k9 = &big.pixels[big.offsets[1] as usize..big.offsets[2] as usize];
+        assert!(k9.iter().all(|&p| mask[p as usize] == 9));
+        assert!(big.cluster[..big.offsets[1] as usize].iter().all(|&c| c == 0));
+        assert_eq!(std::mem::size_of::<ContrastParams>(), 32);
+    }
+}

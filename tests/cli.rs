@@ -1,0 +1,89 @@
+//! The real binary on a generated scene: synth → train (with checkpoint and resume) → render,
+//! and clear errors for bad input.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn unilift(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_unilift")).args(args).env("WGPU_BACKEND", "vulkan").output().expect("run unilift")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("unilift-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn ok(out: &std::process::Output) -> String {
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "unilift failed:\n{text}");
+    text
+}
+
+fn metrics(run: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn synth_train_resume_render() {
+    if common::gpu::context().is_none() {
+        return;
+    }
+    let dir = temp_dir("pipeline");
+    let scene = dir.join("scene");
+    let run = dir.join("run");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
+    let text = ok(&unilift(&["train", &s(&scene), "--out", &s(&run), "--iters", "40", "--save-every", "20", "--quiet"]));
+    assert!(text.contains("test views: PSNR"), "{text}");
+    for f in ["config.json", "point_cloud.ply", "metrics.json", "checkpoint.bin"] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let m = metrics(&run);
+    assert_eq!(m["iterations"], 40);
+    assert!(m["test"]["psnr"].as_f64().unwrap() > 10.0, "{m}");
+    let config: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["iterations"], 40);
+
+    let text = ok(&unilift(&["train", &s(&scene), "--resume", &s(&run), "--iters", "60", "--quiet"]));
+    assert!(text.contains("resumed at iteration 40"), "{text}");
+    assert_eq!(metrics(&run)["iterations"], 60);
+
+    let stems: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(scene.join("splits.json")).unwrap()).unwrap();
+    let test_stems: Vec<&str> = stems["test"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    for mode in ["rgb", "depth", "alpha"] {
+        let out = dir.join(format!("render-{mode}"));
+        ok(&unilift(&["render", &s(&run), "--scene", &s(&scene), "--split", "test", "--mode", mode, "--out", &s(&out)]));
+        for stem in &test_stems {
+            let img = image::open(out.join(format!("{stem}.png"))).unwrap().to_rgb8();
+            let (lo, hi) = img.pixels().fold((255u8, 0u8), |(lo, hi), p| (lo.min(p[0]), hi.max(p[0])));
+            assert!(hi > lo + 20, "{mode} render of {stem} is flat ({lo}..{hi})");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let dir = temp_dir("errors");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = unilift(&["train", &s(&empty), "--out", &s(&dir.join("run")), "--iters", "1"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("empty"), "error does not name the folder: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+
+    let bad_ply = dir.join("bad.ply");
+    std::fs::write(&bad_ply, b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\nend_header\n\x00\x01").unwrap();
+    let out = unilift(&["render", &s(&bad_ply), "--scene", &s(&empty), "--out", &s(&dir.join("r"))]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.ply"), "error does not name the file: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
