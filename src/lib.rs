@@ -9,6 +9,8 @@
 //! - [`synth`]: generated benchmark scenes with ground-truth instances.
 //! - [`eval`]: the published segmentation and image metrics.
 
+#[cfg(feature = "gui")]
+pub mod app;
 pub mod cli;
 pub mod eval;
 pub mod gpu;

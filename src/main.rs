@@ -28,6 +28,12 @@ enum Command {
     Bench(unilift::cli::bench::BenchArgs),
     /// The main job on a built-in scene: generate a synthetic room, train it, render test views.
     Demo(unilift::cli::demo::DemoArgs),
+    /// Open the viewer on a scene folder (trains it live), a run folder or a PLY file.
+    #[cfg(feature = "gui")]
+    View(unilift::app::ViewArgs),
+    /// Render the viewer offscreen to a PNG (after training a scene for `--iters`).
+    #[cfg(feature = "gui")]
+    Screenshot(unilift::app::ScreenshotArgs),
     /// List the GPU adapters wgpu can use (for `--adapter`).
     Adapters,
     Synth(unilift::synth::SynthArgs),
@@ -37,10 +43,18 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        // Without arguments: the viewer on the demo scene (headless builds: a pointer to --help).
+        #[cfg(feature = "gui")]
+        None => unilift::app::run_default(),
+        #[cfg(not(feature = "gui"))]
         None => {
             println!("unilift: run `unilift --help` for the commands");
             Ok(())
         }
+        #[cfg(feature = "gui")]
+        Some(Command::View(args)) => unilift::app::run_view(&args),
+        #[cfg(feature = "gui")]
+        Some(Command::Screenshot(args)) => unilift::app::screenshot::run(&args),
         Some(Command::Train(args)) => unilift::cli::train::run(&args),
         Some(Command::Render(args)) => unilift::cli::render::run(&args),
         Some(Command::Bench(args)) => unilift::cli::bench::run(&args),

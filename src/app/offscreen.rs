@@ -24,6 +24,7 @@ pub struct Harness {
     size: [u32; 2],
     time: f64,
     last_output: Option<egui::FullOutput>,
+    pending_free: Vec<egui::TextureId>,
 }
 
 impl Harness {
@@ -33,7 +34,7 @@ impl Harness {
         let renderer: SharedRenderer = Arc::new(egui::mutex::RwLock::new(renderer));
         let egui = egui::Context::default();
         let app = ViewerApp::new(gpu, renderer.clone(), &egui, options, RecentFiles::in_memory());
-        Harness { egui, app, gpu: gpu.clone(), renderer, size: [width.max(64), height.max(64)], time: 0.0, last_output: None }
+        Harness { egui, app, gpu: gpu.clone(), renderer, size: [width.max(64), height.max(64)], time: 0.0, last_output: None, pending_free: Vec::new() }
     }
 
     /// Runs one frame with the given input events (1/30 s later than the last).
@@ -51,15 +52,15 @@ impl Harness {
         };
         input.viewports.entry(egui::ViewportId::ROOT).or_default().native_pixels_per_point = Some(1.0);
         // Textures the previous frame released are no longer drawn: free them now.
-        if let Some(prev) = self.last_output.take() {
+        {
             let mut r = self.renderer.write();
-            for id in &prev.textures_delta.free {
-                r.free_texture(id);
+            for id in self.pending_free.drain(..) {
+                r.free_texture(&id);
             }
         }
         let app = &mut self.app;
-        let output = self.egui.run_ui(input, |ui| app.ui(ui));
-        self.apply_textures(&output.textures_delta);
+        let mut output = self.egui.run_ui(input, |ui| app.ui(ui));
+        self.apply_textures(&mut output.textures_delta);
         self.last_output = Some(output);
     }
 
@@ -93,11 +94,15 @@ impl Harness {
         self.step();
     }
 
-    fn apply_textures(&mut self, delta: &egui::TexturesDelta) {
+    /// Uploads new textures now; frees wait for the next frame (this one may still draw them).
+    fn apply_textures(&mut self, delta: &mut egui::TexturesDelta) {
         let mut r = self.renderer.write();
-        for (id, image) in &delta.set {
-            r.update_texture(&self.gpu.device, &self.gpu.queue, *id, image);
+        for (id, images) in delta.set.drain() {
+            for image in images {
+                r.update_texture(&self.gpu.device, &self.gpu.queue, id, &image);
+            }
         }
+        self.pending_free.extend(delta.free.drain());
     }
 
     /// Paints the last frame: RGBA8 pixels, `width × height`.

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 
 use super::offscreen::Harness;
-use super::training_thread::{Command, RunState, Source};
+use super::training_thread::{Command, RunState};
 use super::window::{AppOptions, ViewRef};
 use crate::cli::render::Mode;
 

@@ -418,7 +418,7 @@ impl ViewerApp {
 
     fn modals(&mut self, ctx: &egui::Context) {
         if let Some(message) = self.error_popup.clone() {
-            let r = egui::Modal::new(egui::Id::new("error")).show(ctx, |ui| {
+            let r = egui::Modal::new(egui::Id::unique("unilift error dialog")).show(ctx, |ui| {
                 ui.heading("Error");
                 ui.label(message);
                 ui.button("OK").clicked()
@@ -433,7 +433,7 @@ impl ViewerApp {
             Confirm::Open(_) => "Open another file and discard the training results that are not saved?",
         };
         let mut answer = None;
-        let r = egui::Modal::new(egui::Id::new("confirm")).show(ctx, |ui| {
+        let r = egui::Modal::new(egui::Id::unique("unilift confirm dialog")).show(ctx, |ui| {
             ui.heading("Unsaved training");
             ui.label(question);
             ui.horizontal(|ui| {

@@ -1,6 +1,7 @@
 //! Losses, optimizer, densification and the training loop.
 
 pub mod adam;
+pub mod codebook;
 pub mod config;
 pub mod contrastive;
 pub mod densify;

@@ -1,0 +1,296 @@
+//! The object-level codebook (shaders/codebook.wgsl): association of rendered features with L
+//! codes, the area-aware cost matrix and its one-to-one assignment (CPU, `lsap`), and the
+//! sparsity and concentration losses that train the codebook.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use crate::gpu::kernel::{groups_1d, storage_buffer, storage_from, uniform_from, Binding, Kernel};
+use crate::gpu::GpuContext;
+
+pub const CODE_DIM: usize = 16;
+const CHUNK: usize = 256;
+
+/// Mirrors `CodebookParams` in shaders/codebook.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct CodebookParams {
+    pub count: u32,
+    pub channels: u32,
+    pub offset: u32,
+    pub codes: u32,
+    pub num_chunks: u32,
+    pub l1_concentration: u32,
+    pub _pad: [u32; 2],
+    pub sparsity_scale: f32,
+    pub concentration_scale: f32,
+    pub _pad2: [f32; 2],
+}
+
+/// A view's mask as the kernels want it: pixels grouped by mask id (ascending), cut into chunks
+/// of at most 256 pixels of one mask.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MaskLayout {
+    pub pixels: Vec<u32>,
+    /// (mask index, start, end) per chunk, flattened.
+    pub chunks: Vec<u32>,
+    /// Mask ids in ascending order; mask index i is `ids[i]`.
+    pub ids: Vec<u16>,
+    pub areas: Vec<u32>,
+}
+
+impl MaskLayout {
+    pub fn from_mask(mask: &[u16]) -> MaskLayout {
+        let mut groups: BTreeMap<u16, Vec<u32>> = BTreeMap::new();
+        for (p, &id) in mask.iter().enumerate() {
+            groups.entry(id).or_default().push(p as u32);
+        }
+        let mut layout = MaskLayout::default();
+        for (m, (id, pixels)) in groups.into_iter().enumerate() {
+            let base = layout.pixels.len();
+            for start in (0..pixels.len()).step_by(CHUNK) {
+                let end = (start + CHUNK).min(pixels.len());
+                layout.chunks.extend_from_slice(&[m as u32, (base + start) as u32, (base + end) as u32]);
+            }
+            layout.ids.push(id);
+            layout.areas.push(pixels.len() as u32);
+            layout.pixels.extend(pixels);
+        }
+        layout
+    }
+
+    pub fn num_chunks(&self) -> usize {
+        self.chunks.len() / 3
+    }
+
+    /// Per-mask association with every code, `[masks × codes]`, from the per-chunk sums.
+    pub fn mask_association(&self, chunk_sums: &[f32], codes: usize) -> Vec<f64> {
+        let mut out = vec![0.0f64; self.ids.len() * codes];
+        for (c, chunk) in self.chunks.chunks_exact(3).enumerate() {
+            let m = chunk[0] as usize;
+            for k in 0..codes {
+                out[m * codes + k] += chunk_sums[c * codes + k] as f64;
+            }
+        }
+        out
+    }
+}
+
+/// One-to-one assignment of masks to codes maximising the association (`area_aware`: the
+/// summed probability, Unified-Lift Eq. 5; otherwise divided by the mask area, as Panoptic
+/// Lifting). Masks beyond the number of codes (by ascending id) map to code 0.
+pub fn assign_codes(association: &[f64], areas: &[u32], codes: usize, area_aware: bool) -> Vec<u32> {
+    let masks = areas.len();
+    let rows = masks.min(codes);
+    let mut score = Vec::with_capacity(rows * codes);
+    for m in 0..rows {
+        let scale = if area_aware { 1.0 } else { 1.0 / areas[m].max(1) as f64 };
+        score.extend(association[m * codes..(m + 1) * codes].iter().map(|v| v * scale));
+    }
+    let mut labels = vec![0u32; masks];
+    if let Ok((r, c)) = lsap::solve(rows, codes, &score, true) {
+        for (m, k) in r.into_iter().zip(c) {
+            labels[m] = k as u32;
+        }
+    }
+    labels
+}
+
+/// Codebook values with their Adam moments.
+pub struct Codebook {
+    pub codes: usize,
+    pub values: wgpu::Buffer,
+    pub m: wgpu::Buffer,
+    pub v: wgpu::Buffer,
+    pub step: u32,
+}
+
+impl Codebook {
+    /// Released initialisation: uniform in ±0.25.
+    pub fn new(ctx: &GpuContext, codes: usize, seed: u64) -> Codebook {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(seed ^ 0xc0de);
+        let init: Vec<f32> = (0..codes * CODE_DIM).map(|_| rng.random_range(-0.25..0.25)).collect();
+        Codebook::from_values(ctx, &init)
+    }
+
+    pub fn from_values(ctx: &GpuContext, values: &[f32]) -> Codebook {
+        let bytes = (values.len() * 4) as u64;
+        Codebook {
+            codes: values.len() / CODE_DIM,
+            values: storage_from(ctx, "codebook", values),
+            m: storage_buffer(ctx, "codebook m", bytes),
+            v: storage_buffer(ctx, "codebook v", bytes),
+            step: 0,
+        }
+    }
+}
+
+/// Per-pixel outputs of the association pass.
+pub struct Association {
+    pub lse: wgpu::Buffer,
+    pub argmax: wgpu::Buffer,
+    pub chunk_sums: wgpu::Buffer,
+    pub layout_pixels: wgpu::Buffer,
+    pub layout_chunks: wgpu::Buffer,
+    pub keep: wgpu::Buffer,
+    pub count: usize,
+}
+
+pub struct CodebookKernels {
+    ctx: GpuContext,
+    kernels: [Arc<Kernel>; 4],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CodebookLossWeights {
+    pub sparsity: f32,
+    pub concentration: f32,
+    pub l1_concentration: bool,
+}
+
+impl CodebookKernels {
+    pub fn new(ctx: &GpuContext) -> CodebookKernels {
+        use Binding::{Read as R, ReadWrite as W, Uniform as U};
+        let src = include_str!("../../shaders/codebook.wgsl");
+        let b = [U, R, R, R, R, R, R, W, W, W, W, W, W];
+        let kernels = ["code_lse", "cost_partials", "grad_partials", "grad_reduce"].map(|e| Kernel::get(ctx, "codebook", src, e, &b));
+        CodebookKernels { ctx: ctx.clone(), kernels }
+    }
+
+    /// A placeholder for a binding the entry point does not touch (writable bindings may not
+    /// alias, so each gets its own).
+    fn dummy(&self) -> wgpu::Buffer {
+        storage_buffer(&self.ctx, "unused", 16)
+    }
+
+    /// `argmax_k F_n · c_k` for `count` feature vectors of `channels` floats (16 used at `offset`).
+    pub fn record_argmax(&self, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, count: usize, channels: usize, offset: usize, codebook: &Codebook) -> (wgpu::Buffer, wgpu::Buffer) {
+        let ctx = &self.ctx;
+        let params = CodebookParams { count: count as u32, channels: channels as u32, offset: offset as u32, codes: codebook.codes as u32, ..Default::default() };
+        let params = uniform_from(ctx, "codebook params", &params);
+        let lse = storage_buffer(ctx, "lse", count as u64 * 4);
+        let argmax = storage_buffer(ctx, "argmax", count as u64 * 4);
+        let r = self.dummy();
+        let w: [wgpu::Buffer; 4] = std::array::from_fn(|_| self.dummy());
+        let b = [&params, features, &codebook.values, &r, &r, &r, &r, &lse, &argmax, &w[0], &w[1], &w[2], &w[3]];
+        self.kernels[0].dispatch(ctx, encoder, &b, groups_1d(count as u32));
+        (lse, argmax)
+    }
+
+    /// Association pass over a view: per-pixel lse/argmax and per-chunk code sums.
+    pub fn record_association(&self, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, channels: usize, offset: usize, layout: &MaskLayout, codebook: &Codebook) -> Association {
+        let ctx = &self.ctx;
+        let count = layout.pixels.len();
+        let (lse, argmax) = self.record_argmax(encoder, features, count, channels, offset, codebook);
+        let chunks = layout.num_chunks();
+        let params = CodebookParams {
+            count: count as u32,
+            channels: channels as u32,
+            offset: offset as u32,
+            codes: codebook.codes as u32,
+            num_chunks: chunks as u32,
+            ..Default::default()
+        };
+        let params = uniform_from(ctx, "codebook params", &params);
+        let pixels = storage_from(ctx, "mask pixels", &layout.pixels);
+        let chunk_buf = storage_from(ctx, "mask chunks", &layout.chunks);
+        let keep = storage_from(ctx, "keep", &vec![1u32; count]);
+        let chunk_sums = storage_buffer(ctx, "chunk code sums", (chunks * codebook.codes * 4) as u64);
+        let r = self.dummy();
+        let w: [wgpu::Buffer; 3] = std::array::from_fn(|_| self.dummy());
+        let b = [&params, features, &codebook.values, &pixels, &chunk_buf, &r, &keep, &lse, &argmax, &chunk_sums, &w[0], &w[1], &w[2]];
+        self.kernels[1].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
+        Association { lse, argmax, chunk_sums, layout_pixels: pixels, layout_chunks: chunk_buf, keep, count }
+    }
+
+    /// Codebook gradient of the sparsity and concentration losses for the given pseudo-labels
+    /// (one code per mask). Returns (gradient [codes × 16], loss sums [2 · chunks]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_losses(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        features: &wgpu::Buffer,
+        channels: usize,
+        offset: usize,
+        layout: &MaskLayout,
+        assoc: &Association,
+        labels: &[u32],
+        kept_pixels: usize,
+        weights: &CodebookLossWeights,
+        codebook: &Codebook,
+    ) -> (wgpu::Buffer, wgpu::Buffer) {
+        let ctx = &self.ctx;
+        let chunks = layout.num_chunks();
+        let codes = codebook.codes;
+        let n = kept_pixels.max(1) as f32;
+        let params = CodebookParams {
+            count: assoc.count as u32,
+            channels: channels as u32,
+            offset: offset as u32,
+            codes: codes as u32,
+            num_chunks: chunks as u32,
+            l1_concentration: weights.l1_concentration as u32,
+            sparsity_scale: weights.sparsity / (n * (codes as f32).ln().max(1e-6)),
+            concentration_scale: weights.concentration / n,
+            ..Default::default()
+        };
+        let params = uniform_from(ctx, "codebook params", &params);
+        let labels = storage_from(ctx, "mask labels", labels);
+        let grad_part = storage_buffer(ctx, "codebook gradient partials", (chunks * codes * CODE_DIM * 4) as u64);
+        let loss_part = storage_buffer(ctx, "codebook loss partials", (chunks * 2 * 4) as u64);
+        let grad = storage_buffer(ctx, "codebook gradient", (codes * CODE_DIM * 4) as u64);
+        let b = [
+            &params,
+            features,
+            &codebook.values,
+            &assoc.layout_pixels,
+            &assoc.layout_chunks,
+            &labels,
+            &assoc.keep,
+            &assoc.lse,
+            &assoc.argmax,
+            &assoc.chunk_sums,
+            &grad_part,
+            &loss_part,
+            &grad,
+        ];
+        self.kernels[2].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
+        self.kernels[3].dispatch_1d(ctx, encoder, &b, (codes * CODE_DIM) as u32);
+        (grad, loss_part)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layout_groups_and_chunks() {
+        let mut mask = vec![7u16; 600];
+        mask[5] = 2;
+        mask[599] = 2;
+        let l = MaskLayout::from_mask(&mask);
+        assert_eq!(l.ids, vec![2, 7]);
+        assert_eq!(l.areas, vec![2, 598]);
+        assert_eq!(&l.pixels[..2], &[5, 599]);
+        // mask 2: one chunk; mask 7: 598 pixels -> 3 chunks.
+        assert_eq!(l.num_chunks(), 4);
+        assert_eq!(&l.chunks[3..6], &[1, 2, 258]);
+        assert_eq!(std::mem::size_of::<CodebookParams>(), 48);
+    }
+
+    #[test]
+    fn assignment_is_one_to_one_and_area_aware() {
+        // Mask 0 is large and spreads over codes 0 and 1; mask 1 is small and sure of code 0.
+        let association = vec![60.0, 40.0, 0.0, 9.0, 1.0, 0.0];
+        let areas = [100, 10];
+        let aware = assign_codes(&association, &areas, 3, true);
+        assert_eq!(aware, vec![0, 1]);
+        let normalised = assign_codes(&association, &areas, 3, false);
+        assert_eq!(normalised, vec![1, 0]);
+        // More masks than codes: the extra ones map to code 0.
+        let labels = assign_codes(&[1.0, 0.0, 0.0, 1.0, 0.5, 0.5], &[1, 1, 1], 2, true);
+        assert_eq!(labels, vec![0, 1, 0]);
+    }
+}

@@ -1,0 +1,78 @@
+//! The GPU codebook association (cost matrix) and the codebook losses' gradient against a CPU
+//! f64 reference and central finite differences.
+
+mod common;
+
+use rand::{Rng, SeedableRng};
+use unilift::gpu::kernel::read_buffers;
+use unilift::train::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, CODE_DIM as D};
+
+fn softmax_row(f: &[f64], book: &[f64], codes: usize) -> Vec<f64> {
+    let z: Vec<f64> = (0..codes).map(|k| (0..D).map(|d| f[d] * book[k * D + d]).sum()).collect();
+    let m = z.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let s: f64 = z.iter().map(|v| (v - m).exp()).sum();
+    z.iter().map(|v| (v - m).exp() / s).collect()
+}
+
+fn losses(features: &[f64], book: &[f64], codes: usize, mask: &[u16], layout: &MaskLayout, labels: &[u32], w: &CodebookLossWeights, l1: bool) -> f64 {
+    let n = mask.len() as f64;
+    let mut total = 0.0;
+    for (p, &id) in mask.iter().enumerate() {
+        let m = layout.ids.iter().position(|&i| i == id).unwrap();
+        let label = labels[m] as usize;
+        let f = &features[p * D..(p + 1) * D];
+        let prob = softmax_row(f, book, codes);
+        total += w.sparsity as f64 * -prob[label].ln() / ((codes as f64).ln() * n);
+        let norm = f.iter().map(|v| v * v).sum::<f64>().sqrt() + 1e-6;
+        let diff: Vec<f64> = (0..D).map(|d| book[label * D + d] - f[d] / norm).collect();
+        let dist = if l1 { diff.iter().map(|v| v.abs()).sum::<f64>() } else { diff.iter().map(|v| v * v).sum::<f64>().sqrt() };
+        total += w.concentration as f64 * dist / n;
+    }
+    total
+}
+
+#[test]
+fn association_and_codebook_gradients_match_reference() {
+    let Some(ctx) = common::gpu::context() else { return };
+    let (pixels, codes) = (300usize, 8usize);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(4);
+    let mask: Vec<u16> = (0..pixels).map(|p| [3u16, 0, 9][(p * 7 / pixels).min(2)]).collect();
+    let features: Vec<f64> = (0..pixels * D).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let book: Vec<f64> = (0..codes * D).map(|_| rng.random_range(-0.5..0.5)).collect();
+    let to32 = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    let feature_buf = unilift::gpu::kernel::storage_from(ctx, "features", &to32(&features));
+    let codebook = Codebook::from_values(ctx, &to32(&book));
+    let layout = MaskLayout::from_mask(&mask);
+    let kernels = CodebookKernels::new(ctx);
+
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    let assoc = kernels.record_association(&mut encoder, &feature_buf, D, 0, &layout, &codebook);
+    let bytes = read_buffers(ctx, encoder, &[(&assoc.chunk_sums, (layout.num_chunks() * codes * 4) as u64)]).unwrap();
+    let gpu_assoc = layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), codes);
+    let mut cpu_assoc = vec![0.0; layout.ids.len() * codes];
+    for (p, &id) in mask.iter().enumerate() {
+        let m = layout.ids.iter().position(|&i| i == id).unwrap();
+        for (k, v) in softmax_row(&features[p * D..(p + 1) * D], &book, codes).into_iter().enumerate() {
+            cpu_assoc[m * codes + k] += v;
+        }
+    }
+    let err = common::max_abs_diff(&gpu_assoc, &cpu_assoc);
+    assert!(err < 1e-3, "association differs by {err}");
+
+    let labels = assign_codes(&gpu_assoc, &layout.areas, codes, true);
+    for l1 in [false, true] {
+        let weights = CodebookLossWeights { sparsity: 0.3, concentration: 0.7, l1_concentration: l1 };
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let assoc = kernels.record_association(&mut encoder, &feature_buf, D, 0, &layout, &codebook);
+        let (grad, loss_part) = kernels.record_losses(&mut encoder, &feature_buf, D, 0, &layout, &assoc, &labels, pixels, &weights, &codebook);
+        let bytes = read_buffers(ctx, encoder, &[(&grad, (codes * D * 4) as u64), (&loss_part, (layout.num_chunks() * 8) as u64)]).unwrap();
+        let got: Vec<f64> = bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]).iter().map(|&v| v as f64).collect();
+        let fd = common::central_difference(|b| losses(&features, b, codes, &mask, &layout, &labels, &weights, l1), &book, 1e-5);
+        let err = common::relative_error(&got, &fd, 1e-9);
+        eprintln!("codebook gradient (L1 concentration: {l1}) relative error {err:.2e}");
+        assert!(err < 1e-3, "codebook gradient relative error {err:.3e}");
+        let sums: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[1]);
+        let ce: f64 = sums.chunks_exact(2).map(|s| s[0] as f64).sum();
+        assert!(ce > 0.0 && ce.is_finite());
+    }
+}
