@@ -8,6 +8,7 @@
 //  grad_partials:   one workgroup per chunk, with labels[mask] = its pseudo-label code and
 //                   keep[pixel] the noisy-label filter: codebook gradient of the sparsity loss
 //                   (cross-entropy / ln L) and the concentration loss |c_label − F/|F|| per chunk,
+//                   as means over the kept[0] kept pixels,
 //                   grad_part[(c·L + k)·16 + d]; loss_part[2c], [2c + 1] = the two loss sums.
 //  grad_reduce:     one thread per codebook scalar: grad[k·16 + d] = Σ_chunks grad_part.
 // Features are detached: these losses train only the codebook (released code).
@@ -45,6 +46,8 @@ const CHUNK: u32 = 256u;
 @group(0) @binding(10) var<storage, read_write> grad_part: array<f32>;
 @group(0) @binding(11) var<storage, read_write> loss_part: array<f32>;
 @group(0) @binding(12) var<storage, read_write> grad: array<f32>;
+// Number of pixels the noisy-label filter kept (the losses are means over them).
+@group(0) @binding(13) var<storage, read> kept: array<u32>;
 
 var<workgroup> chunk_feat: array<array<vec4<f32>, 4>, CHUNK>;
 var<workgroup> chunk_lse: array<f32, CHUNK>;
@@ -145,6 +148,9 @@ fn grad_partials(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocatio
     let c = wid.x;
     let info = stage_chunk(c, li);
     let label = labels[info.x];
+    let inv_kept = 1.0 / f32(max(kept[0], 1u));
+    let sparsity_scale = params.sparsity_scale * inv_kept;
+    let concentration_scale = params.concentration_scale * inv_kept;
     var ce_sum = 0.0;
     var conc_sum = 0.0;
     for (var k = li; k < params.codes; k += 256u) {
@@ -170,19 +176,19 @@ fn grad_partials(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocatio
                     var l1 = 0.0;
                     for (var j = 0u; j < 4u; j++) {
                         l1 += dot(abs(diff[j]), vec4<f32>(1.0));
-                        g[j] += params.concentration_scale * sign(diff[j]);
+                        g[j] += concentration_scale * sign(diff[j]);
                     }
                     conc_sum += l1;
                 } else {
                     let len = sqrt(dot16(diff, diff));
                     conc_sum += len;
                     for (var j = 0u; j < 4u; j++) {
-                        g[j] += params.concentration_scale * diff[j] / max(len, 1e-12);
+                        g[j] += concentration_scale * diff[j] / max(len, 1e-12);
                     }
                 }
             }
             for (var j = 0u; j < 4u; j++) {
-                g[j] += (params.sparsity_scale * w) * f[j];
+                g[j] += (sparsity_scale * w) * f[j];
             }
         }
         for (var j = 0u; j < 4u; j++) {

@@ -64,7 +64,7 @@ fn association_and_codebook_gradients_match_reference() {
         let weights = CodebookLossWeights { sparsity: 0.3, concentration: 0.7, l1_concentration: l1 };
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         let assoc = kernels.record_association(&mut encoder, &feature_buf, D, 0, &layout, &codebook);
-        let (grad, loss_part) = kernels.record_losses(&mut encoder, &feature_buf, D, 0, &layout, &assoc, &labels, pixels, &weights, &codebook);
+        let (grad, loss_part) = kernels.record_losses(&mut encoder, &feature_buf, D, 0, &layout, &assoc, &labels, &weights, &codebook);
         let bytes = read_buffers(ctx, encoder, &[(&grad, (codes * D * 4) as u64), (&loss_part, (layout.num_chunks() * 8) as u64)]).unwrap();
         let got: Vec<f64> = bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]).iter().map(|&v| v as f64).collect();
         let fd = common::central_difference(|b| losses(&features, b, codes, &mask, &layout, &labels, &weights, l1), &book, 1e-5);
@@ -75,4 +75,73 @@ fn association_and_codebook_gradients_match_reference() {
         let ce: f64 = sums.chunks_exact(2).map(|s| s[0] as f64).sum();
         assert!(ce > 0.0 && ce.is_finite());
     }
+}
+
+#[test]
+fn noisy_label_filter_matches_reference() {
+    let Some(ctx) = common::gpu::context() else { return };
+    let (pixels, channels, offset) = (700usize, 32usize, 16usize);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(8);
+    // Three masks whose features cluster around different directions, with some outliers.
+    let dirs: Vec<Vec<f64>> = (0..3).map(|_| (0..D).map(|_| rng.random_range(-1.0..1.0)).collect()).collect();
+    let mask: Vec<u16> = (0..pixels).map(|p| [4u16, 1, 8][p % 3]).collect();
+    let mut features = vec![0.0f64; pixels * channels];
+    for p in 0..pixels {
+        let m = p % 3;
+        let src = if rng.random::<f64>() < 0.15 { (m + 1) % 3 } else { m };
+        for d in 0..D {
+            features[p * channels + offset + d] = dirs[src][d] + rng.random_range(-0.3..0.3);
+        }
+    }
+    let layout = MaskLayout::from_mask(&mask);
+    let to32 = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    let feature_buf = unilift::gpu::kernel::storage_from(ctx, "features", &to32(&features));
+    let codebook = Codebook::new(ctx, 8, 1);
+    let kernels = CodebookKernels::new(ctx);
+    let filter = unilift::train::filter::NoisyLabelFilter::new(ctx);
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    let assoc = kernels.record_association(&mut encoder, &feature_buf, channels, offset, &layout, &codebook);
+    let w = filter.record(&mut encoder, &feature_buf, channels, offset, &layout, &assoc, 0.8);
+    let bytes = read_buffers(ctx, encoder, &[(&w, (pixels * 4) as u64), (&assoc.keep, (pixels * 4) as u64), (&assoc.kept, 4)]).unwrap();
+    let gpu_w: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[0]);
+    let keep: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[1]);
+    let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[2]);
+
+    // Reference: centroids of normalised features over all of a mask's pixels, temperatures
+    // clip(0.1·φ, 0.1, 1), W = 1 − softmax probability of the own mask.
+    let fhat: Vec<Vec<f64>> = (0..pixels)
+        .map(|p| {
+            let f = &features[p * channels + offset..p * channels + offset + D];
+            let n = f.iter().map(|v| v * v).sum::<f64>().sqrt() + 1e-6;
+            f.iter().map(|v| v / n).collect()
+        })
+        .collect();
+    let ids = &layout.ids;
+    let groups: Vec<Vec<usize>> = ids.iter().map(|&id| (0..pixels).filter(|&p| mask[p] == id).collect()).collect();
+    let members = |m: usize| groups[m].iter().copied();
+    let cents: Vec<Vec<f64>> = (0..ids.len()).map(|m| (0..D).map(|d| members(m).map(|p| fhat[p][d]).sum::<f64>() / members(m).count() as f64).collect()).collect();
+    let temps: Vec<f64> = (0..ids.len())
+        .map(|m| {
+            let n = members(m).count() as f64;
+            let s: f64 = members(m).map(|p| (0..D).map(|d| (fhat[p][d] - cents[m][d]).powi(2)).sum::<f64>().sqrt()).sum();
+            (0.1 * (10.0 * s / (n * (n + 10.0).ln())).clamp(0.5, 1.0)).clamp(0.1, 1.0)
+        })
+        .collect();
+    let mut expected_kept = 0;
+    for p in 0..pixels {
+        let own = ids.iter().position(|&i| i == mask[p]).unwrap();
+        let z: Vec<f64> = (0..ids.len()).map(|m| (0..D).map(|d| fhat[p][d] * cents[m][d]).sum::<f64>() / temps[m]).collect();
+        let mx = z.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let sum: f64 = z.iter().map(|v| (v - mx).exp()).sum();
+        let w = 1.0 - (z[own] - mx).exp() / sum;
+        assert!((gpu_w[p] as f64 - w).abs() < 1e-4, "pixel {p}: W {} vs {w}", gpu_w[p]);
+        if w <= 0.8 {
+            expected_kept += 1;
+        }
+        if (w - 0.8).abs() > 1e-4 {
+            assert_eq!(keep[p], (w <= 0.8) as u32, "pixel {p}");
+        }
+    }
+    assert!((kept[0] as i64 - expected_kept as i64).abs() <= 2, "kept {} vs {expected_kept}", kept[0]);
+    assert!(kept[0] > 0 && (kept[0] as usize) < pixels, "the filter should drop the outliers only");
 }

@@ -20,6 +20,7 @@ fn three_hundred_iterations_reach_25_db_on_held_out_views() {
             stem: format!("{i:02}"),
             camera: cam.clone(),
             image: RgbImage { width: cam.width, height: cam.height, data: scene.image_f32(i) },
+            masks: Vec::new(),
         })
         .collect();
     let test_ids = [3usize, 12];

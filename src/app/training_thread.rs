@@ -354,10 +354,11 @@ impl Worker {
             return Ok(());
         };
         if trainer.is_done() {
+            // Final metrics and model first, so whoever sees `Finished` sees them too.
             let iteration = trainer.step_count();
-            self.set_state(RunState::Finished, out);
             self.evaluate(out)?;
             self.snapshot(out)?;
+            self.set_state(RunState::Finished, out);
             out.send(Message::Finished { iteration });
             return Ok(());
         }

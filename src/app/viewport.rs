@@ -335,6 +335,8 @@ impl Present {
             Mode::Rgb => 0,
             Mode::Depth => 1,
             Mode::Alpha => 2,
+            // Feature views (ids, PCA) are not shown by the viewport yet: fall back to colour.
+            Mode::Ids | Mode::Pca => 0,
         };
         gpu.queue.write_buffer(&self.params, 0, bytemuck::cast_slice(&[w, h, mode_id, 0]));
         gpu.queue.write_buffer(&self.depth_bits, 0, bytemuck::cast_slice(&[u32::MAX, 0u32]));

@@ -40,6 +40,12 @@ impl Default for AppOptions {
     }
 }
 
+/// How long after the last camera motion the viewport renders at half resolution.
+const INTERACTIVE_SECONDS: f64 = 0.3;
+
+/// Longest delay between a training message and the UI frame that shows it.
+const TRAINING_REPAINT: Duration = Duration::from_millis(250);
+
 /// A training or test view.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct ViewRef {
@@ -86,6 +92,8 @@ pub struct Session {
     /// Model changed since the last save or export.
     pub unsaved: bool,
     pub target_iterations: u32,
+    /// egui time of the last camera motion (interactive resolution).
+    last_motion: Option<f64>,
     gt_textures: HashMap<ViewRef, egui::TextureHandle>,
 }
 
@@ -207,9 +215,13 @@ impl ViewerApp {
         if let Some(msg) = self.recent.push(source.path()) {
             self.status = (msg, true);
         }
+        // Training reports every step: coalesce those into at most ~4 UI frames a second, since
+        // on a CPU GPU each UI frame costs as much as rendering part of a training step.
+        let ctx = self.egui_ctx.clone();
+        let wake_training: Arc<dyn Fn() + Send + Sync> = Arc::new(move || ctx.request_repaint_after(TRAINING_REPAINT));
         let ctx = self.egui_ctx.clone();
         let wake: Arc<dyn Fn() + Send + Sync> = Arc::new(move || ctx.request_repaint());
-        let training = TrainingHandle::spawn(&self.gpu, source.clone(), self.options.eval_every, wake.clone());
+        let training = TrainingHandle::spawn(&self.gpu, source.clone(), self.options.eval_every, wake_training);
         if source.trains() && self.options.autostart {
             training.send(Command::Start);
         }
@@ -235,6 +247,7 @@ impl ViewerApp {
             selected: ViewRef { test: false, index: 0 },
             unsaved: false,
             target_iterations,
+            last_motion: None,
             gt_textures: HashMap::new(),
         });
     }
@@ -271,14 +284,16 @@ impl ViewerApp {
         for message in session.training.drain() {
             match message {
                 Message::Loaded(loaded) => {
-                    for w in &loaded.warnings {
-                        errors.push((format!("warning: {w}"), false));
-                    }
                     if session.source.trains() {
                         session.target_iterations = loaded.iterations;
                     }
                     if loaded.train.is_empty() && !loaded.test.is_empty() {
                         session.selected = ViewRef { test: true, index: 0 };
+                    }
+                    errors.push((format!("opened {}: {} training and {} test views", loaded.name, loaded.train.len(), loaded.test.len()), false));
+                    // Warnings last: the status line keeps the last message.
+                    for w in &loaded.warnings {
+                        errors.push((format!("warning: {w}"), false));
                     }
                     session.loaded = Some(loaded);
                 }
@@ -321,6 +336,7 @@ impl ViewerApp {
 
     /// Draws one frame.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
+        { static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0); let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed); if n % 20 == 0 { eprintln!("DBG frame {n} t={:.2} vp_frames={:?}", ui.input(|i| i.time), self.viewport_info().map(|i| i.frames)); } }
         self.pump();
         self.poll_dialog();
         self.handle_close(ui.ctx());
@@ -363,47 +379,61 @@ impl ViewerApp {
         };
         let settings = RenderSettings { background: snapshot.background, sh_degree: snapshot.sh_degree, feature_geometry: false };
         let avail = ui.available_rect_before_wrap();
-        let ppp = ctx.pixels_per_point();
+        let response = ui.allocate_rect(avail, egui::Sense::click_and_drag());
+        let now = ui.input(|i| i.time);
+
+        // Input first, so this frame's request already has the new camera. Render pixels per
+        // point: of the photo-sized render when snapped, else of the free-camera render.
+        let snapped_size = session.snapped.and_then(|r| session.view(r)).map(|v| (v.camera.width, v.camera.height));
+        let free_size = |side: u32| {
+            let px = avail.size() * ctx.pixels_per_point();
+            let scale = (side as f32 / px.x.max(px.y)).min(1.0);
+            (((px.x * scale) as u32).max(16), ((px.y * scale) as u32).max(16))
+        };
+        let (_, input_h) = snapped_size.unwrap_or_else(|| free_size(max_side));
+        let input_rect = match snapped_size {
+            Some((w, h)) => fit(left_half(avail), w as f32 / h.max(1) as f32),
+            None => avail,
+        };
+        if camera_input(ui, &response, session, input_h, input_h as f32 / input_rect.height().max(1.0)) {
+            session.last_motion = Some(now);
+            // Come back for the full-resolution frame once the motion stops.
+            ctx.request_repaint_after(Duration::from_secs_f64(INTERACTIVE_SECONDS + 0.02));
+        }
 
         // With a snapped camera: the render at the photo's resolution, the photo beside it.
         let snapped = session.snapped.and_then(|r| session.view(r).map(|v| (r, v.camera.clone())));
         let (camera, render_rect, gt_rect) = match &snapped {
             Some((_, cam)) => {
-                let half = egui::Rect::from_min_size(avail.min, egui::vec2(avail.width() * 0.5, avail.height()));
+                let half = left_half(avail);
                 let aspect = cam.width as f32 / cam.height.max(1) as f32;
-                let left = fit(half, aspect);
-                let right = fit(half.translate(egui::vec2(half.width(), 0.0)), aspect);
-                (cam.clone(), left, Some(right))
+                (cam.clone(), fit(half, aspect), Some(fit(half.translate(egui::vec2(half.width(), 0.0)), aspect)))
             }
             None => {
-                let px = avail.size() * ppp;
-                let scale = (max_side as f32 / px.x.max(px.y)).min(1.0);
-                let (w, h) = (((px.x * scale) as u32).max(16), ((px.y * scale) as u32).max(16));
-                let cam = session.camera.as_ref().map(|c| c.camera(w, h));
-                let Some(cam) = cam else { return };
+                // Half resolution while the camera moves: frames come about twice as often.
+                let moving = session.last_motion.is_some_and(|t| now - t < INTERACTIVE_SECONDS);
+                let (w, h) = free_size(if moving { (max_side / 2).max(64) } else { max_side });
+                let Some(cam) = session.camera.as_ref().map(|c| c.camera(w, h)) else { return };
                 (cam, avail, None)
             }
         };
-        session.viewport.request(RenderRequest { camera: camera.clone(), mode, settings });
+        session.viewport.request(RenderRequest { camera, mode, settings });
 
-        let response = ui.allocate_rect(avail, egui::Sense::click_and_drag());
         let info = session.viewport.info();
+        let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
         if info.frames > 0 {
             let rect = fit(render_rect, info.width as f32 / info.height.max(1) as f32);
-            let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
             ui.painter().image(session.viewport.texture_id(), rect, uv, egui::Color32::WHITE);
         } else {
             ui.painter().text(render_rect.center(), egui::Align2::CENTER_CENTER, "rendering…", egui::FontId::proportional(16.0), ui.visuals().text_color());
         }
         if let (Some(rect), Some((r, _))) = (gt_rect, snapped) {
             if let Some(tex) = session.ground_truth(&ctx, r) {
-                let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
                 ui.painter().image(tex.id(), rect, uv, egui::Color32::WHITE);
                 let label = format!("photo: {}", session.view(r).map(|v| v.stem.as_str()).unwrap_or(""));
                 ui.painter().text(rect.left_top() + egui::vec2(4.0, 4.0), egui::Align2::LEFT_TOP, label, egui::FontId::proportional(13.0), egui::Color32::WHITE);
             }
         }
-        camera_input(ui, &response, session, camera.height, camera.height as f32 / render_rect.height().max(1.0));
     }
 
     fn handle_close(&mut self, ctx: &egui::Context) {
@@ -527,6 +557,10 @@ impl ViewerApp {
     }
 }
 
+fn left_half(r: egui::Rect) -> egui::Rect {
+    egui::Rect::from_min_size(r.min, egui::vec2(r.width() * 0.5, r.height()))
+}
+
 /// The largest rect of the given aspect ratio centred in `outer`.
 fn fit(outer: egui::Rect, aspect: f32) -> egui::Rect {
     let (w, h) = (outer.width(), outer.height());
@@ -537,7 +571,8 @@ fn fit(outer: egui::Rect, aspect: f32) -> egui::Rect {
 /// Mouse and keys on the viewport: left drag orbits (looks, in fly mode), right / middle drag or
 /// shift + left drag pans, the wheel zooms, WASD / QE fly (shift: faster), R resets.
 /// `render_px_per_point` converts mouse motion to pixels of the `render_height`-tall render.
-fn camera_input(ui: &egui::Ui, response: &egui::Response, session: &mut Session, render_height: u32, render_px_per_point: f32) {
+/// Returns whether the camera moved.
+fn camera_input(ui: &egui::Ui, response: &egui::Response, session: &mut Session, render_height: u32, render_px_per_point: f32) -> bool {
     let (drag, primary, pan_button, shift, scroll, dt) = ui.input(|i| {
         (
             response.drag_delta() * render_px_per_point,
@@ -565,14 +600,14 @@ fn camera_input(ui: &egui::Ui, response: &egui::Response, session: &mut Session,
     }
     if keys_allowed && ui.input(|i| i.key_pressed(egui::Key::R)) {
         session.reset_view();
-        return;
+        return true;
     }
     let moved = drag != egui::Vec2::ZERO || scroll != 0.0 || fly != glam::Vec3::ZERO;
     if !moved {
-        return;
+        return false;
     }
     session.unsnap();
-    let Some(cam) = session.camera.as_mut() else { return };
+    let Some(cam) = session.camera.as_mut() else { return false };
     if drag != egui::Vec2::ZERO {
         if pan_button || (primary && shift) {
             cam.pan(drag.x, drag.y, render_height);
@@ -592,4 +627,5 @@ fn camera_input(ui: &egui::Ui, response: &egui::Response, session: &mut Session,
     if cam.mode == CameraMode::Fly && scroll != 0.0 {
         ui.ctx().request_repaint();
     }
+    true
 }

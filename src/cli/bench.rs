@@ -32,7 +32,7 @@ pub struct BenchArgs {
     pub scene: Option<PathBuf>,
     #[arg(long, default_value_t = 256)]
     pub train_max_side: u32,
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 500)]
     pub train_iters: u32,
     /// Extra channels while timing training.
     #[arg(long, value_delimiter = ',', default_value = "0,16")]
@@ -152,30 +152,46 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     }
     if let Some(scene) = &args.scene {
         println!();
-        println!("| training | C | iterations | it/s | Gaussians |");
-        println!("|---|---:|---:|---:|---:|");
+        println!("| training (RGB loss; C channels blended and back-propagated) | C | iterations | it/s | Gaussians | test PSNR dB |");
+        println!("|---|---:|---:|---:|---:|---:|");
         for &c in &args.train_channels {
-            let (rate, n) = time_training(&ctx, scene, args.train_max_side, args.train_iters, c)?;
-            println!("| {} at max side {} | {c} | {} | {rate:.2} | {n} |", scene.display(), args.train_max_side, args.train_iters);
+            let t = time_training(&ctx, scene, args.train_max_side, args.train_iters, c)?;
+            println!(
+                "| {} at max side {} | {c} | {} | {:.2} | {} | {:.2} |",
+                scene.display(),
+                args.train_max_side,
+                args.train_iters,
+                t.iterations_per_second,
+                t.num_gaussians,
+                t.test_psnr
+            );
         }
     }
     Ok(())
 }
 
-/// Iterations per second of training (after 10 warm-up iterations).
-pub fn time_training(ctx: &GpuContext, scene_dir: &std::path::Path, max_side: u32, iters: u32, channels: usize) -> anyhow::Result<(f64, usize)> {
+pub struct TrainingTiming {
+    pub iterations_per_second: f64,
+    pub num_gaussians: usize,
+    pub test_psnr: f64,
+}
+
+/// Training speed over `iters` iterations from the start (pipeline compilation excluded by
+/// rendering each view once first), and the test PSNR reached.
+pub fn time_training(ctx: &GpuContext, scene_dir: &std::path::Path, max_side: u32, iters: u32, channels: usize) -> anyhow::Result<TrainingTiming> {
     let opts = crate::scene::LoadOptions { max_side: Some(max_side), ..Default::default() };
     let scene = crate::scene::load_scene(scene_dir, &opts)?;
     let views = super::train::load_images(&scene.train)?;
-    let config = crate::train::TrainConfig { iterations: iters + 10, extra_channels: channels, ..Default::default() };
+    let test = super::train::load_images(&scene.test)?;
+    let config = crate::train::TrainConfig { iterations: iters, extra_channels: channels, ..Default::default() };
     let cloud = super::train::initial_cloud(&scene, &config);
     let mut trainer = crate::train::Trainer::new(ctx, &cloud, views, config)?;
-    for _ in 0..10 {
-        trainer.step()?;
-    }
+    trainer.evaluate(&test)?;
     let t = Instant::now();
-    for _ in 0..iters {
+    while !trainer.is_done() {
         trainer.step()?;
     }
-    Ok((iters as f64 / t.elapsed().as_secs_f64(), trainer.num_gaussians()))
+    let rate = iters as f64 / t.elapsed().as_secs_f64();
+    let test_psnr = trainer.evaluate(&test)?.psnr;
+    Ok(TrainingTiming { iterations_per_second: rate, num_gaussians: trainer.num_gaussians(), test_psnr })
 }

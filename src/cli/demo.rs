@@ -72,6 +72,8 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         split: Split::Test,
         out: renders.clone(),
         mode: Mode::Rgb,
+        level: super::render::LevelArg::Object,
+        colorize: false,
         scene_args: SceneArgs { eval_every: 8, ..Default::default() },
         background: vec![0.0, 0.0, 0.0],
         adapter: args.adapter.clone(),

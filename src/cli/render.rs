@@ -24,6 +24,29 @@ pub enum Mode {
     Depth,
     /// Accumulated opacity.
     Alpha,
+    /// Codebook ids (argmax of the rendered feature against the level's codebook) as 16-bit
+    /// PNG; with `--colorize`, a palette image. Needs a run folder with codebook.json.
+    Ids,
+    /// First three principal components of the rendered features (fitted on the Gaussians'
+    /// own features, so colours agree across views).
+    Pca,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LevelArg {
+    Object,
+    Fine,
+    Coarse,
+}
+
+impl LevelArg {
+    pub fn level(self) -> crate::scene::MaskLevel {
+        match self {
+            LevelArg::Object => crate::scene::MaskLevel::Object,
+            LevelArg::Fine => crate::scene::MaskLevel::Fine,
+            LevelArg::Coarse => crate::scene::MaskLevel::Coarse,
+        }
+    }
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -40,6 +63,12 @@ pub struct RenderArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value_t = Mode::Rgb)]
     pub mode: Mode,
+    /// Mask level for `ids` and `pca` (the levels the run was trained with).
+    #[arg(long, value_enum, default_value_t = LevelArg::Object)]
+    pub level: LevelArg,
+    /// With `--mode ids`, write a colour palette PNG instead of 16-bit ids.
+    #[arg(long)]
+    pub colorize: bool,
     /// Read the scene as training did (same `--max-side` etc.).
     #[command(flatten)]
     pub scene_args: SceneArgs,
@@ -74,6 +103,7 @@ pub fn frame_to_rgb8(frame: &FrameImages, mode: Mode) -> Vec<u8> {
     match mode {
         Mode::Rgb => frame.rgb.iter().map(|&v| to8(v)).collect(),
         Mode::Alpha => frame.alpha.iter().flat_map(|&a| [to8(a); 3]).collect(),
+        Mode::Ids | Mode::Pca => unreachable!("feature modes are encoded by their own functions"),
         Mode::Depth => {
             let depth: Vec<f32> = (0..n).map(|i| if frame.alpha[i] > 1e-3 { frame.depth[i] / frame.alpha[i] } else { f32::NAN }).collect();
             let valid = depth.iter().copied().filter(|d| d.is_finite());
@@ -111,10 +141,25 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let mut rasterizer = Rasterizer::new(&ctx, cloud.extra_channels);
     let settings = RenderSettings { background: [args.background[0], args.background[1], args.background[2]], sh_degree: cloud.sh_degree, feature_geometry: false };
     let bar = indicatif::ProgressBar::new(views.len() as u64);
+    let features = match args.mode {
+        Mode::Ids | Mode::Pca => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level())?),
+        _ => None,
+    };
     for view in views {
         rasterizer.forward(&model, &view.camera, &settings)?;
         let frame = rasterizer.read_frame()?;
-        let png = encode_png_rgb8(frame.width, frame.height, frame_to_rgb8(&frame, args.mode))?;
+        let png = match (&features, args.mode) {
+            (Some(f), Mode::Ids) => {
+                let ids = f.pixel_ids(&ctx, &rasterizer, &frame)?;
+                if args.colorize {
+                    encode_png_rgb8(frame.width, frame.height, ids.iter().flat_map(|&i| palette(i)).collect())?
+                } else {
+                    encode_png_u16(frame.width, frame.height, ids.iter().map(|&i| i as u16).collect())?
+                }
+            }
+            (Some(f), Mode::Pca) => encode_png_rgb8(frame.width, frame.height, f.pca_rgb(&frame))?,
+            _ => encode_png_rgb8(frame.width, frame.height, frame_to_rgb8(&frame, args.mode))?,
+        };
         let path = args.out.join(format!("{}.png", view.stem));
         write_atomic(&path, &png).with_context(|| format!("writing {}", path.display()))?;
         bar.inc(1);
@@ -122,4 +167,87 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     bar.finish();
     eprintln!("wrote {} images to {}", bar.position(), args.out.display());
     Ok(())
+}
+
+pub fn encode_png_u16(width: u32, height: u32, ids: Vec<u16>) -> anyhow::Result<Vec<u8>> {
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, ids).context("image buffer has the wrong size")?;
+    let mut bytes = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)?;
+    Ok(bytes)
+}
+
+/// A stable, well-spread colour per id.
+pub fn palette(id: u32) -> [u8; 3] {
+    let h = id.wrapping_mul(2_654_435_761).rotate_left(13) ^ 0x9e37_79b9;
+    [(h & 0xff) as u8 | 0x20, ((h >> 8) & 0xff) as u8 | 0x20, ((h >> 16) & 0xff) as u8 | 0x20]
+}
+
+/// One trained feature level of a run: its channel offset, codebook and a PCA basis.
+pub struct FeatureLevel {
+    offset: usize,
+    channels: usize,
+    codebook: crate::train::codebook::Codebook,
+    kernels: crate::train::codebook::CodebookKernels,
+    mean: [f32; 16],
+    basis: [[f32; 16]; 3],
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+impl FeatureLevel {
+    pub fn load(ctx: &crate::gpu::GpuContext, run: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel) -> anyhow::Result<FeatureLevel> {
+        let path = run.join("codebook.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("{}: feature modes need a run folder trained with masks", path.display()))?;
+        let file: super::train::CodebookFile = serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))?;
+        let index = file.levels.iter().position(|l| l.level == level).ok_or_else(|| anyhow::anyhow!("{}: the run has no {level:?} level", path.display()))?;
+        let offset = index * 16;
+        if cloud.extra_channels < offset + 16 {
+            bail!("the model has {} feature channels, too few for level {level:?}", cloud.extra_channels);
+        }
+        let feats: Vec<[f32; 16]> = cloud.extra.chunks_exact(cloud.extra_channels).map(|f| std::array::from_fn(|c| f[offset + c])).collect();
+        let (mean, basis) = crate::eval::pca::principal_components(&feats);
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for a in 0..3 {
+            let mut proj: Vec<f32> = feats.iter().map(|f| (0..16).map(|c| (f[c] - mean[c]) * basis[a][c]).sum()).collect();
+            proj.sort_by(|x, y| x.partial_cmp(y).unwrap_or(std::cmp::Ordering::Equal));
+            if !proj.is_empty() {
+                lo[a] = proj[proj.len() / 100];
+                hi[a] = proj[proj.len() * 99 / 100];
+            }
+        }
+        Ok(FeatureLevel {
+            offset,
+            channels: cloud.extra_channels,
+            codebook: crate::train::codebook::Codebook::from_values(ctx, &file.levels[index].values),
+            kernels: crate::train::codebook::CodebookKernels::new(ctx),
+            mean,
+            basis,
+            lo,
+            hi,
+        })
+    }
+
+    pub fn pixel_ids(&self, ctx: &crate::gpu::GpuContext, rasterizer: &Rasterizer, frame: &FrameImages) -> anyhow::Result<Vec<u32>> {
+        let pixels = (frame.width * frame.height) as usize;
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let (_, argmax) = self.kernels.record_argmax(&mut encoder, &rasterizer.outputs().extra, pixels, self.channels, self.offset, &self.codebook);
+        let bytes = crate::gpu::kernel::read_buffers(ctx, encoder, &[(&argmax, (pixels * 4) as u64)])?;
+        Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
+    }
+
+    pub fn pca_rgb(&self, frame: &FrameImages) -> Vec<u8> {
+        frame
+            .extra
+            .chunks_exact(self.channels)
+            .flat_map(|f| {
+                let f = &f[self.offset..self.offset + 16];
+                std::array::from_fn::<u8, 3, _>(|a| {
+                    let v: f32 = (0..16).map(|c| (f[c] - self.mean[c]) * self.basis[a][c]).sum();
+                    let t = (v - self.lo[a]) / (self.hi[a] - self.lo[a]).max(1e-6);
+                    (t.clamp(0.0, 1.0) * 255.0) as u8
+                })
+            })
+            .collect()
+    }
 }

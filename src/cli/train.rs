@@ -70,7 +70,7 @@ pub fn load_images(views: &[scene::View]) -> anyhow::Result<Vec<ImageView>> {
         .par_iter()
         .map(|v| {
             let image = scene::load_image(v)?;
-            Ok(ImageView { stem: v.stem.clone(), camera: v.camera.clone(), image })
+            Ok(ImageView { stem: v.stem.clone(), camera: v.camera.clone(), image, masks: v.masks.clone() })
         })
         .collect()
 }
@@ -134,7 +134,7 @@ pub fn load_checkpoint(run: &Path) -> anyhow::Result<Checkpoint> {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
-    let config = load_config(args)?;
+    let mut config = load_config(args)?;
     let out = args.resume.clone().unwrap_or_else(|| args.out.clone());
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let ctx = super::gpu(args.adapter.as_deref())?;
@@ -154,14 +154,22 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         first.width,
         first.height
     );
+    let levels = if config.segment { scene.mask_levels.clone() } else { Vec::new() };
+    if !levels.is_empty() {
+        config.extra_channels = levels.len() * crate::train::contrastive::FEATURE_DIM;
+        eprintln!("segmentation: masks {:?}, {} feature channels, codebooks of {}", levels, config.extra_channels, config.codebook_size);
+    }
     let train_views = load_images(&scene.train)?;
     let test_views = load_images(&scene.test)?;
 
     let cloud = initial_cloud(&scene, &config);
-    let mut trainer = Trainer::new(&ctx, &cloud, train_views.clone(), config.clone())?;
+    let mut trainer = Trainer::new(&ctx, &cloud, train_views.clone(), config.clone())?.with_segmentation(levels.clone())?;
     if args.resume.is_some() {
         let ckpt = load_checkpoint(&out)?;
         trainer.restore(&ckpt)?;
+        if let Some(seg) = trainer.segmentation_mut() {
+            seg.set_codebooks(&read_codebooks(&out, &levels)?);
+        }
         eprintln!("resumed at iteration {} with {} Gaussians", ckpt.step, ckpt.params.count);
     }
     write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes())?;
@@ -186,6 +194,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         if interrupted.load(Ordering::SeqCst) {
             bar.abandon_with_message("interrupted");
             save_checkpoint(&out, &trainer.checkpoint()?)?;
+            save_codebooks(&out, &trainer)?;
             eprintln!("interrupted at iteration {}: checkpoint saved; continue with `unilift train {} --resume {}`",
                 trainer.step_count(), args.scene.display(), out.display());
             return Ok(());
@@ -196,8 +205,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         let rate = done / started.elapsed().as_secs_f64().max(1e-9);
         bar.set_position(stats.step as u64);
         if stats.step % 10 == 0 || stats.step == config.iterations {
+            let seg = stats.segmentation.map(|s| format!(" contrastive {:.1} sparsity {:.3} concentration {:.3}", s.contrastive, s.sparsity, s.concentration)).unwrap_or_default();
             bar.set_message(format!(
-                "loss {:.4} psnr {:.2} gaussians {} {:.2} it/s",
+                "loss {:.4} psnr {:.2} gaussians {} {:.2} it/s{seg}",
                 stats.loss.loss, last_psnr, stats.num_gaussians, rate
             ));
         }
@@ -206,6 +216,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         }
         if args.save_every > 0 && stats.step % args.save_every == 0 {
             save_checkpoint(&out, &trainer.checkpoint()?)?;
+            save_codebooks(&out, &trainer)?;
         }
     }
     bar.finish();
@@ -213,7 +224,18 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let iterations_done = trainer.step_count() - start_step;
 
     save_checkpoint(&out, &trainer.checkpoint()?)?;
-    let model = trainer.cloud()?;
+    save_codebooks(&out, &trainer)?;
+    let mut model = trainer.cloud()?;
+    if let Some(seg) = trainer.segmentation() {
+        let ids = seg.ids(trainer.model().buffer(crate::render::ParamGroup::Extra), model.len(), model.extra_channels)?;
+        for (level, ids) in seg.levels.iter().zip(ids) {
+            model.passthrough.push(ply::PassthroughProperty {
+                name: instance_property(*level).to_string(),
+                scalar: ply::PlyScalar::I32,
+                data: ids.iter().flat_map(|&i| (i as i32).to_le_bytes()).collect(),
+            });
+        }
+    }
     ply::write_ply(&out.join("point_cloud.ply"), &model)?;
     let test = if test_views.is_empty() { None } else { Some(trainer.evaluate(&test_views)?) };
     let train_subset: Vec<ImageView> = train_views.iter().step_by((train_views.len() / 16).max(1)).cloned().collect();
@@ -245,4 +267,58 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// The PLY vertex property holding per-Gaussian codebook ids of a level.
+pub fn instance_property(level: crate::scene::MaskLevel) -> &'static str {
+    match level {
+        crate::scene::MaskLevel::Object => "instance_id",
+        crate::scene::MaskLevel::Fine => "instance_id_fine",
+        crate::scene::MaskLevel::Coarse => "instance_id_coarse",
+    }
+}
+
+/// `codebook.json`: `{"levels": [{"level": "Object", "codes": L, "dim": 16, "values": [L·16]}]}`.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct CodebookFile {
+    pub levels: Vec<CodebookLevel>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct CodebookLevel {
+    pub level: crate::scene::MaskLevel,
+    pub codes: usize,
+    pub dim: usize,
+    pub values: Vec<f32>,
+}
+
+pub fn save_codebooks(out: &Path, trainer: &Trainer) -> anyhow::Result<()> {
+    let Some(seg) = trainer.segmentation() else { return Ok(()) };
+    let values = seg.codebook_values()?;
+    let file = CodebookFile {
+        levels: seg
+            .levels
+            .iter()
+            .zip(values)
+            .map(|(level, values)| CodebookLevel { level: *level, codes: values.len() / 16, dim: 16, values })
+            .collect(),
+    };
+    let path = out.join("codebook.json");
+    write_atomic(&path, serde_json::to_string(&file)?.as_bytes()).with_context(|| format!("writing {}", path.display()))
+}
+
+pub fn read_codebooks(run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow::Result<Vec<Vec<f32>>> {
+    let path = run.join("codebook.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let file: CodebookFile = serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))?;
+    levels
+        .iter()
+        .map(|l| {
+            let entry = file.levels.iter().find(|e| e.level == *l).ok_or_else(|| anyhow::anyhow!("{}: no codebook for {l:?}", path.display()))?;
+            if entry.dim != 16 || entry.values.len() != entry.codes * 16 {
+                bail!("{}: the {l:?} codebook has {} values for {} codes", path.display(), entry.values.len(), entry.codes);
+            }
+            Ok(entry.values.clone())
+        })
+        .collect()
 }

@@ -6,6 +6,7 @@
 //! folder against a scene folder's test split.
 
 pub mod image;
+pub mod pca;
 pub mod segmentation;
 
 use std::collections::BTreeSet;

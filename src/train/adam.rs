@@ -52,6 +52,24 @@ impl Adam {
         }
     }
 
+    /// Records one Adam step of a single buffer (e.g. a codebook) at its own step count.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_buffer(&self, encoder: &mut wgpu::CommandEncoder, values: &wgpu::Buffer, grads: &wgpu::Buffer, m: &wgpu::Buffer, v: &wgpu::Buffer, count: u32, lr: f32, step: u32) {
+        let t = step.max(1) as i32;
+        let p = AdamParams {
+            lr,
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+            bias1: 1.0 - self.beta1.powi(t),
+            bias2: 1.0 - self.beta2.powi(t),
+            count,
+            _pad: 0,
+        };
+        let params = uniform_from(&self.ctx, "adam params", &p);
+        self.kernel.dispatch_1d(&self.ctx, encoder, &[&params, grads, values, m, v], count);
+    }
+
     /// Records one step of every group whose learning rate is positive.
     pub fn record(
         &self,

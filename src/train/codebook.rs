@@ -63,6 +63,23 @@ impl MaskLayout {
         self.chunks.len() / 3
     }
 
+    /// Mask index of every entry of `pixels`.
+    pub fn pixel_masks(&self) -> Vec<u32> {
+        self.areas.iter().enumerate().flat_map(|(m, &a)| std::iter::repeat_n(m as u32, a as usize)).collect()
+    }
+
+    /// `mask_chunks[m]..mask_chunks[m + 1]` are mask m's chunks.
+    pub fn mask_chunks(&self) -> Vec<u32> {
+        let mut out = vec![0u32; self.ids.len() + 1];
+        for chunk in self.chunks.chunks_exact(3) {
+            out[chunk[0] as usize + 1] += 1;
+        }
+        for m in 0..self.ids.len() {
+            out[m + 1] += out[m];
+        }
+        out
+    }
+
     /// Per-mask association with every code, `[masks × codes]`, from the per-chunk sums.
     pub fn mask_association(&self, chunk_sums: &[f32], codes: usize) -> Vec<f64> {
         let mut out = vec![0.0f64; self.ids.len() * codes];
@@ -133,7 +150,10 @@ pub struct Association {
     pub chunk_sums: wgpu::Buffer,
     pub layout_pixels: wgpu::Buffer,
     pub layout_chunks: wgpu::Buffer,
+    /// Per pixel 1 = used by the codebook losses (all, until the noisy-label filter runs).
     pub keep: wgpu::Buffer,
+    /// `kept[0]` = number of kept pixels.
+    pub kept: wgpu::Buffer,
     pub count: usize,
 }
 
@@ -153,7 +173,7 @@ impl CodebookKernels {
     pub fn new(ctx: &GpuContext) -> CodebookKernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         let src = include_str!("../../shaders/codebook.wgsl");
-        let b = [U, R, R, R, R, R, R, W, W, W, W, W, W];
+        let b = [U, R, R, R, R, R, R, W, W, W, W, W, W, R];
         let kernels = ["code_lse", "cost_partials", "grad_partials", "grad_reduce"].map(|e| Kernel::get(ctx, "codebook", src, e, &b));
         CodebookKernels { ctx: ctx.clone(), kernels }
     }
@@ -173,7 +193,7 @@ impl CodebookKernels {
         let argmax = storage_buffer(ctx, "argmax", count as u64 * 4);
         let r = self.dummy();
         let w: [wgpu::Buffer; 4] = std::array::from_fn(|_| self.dummy());
-        let b = [&params, features, &codebook.values, &r, &r, &r, &r, &lse, &argmax, &w[0], &w[1], &w[2], &w[3]];
+        let b = [&params, features, &codebook.values, &r, &r, &r, &r, &lse, &argmax, &w[0], &w[1], &w[2], &w[3], &r];
         self.kernels[0].dispatch(ctx, encoder, &b, groups_1d(count as u32));
         (lse, argmax)
     }
@@ -196,12 +216,13 @@ impl CodebookKernels {
         let pixels = storage_from(ctx, "mask pixels", &layout.pixels);
         let chunk_buf = storage_from(ctx, "mask chunks", &layout.chunks);
         let keep = storage_from(ctx, "keep", &vec![1u32; count]);
+        let kept = storage_from(ctx, "kept count", &[count as u32, 0, 0, 0]);
         let chunk_sums = storage_buffer(ctx, "chunk code sums", (chunks * codebook.codes * 4) as u64);
         let r = self.dummy();
         let w: [wgpu::Buffer; 3] = std::array::from_fn(|_| self.dummy());
-        let b = [&params, features, &codebook.values, &pixels, &chunk_buf, &r, &keep, &lse, &argmax, &chunk_sums, &w[0], &w[1], &w[2]];
+        let b = [&params, features, &codebook.values, &pixels, &chunk_buf, &r, &keep, &lse, &argmax, &chunk_sums, &w[0], &w[1], &w[2], &kept];
         self.kernels[1].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
-        Association { lse, argmax, chunk_sums, layout_pixels: pixels, layout_chunks: chunk_buf, keep, count }
+        Association { lse, argmax, chunk_sums, layout_pixels: pixels, layout_chunks: chunk_buf, keep, kept, count }
     }
 
     /// Codebook gradient of the sparsity and concentration losses for the given pseudo-labels
@@ -216,14 +237,12 @@ impl CodebookKernels {
         layout: &MaskLayout,
         assoc: &Association,
         labels: &[u32],
-        kept_pixels: usize,
         weights: &CodebookLossWeights,
         codebook: &Codebook,
     ) -> (wgpu::Buffer, wgpu::Buffer) {
         let ctx = &self.ctx;
         let chunks = layout.num_chunks();
         let codes = codebook.codes;
-        let n = kept_pixels.max(1) as f32;
         let params = CodebookParams {
             count: assoc.count as u32,
             channels: channels as u32,
@@ -231,8 +250,8 @@ impl CodebookKernels {
             codes: codes as u32,
             num_chunks: chunks as u32,
             l1_concentration: weights.l1_concentration as u32,
-            sparsity_scale: weights.sparsity / (n * (codes as f32).ln().max(1e-6)),
-            concentration_scale: weights.concentration / n,
+            sparsity_scale: weights.sparsity / (codes as f32).ln().max(1e-6),
+            concentration_scale: weights.concentration,
             ..Default::default()
         };
         let params = uniform_from(ctx, "codebook params", &params);
@@ -254,6 +273,7 @@ impl CodebookKernels {
             &grad_part,
             &loss_part,
             &grad,
+            &assoc.kept,
         ];
         self.kernels[2].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
         self.kernels[3].dispatch_1d(ctx, encoder, &b, (codes * CODE_DIM) as u32);

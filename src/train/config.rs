@@ -56,6 +56,31 @@ pub struct TrainConfig {
     pub extra_channels: usize,
     /// Whether extra-channel gradients reach opacity and geometry (released code: no).
     pub feature_geometry: bool,
+    /// Train instance features and codebooks when the scene has masks.
+    pub segment: bool,
+    /// Weight of the contrastive loss (a sum over pixels, mean over masks; released 1e-6).
+    pub contrastive_weight: f32,
+    /// Weight of the feature-norm regulariser mean (|F| − 1)² (released 1e-6).
+    pub norm_weight: f32,
+    /// Pixels sampled per view for the contrastive loss.
+    pub contrastive_samples: usize,
+    /// Codes per level (L); must exceed the number of objects.
+    pub codebook_size: usize,
+    pub codebook_lr: f32,
+    /// Weight of the sparsity (cross-entropy / ln L) loss (released 1e-4; paper 1e-3).
+    pub sparsity_weight: f32,
+    /// Weight of the concentration loss (released 1.0; paper 0.1).
+    pub concentration_weight: f32,
+    pub use_concentration: bool,
+    /// Concentration as an L1 norm (paper) instead of the plain L2 norm (released).
+    pub l1_concentration: bool,
+    /// Area-aware ID mapping (sum of probabilities per mask) instead of Panoptic Lifting's
+    /// area-normalised cost.
+    pub area_aware: bool,
+    /// Gate the codebook losses with the noisy-label filter (Eq. 7).
+    pub noisy_label_filter: bool,
+    /// Keep pixels whose uncertainty W is at most this.
+    pub noisy_label_tau: f32,
 }
 
 impl Default for TrainConfig {
@@ -92,6 +117,19 @@ impl Default for TrainConfig {
             random_init_points: 10_000,
             extra_channels: 0,
             feature_geometry: false,
+            segment: true,
+            contrastive_weight: 1e-6,
+            norm_weight: 1e-6,
+            contrastive_samples: 32_768,
+            codebook_size: 256,
+            codebook_lr: 5e-4,
+            sparsity_weight: 1e-4,
+            concentration_weight: 1.0,
+            use_concentration: true,
+            l1_concentration: false,
+            area_aware: true,
+            noisy_label_filter: true,
+            noisy_label_tau: 0.8,
         }
     }
 }
@@ -118,6 +156,9 @@ impl TrainConfig {
         }
         if !(0.0..=1.0).contains(&self.ssim_weight) {
             return Err("ssim_weight must be in [0, 1]".into());
+        }
+        if self.codebook_size < 2 {
+            return Err("codebook_size must be at least 2".into());
         }
         if self.densify_interval == 0 || self.opacity_reset_interval == 0 {
             return Err("densify_interval and opacity_reset_interval must be positive".into());

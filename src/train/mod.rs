@@ -5,6 +5,8 @@ pub mod codebook;
 pub mod config;
 pub mod contrastive;
 pub mod densify;
+pub mod filter;
+pub mod segment;
 pub mod loss;
 pub mod trainer;
 

@@ -9,12 +9,13 @@ use super::adam::{Adam, AdamState};
 use super::config::TrainConfig;
 use super::densify::{densify_and_prune, reset_opacity, DensifyReport, DensifyStats};
 use super::loss::{LossValues, PhotometricLoss};
+use super::segment::{Segmentation, SegmentationLosses};
 use crate::gpu::kernel::{read_buffers, storage_buffer, storage_from, StageTimer};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::GaussianCloud;
 use crate::render::gaussians_gpu::download_groups;
 use crate::render::{FlatParams, GpuGaussians, GpuGradients, ParamGroup, Rasterizer, RenderSettings};
-use crate::scene::{Camera, RgbImage};
+use crate::scene::{Camera, MaskLevel, RgbImage};
 
 /// A training or test view with its photo in memory.
 #[derive(Clone, Debug)]
@@ -22,6 +23,8 @@ pub struct ImageView {
     pub stem: String,
     pub camera: Camera,
     pub image: RgbImage,
+    /// Instance mask files per level (read from disk when the view is trained).
+    pub masks: Vec<(crate::scene::MaskLevel, std::path::PathBuf)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -44,6 +47,7 @@ pub struct StepStats {
     pub num_gaussians: usize,
     pub num_intersections: u32,
     pub densified: Option<DensifyReport>,
+    pub segmentation: Option<SegmentationLosses>,
 }
 
 /// Image quality over a set of views.
@@ -81,6 +85,7 @@ pub struct Trainer {
     grads: GpuGradients,
     target: wgpu::Buffer,
     zero_extra_grad: wgpu::Buffer,
+    segmentation: Option<Segmentation>,
     step: u32,
 }
 
@@ -122,9 +127,39 @@ impl Trainer {
             grads,
             target: storage_buffer(ctx, "target image", 16),
             zero_extra_grad: storage_buffer(ctx, "zero extra gradient", 16),
+            segmentation: None,
             step: 0,
             config,
         })
+    }
+
+    /// Trains instance features (16 channels per level, the model's extra channels) and one
+    /// codebook per level from the views' masks.
+    pub fn with_segmentation(mut self, levels: Vec<MaskLevel>) -> Result<Trainer, TrainError> {
+        if levels.is_empty() {
+            return Ok(self);
+        }
+        let channels = levels.len() * super::contrastive::FEATURE_DIM;
+        if self.config.extra_channels != channels {
+            return Err(TrainError::Config(format!(
+                "{} mask levels need {channels} extra channels, the model has {}",
+                levels.len(),
+                self.config.extra_channels
+            )));
+        }
+        if let Some(v) = self.views.iter().find(|v| levels.iter().any(|l| !v.masks.iter().any(|(m, _)| m == l))) {
+            return Err(TrainError::Input(format!("view {} lacks a mask for one of the levels {levels:?}", v.stem)));
+        }
+        self.segmentation = Some(Segmentation::new(&self.ctx, levels, &self.config));
+        Ok(self)
+    }
+
+    pub fn segmentation(&self) -> Option<&Segmentation> {
+        self.segmentation.as_ref()
+    }
+
+    pub fn segmentation_mut(&mut self) -> Option<&mut Segmentation> {
+        self.segmentation.as_mut()
     }
 
     pub fn step_count(&self) -> u32 {
@@ -176,6 +211,8 @@ impl Trainer {
         self.ctx.queue.write_buffer(&self.target, 0, bytemuck::cast_slice(&image.data));
     }
 
+    /// The extra-channel gradient image: zeros without segmentation, else the segmentation
+    /// losses' gradient (cleared and filled every step).
     fn ensure_zero_extra_grad(&mut self, pixels: u64) {
         let bytes = pixels * self.config.extra_channels as u64 * 4;
         if self.zero_extra_grad.size() < bytes.max(16) {
@@ -202,6 +239,10 @@ impl Trainer {
         let settings = self.settings();
         let frame = self.rasterizer.forward(&self.model, cam, &settings)?;
         let out = self.rasterizer.outputs();
+        let segmentation = match self.segmentation.as_mut() {
+            Some(seg) => Some(seg.step(&out.extra, &self.zero_extra_grad, &view.masks, cam.width, cam.height, &self.config, &self.adam, &mut self.rng)?),
+            None => None,
+        };
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         let mut timer = StageTimer::from_env();
         timer.mark(&self.ctx, &mut encoder, "forward");
@@ -221,7 +262,7 @@ impl Trainer {
             return Err(TrainError::NonFinite { step: self.step, view: view.stem.clone(), value: loss.loss });
         }
         let densified = self.maybe_densify()?;
-        Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified })
+        Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified, segmentation })
     }
 
     /// 3DGS's schedule, with `step` counted from 1 after the iteration that just ran.

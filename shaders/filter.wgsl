@@ -1,0 +1,193 @@
+// Noisy-label filter (Unified-Lift Eq. 7) for one 16-channel level of a rendered view: per-mask
+// centroids of normalised features over ALL pixels of the view, temperatures
+// clip(0.1·φ, 0.1, 1.0), and per pixel W = 1 − softmax probability of its own mask's centroid.
+// Pixels with W ≤ τ are kept for the codebook losses.
+// Entry points (pixels grouped by mask and cut into chunks as in codebook.wgsl):
+//  chunk_sums:     one workgroup per chunk: part[c·16 + d] = Σ f̂ over the chunk.
+//  mask_centroids: one thread per mask: centroids[m·16 + d] from its chunks
+//                  (mask_chunks[m]..mask_chunks[m+1]).
+//  chunk_spread:   one workgroup per chunk: spread[c] = Σ |f̂ − u_mask|.
+//  mask_temps:     one thread per mask: temps[m] = clip(0.1·φ_m, 0.1, 1), φ as in Eq. 1.
+//  weights:        one thread per pixel (in grouped order): w[pixel] = W, keep[pixel] = W ≤ τ,
+//                  kept[0] += number kept (atomic).
+// Layout: 256 threads per workgroup; per-item kernels use 2-D folded dispatch.
+
+struct FilterParams {
+    count: u32,
+    channels: u32,
+    offset: u32,
+    masks: u32,
+    num_chunks: u32,
+    tau: f32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+const D: u32 = 16u;
+
+@group(0) @binding(0) var<uniform> params: FilterParams;
+@group(0) @binding(1) var<storage, read> features: array<f32>;
+@group(0) @binding(2) var<storage, read> pixels: array<u32>;
+@group(0) @binding(3) var<storage, read> chunks: array<u32>;
+@group(0) @binding(4) var<storage, read> mask_chunks: array<u32>;
+@group(0) @binding(5) var<storage, read> pixel_mask: array<u32>;
+@group(0) @binding(6) var<storage, read_write> part: array<f32>;
+@group(0) @binding(7) var<storage, read_write> centroids: array<f32>;
+@group(0) @binding(8) var<storage, read_write> spread: array<f32>;
+@group(0) @binding(9) var<storage, read_write> temps: array<f32>;
+@group(0) @binding(10) var<storage, read_write> w_out: array<f32>;
+@group(0) @binding(11) var<storage, read_write> keep: array<u32>;
+@group(0) @binding(12) var<storage, read_write> kept: array<atomic<u32>>;
+
+var<workgroup> red: array<array<vec4<f32>, 4>, 256>;
+
+fn fhat(p: u32) -> array<vec4<f32>, 4> {
+    let b = p * params.channels + params.offset;
+    var f: array<vec4<f32>, 4>;
+    var n2 = 0.0;
+    for (var j = 0u; j < 4u; j++) {
+        f[j] = vec4<f32>(features[b + 4u * j], features[b + 4u * j + 1u], features[b + 4u * j + 2u], features[b + 4u * j + 3u]);
+        n2 += dot(f[j], f[j]);
+    }
+    let inv = 1.0 / (sqrt(n2) + 1e-6);
+    for (var j = 0u; j < 4u; j++) {
+        f[j] *= inv;
+    }
+    return f;
+}
+
+fn centroid(m: u32) -> array<vec4<f32>, 4> {
+    var u: array<vec4<f32>, 4>;
+    for (var j = 0u; j < 4u; j++) {
+        let b = m * D + 4u * j;
+        u[j] = vec4<f32>(centroids[b], centroids[b + 1u], centroids[b + 2u], centroids[b + 3u]);
+    }
+    return u;
+}
+
+fn reduce16(li: u32, v: array<vec4<f32>, 4>) -> array<vec4<f32>, 4> {
+    red[li] = v;
+    workgroupBarrier();
+    for (var stride = 128u; stride > 0u; stride >>= 1u) {
+        if li < stride {
+            for (var k = 0u; k < 4u; k++) {
+                red[li][k] += red[li + stride][k];
+            }
+        }
+        workgroupBarrier();
+    }
+    return red[0];
+}
+
+@compute @workgroup_size(256, 1, 1)
+fn chunk_sums(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let c = wid.x;
+    let start = chunks[3u * c + 1u];
+    let end = chunks[3u * c + 2u];
+    var v: array<vec4<f32>, 4>;
+    if start + li < end {
+        v = fhat(pixels[start + li]);
+    }
+    let total = reduce16(li, v);
+    if li == 0u {
+        for (var j = 0u; j < 4u; j++) {
+            for (var d = 0u; d < 4u; d++) {
+                part[c * D + 4u * j + d] = total[j][d];
+            }
+        }
+    }
+}
+
+fn mask_area(m: u32) -> f32 {
+    let first = mask_chunks[m];
+    let last = mask_chunks[m + 1u];
+    return f32(chunks[3u * (last - 1u) + 2u] - chunks[3u * first + 1u]);
+}
+
+@compute @workgroup_size(256, 1, 1)
+fn mask_centroids(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let m = gid.x;
+    if m >= params.masks {
+        return;
+    }
+    let n = mask_area(m);
+    for (var d = 0u; d < D; d++) {
+        var s = 0.0;
+        for (var c = mask_chunks[m]; c < mask_chunks[m + 1u]; c++) {
+            s += part[c * D + d];
+        }
+        centroids[m * D + d] = s / n;
+    }
+}
+
+@compute @workgroup_size(256, 1, 1)
+fn chunk_spread(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let c = wid.x;
+    let start = chunks[3u * c + 1u];
+    let end = chunks[3u * c + 2u];
+    var v: array<vec4<f32>, 4>;
+    if start + li < end {
+        let f = fhat(pixels[start + li]);
+        let u = centroid(chunks[3u * c]);
+        var d2 = 0.0;
+        for (var j = 0u; j < 4u; j++) {
+            let d = f[j] - u[j];
+            d2 += dot(d, d);
+        }
+        v[0].x = sqrt(d2);
+    }
+    let total = reduce16(li, v);
+    if li == 0u {
+        spread[c] = total[0].x;
+    }
+}
+
+@compute @workgroup_size(256, 1, 1)
+fn mask_temps(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let m = gid.x;
+    if m >= params.masks {
+        return;
+    }
+    let n = mask_area(m);
+    var s = 0.0;
+    for (var c = mask_chunks[m]; c < mask_chunks[m + 1u]; c++) {
+        s += spread[c];
+    }
+    let phi = clamp(10.0 * s / (n * log(n + 10.0)), 0.5, 1.0);
+    temps[m] = clamp(0.1 * phi, 0.1, 1.0);
+}
+
+@compute @workgroup_size(256, 1, 1)
+fn weights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 256u;
+    if i >= params.count {
+        return;
+    }
+    let p = pixels[i];
+    let own = pixel_mask[i];
+    let f = fhat(p);
+    // Softmax over masks, stabilised by its maximum logit.
+    var best = -3.0e38;
+    var own_logit = 0.0;
+    for (var m = 0u; m < params.masks; m++) {
+        let u = centroid(m);
+        let z = (dot(f[0], u[0]) + dot(f[1], u[1]) + dot(f[2], u[2]) + dot(f[3], u[3])) / temps[m];
+        best = max(best, z);
+        if m == own {
+            own_logit = z;
+        }
+    }
+    var sum = 0.0;
+    for (var m = 0u; m < params.masks; m++) {
+        let u = centroid(m);
+        let z = (dot(f[0], u[0]) + dot(f[1], u[1]) + dot(f[2], u[2]) + dot(f[3], u[3])) / temps[m];
+        sum += exp(z - best);
+    }
+    let w = 1.0 - exp(own_logit - best) / sum;
+    w_out[p] = w;
+    let k = w <= params.tau;
+    keep[p] = u32(k);
+    if k {
+        atomicAdd(&kept[0], 1u);
+    }
+}

@@ -1,0 +1,78 @@
+//! The noisy-label filter (shaders/filter.wgsl): which pixels' pseudo-labels the codebook
+//! losses may trust, and the per-pixel uncertainty W that the uncertainty view shows.
+
+use std::sync::Arc;
+
+use super::codebook::{Association, MaskLayout};
+use crate::gpu::kernel::{groups_1d, storage_buffer, storage_from, uniform_from, Binding, Kernel};
+use crate::gpu::GpuContext;
+
+/// Mirrors `FilterParams` in shaders/filter.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct FilterParams {
+    pub count: u32,
+    pub channels: u32,
+    pub offset: u32,
+    pub masks: u32,
+    pub num_chunks: u32,
+    pub tau: f32,
+    pub _pad: [u32; 2],
+}
+
+pub struct NoisyLabelFilter {
+    ctx: GpuContext,
+    kernels: [Arc<Kernel>; 5],
+}
+
+impl NoisyLabelFilter {
+    pub fn new(ctx: &GpuContext) -> NoisyLabelFilter {
+        use Binding::{Read as R, ReadWrite as W, Uniform as U};
+        let src = include_str!("../../shaders/filter.wgsl");
+        let b = [U, R, R, R, R, R, W, W, W, W, W, W, W];
+        let kernels = ["chunk_sums", "mask_centroids", "chunk_spread", "mask_temps", "weights"].map(|e| Kernel::get(ctx, "filter", src, e, &b));
+        NoisyLabelFilter { ctx: ctx.clone(), kernels }
+    }
+
+    /// Records the filter for one level: overwrites `assoc.keep` and `assoc.kept`, and returns
+    /// the per-pixel uncertainty W (image order).
+    pub fn record(&self, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, channels: usize, offset: usize, layout: &MaskLayout, assoc: &Association, tau: f32) -> wgpu::Buffer {
+        let ctx = &self.ctx;
+        let chunks = layout.num_chunks();
+        let masks = layout.ids.len();
+        let count = layout.pixels.len();
+        let params = FilterParams {
+            count: count as u32,
+            channels: channels as u32,
+            offset: offset as u32,
+            masks: masks as u32,
+            num_chunks: chunks as u32,
+            tau,
+            _pad: [0; 2],
+        };
+        let params = uniform_from(ctx, "filter params", &params);
+        let mask_chunks = storage_from(ctx, "mask chunks", &layout.mask_chunks());
+        let pixel_mask = storage_from(ctx, "pixel masks", &layout.pixel_masks());
+        let part = storage_buffer(ctx, "filter chunk sums", (chunks * 16 * 4) as u64);
+        let centroids = storage_buffer(ctx, "filter centroids", (masks * 16 * 4) as u64);
+        let spread = storage_buffer(ctx, "filter spread", (chunks * 4) as u64);
+        let temps = storage_buffer(ctx, "filter temperatures", (masks * 4) as u64);
+        let w = storage_buffer(ctx, "uncertainty", (count * 4) as u64);
+        encoder.clear_buffer(&assoc.kept, 0, None);
+        let b = [&params, features, &assoc.layout_pixels, &assoc.layout_chunks, &mask_chunks, &pixel_mask, &part, &centroids, &spread, &temps, &w, &assoc.keep, &assoc.kept];
+        self.kernels[0].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
+        self.kernels[1].dispatch_1d(ctx, encoder, &b, masks as u32);
+        self.kernels[2].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
+        self.kernels[3].dispatch_1d(ctx, encoder, &b, masks as u32);
+        self.kernels[4].dispatch(ctx, encoder, &b, groups_1d(count as u32));
+        w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn params_size() {
+        assert_eq!(std::mem::size_of::<super::FilterParams>(), 32);
+    }
+}

@@ -1,0 +1,164 @@
+//! Unified-Lift's segmentation losses for one training view: per mask level, the contrastive
+//! loss on the rendered features and the codebook (association, area-aware assignment, sparsity
+//! and concentration). Masks are read from disk every step, so no view's mask stays in GPU memory.
+
+use std::path::PathBuf;
+
+use rand::rngs::SmallRng;
+
+use super::adam::Adam;
+use super::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout};
+use super::config::TrainConfig;
+use super::contrastive::{ContrastiveLoss, SampleSet, FEATURE_DIM};
+use crate::gpu::kernel::read_buffers;
+use crate::gpu::{GpuContext, GpuError};
+use crate::scene::MaskLevel;
+
+/// Loss values of the segmentation terms, summed over levels.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SegmentationLosses {
+    pub contrastive: f64,
+    pub sparsity: f64,
+    pub concentration: f64,
+    /// Mean fraction of pixels the noisy-label filter kept.
+    pub kept_fraction: f64,
+}
+
+pub struct Segmentation {
+    ctx: GpuContext,
+    pub levels: Vec<MaskLevel>,
+    pub codebooks: Vec<Codebook>,
+    contrastive: ContrastiveLoss,
+    kernels: CodebookKernels,
+    filter: super::filter::NoisyLabelFilter,
+}
+
+/// A level's work in flight within one step.
+struct LevelStep {
+    mask: Vec<u16>,
+    layout: MaskLayout,
+    assoc: super::codebook::Association,
+    contrastive_partials: Vec<f32>,
+}
+
+impl Segmentation {
+    pub fn new(ctx: &GpuContext, levels: Vec<MaskLevel>, config: &TrainConfig) -> Segmentation {
+        let codebooks = (0..levels.len()).map(|l| Codebook::new(ctx, config.codebook_size, config.seed + l as u64)).collect();
+        Segmentation { ctx: ctx.clone(), levels, codebooks, contrastive: ContrastiveLoss::new(ctx), kernels: CodebookKernels::new(ctx), filter: super::filter::NoisyLabelFilter::new(ctx) }
+    }
+
+    pub fn channels(&self) -> usize {
+        self.levels.len() * FEATURE_DIM
+    }
+
+    /// Records every segmentation loss of one view into `v_extra` (cleared here) and steps the
+    /// codebooks. One readback (the association sums) sits in the middle: the assignment runs on
+    /// the CPU.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(
+        &mut self,
+        features: &wgpu::Buffer,
+        v_extra: &wgpu::Buffer,
+        masks: &[(MaskLevel, PathBuf)],
+        width: u32,
+        height: u32,
+        config: &TrainConfig,
+        adam: &Adam,
+        rng: &mut SmallRng,
+    ) -> Result<SegmentationLosses, super::TrainError> {
+        let ctx = self.ctx.clone();
+        let channels = self.channels();
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        encoder.clear_buffer(v_extra, 0, None);
+        let mut steps = Vec::with_capacity(self.levels.len());
+        for (l, level) in self.levels.clone().into_iter().enumerate() {
+            let path = masks
+                .iter()
+                .find(|(lv, _)| *lv == level)
+                .map(|(_, p)| p.clone())
+                .ok_or_else(|| super::TrainError::Input(format!("a training view has no {} mask", level.folder())))?;
+            let mask = crate::scene::masks::load_mask(&path, width, height).map_err(|e| super::TrainError::Input(e.to_string()))?;
+            let samples = SampleSet::draw(&mask, config.contrastive_samples, rng);
+            self.contrastive.record(&mut encoder, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight);
+            // Each level's partial sums must survive the next level's dispatches.
+            let partials = self.read_contrastive_partials(&mut encoder)?;
+            let layout = MaskLayout::from_mask(&mask);
+            let assoc = self.kernels.record_association(&mut encoder, features, channels, l * FEATURE_DIM, &layout, &self.codebooks[l]);
+            if config.noisy_label_filter {
+                self.filter.record(&mut encoder, features, channels, l * FEATURE_DIM, &layout, &assoc, config.noisy_label_tau);
+            }
+            steps.push(LevelStep { mask, layout, assoc, contrastive_partials: partials });
+            if l + 1 < self.levels.len() {
+                ctx.queue.submit([std::mem::replace(&mut encoder, ctx.device.create_command_encoder(&Default::default())).finish()]);
+            }
+        }
+        let codes = config.codebook_size;
+        let sources: Vec<(&wgpu::Buffer, u64)> =
+            steps.iter().map(|s| (&s.assoc.chunk_sums, (s.layout.num_chunks() * codes * 4) as u64)).collect();
+        let sums = read_buffers(&ctx, encoder, &sources)?;
+
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let weights = CodebookLossWeights {
+            sparsity: config.sparsity_weight,
+            concentration: if config.use_concentration { config.concentration_weight } else { 0.0 },
+            l1_concentration: config.l1_concentration,
+        };
+        let mut loss_parts = Vec::new();
+        for (l, s) in steps.iter().enumerate() {
+            let association = s.layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&sums[l]), codes);
+            let labels = assign_codes(&association, &s.layout.areas, codes, config.area_aware);
+            let offset = l * FEATURE_DIM;
+            let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.layout, &s.assoc, &labels, &weights, &self.codebooks[l]);
+            let book = &mut self.codebooks[l];
+            book.step += 1;
+            adam.record_buffer(&mut encoder, &book.values, &grad, &book.m, &book.v, (codes * FEATURE_DIM) as u32, config.codebook_lr, book.step);
+            loss_parts.push((losses, s.layout.num_chunks()));
+        }
+        let mut sources: Vec<(&wgpu::Buffer, u64)> = loss_parts.iter().map(|(b, chunks)| (b, (*chunks * 8) as u64)).collect();
+        sources.extend(steps.iter().map(|s| (&s.assoc.kept, 4)));
+        let bytes = read_buffers(&ctx, encoder, &sources)?;
+        let levels = steps.len();
+        let mut out = SegmentationLosses::default();
+        for (l, s) in steps.iter().enumerate() {
+            out.contrastive += s.contrastive_partials.iter().map(|&v| v as f64).sum::<f64>();
+            let parts: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[l]);
+            let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[levels + l]);
+            out.kept_fraction += kept[0] as f64 / s.mask.len().max(1) as f64 / levels as f64;
+            let n = kept[0].max(1) as f64;
+            out.sparsity += parts.chunks_exact(2).map(|p| p[0] as f64).sum::<f64>() / (n * (codes as f64).ln());
+            out.concentration += parts.chunks_exact(2).map(|p| p[1] as f64).sum::<f64>() / n;
+        }
+        Ok(out)
+    }
+
+    fn read_contrastive_partials(&self, encoder: &mut wgpu::CommandEncoder) -> Result<Vec<f32>, GpuError> {
+        let len = self.contrastive.partials_len();
+        if len == 0 {
+            return Ok(Vec::new());
+        }
+        let done = std::mem::replace(encoder, self.ctx.device.create_command_encoder(&Default::default()));
+        let bytes = read_buffers(&self.ctx, done, &[(&self.contrastive.partials, (len * 4) as u64)])?;
+        Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
+    }
+
+    /// Codebook id per item of a feature array (`count` vectors of `channels` floats), level by
+    /// level: `argmax_k F · c_k`, with no clustering.
+    pub fn ids(&self, features: &wgpu::Buffer, count: usize, channels: usize) -> Result<Vec<Vec<u32>>, GpuError> {
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        let argmax: Vec<wgpu::Buffer> = (0..self.levels.len())
+            .map(|l| self.kernels.record_argmax(&mut encoder, features, count, channels, l * FEATURE_DIM, &self.codebooks[l]).1)
+            .collect();
+        let sources: Vec<(&wgpu::Buffer, u64)> = argmax.iter().map(|b| (b, (count * 4) as u64)).collect();
+        let bytes = read_buffers(&self.ctx, encoder, &sources)?;
+        Ok(bytes.iter().map(|b| bytemuck::pod_collect_to_vec(b)).collect())
+    }
+
+    /// The codebooks' values, level by level (`codes × 16` each).
+    pub fn codebook_values(&self) -> Result<Vec<Vec<f32>>, GpuError> {
+        self.codebooks.iter().map(|b| crate::gpu::kernel::read_f32(&self.ctx, &b.values, b.codes * FEATURE_DIM)).collect()
+    }
+
+    pub fn set_codebooks(&mut self, values: &[Vec<f32>]) {
+        self.codebooks = values.iter().map(|v| Codebook::from_values(&self.ctx, v)).collect();
+    }
+}
