@@ -41,6 +41,9 @@ fn three_hundred_iterations_reach_25_db_on_held_out_views() {
     let cloud = init::from_points(&points, 0);
     let config = TrainConfig {
         iterations: 300,
+        // An opacity reset due exactly at the last iteration must not happen (it would hand back
+        // a transparent model).
+        opacity_reset_interval: 300,
         sh_degree: 0,
         background: scene.background.map(|v| v as f32),
         ..TrainConfig::default()

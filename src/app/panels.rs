@@ -156,11 +156,12 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
             ui.add(egui::ProgressBar::new(it as f32 / total as f32).text(format!("iteration {it} / {total}")));
             ui.horizontal(|ui| {
                 ui.label("iterations");
+                // No lower bound at the current iteration: a range that moves with training would
+                // clamp (and so "change") the value every frame. The thread clamps instead.
                 let mut target = session.target_iterations;
-                let r = ui.add(egui::DragValue::new(&mut target).range(it.max(1)..=1_000_000).speed(50));
-                if r.changed() {
-                    session.target_iterations = target;
-                    actions.push(Action::Command(Command::SetIterations(target)));
+                let r = ui.add(egui::DragValue::new(&mut target).range(1..=10_000_000).speed(50));
+                if r.changed() && target != session.target_iterations {
+                    session.set_iterations(target);
                 }
             });
             egui::Grid::new("stats").num_columns(2).show(ui, |ui| {

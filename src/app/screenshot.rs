@@ -97,11 +97,11 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
 /// Orbits the camera every frame for `seconds` while training continues, and reports how many
 /// viewport frames the render thread finished.
 fn measure_fps(h: &mut Harness, seconds: f64, trains: bool) -> anyhow::Result<()> {
-    if trains {
-        h.app.send(Command::SetIterations(u32::MAX / 2));
-        h.app.send(Command::Resume);
-    }
     let session = h.app.session.as_mut().context("nothing is open")?;
+    if trains {
+        session.set_iterations(10_000_000);
+        session.send(Command::Resume);
+    }
     session.unsnap();
     let start_iteration = session.iteration();
     let frames_before = session.viewport.info().frames;
@@ -114,7 +114,7 @@ fn measure_fps(h: &mut Harness, seconds: f64, trains: bool) -> anyhow::Result<()
         h.step();
         ui_frames += 1;
         // Like a display's frame pacing: the UI does not wait for the viewport.
-        std::thread::sleep(Duration::from_millis(5));
+        std::thread::sleep(Duration::from_millis(10));
     }
     let elapsed = started.elapsed().as_secs_f64();
     let session = h.app.session.as_ref().context("nothing is open")?;
@@ -131,6 +131,9 @@ fn measure_fps(h: &mut Harness, seconds: f64, trains: bool) -> anyhow::Result<()
         ui_frames as f64 / elapsed,
         iterations as f64 / elapsed
     );
+    if let Some(err) = &h.app.error_popup {
+        eprintln!("while measuring: {err}");
+    }
     if trains {
         h.app.send(Command::Stop);
     }

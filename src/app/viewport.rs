@@ -22,6 +22,8 @@ pub type SharedRenderer = Arc<egui::mutex::RwLock<egui_wgpu::Renderer>>;
 
 const PRESENT_SRC: &str = include_str!("../../shaders/present.wgsl");
 const TEXTURE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+/// Idle time after a frame, in frame times, before a new snapshot alone is drawn (see `share_gpu`).
+const MODEL_FRAME_SPACING: u32 = 3;
 
 /// What to draw.
 #[derive(Clone, Debug, PartialEq)]
@@ -52,6 +54,8 @@ pub struct FrameInfo {
 struct Inbox {
     model: Option<(u64, Arc<FlatParams>)>,
     request: Option<(u64, RenderRequest)>,
+    /// Something else (training) needs the GPU queue too.
+    share_gpu: bool,
     shutdown: bool,
 }
 
@@ -119,6 +123,13 @@ impl Viewport {
         self.next_request
     }
 
+    /// Training runs on the same queue: new snapshots alone are then drawn with idle gaps of
+    /// `MODEL_FRAME_SPACING` frame times (camera changes still render at once), so a viewport
+    /// nobody touches costs training at most a quarter of the GPU.
+    pub fn share_gpu(&self, share: bool) {
+        lock(&self.shared.inbox).share_gpu = share;
+    }
+
     pub fn info(&self) -> FrameInfo {
         lock(&self.shared.info).clone()
     }
@@ -165,14 +176,30 @@ impl Worker {
         let mut request: Option<(u64, RenderRequest)> = None;
         let mut rasterizer: Option<Rasterizer> = None;
         let mut texture: Option<wgpu::Texture> = None;
+        // When the last frame ended and how long it took (spacing of model-only frames).
+        let mut last_frame = (Instant::now(), Duration::ZERO);
         loop {
             let (new_model, new_request) = {
                 let mut inbox = lock(&self.shared.inbox);
-                while !inbox.shutdown && inbox.model.is_none() && inbox.request.is_none() {
+                loop {
+                    if inbox.shutdown {
+                        return;
+                    }
+                    if inbox.request.is_some() {
+                        break;
+                    }
+                    if inbox.model.is_some() {
+                        // A camera change renders at once; a new snapshot alone waits while
+                        // training shares the queue, so an idle viewport takes little of it.
+                        let due = last_frame.0 + last_frame.1 * MODEL_FRAME_SPACING;
+                        let now = Instant::now();
+                        if !inbox.share_gpu || now >= due {
+                            break;
+                        }
+                        inbox = self.shared.wake.wait_timeout(inbox, due - now).unwrap_or_else(|e| e.into_inner()).0;
+                        continue;
+                    }
                     inbox = self.shared.wake.wait(inbox).unwrap_or_else(|e| e.into_inner());
-                }
-                if inbox.shutdown {
-                    return;
                 }
                 (inbox.model.take(), inbox.request.take())
             };
@@ -209,6 +236,7 @@ impl Worker {
                 }
                 Err(e) => self.fail(e),
             }
+            last_frame = (Instant::now(), started.elapsed());
             self.shared.rendered.notify_all();
             (self.repaint)();
         }

@@ -102,6 +102,12 @@ impl Session {
         self.training.send(command);
     }
 
+    /// Changes the iteration count of the run (not below the iterations already done).
+    pub fn set_iterations(&mut self, n: u32) {
+        self.target_iterations = n.max(self.iteration()).max(1);
+        self.send(Command::SetIterations(n));
+    }
+
     pub fn iteration(&self) -> u32 {
         self.stats.map(|s| s.iteration).or(self.snapshot.as_ref().map(|s| s.iteration)).unwrap_or(0)
     }
@@ -297,7 +303,10 @@ impl ViewerApp {
                     }
                     session.loaded = Some(loaded);
                 }
-                Message::State(state) => session.state = state,
+                Message::State(state) => {
+                    session.state = state;
+                    session.viewport.share_gpu(state == RunState::Running);
+                }
                 Message::Stats(stats) => {
                     session.loss_history.push([stats.iteration as f64, stats.loss]);
                     session.psnr_history.push([stats.iteration as f64, stats.psnr]);
@@ -336,7 +345,6 @@ impl ViewerApp {
 
     /// Draws one frame.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
-        { static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0); let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed); if n % 20 == 0 { eprintln!("DBG frame {n} t={:.2} vp_frames={:?}", ui.input(|i| i.time), self.viewport_info().map(|i| i.frames)); } }
         self.pump();
         self.poll_dialog();
         self.handle_close(ui.ctx());

@@ -32,9 +32,19 @@ pub struct TrainArgs {
     /// JSON file with `TrainConfig` fields (any subset; see config.json of a run for all).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Extra per-Gaussian channels to blend (instance features; 0 = RGB only).
+    /// Extra per-Gaussian channels to blend when the scene has no masks (with masks: 16 per
+    /// mask level, set automatically).
     #[arg(long)]
     pub channels: Option<usize>,
+    /// Segmentation method or ablation (used when the scene has `object_mask*/`).
+    #[arg(long, value_enum)]
+    pub method: Option<crate::train::config::Method>,
+    /// Codes per mask level (L); must exceed the number of objects in a view.
+    #[arg(long)]
+    pub codebook_size: Option<usize>,
+    /// Train RGB only, even when the scene has masks.
+    #[arg(long)]
+    pub no_segment: bool,
     /// Save a resumable checkpoint every N iterations (0 = only at the end and on Ctrl-C).
     #[arg(long, default_value_t = 0)]
     pub save_every: u32,
@@ -118,6 +128,15 @@ fn load_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     }
     if let Some(c) = args.channels {
         config.extra_channels = c;
+    }
+    if let Some(m) = args.method {
+        m.apply(&mut config);
+    }
+    if let Some(l) = args.codebook_size {
+        config.codebook_size = l;
+    }
+    if args.no_segment {
+        config.segment = false;
     }
     config.validate().map_err(|e| anyhow::anyhow!("invalid configuration: {e}"))?;
     Ok(config)

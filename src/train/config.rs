@@ -134,6 +134,54 @@ impl Default for TrainConfig {
     }
 }
 
+/// Segmentation methods and ablations (`--method`), as changes to the configuration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Unified-Lift as released: area-aware mapping, concentration, noisy-label filter.
+    Unilift,
+    /// The same with the paper's loss weights (sparsity 1e-3, concentration 0.1, L1 norm).
+    UniliftPaper,
+    /// Object-level codebook with Panoptic Lifting's area-normalised mapping, no concentration,
+    /// no filter.
+    CodebookBaseline,
+    /// Codebook baseline + concentration.
+    #[value(name = "+concentration")]
+    #[serde(rename = "+concentration")]
+    PlusConcentration,
+    /// + concentration + area-aware mapping (no filter).
+    #[value(name = "+area-aware")]
+    #[serde(rename = "+area-aware")]
+    PlusAreaAware,
+}
+
+impl Method {
+    pub fn apply(self, c: &mut TrainConfig) {
+        let d = TrainConfig::default();
+        c.area_aware = d.area_aware;
+        c.use_concentration = d.use_concentration;
+        c.noisy_label_filter = d.noisy_label_filter;
+        match self {
+            Method::Unilift => {}
+            Method::UniliftPaper => {
+                c.sparsity_weight = 1e-3;
+                c.concentration_weight = 0.1;
+                c.l1_concentration = true;
+            }
+            Method::CodebookBaseline => {
+                c.area_aware = false;
+                c.use_concentration = false;
+                c.noisy_label_filter = false;
+            }
+            Method::PlusConcentration => {
+                c.area_aware = false;
+                c.noisy_label_filter = false;
+            }
+            Method::PlusAreaAware => c.noisy_label_filter = false,
+        }
+    }
+}
+
 impl TrainConfig {
     /// Position learning rate at `step` (log-linear from init to final over all iterations).
     pub fn position_lr(&self, step: u32, extent: f32) -> f32 {

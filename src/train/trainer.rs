@@ -269,7 +269,8 @@ impl Trainer {
     fn maybe_densify(&mut self) -> Result<Option<DensifyReport>, TrainError> {
         let c = &self.config;
         let it = self.step;
-        if it >= c.densify_until {
+        // Nothing after the last iteration: a reset there would hand back a transparent model.
+        if it >= c.densify_until || it >= c.iterations {
             return Ok(None);
         }
         let densify = it > c.densify_from && it % c.densify_interval == 0;
