@@ -9,9 +9,10 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use eframe::egui;
 use unilift::app::offscreen::Harness;
 use unilift::app::training_thread::{Command, RunState, Source};
-use unilift::app::window::{AppOptions, ViewRef};
+use unilift::app::window::{AppOptions, Confirm, ViewRef};
 use unilift::cli::render::Mode;
 use unilift::synth::SynthConfig;
 
@@ -71,6 +72,11 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     assert!(session.snapshot.as_ref().is_some_and(|s| s.iteration == 30), "the final model reached the viewer");
     assert!(session.has_unsaved_work());
 
+    // Closing the window with unsaved training asks first; "Cancel" keeps everything.
+    assert!(h.request_close(), "the close was not cancelled");
+    assert!(matches!(h.app.confirm, Some(Confirm::Quit)));
+    h.app.confirm = None;
+
     let mut modes = Vec::new();
     for mode in [Mode::Rgb, Mode::Depth, Mode::Alpha] {
         h.app.options.mode = mode;
@@ -85,6 +91,20 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     }
     assert_ne!(modes[0], modes[1], "depth differs from rgb");
     assert_ne!(modes[1], modes[2], "alpha differs from depth");
+
+    // A left drag across the viewport orbits: the view turns about a fixed target.
+    let before = h.app.session.as_ref().unwrap().camera.clone().unwrap();
+    let p = egui::pos2(450.0, 300.0);
+    let button = |pos, pressed| egui::Event::PointerButton { pos, button: egui::PointerButton::Primary, pressed, modifiers: Default::default() };
+    h.step_with(vec![egui::Event::PointerMoved(p)]);
+    h.step_with(vec![button(p, true)]);
+    for dx in [20.0, 40.0, 60.0] {
+        h.step_with(vec![egui::Event::PointerMoved(p + egui::vec2(dx, 0.0))]);
+    }
+    h.step_with(vec![button(p + egui::vec2(60.0, 0.0), false)]);
+    let after = h.app.session.as_ref().unwrap().camera.clone().unwrap();
+    assert!((after.yaw - before.yaw).abs() > 0.1, "yaw {} -> {}", before.yaw, after.yaw);
+    assert!((after.target - before.target).length() < 1e-5);
 
     // The whole window: panels and viewport.
     let ui = h.render().unwrap();
@@ -107,6 +127,7 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     assert!(h.run_until(TIMEOUT, TICK, |_| ply.exists() && run.join("point_cloud.ply").exists()));
     h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| !s.unsaved));
     assert!(!h.app.session.as_ref().unwrap().has_unsaved_work());
+    assert!(!h.request_close(), "nothing to lose: the window closes");
     for f in ["checkpoint.bin", "config.json", "point_cloud.ply"] {
         assert!(run.join(f).exists(), "{f} missing");
     }
@@ -171,4 +192,21 @@ fn malformed_scenes_and_models_give_an_error_state_not_a_crash() {
     }
     assert!(unilift::app::classify(&dir.join("missing"), &AppOptions::default()).is_err());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn without_a_display_the_viewer_points_to_the_headless_commands() {
+    for args in [&[][..], &["view", "."][..]] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_unilift"))
+            .args(args)
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .env("RUST_BACKTRACE", "0")
+            .output()
+            .expect("run unilift");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded without a display");
+        assert!(err.contains("needs a display") && err.contains("unilift train") && err.contains("unilift render"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
 }

@@ -39,6 +39,20 @@ impl Harness {
 
     /// Runs one frame with the given input events (1/30 s later than the last).
     pub fn step_with(&mut self, events: Vec<egui::Event>) {
+        self.frame(events, Vec::new());
+    }
+
+    /// Runs one frame in which the window system asks to close the window (the title bar's
+    /// close button); returns whether the app cancelled the close.
+    pub fn request_close(&mut self) -> bool {
+        self.frame(Vec::new(), vec![egui::ViewportEvent::Close]);
+        let cancelled = |o: &egui::FullOutput| {
+            o.viewport_output.get(&egui::ViewportId::ROOT).is_some_and(|v| v.commands.contains(&egui::ViewportCommand::CancelClose))
+        };
+        self.last_output.as_ref().is_some_and(cancelled)
+    }
+
+    fn frame(&mut self, events: Vec<egui::Event>, viewport_events: Vec<egui::ViewportEvent>) {
         let dt = 1.0 / 30.0;
         self.time += dt as f64;
         let mut input = egui::RawInput {
@@ -50,7 +64,9 @@ impl Harness {
             max_texture_side: Some(self.gpu.limits.max_texture_dimension_2d as usize),
             ..Default::default()
         };
-        input.viewports.entry(egui::ViewportId::ROOT).or_default().native_pixels_per_point = Some(1.0);
+        let root = input.viewports.entry(egui::ViewportId::ROOT).or_default();
+        root.native_pixels_per_point = Some(1.0);
+        root.events = viewport_events;
         // Textures the previous frame released are no longer drawn: free them now.
         {
             let mut r = self.renderer.write();

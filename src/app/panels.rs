@@ -3,16 +3,17 @@
 //! for as `Action`s; the app applies them.
 
 use eframe::egui;
-use egui_plot::{Legend, Line, Plot, Points};
+use egui_plot::{Corner, Legend, Line, Plot, Points};
 
-use super::training_thread::{Command, RunState, Source};
+use super::training_thread::{Command, RunState};
 use super::viewer::CameraMode;
 use super::window::{AppOptions, Pick, Session, ViewRef, ViewerApp};
 use crate::cli::render::Mode;
 
 pub enum Action {
     Pick(Pick),
-    Open(Source),
+    /// A scene, run or PLY, told apart by `app::classify`.
+    OpenPath(std::path::PathBuf),
     Command(Command),
     Quit,
 }
@@ -42,12 +43,7 @@ pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
                     }
                     for path in app.recent.entries.clone() {
                         if ui.button(path.display().to_string()).clicked() {
-                            let source = if path.is_file() || path.join("point_cloud.ply").is_file() {
-                                Source::Model { path }
-                            } else {
-                                app.scene_source(path)
-                            };
-                            action = Some(Action::Open(source));
+                            action = Some(Action::OpenPath(path));
                         }
                     }
                 });
@@ -206,7 +202,7 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                 p.line(Line::new("loss", decimate(&session.loss_history)));
             });
             ui.label("PSNR (dB)");
-            Plot::new("psnr").height(140.0).allow_scroll(false).legend(Legend::default()).show(ui, |p| {
+            Plot::new("psnr").height(140.0).allow_scroll(false).legend(Legend::default().position(Corner::RightBottom)).show(ui, |p| {
                 p.line(Line::new("train view", decimate(&session.psnr_history)));
                 if !session.test_psnr.is_empty() {
                     p.line(Line::new("test views", session.test_psnr.clone()));

@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -115,11 +114,11 @@ pub enum Message {
     Finished { iteration: u32 },
 }
 
-/// The UI's end of the channel. Dropping it ends the thread (after the current step).
+/// The UI's end of the channel. Dropping it closes the channel: the thread ends by itself after
+/// the step (or the loading) in flight, without the UI waiting for it.
 pub struct TrainingHandle {
     commands: Sender<Command>,
     messages: Receiver<Message>,
-    thread: Option<JoinHandle<()>>,
 }
 
 impl TrainingHandle {
@@ -144,17 +143,14 @@ impl TrainingHandle {
                 worker.eval_every = eval_every;
                 worker.run(&command_rx, &out);
             });
-        let thread = match thread {
-            Ok(t) => Some(t),
-            Err(e) => {
-                // No thread, so no one else will say so: queue the error on our own receiver.
-                let (tx, rx) = mpsc::channel();
-                let _ = tx.send(Message::Error(format!("could not start the training thread: {e}")));
-                let _ = tx.send(Message::State(RunState::Failed));
-                return TrainingHandle { commands, messages: rx, thread: None };
-            }
-        };
-        TrainingHandle { commands, messages, thread }
+        if let Err(e) = thread {
+            // No thread, so no one else will say so: queue the error on our own receiver.
+            let (tx, rx) = mpsc::channel();
+            let _ = tx.send(Message::Error(format!("could not start the training thread: {e}")));
+            let _ = tx.send(Message::State(RunState::Failed));
+            return TrainingHandle { commands, messages: rx };
+        }
+        TrainingHandle { commands, messages }
     }
 
     pub fn send(&self, command: Command) {
@@ -165,17 +161,6 @@ impl TrainingHandle {
     /// Every message that arrived since the last call.
     pub fn drain(&self) -> Vec<Message> {
         self.messages.try_iter().collect()
-    }
-}
-
-impl Drop for TrainingHandle {
-    fn drop(&mut self) {
-        // Closing the command channel ends the thread's loop after the step in flight.
-        let (dead, _) = mpsc::channel();
-        self.commands = dead;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 

@@ -129,12 +129,12 @@ impl ViewerCamera {
         self.fov_y = 2.0 * (0.5 * cam.height as f32 / cam.fy).atan();
     }
 
-    /// Mouse drag in pixels: orbits about the target, or looks around in fly mode.
+    /// Mouse drag in screen points: orbits about the target, or looks around in fly mode.
     pub fn rotate(&mut self, dx: f32, dy: f32) {
-        const RADIANS_PER_PIXEL: f32 = 0.006;
+        const RADIANS_PER_POINT: f32 = 0.006;
         let eye = self.eye();
-        self.yaw -= dx * RADIANS_PER_PIXEL;
-        self.pitch = (self.pitch + dy * RADIANS_PER_PIXEL).clamp(-MAX_PITCH, MAX_PITCH);
+        self.yaw -= dx * RADIANS_PER_POINT;
+        self.pitch = (self.pitch + dy * RADIANS_PER_POINT).clamp(-MAX_PITCH, MAX_PITCH);
         if self.mode == CameraMode::Fly {
             // Looking around keeps the eye where it is.
             self.target = eye - self.distance * self.back();
@@ -305,7 +305,7 @@ mod tests {
         let before = cam.camera(100, 100);
         let p = cam.target;
         cam.pan(10.0, 0.0, 100);
-        // The old target now appears 10 px right of the centre... i.e. dragging right moves the scene right.
+        // Dragging right moves the scene right: the old target is now 10 px right of the centre.
         let after = cam.camera(100, 100).project(p).unwrap();
         assert!((after.x - 60.0).abs() < 1e-2 && (after.y - 50.0).abs() < 1e-2, "{after}");
         assert!(before.project(p).is_some());

@@ -436,6 +436,8 @@ impl ViewerApp {
             ui.painter().text(render_rect.center(), egui::Align2::CENTER_CENTER, "rendering…", egui::FontId::proportional(16.0), ui.visuals().text_color());
         }
         if let (Some(rect), Some((r, _))) = (gt_rect, snapped) {
+            let label = format!("render: iteration {}", session.iteration());
+            ui.painter().text(render_rect.left_top() + egui::vec2(4.0, 4.0), egui::Align2::LEFT_TOP, label, egui::FontId::proportional(13.0), egui::Color32::WHITE);
             if let Some(tex) = session.ground_truth(&ctx, r) {
                 ui.painter().image(tex.id(), rect, uv, egui::Color32::WHITE);
                 let label = format!("photo: {}", session.view(r).map(|v| v.stem.as_str()).unwrap_or(""));
@@ -510,7 +512,10 @@ impl ViewerApp {
         use panels::Action;
         match action {
             Action::Pick(p) => self.pick(p),
-            Action::Open(source) => self.open(source),
+            Action::OpenPath(path) => match super::classify(&path, &self.options) {
+                Ok(source) => self.open(source),
+                Err(e) => self.error(format!("{e:#}")),
+            },
             Action::Command(c) => self.send(c),
             Action::Quit => self.egui_ctx.send_viewport_cmd(egui::ViewportCommand::Close),
         }
@@ -523,7 +528,7 @@ impl ViewerApp {
         }
         let (tx, rx) = std::sync::mpsc::channel();
         let ctx = self.egui_ctx.clone();
-        let spawned = std::thread::Builder::new().name("unilift-file-dialog".into()).spawn(move || {
+        let ask = move || {
             let d = rfd::FileDialog::new();
             let path = match pick {
                 Pick::OpenScene => d.set_title("Open a scene folder").pick_folder(),
@@ -534,8 +539,15 @@ impl ViewerApp {
             };
             let _ = tx.send((pick, path));
             ctx.request_repaint();
-        });
-        match spawned {
+        };
+        // macOS dialogs must run on the main thread (they block the UI there); elsewhere a
+        // helper thread keeps the viewport drawing while the dialog is open.
+        if cfg!(target_os = "macos") {
+            ask();
+            self.dialog = Some(rx);
+            return;
+        }
+        match std::thread::Builder::new().name("unilift-file-dialog".into()).spawn(ask) {
             Ok(_) => self.dialog = Some(rx),
             Err(e) => self.error(format!("could not open a file dialog: {e}")),
         }
@@ -581,17 +593,21 @@ fn fit(outer: egui::Rect, aspect: f32) -> egui::Rect {
 /// `render_px_per_point` converts mouse motion to pixels of the `render_height`-tall render.
 /// Returns whether the camera moved.
 fn camera_input(ui: &egui::Ui, response: &egui::Response, session: &mut Session, render_height: u32, render_px_per_point: f32) -> bool {
-    let (drag, primary, pan_button, shift, scroll, dt) = ui.input(|i| {
+    // `Response` methods read the input state themselves: calling them inside `ui.input` would
+    // nest the context's read lock, which deadlocks as soon as another thread waits to write
+    // (`request_repaint` from the render thread).
+    let drag = response.drag_delta();
+    let hovered = response.hovered();
+    let (primary, pan_button, shift, scroll, dt) = ui.input(|i| {
         (
-            response.drag_delta() * render_px_per_point,
             i.pointer.primary_down(),
             i.pointer.secondary_down() || i.pointer.middle_down(),
             i.modifiers.shift,
-            if response.hovered() { i.smooth_scroll_delta.y } else { 0.0 },
+            if hovered { i.smooth_scroll_delta.y } else { 0.0 },
             i.stable_dt.min(0.1),
         )
     });
-    let keys_allowed = response.hovered() && !ui.ctx().egui_wants_keyboard_input();
+    let keys_allowed = hovered && !ui.ctx().egui_wants_keyboard_input();
     let key = |k: egui::Key| keys_allowed && ui.input(|i| i.key_down(k));
     let mut fly = glam::Vec3::ZERO;
     for (k, v) in [
@@ -618,7 +634,8 @@ fn camera_input(ui: &egui::Ui, response: &egui::Response, session: &mut Session,
     let Some(cam) = session.camera.as_mut() else { return false };
     if drag != egui::Vec2::ZERO {
         if pan_button || (primary && shift) {
-            cam.pan(drag.x, drag.y, render_height);
+            // In render pixels, so the point under the cursor follows it.
+            cam.pan(drag.x * render_px_per_point, drag.y * render_px_per_point, render_height);
         } else {
             cam.rotate(drag.x, drag.y);
         }

@@ -145,13 +145,11 @@ mod tests {
     #[test]
     fn clone_split_prune() {
         let mut p = flat(4);
-        let ls = &mut p.groups[ParamGroup::LogScales as usize];
         // 0: small + high grad -> clone; 1: large + high grad -> split; 2: transparent -> prune; 3: idle.
+        let ls = &mut p.groups[ParamGroup::LogScales as usize];
+        ls.iter_mut().for_each(|v| *v = 0.001f32.ln());
         ls[3..6].copy_from_slice(&[1.0f32.ln(); 3]);
         p.groups[ParamGroup::Opacity as usize][2] = -10.0;
-        for v in ls[0..3].iter_mut().chain(ls[6..12].iter_mut()) {
-            *v = 0.001f32.ln();
-        }
         let mut m = FlatParams::zeros(4, 2);
         m.groups[ParamGroup::Means as usize].iter_mut().for_each(|v| *v = 7.0);
         let stats = DensifyStats { grad_accum: vec![1.0, 1.0, 1.0, 0.0], grad_count: vec![1.0; 4], max_radius: vec![1.0; 4] };
