@@ -163,6 +163,12 @@ impl GpuGaussians {
         &self.buffers[group as usize]
     }
 
+    /// The groups projection reads, in the binding order of project.wgsl and
+    /// project_backward.wgsl (means, log-scales, quaternions, opacity, SH DC, SH rest).
+    pub fn projection_inputs(&self) -> &[wgpu::Buffer] {
+        &self.buffers[..6]
+    }
+
     pub fn download_flat(&self, ctx: &GpuContext) -> Result<FlatParams, GpuError> {
         download_groups(ctx, &self.buffers, self.count, self.extra_channels)
     }

@@ -328,6 +328,7 @@ impl Rasterizer {
         ctx.queue.write_buffer(&self.bin_params, 0, bytemuck::bytes_of(&bin));
 
         let p = |g: ParamGroup| model.buffer(g);
+        let geometry = model.projection_inputs();
         let mut timer = StageTimer::from_env();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         timer.mark(&ctx, &mut encoder, "start");
@@ -336,12 +337,12 @@ impl Rasterizer {
             &mut encoder,
             &[
                 &self.uniforms,
-                p(ParamGroup::Means),
-                p(ParamGroup::LogScales),
-                p(ParamGroup::Quats),
-                p(ParamGroup::Opacity),
-                p(ParamGroup::ShDc),
-                p(ParamGroup::ShRest),
+                &geometry[0],
+                &geometry[1],
+                &geometry[2],
+                &geometry[3],
+                &geometry[4],
+                &geometry[5],
                 &self.splats.buffer,
                 &self.depth_keys.buffer,
                 &self.depth_vals.buffer,
@@ -451,17 +452,18 @@ impl Rasterizer {
         );
         timer.mark(ctx, encoder, "rasterize backward");
         let g = |gr: ParamGroup| grads.param(gr);
+        let geometry = model.projection_inputs();
         self.kernels.project_backward.dispatch(
             ctx,
             encoder,
             &[
                 &self.uniforms,
-                p(ParamGroup::Means),
-                p(ParamGroup::LogScales),
-                p(ParamGroup::Quats),
-                p(ParamGroup::Opacity),
-                p(ParamGroup::ShDc),
-                p(ParamGroup::ShRest),
+                &geometry[0],
+                &geometry[1],
+                &geometry[2],
+                &geometry[3],
+                &geometry[4],
+                &geometry[5],
                 &self.splats.buffer,
                 &grads.grad2d,
                 g(ParamGroup::Means),

@@ -52,11 +52,10 @@ impl Adam {
         }
     }
 
-    /// Records one Adam step of a single buffer (e.g. a codebook) at its own step count.
-    #[allow(clippy::too_many_arguments)]
-    pub fn record_buffer(&self, encoder: &mut wgpu::CommandEncoder, values: &wgpu::Buffer, grads: &wgpu::Buffer, m: &wgpu::Buffer, v: &wgpu::Buffer, count: u32, lr: f32, step: u32) {
+    /// Kernel parameters for step `step` (1-based; bias corrections 1 − β^t).
+    fn params_for(&self, lr: f32, step: u32, count: u32) -> AdamParams {
         let t = step.max(1) as i32;
-        let p = AdamParams {
+        AdamParams {
             lr,
             beta1: self.beta1,
             beta2: self.beta2,
@@ -65,8 +64,13 @@ impl Adam {
             bias2: 1.0 - self.beta2.powi(t),
             count,
             _pad: 0,
-        };
-        let params = uniform_from(&self.ctx, "adam params", &p);
+        }
+    }
+
+    /// Records one Adam step of a single buffer (e.g. a codebook) at its own step count.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_buffer(&self, encoder: &mut wgpu::CommandEncoder, values: &wgpu::Buffer, grads: &wgpu::Buffer, m: &wgpu::Buffer, v: &wgpu::Buffer, count: u32, lr: f32, step: u32) {
+        let params = uniform_from(&self.ctx, "adam params", &self.params_for(lr, step, count));
         self.kernel.dispatch_1d(&self.ctx, encoder, &[&params, grads, values, m, v], count);
     }
 
@@ -80,22 +84,12 @@ impl Adam {
         lrs: &[f32; 7],
     ) {
         state.step += 1;
-        let t = state.step as i32;
         for (i, group) in ParamGroup::ALL.iter().enumerate() {
             let count = (model.count * group.width(model.extra_channels)) as u32;
             if count == 0 || lrs[i] <= 0.0 {
                 continue;
             }
-            let p = AdamParams {
-                lr: lrs[i],
-                beta1: self.beta1,
-                beta2: self.beta2,
-                eps: self.eps,
-                bias1: 1.0 - self.beta1.powi(t),
-                bias2: 1.0 - self.beta2.powi(t),
-                count,
-                _pad: 0,
-            };
+            let p = self.params_for(lrs[i], state.step, count);
             self.ctx.queue.write_buffer(&self.params[i], 0, bytemuck::bytes_of(&p));
             self.kernel.dispatch_1d(&self.ctx, encoder, &[&self.params[i], &grads[i], model.buffer(*group), &state.m[i], &state.v[i]], count);
         }
