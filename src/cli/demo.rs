@@ -1,5 +1,6 @@
 //! `unilift demo`: the main job on a built-in scene. Generates a synthetic room (cached), trains
-//! it, renders the held-out views and reports their PSNR. Needs nothing but a GPU (or lavapipe).
+//! it (colour only unless `--segment`), renders the held-out views and reports their PSNR.
+//! Needs nothing but a GPU (or lavapipe).
 
 use std::path::PathBuf;
 
@@ -15,8 +16,12 @@ pub struct DemoArgs {
     #[arg(long, default_value = "messy-25")]
     pub preset: String,
     /// Training iterations.
-    #[arg(long, default_value_t = 1500)]
+    #[arg(long, default_value_t = 500)]
     pub iters: u32,
+    /// Also learn instance features and codebooks from the scene's masks (slow on CPU
+    /// drivers: the codebook passes cost ~7 GFLOP per step at 320×240 with three levels).
+    #[arg(long)]
+    pub segment: bool,
     /// Run folder.
     #[arg(long, default_value = "demo-run")]
     pub out: PathBuf,
@@ -61,7 +66,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         channels: None,
         method: None,
         codebook_size: None,
-        no_segment: false,
+        no_segment: !args.segment,
         save_every: 500,
         resume: None,
         adapter: args.adapter.clone(),
