@@ -83,18 +83,19 @@ fn code_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
         return;
     }
     let f = feature(n);
+    // One pass: running maximum with the sum rescaled whenever it grows.
     var best = -3.0e38;
     var best_k = 0u;
+    var sum = 0.0;
     for (var k = 0u; k < params.codes; k++) {
         let z = dot16(f, code(k));
         if z > best {
+            sum = sum * exp(best - z) + 1.0;
             best = z;
             best_k = k;
+        } else {
+            sum += exp(z - best);
         }
-    }
-    var sum = 0.0;
-    for (var k = 0u; k < params.codes; k++) {
-        sum += exp(dot16(f, code(k)) - best);
     }
     lse[n] = best + log(sum);
     argmax[n] = best_k;

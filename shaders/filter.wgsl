@@ -166,22 +166,22 @@ fn weights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let p = pixels[i];
     let own = pixel_mask[i];
     let f = fhat(p);
-    // Softmax over masks, stabilised by its maximum logit.
+    // Softmax over masks in one pass (running maximum, rescaled sum).
     var best = -3.0e38;
+    var sum = 0.0;
     var own_logit = 0.0;
     for (var m = 0u; m < params.masks; m++) {
         let u = centroid(m);
         let z = (dot(f[0], u[0]) + dot(f[1], u[1]) + dot(f[2], u[2]) + dot(f[3], u[3])) / temps[m];
-        best = max(best, z);
+        if z > best {
+            sum = sum * exp(best - z) + 1.0;
+            best = z;
+        } else {
+            sum += exp(z - best);
+        }
         if m == own {
             own_logit = z;
         }
-    }
-    var sum = 0.0;
-    for (var m = 0u; m < params.masks; m++) {
-        let u = centroid(m);
-        let z = (dot(f[0], u[0]) + dot(f[1], u[1]) + dot(f[2], u[2]) + dot(f[3], u[3])) / temps[m];
-        sum += exp(z - best);
     }
     let w = 1.0 - exp(own_logit - best) / sum;
     w_out[p] = w;
