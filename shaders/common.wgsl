@@ -106,8 +106,6 @@ fn linear_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * 256u;
 }
 
-fn load3(buf_index: u32) -> u32 { return buf_index * 3u; }
-
 // Tile rectangle [min, max) touched by a splat with pixel mean `xy` and per-axis half extents
 // `r` (3DGS uses 3·sqrt(λmax) on both axes).
 fn tile_rect(xy: vec2<f32>, r: vec2<f32>, tiles: vec2<u32>) -> vec4<u32> {

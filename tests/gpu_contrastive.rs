@@ -93,10 +93,10 @@ fn contrastive_loss_and_gradient_match_reference() {
     let f32s: Vec<f32> = features.iter().map(|&v| v as f32).collect();
     let feature_buf = storage_from(ctx, "features", &f32s);
     let v_extra = storage_from(ctx, "v_extra", &vec![0.0f32; w * h * channels]);
-    let mut loss = ContrastiveLoss::new(ctx);
+    let loss = ContrastiveLoss::new(ctx);
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    loss.record(&mut encoder, &feature_buf, &v_extra, channels, offset, &set, loss_weight as f32, norm_weight as f32);
-    let bytes = read_buffers(ctx, encoder, &[(&v_extra, (w * h * channels * 4) as u64), (&loss.partials, (loss.partials_len() * 4) as u64)]).unwrap();
+    let partials = loss.record(&mut encoder, &feature_buf, &v_extra, channels, offset, &set, loss_weight as f32, norm_weight as f32).expect("clusters");
+    let bytes = read_buffers(ctx, encoder, &[(&v_extra, (w * h * channels * 4) as u64), (&partials.buffer, (partials.len * 4) as u64)]).unwrap();
     let grad: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[0]);
     let partials: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[1]);
 

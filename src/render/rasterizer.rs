@@ -328,7 +328,6 @@ impl Rasterizer {
         ctx.queue.write_buffer(&self.bin_params, 0, bytemuck::bytes_of(&bin));
 
         let p = |g: ParamGroup| model.buffer(g);
-        let geometry = model.projection_inputs();
         let mut timer = StageTimer::from_env();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         timer.mark(&ctx, &mut encoder, "start");
@@ -336,19 +335,19 @@ impl Rasterizer {
             &ctx,
             &mut encoder,
             &[
-                &self.uniforms,
-                &geometry[0],
-                &geometry[1],
-                &geometry[2],
-                &geometry[3],
-                &geometry[4],
-                &geometry[5],
-                &self.splats.buffer,
-                &self.depth_keys.buffer,
-                &self.depth_vals.buffer,
-                &self.tiles_touched.buffer,
-                &self.rects.buffer,
-            ],
+                std::slice::from_ref(&self.uniforms),
+                model.projection_inputs(),
+                &[
+                    self.splats.buffer.clone(),
+                    self.depth_keys.buffer.clone(),
+                    self.depth_vals.buffer.clone(),
+                    self.tiles_touched.buffer.clone(),
+                    self.rects.buffer.clone(),
+                ],
+            ]
+            .concat()
+            .iter()
+            .collect::<Vec<_>>(),
             n as u32,
         );
         timer.mark(&ctx, &mut encoder, "project");
@@ -451,31 +450,20 @@ impl Rasterizer {
             tiles,
         );
         timer.mark(ctx, encoder, "rasterize backward");
-        let g = |gr: ParamGroup| grads.param(gr);
-        let geometry = model.projection_inputs();
         self.kernels.project_backward.dispatch(
             ctx,
             encoder,
             &[
-                &self.uniforms,
-                &geometry[0],
-                &geometry[1],
-                &geometry[2],
-                &geometry[3],
-                &geometry[4],
-                &geometry[5],
-                &self.splats.buffer,
-                &grads.grad2d,
-                g(ParamGroup::Means),
-                g(ParamGroup::LogScales),
-                g(ParamGroup::Quats),
-                g(ParamGroup::Opacity),
-                g(ParamGroup::ShDc),
-                g(ParamGroup::ShRest),
-                &grads.grad_accum,
-                &grads.grad_count,
-                &grads.max_radius,
-            ],
+                std::slice::from_ref(&self.uniforms),
+                model.projection_inputs(),
+                &[self.splats.buffer.clone(), grads.grad2d.clone()],
+                // Gradients in the same group order as the inputs.
+                &grads.params[..6],
+                &[grads.grad_accum.clone(), grads.grad_count.clone(), grads.max_radius.clone()],
+            ]
+            .concat()
+            .iter()
+            .collect::<Vec<_>>(),
             groups_1d(model.count as u32),
         );
         timer.mark(ctx, encoder, "project backward");

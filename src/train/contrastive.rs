@@ -74,8 +74,12 @@ impl SampleSet {
 pub struct ContrastiveLoss {
     ctx: GpuContext,
     kernels: [Arc<Kernel>; 5],
-    pub partials: wgpu::Buffer,
-    partials_len: usize,
+}
+
+/// Per-workgroup partial sums of the loss written by one `record` (their sum is the loss).
+pub struct ContrastivePartials {
+    pub buffer: wgpu::Buffer,
+    pub len: usize,
 }
 
 impl ContrastiveLoss {
@@ -87,19 +91,15 @@ impl ContrastiveLoss {
         let b = [U, R, R, R, R, W, W, W, W, W, W, W, W];
         let kernels = ["normalize", "centroids_and_temperatures", "logits", "centroid_grad_kernel", "scatter"]
             .map(|e| Kernel::get(ctx, &key, &src, e, &b));
-        ContrastiveLoss { ctx: ctx.clone(), kernels, partials: storage_buffer(ctx, "contrastive partials", 16), partials_len: 0 }
-    }
-
-    /// Number of f32 in `partials` (loss partial sums) after the last `record`.
-    pub fn partials_len(&self) -> usize {
-        self.partials_len
+        ContrastiveLoss { ctx: ctx.clone(), kernels }
     }
 
     /// Records the loss for the 16 channels at `offset` of a `channels`-channel feature image,
-    /// adding `loss_weight · dL/dF` (+ the norm regulariser) into `v_extra`.
+    /// adding `loss_weight · dL/dF` (+ the norm regulariser) into `v_extra`. Returns the loss's
+    /// partial sums, or `None` when no cluster is large enough.
     #[allow(clippy::too_many_arguments)]
     pub fn record(
-        &mut self,
+        &self,
         encoder: &mut wgpu::CommandEncoder,
         features: &wgpu::Buffer,
         v_extra: &wgpu::Buffer,
@@ -108,12 +108,11 @@ impl ContrastiveLoss {
         samples: &SampleSet,
         loss_weight: f32,
         norm_weight: f32,
-    ) {
+    ) -> Option<ContrastivePartials> {
         let s = samples.pixels.len();
         let k = samples.num_clusters();
         if s == 0 || k == 0 {
-            self.partials_len = 0;
-            return;
+            return None;
         }
         let ctx = &self.ctx;
         let params = ContrastParams {
@@ -137,16 +136,15 @@ impl ContrastiveLoss {
         let sample_grad = storage_buffer(ctx, "sample gradients", s as u64 * d);
         let centroid_grad = storage_buffer(ctx, "centroid gradients", k as u64 * d);
         let g = groups_1d(s as u32);
-        self.partials_len = (g[0] * g[1]) as usize;
-        if self.partials.size() < (self.partials_len * 4) as u64 {
-            self.partials = storage_buffer(ctx, "contrastive partials", (self.partials_len * 4) as u64);
-        }
-        let b = [&params, features, &pixels, &cluster, &offsets, &fhat, &centroids, &phi, &sums, &sample_grad, &centroid_grad, v_extra, &self.partials];
+        let len = (g[0] * g[1]) as usize;
+        let partials = storage_buffer(ctx, "contrastive partials", (len * 4) as u64);
+        let b = [&params, features, &pixels, &cluster, &offsets, &fhat, &centroids, &phi, &sums, &sample_grad, &centroid_grad, v_extra, &partials];
         self.kernels[0].dispatch(ctx, encoder, &b, g);
         self.kernels[1].dispatch(ctx, encoder, &b, [k as u32, 1, 1]);
         self.kernels[2].dispatch(ctx, encoder, &b, g);
         self.kernels[3].dispatch(ctx, encoder, &b, [k as u32, 1, 1]);
         self.kernels[4].dispatch(ctx, encoder, &b, g);
+        Some(ContrastivePartials { buffer: partials, len })
     }
 }
 

@@ -38,7 +38,7 @@ struct LevelStep {
     mask: Vec<u16>,
     layout: MaskLayout,
     assoc: super::codebook::Association,
-    contrastive_partials: Vec<f32>,
+    contrastive: Option<super::contrastive::ContrastivePartials>,
 }
 
 impl Segmentation {
@@ -79,23 +79,27 @@ impl Segmentation {
                 .ok_or_else(|| super::TrainError::Input(format!("a training view has no {} mask", level.folder())))?;
             let mask = crate::scene::masks::load_mask(&path, width, height).map_err(|e| super::TrainError::Input(e.to_string()))?;
             let samples = SampleSet::draw(&mask, config.contrastive_samples, rng);
-            self.contrastive.record(&mut encoder, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight);
-            // Each level's partial sums must survive the next level's dispatches.
-            let partials = self.read_contrastive_partials(&mut encoder)?;
+            let contrastive = self.contrastive.record(&mut encoder, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight);
             let layout = MaskLayout::from_mask(&mask);
             let assoc = self.kernels.record_association(&mut encoder, features, channels, l * FEATURE_DIM, &layout, &self.codebooks[l]);
             if config.noisy_label_filter {
                 self.filter.record(&mut encoder, features, channels, l * FEATURE_DIM, &layout, &assoc, config.noisy_label_tau);
             }
-            steps.push(LevelStep { mask, layout, assoc, contrastive_partials: partials });
-            if l + 1 < self.levels.len() {
-                ctx.queue.submit([std::mem::replace(&mut encoder, ctx.device.create_command_encoder(&Default::default())).finish()]);
-            }
+            steps.push(LevelStep { mask, layout, assoc, contrastive });
         }
         let codes = config.codebook_size;
-        let sources: Vec<(&wgpu::Buffer, u64)> =
+        // One readback for every level: association sums (the assignment needs them) and the
+        // contrastive partial sums (for the log).
+        let mut sources: Vec<(&wgpu::Buffer, u64)> =
             steps.iter().map(|s| (&s.assoc.chunk_sums, (s.layout.num_chunks() * codes * 4) as u64)).collect();
+        let contrastive_at = sources.len();
+        sources.extend(steps.iter().filter_map(|s| s.contrastive.as_ref()).map(|c| (&c.buffer, (c.len * 4) as u64)));
         let sums = read_buffers(&ctx, encoder, &sources)?;
+        let contrastive: f64 = sums[contrastive_at..]
+            .iter()
+            .flat_map(|b| bytemuck::pod_collect_to_vec::<u8, f32>(b))
+            .map(|v| v as f64)
+            .sum();
 
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         let weights = CodebookLossWeights {
@@ -118,9 +122,8 @@ impl Segmentation {
         sources.extend(steps.iter().map(|s| (&s.assoc.kept, 4)));
         let bytes = read_buffers(&ctx, encoder, &sources)?;
         let levels = steps.len();
-        let mut out = SegmentationLosses::default();
+        let mut out = SegmentationLosses { contrastive, ..Default::default() };
         for (l, s) in steps.iter().enumerate() {
-            out.contrastive += s.contrastive_partials.iter().map(|&v| v as f64).sum::<f64>();
             let parts: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[l]);
             let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[levels + l]);
             out.kept_fraction += kept[0] as f64 / s.mask.len().max(1) as f64 / levels as f64;
@@ -129,16 +132,6 @@ impl Segmentation {
             out.concentration += parts.chunks_exact(2).map(|p| p[1] as f64).sum::<f64>() / n;
         }
         Ok(out)
-    }
-
-    fn read_contrastive_partials(&self, encoder: &mut wgpu::CommandEncoder) -> Result<Vec<f32>, GpuError> {
-        let len = self.contrastive.partials_len();
-        if len == 0 {
-            return Ok(Vec::new());
-        }
-        let done = std::mem::replace(encoder, self.ctx.device.create_command_encoder(&Default::default()));
-        let bytes = read_buffers(&self.ctx, done, &[(&self.contrastive.partials, (len * 4) as u64)])?;
-        Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
     }
 
     /// Codebook id per item of a feature array (`count` vectors of `channels` floats), level by

@@ -10,7 +10,7 @@ use super::config::TrainConfig;
 use super::densify::{densify_and_prune, reset_opacity, DensifyReport, DensifyStats};
 use super::loss::{LossValues, PhotometricLoss};
 use super::segment::{Segmentation, SegmentationLosses};
-use crate::gpu::kernel::{read_buffers, storage_buffer, storage_from, StageTimer};
+use crate::gpu::kernel::{read_buffers, storage_buffer, StageTimer};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::GaussianCloud;
 use crate::render::gaussians_gpu::download_groups;
@@ -172,10 +172,6 @@ impl Trainer {
 
     pub fn model(&self) -> &GpuGaussians {
         &self.model
-    }
-
-    pub fn rasterizer(&mut self) -> &mut Rasterizer {
-        &mut self.rasterizer
     }
 
     pub fn is_done(&self) -> bool {
@@ -366,11 +362,6 @@ impl Trainer {
         self.step = ckpt.step;
         self.adam_state.step = ckpt.adam_step;
         Ok(())
-    }
-
-    /// Uploads arbitrary flat data as a storage buffer on this trainer's device (used by tools).
-    pub fn upload(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
-        storage_from(&self.ctx, label, data)
     }
 }
 
