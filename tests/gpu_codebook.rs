@@ -5,7 +5,7 @@ mod common;
 
 use rand::{Rng, SeedableRng};
 use unilift::gpu::kernel::read_buffers;
-use unilift::train::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, CODE_DIM as D};
+use unilift::train::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, CODE_DIM as D, LOSS_PARTS};
 
 fn softmax_row(f: &[f64], book: &[f64], codes: usize) -> Vec<f64> {
     let z: Vec<f64> = (0..codes).map(|k| (0..D).map(|d| f[d] * book[k * D + d]).sum()).collect();
@@ -46,7 +46,8 @@ fn association_and_codebook_gradients_match_reference() {
     let kernels = CodebookKernels::new(ctx);
 
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    let assoc = kernels.record_association(&mut encoder, &feature_buf, D, 0, &layout, &codebook);
+    let assoc = kernels.prepare(&layout, codes);
+    kernels.record_association(&mut encoder, &feature_buf, D, 0, &assoc, &codebook);
     let bytes = read_buffers(ctx, encoder, &[(&assoc.chunk_sums, (layout.num_chunks() * codes * 4) as u64)]).unwrap();
     let gpu_assoc = layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), codes);
     let mut cpu_assoc = vec![0.0; layout.ids.len() * codes];
@@ -58,23 +59,104 @@ fn association_and_codebook_gradients_match_reference() {
     }
     let err = common::max_abs_diff(&gpu_assoc, &cpu_assoc);
     assert!(err < 1e-3, "association differs by {err}");
+    // Large features make the logits' bound loose enough to underflow the fast sum: the exact
+    // fallback must give the same association.
+    let big: Vec<f64> = features.iter().map(|v| v * 400.0).collect();
+    let big_buf = unilift::gpu::kernel::storage_from(ctx, "features", &to32(&big));
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    let assoc_big = kernels.prepare(&layout, codes);
+    kernels.record_association(&mut encoder, &big_buf, D, 0, &assoc_big, &codebook);
+    let bytes = read_buffers(ctx, encoder, &[(&assoc_big.chunk_sums, (layout.num_chunks() * codes * 4) as u64)]).unwrap();
+    let gpu_big = layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), codes);
+    let mut cpu_big = vec![0.0; layout.ids.len() * codes];
+    for (p, &id) in mask.iter().enumerate() {
+        let m = layout.ids.iter().position(|&i| i == id).unwrap();
+        for (k, v) in softmax_row(&big[p * D..(p + 1) * D], &book, codes).into_iter().enumerate() {
+            cpu_big[m * codes + k] += v;
+        }
+    }
+    let err = common::max_abs_diff(&gpu_big, &cpu_big);
+    assert!(err < 1e-2 && gpu_big.iter().all(|v| v.is_finite()), "association with large features differs by {err}");
 
     let labels = assign_codes(&gpu_assoc, &layout.areas, codes, true);
     for l1 in [false, true] {
-        let weights = CodebookLossWeights { sparsity: 0.3, concentration: 0.7, l1_concentration: l1 };
+        let weights = CodebookLossWeights { sparsity: 0.3, concentration: 0.7, l1_concentration: l1, skip_agreeing: true };
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        let assoc = kernels.record_association(&mut encoder, &feature_buf, D, 0, &layout, &codebook);
-        let (grad, loss_part) = kernels.record_losses(&mut encoder, &feature_buf, D, 0, &layout, &assoc, &labels, &weights, &codebook);
-        let bytes = read_buffers(ctx, encoder, &[(&grad, (codes * D * 4) as u64), (&loss_part, (layout.num_chunks() * 8) as u64)]).unwrap();
+        let assoc = kernels.prepare(&layout, codes);
+        kernels.record_association(&mut encoder, &feature_buf, D, 0, &assoc, &codebook);
+        // The features' gradient image (codebook losses reaching the features).
+        let v_extra = unilift::gpu::kernel::storage_buffer(ctx, "v_extra", (pixels * D * 4) as u64);
+        let (grad, loss_part) = kernels.record_losses(&mut encoder, &feature_buf, D, 0, &assoc, &labels, &weights, &codebook, Some(&v_extra));
+        let bytes = read_buffers(ctx, encoder, &[(&grad, (codes * D * 4) as u64), (&loss_part, (layout.num_chunks() * LOSS_PARTS * 4) as u64), (&v_extra, (pixels * D * 4) as u64)]).unwrap();
         let got: Vec<f64> = bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]).iter().map(|&v| v as f64).collect();
         let fd = common::central_difference(|b| losses(&features, b, codes, &mask, &layout, &labels, &weights, l1), &book, 1e-5);
         let err = common::relative_error(&got, &fd, 1e-9);
         eprintln!("codebook gradient (L1 concentration: {l1}) relative error {err:.2e}");
         assert!(err < 1e-3, "codebook gradient relative error {err:.3e}");
         let sums: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[1]);
-        let ce: f64 = sums.chunks_exact(2).map(|s| s[0] as f64).sum();
+        let ce: f64 = sums.chunks_exact(LOSS_PARTS).map(|s| s[0] as f64).sum();
+        let disagreeing: f64 = sums.chunks_exact(LOSS_PARTS).map(|s| s[2] as f64).sum();
         assert!(ce > 0.0 && ce.is_finite());
+        assert!(disagreeing > 0.0, "random features cannot all agree with their labels");
+        // Feature gradient: the norm is held constant in the concentration term (as in the
+        // contrastive loss), so the reference differentiates with the norm frozen.
+        let got_f: Vec<f64> = bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[2]).iter().map(|&v| v as f64).collect();
+        let norms: Vec<f64> = (0..pixels).map(|p| features[p * D..(p + 1) * D].iter().map(|v| v * v).sum::<f64>().sqrt() + 1e-6).collect();
+        let fd_f = common::central_difference(|f| losses_frozen_norm(f, &norms, &book, codes, &mask, &layout, &labels, &weights, l1), &features, 1e-5);
+        let err = common::relative_error(&got_f, &fd_f, 1e-9);
+        eprintln!("feature gradient (L1 concentration: {l1}) relative error {err:.2e}");
+        assert!(err < 1e-3, "feature gradient relative error {err:.3e}");
     }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn losses_frozen_norm(features: &[f64], norms: &[f64], book: &[f64], codes: usize, mask: &[u16], layout: &MaskLayout, labels: &[u32], w: &CodebookLossWeights, l1: bool) -> f64 {
+    let n = mask.len() as f64;
+    let mut total = 0.0;
+    for (p, &id) in mask.iter().enumerate() {
+        let m = layout.ids.iter().position(|&i| i == id).unwrap();
+        let label = labels[m] as usize;
+        let f = &features[p * D..(p + 1) * D];
+        let prob = softmax_row(f, book, codes);
+        total += w.sparsity as f64 * -prob[label].ln() / ((codes as f64).ln() * n);
+        let diff: Vec<f64> = (0..D).map(|d| book[label * D + d] - f[d] / norms[p]).collect();
+        let dist = if l1 { diff.iter().map(|v| v.abs()).sum::<f64>() } else { diff.iter().map(|v| v * v).sum::<f64>().sqrt() };
+        total += w.concentration as f64 * dist / n;
+    }
+    total
+}
+
+#[test]
+fn sparsity_is_skipped_when_every_argmax_agrees() {
+    let Some(ctx) = common::gpu::context() else { return };
+    // Two masks, each pixel's feature a positive multiple of its code: argmax == label everywhere.
+    let codes = 4usize;
+    let mut book = vec![0.0f32; codes * D];
+    for k in 0..codes {
+        book[k * D + k] = 1.0;
+    }
+    let mask: Vec<u16> = (0..64).map(|p| if p < 40 { 1 } else { 2 }).collect();
+    let mut features = vec![0.0f32; mask.len() * D];
+    for (p, &id) in mask.iter().enumerate() {
+        features[p * D + id as usize] = 3.0;
+        features[p * D + 3] = 0.1;
+    }
+    let feature_buf = unilift::gpu::kernel::storage_from(ctx, "features", &features);
+    let codebook = Codebook::from_values(ctx, &book);
+    let layout = MaskLayout::from_mask(&mask);
+    let kernels = CodebookKernels::new(ctx);
+    let labels = vec![1u32, 2];
+    let run = |skip: bool| {
+        let weights = CodebookLossWeights { sparsity: 1.0, concentration: 0.0, l1_concentration: false, skip_agreeing: skip };
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let assoc = kernels.prepare(&layout, codes);
+        kernels.record_association(&mut encoder, &feature_buf, D, 0, &assoc, &codebook);
+        let (grad, _) = kernels.record_losses(&mut encoder, &feature_buf, D, 0, &assoc, &labels, &weights, &codebook, None);
+        let bytes = read_buffers(ctx, encoder, &[(&grad, (codes * D * 4) as u64)]).unwrap();
+        bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]).iter().map(|v| v.abs()).fold(0.0f32, f32::max)
+    };
+    assert_eq!(run(true), 0.0, "every argmax agrees: the sparsity gradient must be skipped");
+    assert!(run(false) > 1e-4, "without the rule the cross-entropy still pulls the codes");
 }
 
 #[test]
@@ -96,11 +178,10 @@ fn noisy_label_filter_matches_reference() {
     let layout = MaskLayout::from_mask(&mask);
     let to32 = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let feature_buf = unilift::gpu::kernel::storage_from(ctx, "features", &to32(&features));
-    let codebook = Codebook::new(ctx, 8, 1);
     let kernels = CodebookKernels::new(ctx);
     let filter = unilift::train::filter::NoisyLabelFilter::new(ctx);
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    let assoc = kernels.record_association(&mut encoder, &feature_buf, channels, offset, &layout, &codebook);
+    let assoc = kernels.prepare(&layout, 8);
     let w = filter.record(&mut encoder, &feature_buf, channels, offset, &layout, &assoc, 0.8);
     let bytes = read_buffers(ctx, encoder, &[(&w, (pixels * 4) as u64), (&assoc.keep, (pixels * 4) as u64), (&assoc.kept, 4)]).unwrap();
     let gpu_w: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[0]);

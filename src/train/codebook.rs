@@ -21,7 +21,8 @@ pub struct CodebookParams {
     pub codes: u32,
     pub num_chunks: u32,
     pub l1_concentration: u32,
-    pub _pad: [u32; 2],
+    pub skip_agreeing: u32,
+    pub _pad: u32,
     pub sparsity_scale: f32,
     pub concentration_scale: f32,
     pub _pad2: [f32; 2],
@@ -40,10 +41,27 @@ pub struct MaskLayout {
 }
 
 impl MaskLayout {
+    /// `count` pixels drawn uniformly without replacement (all of them when `count` is 0 or not
+    /// smaller than the mask): sums over a mask then scale with its area, as the area-aware cost
+    /// needs, and means over pixels stay unbiased.
+    pub fn sampled(mask: &[u16], count: usize, rng: &mut impl rand::Rng) -> MaskLayout {
+        if count == 0 || count >= mask.len() {
+            return MaskLayout::from_mask(mask);
+        }
+        let mut picked: Vec<u32> = rand::seq::index::sample(rng, mask.len(), count).into_iter().map(|p| p as u32).collect();
+        picked.sort_unstable();
+        MaskLayout::from_pixels(mask, picked)
+    }
+
     pub fn from_mask(mask: &[u16]) -> MaskLayout {
+        MaskLayout::from_pixels(mask, 0..mask.len() as u32)
+    }
+
+    /// The layout of a subset of the mask's pixels (indices into `mask`).
+    pub fn from_pixels(mask: &[u16], pixels: impl IntoIterator<Item = u32>) -> MaskLayout {
         let mut groups: BTreeMap<u16, Vec<u32>> = BTreeMap::new();
-        for (p, &id) in mask.iter().enumerate() {
-            groups.entry(id).or_default().push(p as u32);
+        for p in pixels {
+            groups.entry(mask[p as usize]).or_default().push(p);
         }
         let mut layout = MaskLayout::default();
         for (m, (id, pixels)) in groups.into_iter().enumerate() {
@@ -143,11 +161,15 @@ impl Codebook {
     }
 }
 
-/// Per-pixel outputs of the association pass.
+/// One view's buffers for one level: the grouped layout, the filter's verdict and the
+/// association pass's outputs.
 pub struct Association {
     pub lse: wgpu::Buffer,
     pub argmax: wgpu::Buffer,
+    /// Per chunk and code, Σ P(k) over the chunk's pixels (`[chunks × codes]`).
     pub chunk_sums: wgpu::Buffer,
+    /// Per chunk and code, Σ_kept P(k)·F (`[chunks × codes × 16]`).
+    pub grad_part: wgpu::Buffer,
     pub layout_pixels: wgpu::Buffer,
     pub layout_chunks: wgpu::Buffer,
     /// Per pixel 1 = used by the codebook losses (all, until the noisy-label filter runs).
@@ -155,11 +177,12 @@ pub struct Association {
     /// `kept[0]` = number of kept pixels.
     pub kept: wgpu::Buffer,
     pub count: usize,
+    pub num_chunks: usize,
 }
 
 pub struct CodebookKernels {
     ctx: GpuContext,
-    kernels: [Arc<Kernel>; 4],
+    kernels: [Arc<Kernel>; 5],
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -167,14 +190,20 @@ pub struct CodebookLossWeights {
     pub sparsity: f32,
     pub concentration: f32,
     pub l1_concentration: bool,
+    /// Skip the sparsity term when every kept pixel's argmax already equals its label (released).
+    pub skip_agreeing: bool,
 }
+
+/// Number of floats per chunk in the losses' partial sums: (cross-entropy, concentration,
+/// disagreeing pixels, unused).
+pub const LOSS_PARTS: usize = 4;
 
 impl CodebookKernels {
     pub fn new(ctx: &GpuContext) -> CodebookKernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         let src = include_str!("../../shaders/codebook.wgsl");
-        let b = [U, R, R, R, R, R, R, W, W, W, W, W, W, R];
-        let kernels = ["code_lse", "cost_partials", "grad_partials", "grad_reduce"].map(|e| Kernel::get(ctx, "codebook", src, e, &b));
+        let b = [U, R, R, R, R, R, R, W, W, W, W, W, W, R, W, W, W];
+        let kernels = ["code_lse", "associate", "label_terms", "grad_reduce", "feature_grad"].map(|e| Kernel::get(ctx, "codebook", src, e, &b));
         CodebookKernels { ctx: ctx.clone(), kernels }
     }
 
@@ -192,41 +221,82 @@ impl CodebookKernels {
         let lse = storage_buffer(ctx, "lse", count as u64 * 4);
         let argmax = storage_buffer(ctx, "argmax", count as u64 * 4);
         let r = self.dummy();
-        let w: [wgpu::Buffer; 4] = std::array::from_fn(|_| self.dummy());
-        let b = [&params, features, &codebook.values, &r, &r, &r, &r, &lse, &argmax, &w[0], &w[1], &w[2], &w[3], &r];
+        let w: [wgpu::Buffer; 7] = std::array::from_fn(|_| self.dummy());
+        let b = [&params, features, &codebook.values, &r, &r, &r, &r, &lse, &argmax, &w[0], &w[1], &w[2], &w[3], &r, &w[4], &w[5], &w[6]];
         self.kernels[0].dispatch(ctx, encoder, &b, groups_1d(count as u32));
         (lse, argmax)
     }
 
-    /// Association pass over a view: per-pixel lse/argmax and per-chunk code sums.
-    pub fn record_association(&self, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, channels: usize, offset: usize, layout: &MaskLayout, codebook: &Codebook) -> Association {
+    /// Uploads a view's grouped layout (every pixel kept) and allocates the association outputs.
+    pub fn prepare(&self, layout: &MaskLayout, codes: usize) -> Association {
         let ctx = &self.ctx;
         let count = layout.pixels.len();
-        let (lse, argmax) = self.record_argmax(encoder, features, count, channels, offset, codebook);
         let chunks = layout.num_chunks();
-        let params = CodebookParams {
-            count: count as u32,
+        Association {
+            lse: storage_buffer(ctx, "lse", count as u64 * 4),
+            argmax: storage_buffer(ctx, "argmax", count as u64 * 4),
+            chunk_sums: storage_buffer(ctx, "chunk code sums", (chunks * codes * 4) as u64),
+            grad_part: storage_buffer(ctx, "chunk expected features", (chunks * codes * CODE_DIM * 4) as u64),
+            layout_pixels: storage_from(ctx, "mask pixels", &layout.pixels),
+            layout_chunks: storage_from(ctx, "mask chunks", &layout.chunks),
+            keep: storage_from(ctx, "keep", &vec![1u32; count]),
+            kept: storage_from(ctx, "kept count", &[count as u32, 0, 0, 0]),
+            count,
+            num_chunks: chunks,
+        }
+    }
+
+    fn params(&self, assoc: &Association, channels: usize, offset: usize, codebook: &Codebook, weights: Option<&CodebookLossWeights>) -> wgpu::Buffer {
+        let codes = codebook.codes;
+        let mut p = CodebookParams {
+            count: assoc.count as u32,
             channels: channels as u32,
             offset: offset as u32,
-            codes: codebook.codes as u32,
-            num_chunks: chunks as u32,
+            codes: codes as u32,
+            num_chunks: assoc.num_chunks as u32,
             ..Default::default()
         };
-        let params = uniform_from(ctx, "codebook params", &params);
-        let pixels = storage_from(ctx, "mask pixels", &layout.pixels);
-        let chunk_buf = storage_from(ctx, "mask chunks", &layout.chunks);
-        let keep = storage_from(ctx, "keep", &vec![1u32; count]);
-        let kept = storage_from(ctx, "kept count", &[count as u32, 0, 0, 0]);
-        let chunk_sums = storage_buffer(ctx, "chunk code sums", (chunks * codebook.codes * 4) as u64);
+        if let Some(w) = weights {
+            p.l1_concentration = w.l1_concentration as u32;
+            p.skip_agreeing = w.skip_agreeing as u32;
+            p.sparsity_scale = w.sparsity / (codes as f32).ln().max(1e-6);
+            p.concentration_scale = w.concentration;
+        }
+        uniform_from(&self.ctx, "codebook params", &p)
+    }
+
+    /// Association pass over a view (after the noisy-label filter, whose verdict it reads):
+    /// per-pixel lse/argmax, per-chunk code sums and the label-free part of the sparsity gradient.
+    pub fn record_association(&self, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, channels: usize, offset: usize, assoc: &Association, codebook: &Codebook) {
+        let ctx = &self.ctx;
+        let params = self.params(assoc, channels, offset, codebook, None);
         let r = self.dummy();
-        let w: [wgpu::Buffer; 3] = std::array::from_fn(|_| self.dummy());
-        let b = [&params, features, &codebook.values, &pixels, &chunk_buf, &r, &keep, &lse, &argmax, &chunk_sums, &w[0], &w[1], &w[2], &kept];
-        self.kernels[1].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
-        Association { lse, argmax, chunk_sums, layout_pixels: pixels, layout_chunks: chunk_buf, keep, kept, count }
+        let w: [wgpu::Buffer; 5] = std::array::from_fn(|_| self.dummy());
+        let b = [
+            &params,
+            features,
+            &codebook.values,
+            &assoc.layout_pixels,
+            &assoc.layout_chunks,
+            &r,
+            &assoc.keep,
+            &assoc.lse,
+            &assoc.argmax,
+            &assoc.chunk_sums,
+            &assoc.grad_part,
+            &w[0],
+            &w[1],
+            &assoc.kept,
+            &w[2],
+            &w[3],
+            &w[4],
+        ];
+        self.kernels[1].dispatch(ctx, encoder, &b, [assoc.num_chunks as u32, 1, 1]);
     }
 
     /// Codebook gradient of the sparsity and concentration losses for the given pseudo-labels
-    /// (one code per mask). Returns (gradient [codes × 16], loss sums [2 · chunks]).
+    /// (one code per mask), and with `feature_grad` the same losses' gradient w.r.t. the features
+    /// added into it. Returns (gradient [codes × 16], loss sums [LOSS_PARTS · chunks]).
     #[allow(clippy::too_many_arguments)]
     pub fn record_losses(
         &self,
@@ -234,31 +304,23 @@ impl CodebookKernels {
         features: &wgpu::Buffer,
         channels: usize,
         offset: usize,
-        layout: &MaskLayout,
         assoc: &Association,
         labels: &[u32],
         weights: &CodebookLossWeights,
         codebook: &Codebook,
+        feature_grad: Option<&wgpu::Buffer>,
     ) -> (wgpu::Buffer, wgpu::Buffer) {
         let ctx = &self.ctx;
-        let chunks = layout.num_chunks();
+        let chunks = assoc.num_chunks;
         let codes = codebook.codes;
-        let params = CodebookParams {
-            count: assoc.count as u32,
-            channels: channels as u32,
-            offset: offset as u32,
-            codes: codes as u32,
-            num_chunks: chunks as u32,
-            l1_concentration: weights.l1_concentration as u32,
-            sparsity_scale: weights.sparsity / (codes as f32).ln().max(1e-6),
-            concentration_scale: weights.concentration,
-            ..Default::default()
-        };
-        let params = uniform_from(ctx, "codebook params", &params);
+        let params = self.params(assoc, channels, offset, codebook, Some(weights));
         let labels = storage_from(ctx, "mask labels", labels);
-        let grad_part = storage_buffer(ctx, "codebook gradient partials", (chunks * codes * CODE_DIM * 4) as u64);
-        let loss_part = storage_buffer(ctx, "codebook loss partials", (chunks * 2 * 4) as u64);
+        let loss_part = storage_buffer(ctx, "codebook loss partials", (chunks * LOSS_PARTS * 4) as u64);
         let grad = storage_buffer(ctx, "codebook gradient", (codes * CODE_DIM * 4) as u64);
+        let chunk_terms = storage_buffer(ctx, "chunk label terms", (chunks * 2 * CODE_DIM * 4) as u64);
+        let mismatches = storage_buffer(ctx, "disagreeing pixels", 16);
+        let unused = self.dummy();
+        let v_extra = feature_grad.unwrap_or(&unused);
         let b = [
             &params,
             features,
@@ -270,13 +332,19 @@ impl CodebookKernels {
             &assoc.lse,
             &assoc.argmax,
             &assoc.chunk_sums,
-            &grad_part,
+            &assoc.grad_part,
             &loss_part,
             &grad,
             &assoc.kept,
+            &chunk_terms,
+            &mismatches,
+            v_extra,
         ];
         self.kernels[2].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
         self.kernels[3].dispatch_1d(ctx, encoder, &b, (codes * CODE_DIM) as u32);
+        if feature_grad.is_some() {
+            self.kernels[4].dispatch_1d(ctx, encoder, &b, assoc.count as u32);
+        }
         (grad, loss_part)
     }
 }
@@ -298,6 +366,24 @@ mod tests {
         assert_eq!(l.num_chunks(), 4);
         assert_eq!(&l.chunks[3..6], &[1, 2, 258]);
         assert_eq!(std::mem::size_of::<CodebookParams>(), 48);
+    }
+
+    #[test]
+    fn sampled_layout_keeps_area_proportions() {
+        use rand::SeedableRng;
+        let mask: Vec<u16> = (0..10_000).map(|p| if p < 7_500 { 3 } else { 9 }).collect();
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+        let l = MaskLayout::sampled(&mask, 2_000, &mut rng);
+        assert_eq!(l.pixels.len(), 2_000);
+        assert_eq!(l.ids, vec![3, 9]);
+        let share = l.areas[0] as f64 / 2_000.0;
+        assert!((share - 0.75).abs() < 0.05, "share {share}");
+        let mut unique = l.pixels.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), 2_000, "sampled without replacement");
+        assert!(l.pixels.iter().all(|&p| mask[p as usize] == l.ids[if p < 7_500 { 0 } else { 1 }]));
+        assert_eq!(MaskLayout::sampled(&mask, 0, &mut rng), MaskLayout::from_mask(&mask));
     }
 
     #[test]

@@ -81,6 +81,24 @@ pub struct TrainConfig {
     pub noisy_label_filter: bool,
     /// Keep pixels whose uncertainty W is at most this.
     pub noisy_label_tau: f32,
+    /// Let the codebook losses' gradients reach the features (released code: no, they are
+    /// detached and train only the codebook).
+    pub codebook_grad_to_features: bool,
+    /// Skip the sparsity term in a step where every kept pixel's argmax already equals its
+    /// pseudo-label (released code: yes).
+    pub skip_agreeing_sparsity: bool,
+    /// Train the features with the contrastive loss (PL-GS does not: it trains them through the
+    /// codebook alone).
+    pub contrastive: bool,
+    /// Train the codebooks (the contrastive-clustering baseline does not: its ids come from
+    /// HDBSCAN on the per-Gaussian features after training).
+    pub codebook: bool,
+    /// Pixels per view (drawn uniformly) for the codebook's association, assignment and losses;
+    /// 0 = every pixel (released code). Sampling keeps the area-aware sums proportional to mask
+    /// areas; it trades noise for speed on slow devices.
+    pub codebook_pixels: usize,
+    /// HDBSCAN min-cluster size (per-Gaussian features) for runs without a trained codebook.
+    pub cluster_min_size: usize,
 }
 
 impl Default for TrainConfig {
@@ -130,6 +148,12 @@ impl Default for TrainConfig {
             area_aware: true,
             noisy_label_filter: true,
             noisy_label_tau: 0.8,
+            codebook_grad_to_features: false,
+            skip_agreeing_sparsity: true,
+            contrastive: true,
+            codebook: true,
+            cluster_min_size: 50,
+            codebook_pixels: 0,
         }
     }
 }
@@ -153,6 +177,13 @@ pub enum Method {
     #[value(name = "+area-aware")]
     #[serde(rename = "+area-aware")]
     PlusAreaAware,
+    /// Panoptic-Lifting-GS: direct end-to-end lifting, the features trained only through the
+    /// codebook's cross-entropy with area-normalised Hungarian matching (no contrastive loss,
+    /// concentration or filter).
+    PlGs,
+    /// OmniSeg3D-GS-like: contrastive features only, ids from HDBSCAN on the per-Gaussian
+    /// features after training (`cluster_min_size`).
+    ContrastiveCluster,
 }
 
 impl Method {
@@ -161,6 +192,10 @@ impl Method {
         c.area_aware = d.area_aware;
         c.use_concentration = d.use_concentration;
         c.noisy_label_filter = d.noisy_label_filter;
+        c.contrastive = d.contrastive;
+        c.codebook = d.codebook;
+        c.codebook_grad_to_features = d.codebook_grad_to_features;
+        c.skip_agreeing_sparsity = d.skip_agreeing_sparsity;
         match self {
             Method::Unilift => {}
             Method::UniliftPaper => {
@@ -178,6 +213,16 @@ impl Method {
                 c.noisy_label_filter = false;
             }
             Method::PlusAreaAware => c.noisy_label_filter = false,
+            Method::PlGs => {
+                c.contrastive = false;
+                c.codebook_grad_to_features = true;
+                c.area_aware = false;
+                c.use_concentration = false;
+                c.noisy_label_filter = false;
+                // Every step's cross-entropy trains the features: no skipping.
+                c.skip_agreeing_sparsity = false;
+            }
+            Method::ContrastiveCluster => c.codebook = false,
         }
     }
 }

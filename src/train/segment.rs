@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use rand::rngs::SmallRng;
 
 use super::adam::Adam;
-use super::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout};
+use super::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, LOSS_PARTS};
 use super::config::TrainConfig;
 use super::contrastive::{ContrastiveLoss, SampleSet, FEATURE_DIM};
 use crate::gpu::kernel::read_buffers;
@@ -35,7 +35,6 @@ pub struct Segmentation {
 
 /// A level's work in flight within one step.
 struct LevelStep {
-    mask: Vec<u16>,
     layout: MaskLayout,
     assoc: super::codebook::Association,
     contrastive: Option<super::contrastive::ContrastivePartials>,
@@ -69,8 +68,11 @@ impl Segmentation {
         let ctx = self.ctx.clone();
         let channels = self.channels();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let mut timer = crate::gpu::kernel::StageTimer::from_env();
+        timer.mark(&ctx, &mut encoder, "seg start");
         encoder.clear_buffer(v_extra, 0, None);
         let mut steps = Vec::with_capacity(self.levels.len());
+        let mut contrastive_only = Vec::new();
         for (l, level) in self.levels.clone().into_iter().enumerate() {
             let path = masks
                 .iter()
@@ -79,13 +81,33 @@ impl Segmentation {
                 .ok_or_else(|| super::TrainError::Input(format!("a training view has no {} mask", level.folder())))?;
             let mask = crate::scene::masks::load_mask(&path, width, height).map_err(|e| super::TrainError::Input(e.to_string()))?;
             let samples = SampleSet::draw(&mask, config.contrastive_samples, rng);
-            let contrastive = self.contrastive.record(&mut encoder, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight);
-            let layout = MaskLayout::from_mask(&mask);
-            let assoc = self.kernels.record_association(&mut encoder, features, channels, l * FEATURE_DIM, &layout, &self.codebooks[l]);
+            timer.mark(&ctx, &mut encoder, "mask load");
+            let contrastive = if config.contrastive {
+                self.contrastive.record(&mut encoder, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight)
+            } else {
+                None
+            };
+            if !config.codebook {
+                contrastive_only.extend(contrastive);
+                continue;
+            }
+            timer.mark(&ctx, &mut encoder, "contrastive");
+            let layout = MaskLayout::sampled(&mask, config.codebook_pixels, rng);
+            let assoc = self.kernels.prepare(&layout, config.codebook_size);
+            // The filter first: the association pass sums the kept pixels' gradient part.
             if config.noisy_label_filter {
                 self.filter.record(&mut encoder, features, channels, l * FEATURE_DIM, &layout, &assoc, config.noisy_label_tau);
             }
-            steps.push(LevelStep { mask, layout, assoc, contrastive });
+            timer.mark(&ctx, &mut encoder, "filter");
+            self.kernels.record_association(&mut encoder, features, channels, l * FEATURE_DIM, &assoc, &self.codebooks[l]);
+            timer.mark(&ctx, &mut encoder, "association");
+            steps.push(LevelStep { layout, assoc, contrastive });
+        }
+        if !config.codebook {
+            let sources: Vec<(&wgpu::Buffer, u64)> = contrastive_only.iter().map(|c| (&c.buffer, (c.len * 4) as u64)).collect();
+            let sums = read_buffers(&ctx, encoder, &sources)?;
+            let contrastive = sums.iter().flat_map(|b| bytemuck::pod_collect_to_vec::<u8, f32>(b)).map(|v| v as f64).sum();
+            return Ok(SegmentationLosses { contrastive, kept_fraction: 1.0, ..Default::default() });
         }
         let codes = config.codebook_size;
         // One readback for every level: association sums (the assignment needs them) and the
@@ -106,19 +128,23 @@ impl Segmentation {
             sparsity: config.sparsity_weight,
             concentration: if config.use_concentration { config.concentration_weight } else { 0.0 },
             l1_concentration: config.l1_concentration,
+            skip_agreeing: config.skip_agreeing_sparsity,
         };
         let mut loss_parts = Vec::new();
         for (l, s) in steps.iter().enumerate() {
             let association = s.layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&sums[l]), codes);
             let labels = assign_codes(&association, &s.layout.areas, codes, config.area_aware);
             let offset = l * FEATURE_DIM;
-            let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.layout, &s.assoc, &labels, &weights, &self.codebooks[l]);
+            let feature_grad = config.codebook_grad_to_features.then_some(v_extra);
+            let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.assoc, &labels, &weights, &self.codebooks[l], feature_grad);
             let book = &mut self.codebooks[l];
             book.step += 1;
             adam.record_buffer(&mut encoder, &book.values, &grad, &book.m, &book.v, (codes * FEATURE_DIM) as u32, config.codebook_lr, book.step);
             loss_parts.push((losses, s.layout.num_chunks()));
+            timer.mark(&ctx, &mut encoder, "assign+losses");
         }
-        let mut sources: Vec<(&wgpu::Buffer, u64)> = loss_parts.iter().map(|(b, chunks)| (b, (*chunks * 8) as u64)).collect();
+        timer.report();
+        let mut sources: Vec<(&wgpu::Buffer, u64)> = loss_parts.iter().map(|(b, chunks)| (b, (*chunks * LOSS_PARTS * 4) as u64)).collect();
         sources.extend(steps.iter().map(|s| (&s.assoc.kept, 4)));
         let bytes = read_buffers(&ctx, encoder, &sources)?;
         let levels = steps.len();
@@ -126,10 +152,10 @@ impl Segmentation {
         for (l, s) in steps.iter().enumerate() {
             let parts: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[l]);
             let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[levels + l]);
-            out.kept_fraction += kept[0] as f64 / s.mask.len().max(1) as f64 / levels as f64;
+            out.kept_fraction += kept[0] as f64 / s.layout.pixels.len().max(1) as f64 / levels as f64;
             let n = kept[0].max(1) as f64;
-            out.sparsity += parts.chunks_exact(2).map(|p| p[0] as f64).sum::<f64>() / (n * (codes as f64).ln());
-            out.concentration += parts.chunks_exact(2).map(|p| p[1] as f64).sum::<f64>() / n;
+            out.sparsity += parts.chunks_exact(LOSS_PARTS).map(|p| p[0] as f64).sum::<f64>() / (n * (codes as f64).ln());
+            out.concentration += parts.chunks_exact(LOSS_PARTS).map(|p| p[1] as f64).sum::<f64>() / n;
         }
         Ok(out)
     }
