@@ -8,6 +8,7 @@
 //! - [`train`]: losses, optimizer, densification and the training loop.
 //! - [`synth`]: generated benchmark scenes with ground-truth instances.
 //! - [`eval`]: the published segmentation and image metrics.
+//! - [`segment`]: segmentation inference (HDBSCAN clustering of per-Gaussian features).
 
 #[cfg(feature = "gui")]
 pub mod app;
@@ -17,5 +18,6 @@ pub mod gpu;
 pub mod model;
 pub mod render;
 pub mod scene;
+pub mod segment;
 pub mod synth;
 pub mod train;

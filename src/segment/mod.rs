@@ -1,0 +1,3 @@
+//! Segmentation inference: clustering of per-Gaussian features.
+
+pub mod hdbscan;
