@@ -61,16 +61,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         out: args.out.clone(),
         iters: Some(args.iters),
         scene_args: SceneArgs { eval_every: 8, ..Default::default() },
-        seed: None,
-        config: None,
-        channels: None,
-        method: None,
-        codebook_size: None,
         no_segment: !args.segment,
         save_every: 500,
-        resume: None,
         adapter: args.adapter.clone(),
-        quiet: false,
+        ..Default::default()
     };
     super::train::run(&train)?;
     let renders = args.out.join("renders");

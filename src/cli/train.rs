@@ -13,7 +13,7 @@ use crate::model::{init, ply, GaussianCloud};
 use crate::scene::{self, Scene};
 use crate::train::{Checkpoint, ImageView, TrainConfig, Trainer, ViewMetrics};
 
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, Debug, Clone, Default)]
 pub struct TrainArgs {
     /// Scene folder: COLMAP (`sparse/0` + `images/`) or NeRF (`transforms.json`), optionally with
     /// `object_mask*/` instance masks and `splits.json`.
@@ -45,6 +45,13 @@ pub struct TrainArgs {
     /// Train RGB only, even when the scene has masks.
     #[arg(long)]
     pub no_segment: bool,
+    /// Mask levels to train (default: every level the scene has), e.g. `--levels object`.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub levels: Option<Vec<super::render::LevelArg>>,
+    /// Pixels per view for the codebook terms (0 = all, the released code); fewer is faster on
+    /// slow devices.
+    #[arg(long)]
+    pub codebook_pixels: Option<usize>,
     /// Save a resumable checkpoint every N iterations (0 = only at the end and on Ctrl-C).
     #[arg(long, default_value_t = 0)]
     pub save_every: u32,
@@ -73,6 +80,8 @@ pub struct RunMetrics {
     pub test: Option<ViewMetrics>,
     pub train: ViewMetrics,
     pub resolution: [u32; 2],
+    /// Iterations whose non-finite loss or gradient made the guard skip the update.
+    pub skipped_iterations: u32,
 }
 
 pub fn load_images(views: &[scene::View]) -> anyhow::Result<Vec<ImageView>> {
@@ -138,6 +147,12 @@ fn load_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     if args.no_segment {
         config.segment = false;
     }
+    if let Some(levels) = &args.levels {
+        config.mask_levels = levels.iter().map(|l| l.level()).collect();
+    }
+    if let Some(n) = args.codebook_pixels {
+        config.codebook_pixels = n;
+    }
     config.validate().map_err(|e| anyhow::anyhow!("invalid configuration: {e}"))?;
     Ok(config)
 }
@@ -173,7 +188,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         first.width,
         first.height
     );
-    let levels = if config.segment { scene.mask_levels.clone() } else { Vec::new() };
+    let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", args.scene.display()))? } else { Vec::new() };
     if !levels.is_empty() {
         config.extra_channels = levels.len() * crate::train::contrastive::FEATURE_DIM;
         eprintln!("segmentation: masks {:?}, {} feature channels, codebooks of {}", levels, config.extra_channels, config.codebook_size);
@@ -219,6 +234,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             return Ok(());
         }
         let stats = trainer.step()?;
+        if stats.skipped {
+            bar.println(format!("iteration {}: non-finite loss or gradient (loss {}); the step was skipped", stats.step, stats.loss.loss));
+        }
         last_psnr = 0.9 * last_psnr + 0.1 * stats.loss.psnr();
         let done = (stats.step - start_step) as f64;
         let rate = done / started.elapsed().as_secs_f64().max(1e-9);
@@ -243,6 +261,14 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let iterations_done = trainer.step_count() - start_step;
 
     save_checkpoint(&out, &trainer.checkpoint()?)?;
+    save_codebooks(&out, &trainer)?;
+    if !config.codebook && !levels.is_empty() {
+        let cloud = trainer.cloud()?;
+        let books = cluster_codebooks(&cloud, levels.len(), config.cluster_min_size, config.seed);
+        if let Some(seg) = trainer.segmentation_mut() {
+            seg.set_codebooks(&books);
+        }
+    }
     save_codebooks(&out, &trainer)?;
     let mut model = trainer.cloud()?;
     if let Some(seg) = trainer.segmentation() {
@@ -271,6 +297,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         test,
         train,
         resolution: [first.width, first.height],
+        skipped_iterations: trainer.skipped_total,
     };
     write_atomic(&out.join("metrics.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
     match test {
@@ -338,6 +365,53 @@ pub fn read_codebooks(run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow:
                 bail!("{}: the {l:?} codebook has {} values for {} codes", path.display(), entry.values.len(), entry.codes);
             }
             Ok(entry.values.clone())
+        })
+        .collect()
+}
+
+/// Per-Gaussian features clustered with HDBSCAN (the contrastive-clustering baseline), one
+/// codebook per level: code k is the unit mean direction of cluster k, so that rendering with
+/// the usual argmax assigns each pixel its most similar cluster. Code 0 collects noise-free
+/// Gaussians when no cluster is found.
+pub fn cluster_codebooks(cloud: &GaussianCloud, levels: usize, min_cluster_size: usize, seed: u64) -> Vec<Vec<f32>> {
+    use crate::segment::hdbscan::{hdbscan_subsampled, HdbscanParams};
+    const D: usize = crate::train::contrastive::FEATURE_DIM;
+    (0..levels)
+        .map(|l| {
+            let n = cloud.len();
+            let mut unit = vec![0.0f32; n * D];
+            for i in 0..n {
+                let f = &cloud.extra[i * cloud.extra_channels + l * D..i * cloud.extra_channels + (l + 1) * D];
+                let norm = f.iter().map(|v| v * v).sum::<f32>().sqrt() + 1e-6;
+                for d in 0..D {
+                    unit[i * D + d] = f[d] / norm;
+                }
+            }
+            let params = HdbscanParams { min_cluster_size, min_samples: min_cluster_size.min(16) };
+            let labels = hdbscan_subsampled(&unit, D, &params, 8_000, seed);
+            let clusters = labels.iter().flatten().map(|&c| c as usize + 1).max().unwrap_or(0).max(1);
+            let mut sums = vec![0.0f64; clusters * D];
+            let found = labels.iter().any(Option::is_some);
+            for (i, label) in labels.iter().enumerate() {
+                // Noise joins nothing, unless no cluster was found at all (then one code).
+                let c = match (label, found) {
+                    (Some(c), _) => *c as usize,
+                    (None, false) => 0,
+                    (None, true) => continue,
+                };
+                for d in 0..D {
+                    sums[c * D + d] += unit[i * D + d] as f64;
+                }
+            }
+            let mut book = vec![0.0f32; clusters * D];
+            for c in 0..clusters {
+                let norm = (0..D).map(|d| sums[c * D + d].powi(2)).sum::<f64>().sqrt().max(1e-12);
+                for d in 0..D {
+                    // A large scale makes the argmax a nearest-direction rule, whatever |F|.
+                    book[c * D + d] = (sums[c * D + d] / norm * 10.0) as f32;
+                }
+            }
+            book
         })
         .collect()
 }

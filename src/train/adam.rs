@@ -30,7 +30,8 @@ pub struct AdamState {
 pub struct Adam {
     ctx: GpuContext,
     kernel: Arc<Kernel>,
-    params: Vec<wgpu::Buffer>,
+    check: Arc<Kernel>,
+    guard: wgpu::Buffer,
     pub beta1: f32,
     pub beta2: f32,
     pub eps: f32,
@@ -39,9 +40,12 @@ pub struct Adam {
 impl Adam {
     pub fn new(ctx: &GpuContext, beta1: f32, beta2: f32, eps: f32) -> Adam {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
-        let kernel = Kernel::get(ctx, "adam", include_str!("../../shaders/adam.wgsl"), "adam_step", &[U, R, W, W, W]);
-        let params = (0..ParamGroup::ALL.len()).map(|_| uniform_from(ctx, "adam params", &AdamParams::default())).collect();
-        Adam { ctx: ctx.clone(), kernel, params, beta1, beta2, eps }
+        let src = include_str!("../../shaders/adam.wgsl");
+        let layout = [U, R, W, W, W, W];
+        let kernel = Kernel::get(ctx, "adam", src, "adam_step", &layout);
+        let check = Kernel::get(ctx, "adam", src, "check_finite", &layout);
+        let guard = crate::gpu::kernel::storage_buffer(ctx, "adam guard", 16);
+        Adam { ctx: ctx.clone(), kernel, check, guard, beta1, beta2, eps }
     }
 
     pub fn new_state(&self, count: usize, extra_channels: usize) -> AdamState {
@@ -67,33 +71,59 @@ impl Adam {
         }
     }
 
-    /// Records one Adam step of a single buffer (e.g. a codebook) at its own step count.
-    #[allow(clippy::too_many_arguments)]
-    pub fn record_buffer(&self, encoder: &mut wgpu::CommandEncoder, values: &wgpu::Buffer, grads: &wgpu::Buffer, m: &wgpu::Buffer, v: &wgpu::Buffer, count: u32, lr: f32, step: u32) {
-        let params = uniform_from(&self.ctx, "adam params", &self.params_for(lr, step, count));
-        self.kernel.dispatch_1d(&self.ctx, encoder, &[&params, grads, values, m, v], count);
+    /// The guard word: non-zero after a step whose gradients held a NaN or an infinity (that
+    /// step changed nothing). Read it back with the step's loss.
+    pub fn guard(&self) -> &wgpu::Buffer {
+        &self.guard
     }
 
-    /// Records one step of every group whose learning rate is positive.
-    pub fn record(
-        &self,
-        encoder: &mut wgpu::CommandEncoder,
-        model: &GpuGaussians,
-        grads: &[wgpu::Buffer; 7],
-        state: &mut AdamState,
-        lrs: &[f32; 7],
-    ) {
-        state.step += 1;
-        for (i, group) in ParamGroup::ALL.iter().enumerate() {
-            let count = (model.count * group.width(model.extra_channels)) as u32;
-            if count == 0 || lrs[i] <= 0.0 {
-                continue;
+    /// Records one guarded step of every job: the guard is cleared, every gradient checked, and
+    /// only then any parameter touched (all of them or none).
+    pub fn record_guarded(&self, encoder: &mut wgpu::CommandEncoder, jobs: &[AdamJob<'_>]) {
+        encoder.clear_buffer(&self.guard, 0, None);
+        let params: Vec<wgpu::Buffer> = jobs.iter().map(|j| uniform_from(&self.ctx, "adam params", &self.params_for(j.lr, j.step, j.count))).collect();
+        for kernel in [&self.check, &self.kernel] {
+            for (job, p) in jobs.iter().zip(&params) {
+                if job.count > 0 {
+                    kernel.dispatch_1d(&self.ctx, encoder, &[p, job.grads, job.values, job.m, job.v, &self.guard], job.count);
+                }
             }
-            let p = self.params_for(lrs[i], state.step, count);
-            self.ctx.queue.write_buffer(&self.params[i], 0, bytemuck::bytes_of(&p));
-            self.kernel.dispatch_1d(&self.ctx, encoder, &[&self.params[i], &grads[i], model.buffer(*group), &state.m[i], &state.v[i]], count);
         }
     }
+
+    /// The jobs of every Gaussian parameter group whose learning rate is positive (advances the
+    /// state's step).
+    pub fn model_jobs<'a>(&self, model: &'a GpuGaussians, grads: &'a [wgpu::Buffer; 7], state: &'a mut AdamState, lrs: &[f32; 7]) -> Vec<AdamJob<'a>> {
+        state.step += 1;
+        let step = state.step;
+        let state: &'a AdamState = state;
+        ParamGroup::ALL
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| lrs[i] > 0.0)
+            .map(|(i, group)| AdamJob {
+                values: model.buffer(*group),
+                grads: &grads[i],
+                m: &state.m[i],
+                v: &state.v[i],
+                count: (model.count * group.width(model.extra_channels)) as u32,
+                lr: lrs[i],
+                step,
+            })
+            .collect()
+    }
+}
+
+/// One buffer's Adam step.
+pub struct AdamJob<'a> {
+    pub values: &'a wgpu::Buffer,
+    pub grads: &'a wgpu::Buffer,
+    pub m: &'a wgpu::Buffer,
+    pub v: &'a wgpu::Buffer,
+    pub count: u32,
+    pub lr: f32,
+    /// 1-based step of this buffer's optimiser (bias correction).
+    pub step: u32,
 }
 
 #[cfg(test)]

@@ -97,6 +97,8 @@ pub struct TrainConfig {
     /// 0 = every pixel (released code). Sampling keeps the area-aware sums proportional to mask
     /// areas; it trades noise for speed on slow devices.
     pub codebook_pixels: usize,
+    /// Mask levels to train; empty = every level the scene has.
+    pub mask_levels: Vec<crate::scene::MaskLevel>,
     /// HDBSCAN min-cluster size (per-Gaussian features) for runs without a trained codebook.
     pub cluster_min_size: usize,
 }
@@ -154,6 +156,7 @@ impl Default for TrainConfig {
             codebook: true,
             cluster_min_size: 50,
             codebook_pixels: 0,
+            mask_levels: Vec::new(),
         }
     }
 }
@@ -238,6 +241,17 @@ impl TrainConfig {
     /// SH degree active at `step` (0-based).
     pub fn active_sh_degree(&self, step: u32) -> u32 {
         (step / self.sh_degree_interval.max(1)).min(self.sh_degree)
+    }
+
+    /// The levels to train, in the scene's order, from those the scene has.
+    pub fn levels_of(&self, available: &[crate::scene::MaskLevel]) -> Result<Vec<crate::scene::MaskLevel>, String> {
+        if self.mask_levels.is_empty() {
+            return Ok(available.to_vec());
+        }
+        if let Some(missing) = self.mask_levels.iter().find(|l| !available.contains(l)) {
+            return Err(format!("no {} folder for the requested {missing:?} level (the scene has {available:?})", missing.folder()));
+        }
+        Ok(available.iter().copied().filter(|l| self.mask_levels.contains(l)).collect())
     }
 
     pub fn validate(&self) -> Result<(), String> {

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use rand::rngs::SmallRng;
 
-use super::adam::Adam;
+use super::adam::AdamJob;
 use super::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, LOSS_PARTS};
 use super::config::TrainConfig;
 use super::contrastive::{ContrastiveLoss, SampleSet, FEATURE_DIM};
@@ -31,6 +31,8 @@ pub struct Segmentation {
     contrastive: ContrastiveLoss,
     kernels: CodebookKernels,
     filter: super::filter::NoisyLabelFilter,
+    /// The last step's codebook gradients, per level, for the trainer's guarded Adam step.
+    pending_grads: Vec<wgpu::Buffer>,
 }
 
 /// A level's work in flight within one step.
@@ -43,7 +45,7 @@ struct LevelStep {
 impl Segmentation {
     pub fn new(ctx: &GpuContext, levels: Vec<MaskLevel>, config: &TrainConfig) -> Segmentation {
         let codebooks = (0..levels.len()).map(|l| Codebook::new(ctx, config.codebook_size, config.seed + l as u64)).collect();
-        Segmentation { ctx: ctx.clone(), levels, codebooks, contrastive: ContrastiveLoss::new(ctx), kernels: CodebookKernels::new(ctx), filter: super::filter::NoisyLabelFilter::new(ctx) }
+        Segmentation { ctx: ctx.clone(), levels, codebooks, contrastive: ContrastiveLoss::new(ctx), kernels: CodebookKernels::new(ctx), filter: super::filter::NoisyLabelFilter::new(ctx), pending_grads: Vec::new() }
     }
 
     pub fn channels(&self) -> usize {
@@ -62,7 +64,6 @@ impl Segmentation {
         width: u32,
         height: u32,
         config: &TrainConfig,
-        adam: &Adam,
         rng: &mut SmallRng,
     ) -> Result<SegmentationLosses, super::TrainError> {
         let ctx = self.ctx.clone();
@@ -71,6 +72,7 @@ impl Segmentation {
         let mut timer = crate::gpu::kernel::StageTimer::from_env();
         timer.mark(&ctx, &mut encoder, "seg start");
         encoder.clear_buffer(v_extra, 0, None);
+        self.pending_grads.clear();
         let mut steps = Vec::with_capacity(self.levels.len());
         let mut contrastive_only = Vec::new();
         for (l, level) in self.levels.clone().into_iter().enumerate() {
@@ -137,9 +139,7 @@ impl Segmentation {
             let offset = l * FEATURE_DIM;
             let feature_grad = config.codebook_grad_to_features.then_some(v_extra);
             let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.assoc, &labels, &weights, &self.codebooks[l], feature_grad);
-            let book = &mut self.codebooks[l];
-            book.step += 1;
-            adam.record_buffer(&mut encoder, &book.values, &grad, &book.m, &book.v, (codes * FEATURE_DIM) as u32, config.codebook_lr, book.step);
+            self.pending_grads.push(grad);
             loss_parts.push((losses, s.layout.num_chunks()));
             timer.mark(&ctx, &mut encoder, "assign+losses");
         }
@@ -158,6 +158,24 @@ impl Segmentation {
             out.concentration += parts.chunks_exact(LOSS_PARTS).map(|p| p[1] as f64).sum::<f64>() / n;
         }
         Ok(out)
+    }
+
+    /// Adam jobs for the codebooks' gradients of the last `step` (advances their step counts).
+    pub fn adam_jobs(&mut self, lr: f32) -> Vec<AdamJob<'_>> {
+        let mut jobs = Vec::new();
+        for (book, grad) in self.codebooks.iter_mut().zip(&self.pending_grads) {
+            book.step += 1;
+            let book: &Codebook = book;
+            jobs.push(AdamJob { values: &book.values, grads: grad, m: &book.m, v: &book.v, count: (book.codes * FEATURE_DIM) as u32, lr, step: book.step });
+        }
+        jobs
+    }
+
+    /// Takes back the step counts of a step the guard skipped.
+    pub fn unstep(&mut self) {
+        for book in self.codebooks.iter_mut().take(self.pending_grads.len()) {
+            book.step = book.step.saturating_sub(1);
+        }
     }
 
     /// Codebook id per item of a feature array (`count` vectors of `channels` floats), level by

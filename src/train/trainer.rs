@@ -31,8 +31,8 @@ pub struct ImageView {
 pub enum TrainError {
     #[error(transparent)]
     Gpu(#[from] GpuError),
-    #[error("the loss became {value} at iteration {step} (view {view}); the last checkpoint is unaffected — try a lower learning rate")]
-    NonFinite { step: u32, view: String, value: f64 },
+    #[error("{skipped} iterations in a row up to {step} had a non-finite loss or gradient (last loss {value}, view {view}); each was skipped, so the model holds no NaN — try a lower learning rate")]
+    NonFinite { step: u32, view: String, value: f64, skipped: u32 },
     #[error("invalid configuration: {0}")]
     Config(String),
     #[error("{0}")]
@@ -48,7 +48,12 @@ pub struct StepStats {
     pub num_intersections: u32,
     pub densified: Option<DensifyReport>,
     pub segmentation: Option<SegmentationLosses>,
+    /// The step's loss or gradients were not finite, so the guard skipped its update.
+    pub skipped: bool,
 }
+
+/// Consecutive skipped (non-finite) iterations after which training stops with an error.
+pub const MAX_SKIPPED_IN_A_ROW: u32 = 20;
 
 /// Image quality over a set of views.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
@@ -87,6 +92,9 @@ pub struct Trainer {
     zero_extra_grad: wgpu::Buffer,
     segmentation: Option<Segmentation>,
     step: u32,
+    skipped_in_a_row: u32,
+    /// Iterations the non-finite guard skipped so far.
+    pub skipped_total: u32,
 }
 
 impl Trainer {
@@ -129,6 +137,8 @@ impl Trainer {
             zero_extra_grad: storage_buffer(ctx, "zero extra gradient", 16),
             segmentation: None,
             step: 0,
+            skipped_in_a_row: 0,
+            skipped_total: 0,
             config,
         })
     }
@@ -236,7 +246,7 @@ impl Trainer {
         let frame = self.rasterizer.forward(&self.model, cam, &settings)?;
         let out = self.rasterizer.outputs();
         let segmentation = match self.segmentation.as_mut() {
-            Some(seg) => Some(seg.step(&out.extra, &self.zero_extra_grad, &view.masks, cam.width, cam.height, &self.config, &self.adam, &mut self.rng)?),
+            Some(seg) => Some(seg.step(&out.extra, &self.zero_extra_grad, &view.masks, cam.width, cam.height, &self.config, &mut self.rng)?),
             None => None,
         };
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
@@ -247,18 +257,38 @@ impl Trainer {
         self.rasterizer.backward(&mut encoder, &self.model, &self.grads, &self.loss.grad, &self.zero_extra_grad);
         timer.mark(&self.ctx, &mut encoder, "backward");
         let lrs = self.learning_rates();
-        self.adam.record(&mut encoder, &self.model, &self.grads.params, &mut self.adam_state, &lrs);
+        let mut jobs = self.adam.model_jobs(&self.model, &self.grads.params, &mut self.adam_state, &lrs);
+        if let Some(seg) = self.segmentation.as_mut() {
+            jobs.extend(seg.adam_jobs(self.config.codebook_lr));
+        }
+        self.adam.record_guarded(&mut encoder, &jobs);
+        drop(jobs);
         timer.mark(&self.ctx, &mut encoder, "adam");
         timer.report();
         let partials_len = self.loss.partials_len();
-        let bytes = read_buffers(&self.ctx, encoder, &[(&self.loss.partials, (partials_len * 4) as u64)])?;
+        let bytes = read_buffers(&self.ctx, encoder, &[(&self.loss.partials, (partials_len * 4) as u64), (self.adam.guard(), 4)])?;
         let loss = LossValues::from_partials(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), cam.width * cam.height, self.config.ssim_weight);
+        let guard_tripped = bytemuck::pod_collect_to_vec::<u8, u32>(&bytes[1])[0] != 0;
         self.step += 1;
-        if !loss.loss.is_finite() {
-            return Err(TrainError::NonFinite { step: self.step, view: view.stem.clone(), value: loss.loss });
+        // The guard skipped the whole update: nothing non-finite reached a parameter.
+        let skipped = guard_tripped || !loss.loss.is_finite();
+        if guard_tripped {
+            self.adam_state.step = self.adam_state.step.saturating_sub(1);
+            if let Some(seg) = self.segmentation.as_mut() {
+                seg.unstep();
+            }
         }
-        let densified = self.maybe_densify()?;
-        Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified, segmentation })
+        if skipped {
+            self.skipped_in_a_row += 1;
+            self.skipped_total += 1;
+            if self.skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW {
+                return Err(TrainError::NonFinite { step: self.step, view: view.stem.clone(), value: loss.loss, skipped: self.skipped_in_a_row });
+            }
+        } else {
+            self.skipped_in_a_row = 0;
+        }
+        let densified = if skipped { None } else { self.maybe_densify()? };
+        Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified, segmentation, skipped })
     }
 
     /// 3DGS's schedule, with `step` counted from 1 after the iteration that just ran.
