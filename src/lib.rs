@@ -8,10 +8,12 @@
 //! - [`train`]: losses, optimizer, densification and the training loop.
 //! - [`synth`]: generated benchmark scenes with ground-truth instances.
 //! - [`eval`]: the published segmentation and image metrics.
+//! - [`edit`]: selecting, deleting, copy-pasting and placing Gaussians, with undo.
 
 #[cfg(feature = "gui")]
 pub mod app;
 pub mod cli;
+pub mod edit;
 pub mod eval;
 pub mod gpu;
 pub mod model;

@@ -290,11 +290,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
 
 /// The PLY vertex property holding per-Gaussian codebook ids of a level.
 pub fn instance_property(level: crate::scene::MaskLevel) -> &'static str {
-    match level {
-        crate::scene::MaskLevel::Object => "instance_id",
-        crate::scene::MaskLevel::Fine => "instance_id_fine",
-        crate::scene::MaskLevel::Coarse => "instance_id_coarse",
-    }
+    crate::edit::instance_property(level)
 }
 
 /// `codebook.json`: `{"levels": [{"level": "Object", "codes": L, "dim": 16, "values": [L·16]}]}`.

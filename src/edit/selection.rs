@@ -1,0 +1,354 @@
+//! Sets of Gaussians, and where a cloud keeps its instance ids and features per mask level.
+//!
+//! `unilift train` writes one id property per trained level (`instance_id`, `instance_id_fine`,
+//! `instance_id_coarse`) and 16 feature channels per level, levels in [`MaskLevel::ALL`] order
+//! restricted to the levels the scene had: a run with object and coarse masks keeps the coarse
+//! features at channels 16..32.
+
+use std::collections::BTreeMap;
+
+use super::EditError;
+use crate::model::GaussianCloud;
+use crate::scene::MaskLevel;
+
+/// Channels of one level's instance feature.
+pub const FEATURE_DIM: usize = 16;
+
+/// Id value for Gaussians whose stored id is negative or not an integer.
+pub const NO_ID: u32 = u32::MAX;
+
+/// The PLY vertex property holding a level's per-Gaussian instance ids.
+pub fn instance_property(level: MaskLevel) -> &'static str {
+    match level {
+        MaskLevel::Object => "instance_id",
+        MaskLevel::Fine => "instance_id_fine",
+        MaskLevel::Coarse => "instance_id_coarse",
+    }
+}
+
+/// Levels that have an instance id property, in [`MaskLevel::ALL`] order.
+pub fn present_levels(cloud: &GaussianCloud) -> Vec<MaskLevel> {
+    MaskLevel::ALL.into_iter().filter(|&l| cloud.passthrough.iter().any(|p| p.name == instance_property(l))).collect()
+}
+
+/// The levels the feature channels belong to: those with ids, or (a file without ids) the first
+/// `extra_channels / 16` levels, as training assigns them when every mask level is present.
+fn feature_levels(cloud: &GaussianCloud) -> Vec<MaskLevel> {
+    let with_ids = present_levels(cloud);
+    if with_ids.is_empty() {
+        MaskLevel::ALL.into_iter().take(cloud.extra_channels / FEATURE_DIM).collect()
+    } else {
+        with_ids
+    }
+}
+
+/// First extra channel of `level`'s 16-d feature, if the cloud has that level's features.
+pub fn feature_offset(cloud: &GaussianCloud, level: MaskLevel) -> Option<usize> {
+    let offset = feature_levels(cloud).iter().position(|&l| l == level)? * FEATURE_DIM;
+    (offset + FEATURE_DIM <= cloud.extra_channels).then_some(offset)
+}
+
+/// Per-Gaussian instance ids at `level`, or `None` when the cloud has no such property.
+/// Negative or fractional stored values read as [`NO_ID`].
+pub fn instance_ids(cloud: &GaussianCloud, level: MaskLevel) -> Option<Vec<u32>> {
+    let prop = cloud.passthrough.iter().find(|p| p.name == instance_property(level))?;
+    Some(
+        (0..cloud.len())
+            .map(|i| match prop.value(i) {
+                Some(v) if v >= 0.0 && v <= u32::MAX as f64 && v.fract() == 0.0 => v as u32,
+                _ => NO_ID,
+            })
+            .collect(),
+    )
+}
+
+fn ids_or_error(cloud: &GaussianCloud, level: MaskLevel) -> Result<Vec<u32>, EditError> {
+    instance_ids(cloud, level).ok_or_else(|| EditError::NoInstanceIds { level, property: instance_property(level), present: present_levels(cloud) })
+}
+
+/// How many Gaussians carry each id at `level`.
+pub fn id_counts(cloud: &GaussianCloud, level: MaskLevel) -> Option<BTreeMap<u32, usize>> {
+    let mut counts = BTreeMap::new();
+    for id in instance_ids(cloud, level)? {
+        *counts.entry(id).or_insert(0) += 1;
+    }
+    Some(counts)
+}
+
+/// `id (count)` pairs for messages, the first 40 and a tally of the rest.
+pub fn describe_ids(counts: &BTreeMap<u32, usize>) -> String {
+    const SHOWN: usize = 40;
+    let mut parts: Vec<String> =
+        counts.iter().filter(|(&id, _)| id != NO_ID).take(SHOWN).map(|(id, n)| format!("{id} ({n} Gaussians)")).collect();
+    let real = counts.keys().filter(|&&id| id != NO_ID).count();
+    if real > SHOWN {
+        parts.push(format!("… and {} more", real - SHOWN));
+    }
+    if parts.is_empty() {
+        "none".into()
+    } else {
+        parts.join(", ")
+    }
+}
+
+/// A set of Gaussian indices, sorted and without repeats.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
+pub struct Selection {
+    indices: Vec<usize>,
+}
+
+impl Selection {
+    pub fn none() -> Selection {
+        Selection::default()
+    }
+
+    pub fn all(len: usize) -> Selection {
+        Selection { indices: (0..len).collect() }
+    }
+
+    /// `start..end`.
+    pub fn range(start: usize, end: usize) -> Selection {
+        Selection { indices: (start..end).collect() }
+    }
+
+    pub fn from_indices(indices: impl IntoIterator<Item = usize>) -> Selection {
+        let mut indices: Vec<usize> = indices.into_iter().collect();
+        indices.sort_unstable();
+        indices.dedup();
+        Selection { indices }
+    }
+
+    /// The indices where `mask` is true.
+    pub fn from_mask(mask: &[bool]) -> Selection {
+        Selection { indices: mask.iter().enumerate().filter(|(_, &m)| m).map(|(i, _)| i).collect() }
+    }
+
+    /// The Gaussians whose id at `level` is one of `ids`. Every id must occur: a typo'd id is an
+    /// error listing the ids the cloud has, not an empty selection.
+    pub fn by_ids(cloud: &GaussianCloud, level: MaskLevel, ids: &[u32]) -> Result<Selection, EditError> {
+        let per_gaussian = ids_or_error(cloud, level)?;
+        let wanted: std::collections::BTreeSet<u32> = ids.iter().copied().collect();
+        let sel = Selection { indices: (0..per_gaussian.len()).filter(|&i| wanted.contains(&per_gaussian[i])).collect() };
+        let found: std::collections::BTreeSet<u32> = sel.indices.iter().map(|&i| per_gaussian[i]).collect();
+        let missing: Vec<u32> = wanted.difference(&found).copied().collect();
+        if !missing.is_empty() {
+            let counts = id_counts(cloud, level).unwrap_or_default();
+            return Err(EditError::UnknownIds { level, property: instance_property(level), missing, available: describe_ids(&counts) });
+        }
+        Ok(sel)
+    }
+
+    /// Gaussians whose `level` feature has cosine similarity ≥ `threshold` with `feature`.
+    pub fn similar(cloud: &GaussianCloud, level: MaskLevel, feature: &[f32; FEATURE_DIM], threshold: f32) -> Result<Selection, EditError> {
+        let offset = feature_offset(cloud, level).ok_or(EditError::NoFeatures { level, channels: cloud.extra_channels })?;
+        let c = cloud.extra_channels;
+        let norm = |f: &[f32]| f.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let target_norm = norm(feature);
+        let indices = (0..cloud.len())
+            .filter(|&g| {
+                let f = &cloud.extra[g * c + offset..g * c + offset + FEATURE_DIM];
+                let dot: f32 = f.iter().zip(feature).map(|(a, b)| a * b).sum();
+                // A zero vector is similar to nothing (its direction is undefined).
+                let denom = norm(f) * target_norm;
+                denom > 0.0 && dot / denom >= threshold
+            })
+            .collect();
+        Ok(Selection { indices })
+    }
+
+    /// The mean `level` feature of the selection (the seed of a "select similar" grow).
+    pub fn mean_feature(&self, cloud: &GaussianCloud, level: MaskLevel) -> Result<Option<[f32; FEATURE_DIM]>, EditError> {
+        let offset = feature_offset(cloud, level).ok_or(EditError::NoFeatures { level, channels: cloud.extra_channels })?;
+        self.check(cloud.len())?;
+        if self.is_empty() {
+            return Ok(None);
+        }
+        let c = cloud.extra_channels;
+        let mut mean = [0.0f32; FEATURE_DIM];
+        for &g in &self.indices {
+            for (k, m) in mean.iter_mut().enumerate() {
+                *m += cloud.extra[g * c + offset + k];
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= self.len() as f32);
+        Ok(Some(mean))
+    }
+
+    /// This selection plus every Gaussian similar (cosine ≥ `threshold`) to its mean feature.
+    pub fn grow_similar(&self, cloud: &GaussianCloud, level: MaskLevel, threshold: f32) -> Result<Selection, EditError> {
+        match self.mean_feature(cloud, level)? {
+            Some(mean) => Ok(self.union(&Selection::similar(cloud, level, &mean, threshold)?)),
+            None => Ok(self.clone()),
+        }
+    }
+
+    pub fn indices(&self) -> &[usize] {
+        &self.indices
+    }
+
+    pub fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.indices.is_empty()
+    }
+
+    pub fn contains(&self, i: usize) -> bool {
+        self.indices.binary_search(&i).is_ok()
+    }
+
+    pub fn union(&self, other: &Selection) -> Selection {
+        let (a, b) = (&self.indices, &other.indices);
+        let mut out = Vec::with_capacity(a.len() + b.len());
+        let (mut i, mut j) = (0, 0);
+        while i < a.len() && j < b.len() {
+            match a[i].cmp(&b[j]) {
+                std::cmp::Ordering::Less => {
+                    out.push(a[i]);
+                    i += 1;
+                }
+                std::cmp::Ordering::Greater => {
+                    out.push(b[j]);
+                    j += 1;
+                }
+                std::cmp::Ordering::Equal => {
+                    out.push(a[i]);
+                    i += 1;
+                    j += 1;
+                }
+            }
+        }
+        out.extend_from_slice(&a[i..]);
+        out.extend_from_slice(&b[j..]);
+        Selection { indices: out }
+    }
+
+    pub fn subtract(&self, other: &Selection) -> Selection {
+        Selection { indices: self.indices.iter().copied().filter(|&i| !other.contains(i)).collect() }
+    }
+
+    pub fn intersect(&self, other: &Selection) -> Selection {
+        Selection { indices: self.indices.iter().copied().filter(|&i| other.contains(i)).collect() }
+    }
+
+    /// Every index below `len` not in the selection.
+    pub fn invert(&self, len: usize) -> Selection {
+        let mask = self.mask(len);
+        Selection { indices: (0..len).filter(|&i| !mask[i]).collect() }
+    }
+
+    /// A `len`-long membership mask (indices at or past `len` are left out).
+    pub fn mask(&self, len: usize) -> Vec<bool> {
+        let mut mask = vec![false; len];
+        for &i in self.indices.iter().take_while(|&&i| i < len) {
+            mask[i] = true;
+        }
+        mask
+    }
+
+    /// Fails if any index is not below `len`.
+    pub fn check(&self, len: usize) -> Result<(), EditError> {
+        match self.indices.last() {
+            Some(&index) if index >= len => Err(EditError::OutOfRange { index, len }),
+            _ => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::model::ply::{PassthroughProperty, PlyScalar};
+
+    /// `n` Gaussians with `ids` as `instance_id` and 32 feature channels (object, fine).
+    pub fn cloud_with_ids(ids: &[i32]) -> GaussianCloud {
+        let n = ids.len();
+        GaussianCloud {
+            means: (0..n).map(|i| [i as f32, 0.0, 0.0]).collect(),
+            log_scales: vec![[-2.0; 3]; n],
+            rotations: vec![[1.0, 0.0, 0.0, 0.0]; n],
+            opacity_logits: vec![2.0; n],
+            sh_degree: 0,
+            sh: vec![0.1; n * 3],
+            extra_channels: 32,
+            extra: (0..n * 32).map(|i| ((i * 7919) % 13) as f32 - 6.0).collect(),
+            passthrough: vec![
+                PassthroughProperty { name: "instance_id".into(), scalar: PlyScalar::I32, data: ids.iter().flat_map(|v| v.to_le_bytes()).collect() },
+                PassthroughProperty { name: "instance_id_fine".into(), scalar: PlyScalar::I32, data: ids.iter().flat_map(|v| (v * 10).to_le_bytes()).collect() },
+            ],
+        }
+    }
+
+    #[test]
+    fn set_operations() {
+        let a = Selection::from_indices([5, 1, 3, 3]);
+        let b = Selection::from_indices([3, 4]);
+        assert_eq!(a.indices(), &[1, 3, 5]);
+        assert_eq!(a.union(&b).indices(), &[1, 3, 4, 5]);
+        assert_eq!(a.subtract(&b).indices(), &[1, 5]);
+        assert_eq!(a.intersect(&b).indices(), &[3]);
+        assert_eq!(a.invert(7).indices(), &[0, 2, 4, 6]);
+        assert_eq!(Selection::all(3).invert(3), Selection::none());
+        assert_eq!(Selection::from_mask(&a.mask(6)), a);
+        assert!(a.check(6).is_ok());
+        assert_eq!(a.check(5), Err(EditError::OutOfRange { index: 5, len: 5 }));
+        assert!(a.contains(3) && !a.contains(4));
+    }
+
+    #[test]
+    fn select_by_instance_ids_per_level() {
+        let cloud = cloud_with_ids(&[3, 7, 3, 1, -1]);
+        assert_eq!(instance_ids(&cloud, MaskLevel::Object), Some(vec![3, 7, 3, 1, NO_ID]));
+        assert_eq!(Selection::by_ids(&cloud, MaskLevel::Object, &[3, 1]).unwrap().indices(), &[0, 2, 3]);
+        assert_eq!(Selection::by_ids(&cloud, MaskLevel::Fine, &[70]).unwrap().indices(), &[1]);
+        match Selection::by_ids(&cloud, MaskLevel::Object, &[3, 99]) {
+            Err(e @ EditError::UnknownIds { .. }) => {
+                let msg = e.to_string();
+                assert!(msg.contains("99") && msg.contains("1 (1 Gaussians), 3 (2 Gaussians), 7 (1 Gaussians)"), "{msg}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let err = Selection::by_ids(&cloud, MaskLevel::Coarse, &[1]).unwrap_err().to_string();
+        assert!(err.contains("instance_id_coarse") && err.contains("levels present: object, fine"), "{err}");
+    }
+
+    #[test]
+    fn feature_offsets_follow_the_trained_levels() {
+        let mut cloud = cloud_with_ids(&[0, 1]);
+        assert_eq!(feature_offset(&cloud, MaskLevel::Object), Some(0));
+        assert_eq!(feature_offset(&cloud, MaskLevel::Fine), Some(16));
+        assert_eq!(feature_offset(&cloud, MaskLevel::Coarse), None);
+        // Object and coarse trained: coarse follows object directly.
+        cloud.passthrough[1].name = "instance_id_coarse".into();
+        assert_eq!(feature_offset(&cloud, MaskLevel::Coarse), Some(16));
+        assert_eq!(feature_offset(&cloud, MaskLevel::Fine), None);
+        // No ids: channels are assigned in level order.
+        cloud.passthrough.clear();
+        assert_eq!(feature_offset(&cloud, MaskLevel::Fine), Some(16));
+        assert_eq!(feature_offset(&cloud, MaskLevel::Coarse), None);
+    }
+
+    #[test]
+    fn similar_selects_by_cosine_of_the_level_feature() {
+        let mut cloud = cloud_with_ids(&[0, 1, 2, 3]);
+        let c = cloud.extra_channels;
+        let set = |cloud: &mut GaussianCloud, g: usize, f: [f32; 2]| {
+            let feat = &mut cloud.extra[g * c + 16..g * c + 32];
+            feat.fill(0.0);
+            feat[0] = f[0];
+            feat[1] = f[1];
+        };
+        set(&mut cloud, 0, [1.0, 0.0]);
+        set(&mut cloud, 1, [5.0, 0.5]); // cos ≈ 0.995
+        set(&mut cloud, 2, [0.0, 1.0]); // cos 0
+        set(&mut cloud, 3, [0.0, 0.0]); // undefined: never similar
+        let mut target = [0.0; 16];
+        target[0] = 2.0;
+        let sel = Selection::similar(&cloud, MaskLevel::Fine, &target, 0.99).unwrap();
+        assert_eq!(sel.indices(), &[0, 1]);
+        let grown = Selection::from_indices([0]).grow_similar(&cloud, MaskLevel::Fine, 0.99).unwrap();
+        assert_eq!(grown.indices(), &[0, 1]);
+        assert!(matches!(Selection::similar(&cloud, MaskLevel::Coarse, &target, 0.9), Err(EditError::NoFeatures { .. })));
+    }
+}
