@@ -9,7 +9,8 @@ use clap::{Parser, Subcommand};
     about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks",
     long_about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks.\n\n\
         `demo` runs everything on a generated scene. Headless jobs: `train` a scene folder, `render` a trained model, `bench` the GPU kernels, \
-        `synth` benchmark scenes with ground truth, `eval` segmentation metrics. \
+        `synth` benchmark scenes with ground truth, `eval` segmentation metrics, \
+        `export` instances (or everything but them) to a PLY, `paste` a moved copy of instances into the scene. \
         GPU work runs through wgpu (Vulkan/Metal/DX12); without a GPU install lavapipe \
         (`apt-get install mesa-vulkan-drivers`)."
 )]
@@ -34,6 +35,10 @@ enum Command {
     /// Render the viewer offscreen to a PNG (after training a scene for `--iters`).
     #[cfg(feature = "gui")]
     Screenshot(unilift::app::ScreenshotArgs),
+    /// Write the Gaussians of some instance ids (or all but them, or all) to a PLY file.
+    Export(unilift::cli::edit::ExportArgs),
+    /// Copy the Gaussians of some instance ids, move/rotate/scale the copy, add it to the scene.
+    Paste(unilift::cli::edit::PasteArgs),
     /// List the GPU adapters wgpu can use (for `--adapter`).
     Adapters,
     Synth(unilift::synth::SynthArgs),
@@ -59,6 +64,8 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Render(args)) => unilift::cli::render::run(&args),
         Some(Command::Bench(args)) => unilift::cli::bench::run(&args),
         Some(Command::Demo(args)) => unilift::cli::demo::run(&args),
+        Some(Command::Export(args)) => unilift::cli::edit::run_export(&args),
+        Some(Command::Paste(args)) => unilift::cli::edit::run_paste(&args),
         Some(Command::Synth(args)) => unilift::synth::run_synth(&args),
         Some(Command::Eval(args)) => unilift::eval::run_eval(&args),
         Some(Command::Adapters) => {

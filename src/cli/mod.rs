@@ -1,8 +1,9 @@
-//! The command-line front ends of the headless jobs (train, render, bench). Each parses its own
+//! The command-line front ends of the headless jobs (train, render, bench, export, paste). Each parses its own
 //! arguments and calls into the domain modules; errors carry context for the user (anyhow).
 
 pub mod bench;
 pub mod demo;
+pub mod edit;
 pub mod render;
 pub mod train;
 

@@ -1,0 +1,228 @@
+//! `unilift export` and `unilift paste`: headless scene edits on a run folder or PLY file.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use glam::{Quat, Vec3};
+
+use super::render::{load_model, model_path, LevelArg};
+use crate::edit::raycast::{drop_onto, GaussianBvh, RaycastOptions};
+use crate::edit::{ops, Edit, EditHistory, RigidTransform, Selection};
+use crate::model::{ply, GaussianCloud};
+
+#[derive(clap::Args, Debug, Clone)]
+#[command(after_help = "Examples:\n  \
+    unilift export run --ids 3,7 --out chair.ply          the Gaussians of instances 3 and 7\n  \
+    unilift export run --ids 3 --invert --out rest.ply    everything but instance 3 (deletes it)\n  \
+    unilift export run --clean --out plain.ply            the whole model, standard 3DGS properties only")]
+pub struct ExportArgs {
+    /// A run folder (its point_cloud.ply) or a PLY file.
+    pub model: PathBuf,
+    /// PLY file to write (written to a temporary file first, then renamed).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Instance ids to export, comma separated (e.g. `3,7`), as `unilift train` wrote them
+    /// (the instance_id* properties) [default: every Gaussian].
+    #[arg(long, value_delimiter = ',', value_name = "ID,..")]
+    pub ids: Vec<u32>,
+    /// Mask level the ids refer to (property instance_id, instance_id_fine or instance_id_coarse).
+    #[arg(long, value_enum, default_value_t = LevelArg::Object)]
+    pub level: LevelArg,
+    /// Export every Gaussian except the selected ones (deleting the selection).
+    #[arg(long, requires = "ids")]
+    pub invert: bool,
+    /// Write only the standard 3DGS properties (no obj_dc_* features, no instance ids, no other
+    /// extra properties), for viewers that reject unknown properties.
+    #[arg(long)]
+    pub clean: bool,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+#[command(after_help = "The copy keeps its instance ids and features, so later selections by id include it.\n\n\
+    Examples:\n  \
+    unilift paste run --ids 3 --translate 1.5,0,0 --out scene.ply\n  \
+    unilift paste run --ids 3 --translate -1,2,0 --rotate 0,0,1,90 --scale 0.5 --on-surface --out scene.ply")]
+pub struct PasteArgs {
+    /// A run folder (its point_cloud.ply) or a PLY file.
+    pub model: PathBuf,
+    /// PLY file to write: the whole scene with the copy appended.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Instance ids to copy, comma separated (e.g. `3` or `3,7`).
+    #[arg(long, value_delimiter = ',', value_name = "ID,..", required = true)]
+    pub ids: Vec<u32>,
+    /// Mask level the ids refer to (property instance_id, instance_id_fine or instance_id_coarse).
+    #[arg(long, value_enum, default_value_t = LevelArg::Object)]
+    pub level: LevelArg,
+    /// Move the copy by x,y,z (world units).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, default_value = "0,0,0", value_name = "X,Y,Z")]
+    pub translate: Vec3,
+    /// Rotate the copy about the axis ax,ay,az by an angle in degrees (right-handed), around the pivot.
+    #[arg(long, value_parser = parse_rotation, allow_hyphen_values = true, value_name = "AX,AY,AZ,DEG")]
+    pub rotate: Option<Quat>,
+    /// Scale the copy uniformly by this factor (> 0), around the pivot.
+    #[arg(long, value_parser = parse_scale, allow_hyphen_values = true, default_value = "1")]
+    pub scale: f32,
+    /// Centre of rotation and scaling [default: the centroid of the selected Gaussians].
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, value_name = "X,Y,Z")]
+    pub pivot: Option<Vec3>,
+    /// After moving it, drop the copy along -up until its lowest point rests on the scene's
+    /// surface below (Gaussians as ellipsoids at `--k-sigma`).
+    #[arg(long)]
+    pub on_surface: bool,
+    /// The scene's up direction for `--on-surface` (synthetic scenes: z up).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, default_value = "0,0,1", value_name = "X,Y,Z")]
+    pub up: Vec3,
+    /// Gaussians are ellipsoids at this many standard deviations for `--on-surface`.
+    #[arg(long, value_parser = parse_scale, allow_hyphen_values = true, default_value = "2")]
+    pub k_sigma: f32,
+}
+
+fn parse_floats<const N: usize>(s: &str, what: &str) -> Result<[f32; N], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(format!("expected {what} ({N} comma-separated numbers), got {s:?}"));
+    }
+    let mut out = [0.0; N];
+    for (o, p) in out.iter_mut().zip(&parts) {
+        *o = p.parse::<f32>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("{p:?} is not a finite number (in {s:?})"))?;
+    }
+    Ok(out)
+}
+
+fn parse_vec3(s: &str) -> Result<Vec3, String> {
+    parse_floats::<3>(s, "x,y,z").map(Vec3::from)
+}
+
+fn parse_rotation(s: &str) -> Result<Quat, String> {
+    let [x, y, z, degrees] = parse_floats::<4>(s, "axis_x,axis_y,axis_z,degrees")?;
+    let axis = Vec3::new(x, y, z).try_normalize().ok_or_else(|| format!("the rotation axis in {s:?} is zero"))?;
+    Ok(Quat::from_axis_angle(axis, degrees.to_radians()))
+}
+
+fn parse_scale(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("expected a positive number, got {s:?}")),
+    }
+}
+
+fn level_name(level: LevelArg) -> String {
+    format!("{:?}", level.level()).to_lowercase()
+}
+
+fn ids_text(ids: &[u32]) -> String {
+    ids.iter().map(u32::to_string).collect::<Vec<_>>().join(",")
+}
+
+/// The Gaussians with the given ids, or an error naming the file and the ids it has.
+fn select(cloud: &GaussianCloud, path: &Path, ids: &[u32], level: LevelArg) -> anyhow::Result<Selection> {
+    Selection::by_ids(cloud, level.level(), ids).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+fn write(path: &Path, cloud: &GaussianCloud) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    Ok(ply::write_ply(path, cloud)?)
+}
+
+pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
+    let path = model_path(&args.model);
+    let cloud = load_model(&args.model)?;
+    let selected = if args.ids.is_empty() { Selection::all(cloud.len()) } else { select(&cloud, &path, &args.ids, args.level)? };
+    let kept = if args.invert { selected.invert(cloud.len()) } else { selected.clone() };
+    let mut out = ops::extract(&cloud, &kept)?;
+    if args.clean {
+        out = ops::strip_extensions(&out);
+    }
+    write(&args.out, &out)?;
+    if !args.ids.is_empty() {
+        println!(
+            "{}: {} of {} Gaussians have {}-level id {}",
+            path.display(),
+            selected.len(),
+            cloud.len(),
+            level_name(args.level),
+            ids_text(&args.ids)
+        );
+    }
+    let what = if args.clean { ", standard 3DGS properties only" } else { "" };
+    println!("wrote {} Gaussians to {}{what}", out.len(), args.out.display());
+    if out.is_empty() {
+        eprintln!("warning: {} holds no Gaussians", args.out.display());
+    }
+    Ok(())
+}
+
+pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
+    if args.ids.is_empty() {
+        bail!("--ids needs at least one id: which instances to copy");
+    }
+    let path = model_path(&args.model);
+    let cloud = load_model(&args.model)?;
+    let selection = select(&cloud, &path, &args.ids, args.level)?;
+    let pivot = match args.pivot {
+        Some(p) => p,
+        None => ops::centroid(&cloud, &selection)?.unwrap_or(Vec3::ZERO),
+    };
+    let transform = RigidTransform { translation: args.translate, rotation: args.rotate.unwrap_or(Quat::IDENTITY), scale: args.scale, pivot };
+    let mut history = EditHistory::new(cloud);
+    let pasted = history.apply(Edit::Paste { selection: selection.clone(), transform })?;
+    if args.on_surface {
+        let opts = RaycastOptions { k_sigma: args.k_sigma, ..RaycastOptions::default() };
+        let scene = history.current();
+        let bvh = GaussianBvh::build_excluding(scene, &opts, &pasted);
+        match drop_onto(&bvh, scene, &pasted, args.up, &opts)? {
+            Some((offset, hit)) => {
+                history.apply(Edit::Transform { selection: pasted.clone(), transform: RigidTransform::from_translation(offset) })?;
+                println!(
+                    "placed on Gaussian {} at ({:.3}, {:.3}, {:.3}): moved by {:.3} along up",
+                    hit.index,
+                    hit.point.x,
+                    hit.point.y,
+                    hit.point.z,
+                    offset.dot(args.up.normalize())
+                );
+            }
+            None => bail!(
+                "--on-surface: no surface below the pasted copy (a ray from its top along -up = -({}, {}, {}) hits nothing); \
+                 move it over the scene with --translate, or give the scene's --up",
+                args.up.x,
+                args.up.y,
+                args.up.z
+            ),
+        }
+    }
+    let scene = history.current();
+    write(&args.out, scene)?;
+    println!(
+        "{}: pasted a copy of the {} Gaussians with {}-level id {}; {} → {} Gaussians; wrote {}",
+        path.display(),
+        selection.len(),
+        level_name(args.level),
+        ids_text(&args.ids),
+        history.base().len(),
+        scene.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn argument_parsers() {
+        assert_eq!(parse_vec3("1, -2,3.5"), Ok(Vec3::new(1.0, -2.0, 3.5)));
+        assert!(parse_vec3("1,2").is_err());
+        assert!(parse_vec3("1,x,2").unwrap_err().contains("\"x\""));
+        assert!(parse_vec3("1,nan,2").is_err());
+        let q = parse_rotation("0,0,2,90").unwrap();
+        assert!((q * Vec3::X - Vec3::Y).length() < 1e-6);
+        assert!(parse_rotation("0,0,0,90").unwrap_err().contains("zero"));
+        assert_eq!(parse_scale("0.5"), Ok(0.5));
+        assert!(parse_scale("0").is_err() && parse_scale("-1").is_err() && parse_scale("inf").is_err());
+    }
+}

@@ -1,0 +1,299 @@
+//! The real binary's `export` and `paste` on small PLY files written through the library: what
+//! is selected, what the copy looks like, and clear errors for bad input. No GPU needed.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use glam::{Quat, Vec3};
+use unilift::edit::raycast::{height_range, RaycastOptions};
+use unilift::edit::{instance_ids, Selection};
+use unilift::model::ply::{read_ply, write_ply, PassthroughProperty, PlyScalar};
+use unilift::model::GaussianCloud;
+use unilift::scene::MaskLevel;
+
+fn unilift(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_unilift")).args(args).output().expect("run unilift")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("unilift-cli-edit-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn text(out: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+fn ok(out: &Output) -> String {
+    let t = text(out);
+    assert!(out.status.success(), "unilift failed:\n{t}");
+    t
+}
+
+/// Fails cleanly (no panic) and says `needles` on stderr.
+fn fails_with(out: &Output, needles: &[&str]) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "expected failure:\n{}", text(out));
+    assert!(!err.contains("panicked"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "expected {n:?} in:\n{err}");
+    }
+    err
+}
+
+fn s(p: &Path) -> String {
+    p.to_str().unwrap().to_string()
+}
+
+const FLOOR: usize = 25;
+/// Instance ids of the Gaussians after the floor (id 0): 3 = a box, 7 = a ball, 5 = a lamp.
+const OBJECTS: [i32; 9] = [3, 3, 3, 7, 7, 3, 5, 7, 5];
+/// Index of the id-3 Gaussian at (1, 0, 0.5) whose band-1 SH is the x-type coefficient only.
+const KNOWN: usize = FLOOR;
+
+/// A degree-1 scene: a floor of flat discs (id 0) at z = 0 and small objects above it, with
+/// 16 feature channels, object and coarse ids, and an unknown `confidence` property.
+fn scene() -> GaussianCloud {
+    let mut c = GaussianCloud { sh_degree: 1, extra_channels: 16, ..Default::default() };
+    let mut ids = Vec::new();
+    let mut push = |c: &mut GaussianCloud, mean: [f32; 3], scale: [f32; 3], id: i32| {
+        let g = c.len();
+        c.means.push(mean);
+        c.log_scales.push(scale.map(f32::ln));
+        // Objects turned a little (the floor stays flat).
+        let q = if id == 0 { Quat::IDENTITY } else { Quat::from_rotation_x(0.1 * g as f32) };
+        c.rotations.push([q.w, q.x, q.y, q.z]);
+        c.opacity_logits.push(2.0 + 0.01 * g as f32);
+        c.sh.extend((0..12).map(|k| 0.01 * (g * 12 + k) as f32));
+        c.extra.extend((0..16).map(|k| (g * 16 + k) as f32));
+        ids.push(id);
+    };
+    for x in 0..5 {
+        for y in 0..5 {
+            push(&mut c, [x as f32 - 2.0, y as f32 - 2.0, 0.0], [0.6, 0.6, 0.01], 0);
+        }
+    }
+    for (j, &id) in OBJECTS.iter().enumerate() {
+        let mean = if j == 0 { [1.0, 0.0, 0.5] } else { [0.3 * j as f32 - 1.0, 0.2 * j as f32 - 0.5, 0.4 + 0.05 * j as f32] };
+        push(&mut c, mean, [0.1, 0.05, 0.08], id);
+    }
+    // The known Gaussian: unrotated, SH band 1 = x-type only (red 1, green -0.5).
+    c.rotations[KNOWN] = [1.0, 0.0, 0.0, 0.0];
+    c.sh[KNOWN * 12 + 3..KNOWN * 12 + 12].fill(0.0);
+    c.sh[KNOWN * 12 + 9] = 1.0;
+    c.sh[KNOWN * 12 + 10] = -0.5;
+    let n = c.len();
+    let int_prop = |name: &str, v: &dyn Fn(i32) -> i32| PassthroughProperty {
+        name: name.into(),
+        scalar: PlyScalar::I32,
+        data: ids.iter().flat_map(|&id| v(id).to_le_bytes()).collect(),
+    };
+    c.passthrough = vec![
+        int_prop("instance_id", &|id| id),
+        int_prop("instance_id_coarse", &|id| if id == 0 { 0 } else { 1 }),
+        PassthroughProperty { name: "confidence".into(), scalar: PlyScalar::F32, data: (0..n).flat_map(|g| (g as f32 * 0.5).to_le_bytes()).collect() },
+    ];
+    c.validate().unwrap();
+    c
+}
+
+fn write_scene(dir: &Path) -> (PathBuf, GaussianCloud) {
+    let path = dir.join("scene.ply");
+    let cloud = scene();
+    write_ply(&path, &cloud).unwrap();
+    (path, cloud)
+}
+
+fn ids(cloud: &GaussianCloud) -> Vec<u32> {
+    instance_ids(cloud, MaskLevel::Object).expect("instance ids")
+}
+
+fn count(cloud: &GaussianCloud, wanted: &[u32]) -> usize {
+    ids(cloud).iter().filter(|i| wanted.contains(i)).count()
+}
+
+#[test]
+fn export_ids_keeps_exactly_those_gaussians_and_invert_the_rest() {
+    let dir = temp_dir("export");
+    let (input, cloud) = write_scene(&dir);
+    let out = dir.join("sub/chair.ply");
+    let t = ok(&unilift(&["export", &s(&input), "--ids", "3,7", "--out", &s(&out)]));
+    assert!(t.contains("7 of 34 Gaussians") && t.contains("wrote 7 Gaussians"), "{t}");
+    let got = read_ply(&out).unwrap();
+    let want = cloud.gather(Selection::by_ids(&cloud, MaskLevel::Object, &[3, 7]).unwrap().indices());
+    // Everything travels with the Gaussians: SH, features, both id levels, the unknown property.
+    assert_eq!(got, want);
+    assert!(ids(&got).iter().all(|i| [3, 7].contains(i)));
+    assert!(!dir.join("sub/chair.ply.tmp").exists());
+
+    let rest = dir.join("rest.ply");
+    let t = ok(&unilift(&["export", &s(&input), "--ids", "3,7", "--invert", "--out", &s(&rest)]));
+    assert!(t.contains("wrote 27 Gaussians"), "{t}");
+    let got = read_ply(&rest).unwrap();
+    assert_eq!(got.len(), cloud.len() - 7);
+    assert_eq!(count(&got, &[3, 7]), 0);
+    assert_eq!(count(&got, &[0]), FLOOR);
+    assert_eq!(count(&got, &[5]), 2);
+
+    // The coarse level selects differently (id 1 = every object).
+    let coarse = dir.join("coarse.ply");
+    ok(&unilift(&["export", &s(&input), "--ids", "1", "--level", "coarse", "--out", &s(&coarse)]));
+    assert_eq!(read_ply(&coarse).unwrap().len(), OBJECTS.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn clean_export_has_only_standard_properties_and_loads() {
+    let dir = temp_dir("clean");
+    let (input, cloud) = write_scene(&dir);
+    let out = dir.join("plain.ply");
+    ok(&unilift(&["export", &s(&input), "--clean", "--out", &s(&out)]));
+    let bytes = std::fs::read(&out).unwrap();
+    let header_end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap();
+    let header = String::from_utf8_lossy(&bytes[..header_end]);
+    for gone in ["obj_dc", "instance_id", "confidence"] {
+        assert!(!header.contains(gone), "{gone} in clean header:\n{header}");
+    }
+    // x y z, normals, 3 DC + 9 rest, opacity, 3 scales, 4 rotations.
+    assert_eq!(header.matches("property float").count(), 26, "{header}");
+    assert_eq!(header.matches("property").count(), 26, "{header}");
+    let got = read_ply(&out).unwrap();
+    assert_eq!(got.len(), cloud.len());
+    assert_eq!((got.extra_channels, got.passthrough.len()), (0, 0));
+    assert_eq!((&got.means, &got.sh), (&cloud.means, &cloud.sh));
+    // Clean and a selection together.
+    let lamp = dir.join("lamp.ply");
+    ok(&unilift(&["export", &s(&input), "--ids", "5", "--clean", "--out", &s(&lamp)]));
+    let got = read_ply(&lamp).unwrap();
+    assert_eq!((got.len(), got.passthrough.len()), (2, 0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn run_folder_input_and_reimport_of_an_export() {
+    let dir = temp_dir("reimport");
+    let run = dir.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    write_ply(&run.join("point_cloud.ply"), &scene()).unwrap();
+    let first = dir.join("first.ply");
+    ok(&unilift(&["export", &s(&run), "--ids", "5,7", "--out", &s(&first)]));
+    // The export keeps its ids, so it can be exported from again.
+    let second = dir.join("second.ply");
+    let t = ok(&unilift(&["export", &s(&first), "--ids", "7", "--out", &s(&second)]));
+    assert!(t.contains("3 of 5 Gaussians"), "{t}");
+    assert_eq!(read_ply(&second).unwrap().len(), 3);
+    // Overwriting the input in place is safe (read fully, written atomically).
+    ok(&unilift(&["export", &s(&first), "--ids", "5", "--out", &s(&first)]));
+    assert_eq!(read_ply(&first).unwrap().len(), 2);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn paste_appends_a_rotated_copy_with_rotated_sh() {
+    let dir = temp_dir("paste");
+    let (input, cloud) = write_scene(&dir);
+    let out = dir.join("pasted.ply");
+    let n3 = count(&cloud, &[3]);
+    let t = ok(&unilift(&[
+        "paste", &s(&input), "--ids", "3", "--translate", "0,0,1", "--rotate", "0,0,1,90", "--pivot", "0,0,0", "--out", &s(&out),
+    ]));
+    assert!(t.contains(&format!("{} → {} Gaussians", cloud.len(), cloud.len() + n3)), "{t}");
+    let got = read_ply(&out).unwrap();
+    assert_eq!(got.len(), cloud.len() + n3);
+    assert_eq!(count(&got, &[3]), 2 * n3, "the selected count doubles");
+    assert_eq!(got.gather(&(0..cloud.len()).collect::<Vec<_>>()), cloud, "the original scene is untouched");
+
+    // The known Gaussian is the first id-3 Gaussian, so its copy is the first appended one.
+    let copy = cloud.len();
+    let m = Vec3::from(got.means[copy]);
+    assert!((m - Vec3::new(0.0, 1.0, 1.5)).length() < 1e-5, "(1,0,0.5) turned 90° about z and lifted by 1: {m}");
+    let q = got.rotations[copy];
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    assert!((q[0] - h).abs() < 1e-5 && (q[3] - h).abs() < 1e-5 && q[1].abs() < 1e-6 && q[2].abs() < 1e-6, "{q:?}");
+    assert_eq!(got.log_scales[copy], cloud.log_scales[KNOWN]);
+    // Band 1 of coefficient-major SH: k = 1 (y-type), 2 (z-type), 3 (x-type), three channels each.
+    let sh = &got.sh[copy * 12..copy * 12 + 12];
+    assert_eq!(&sh[..3], &cloud.sh[KNOWN * 12..KNOWN * 12 + 3], "DC is rotation invariant");
+    let want = [1.0, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    for (k, (g, w)) in sh[3..].iter().zip(want).enumerate() {
+        assert!((g - w).abs() < 1e-5, "coefficient {} channel {}: {g} vs {w}", k / 3 + 1, k % 3);
+    }
+    // Features and the unknown property are copied along.
+    assert_eq!(got.extra[copy * 16..copy * 16 + 16], cloud.extra[KNOWN * 16..KNOWN * 16 + 16]);
+    assert_eq!(got.passthrough[2].value(copy), cloud.passthrough[2].value(KNOWN));
+
+    // Scaling about the default pivot (the centroid) keeps the centroid and shifts log-scales.
+    let scaled = dir.join("scaled.ply");
+    ok(&unilift(&["paste", &s(&input), "--ids", "5", "--scale", "2", "--translate", "-1,0,0", "--out", &s(&scaled)]));
+    let got = read_ply(&scaled).unwrap();
+    let lamp: Vec<usize> = (0..cloud.len()).filter(|&i| ids(&cloud)[i] == 5).collect();
+    let centroid = |c: &GaussianCloud, idx: &[usize]| idx.iter().map(|&i| Vec3::from(c.means[i])).sum::<Vec3>() / idx.len() as f32;
+    let copies = [cloud.len(), cloud.len() + 1];
+    assert!((centroid(&got, &copies) - centroid(&cloud, &lamp) - Vec3::new(-1.0, 0.0, 0.0)).length() < 1e-5);
+    assert!((got.log_scales[copies[0]][0] - cloud.log_scales[lamp[0]][0] - 2f32.ln()).abs() < 1e-6);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn paste_on_surface_rests_the_copy_on_the_floor() {
+    let dir = temp_dir("surface");
+    let (input, cloud) = write_scene(&dir);
+    let out = dir.join("placed.ply");
+    let t = ok(&unilift(&["paste", &s(&input), "--ids", "7", "--translate=-1.5,-1.5,2", "--on-surface", "--out", &s(&out)]));
+    assert!(t.contains("placed on Gaussian"), "{t}");
+    let got = read_ply(&out).unwrap();
+    let copies = Selection::range(cloud.len(), got.len());
+    let (low, _) = height_range(&got, &copies, Vec3::Z, &RaycastOptions::default()).unwrap().unwrap();
+    // The floor discs' tops are at 2σ = 0.02 (a little lower away from a disc's centre).
+    assert!((low - 0.02).abs() < 2e-3, "lowest point at {low}: {t}");
+    // Off the floor there is nothing to land on.
+    let err = fails_with(
+        &unilift(&["paste", &s(&input), "--ids", "7", "--translate", "50,0,0", "--on-surface", "--out", &s(&dir.join("x.ply"))]),
+        &["--on-surface", "no surface below"],
+    );
+    assert!(!dir.join("x.ply").exists(), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let dir = temp_dir("errors");
+    let (input, _) = write_scene(&dir);
+    let out = s(&dir.join("out.ply"));
+
+    let corrupt = dir.join("corrupt.ply");
+    let mut bytes = std::fs::read(&input).unwrap();
+    bytes.truncate(bytes.len() - 10);
+    std::fs::write(&corrupt, &bytes).unwrap();
+    fails_with(&unilift(&["export", &s(&corrupt), "--out", &out]), &["corrupt.ply", "file too short"]);
+    fails_with(&unilift(&["paste", &s(&corrupt), "--ids", "3", "--out", &out]), &["corrupt.ply"]);
+    fails_with(&unilift(&["export", &s(&dir.join("missing")), "--out", &out]), &["missing", "no such model"]);
+
+    // Unknown ids: the error lists what the file has.
+    fails_with(&unilift(&["export", &s(&input), "--ids", "3,42", "--out", &out]), &["scene.ply", "42", "available ids: 0 (25 Gaussians), 3 (4 Gaussians), 5 (2 Gaussians), 7 (3 Gaussians)"]);
+    fails_with(&unilift(&["paste", &s(&input), "--ids", "8", "--out", &out]), &["scene.ply", "8", "available ids"]);
+    // A level the file has no ids for.
+    fails_with(&unilift(&["export", &s(&input), "--ids", "1", "--level", "fine", "--out", &out]), &["scene.ply", "instance_id_fine", "levels present: object, coarse"]);
+    // Ids on a file without any.
+    let plain = dir.join("plain.ply");
+    ok(&unilift(&["export", &s(&input), "--clean", "--out", &s(&plain)]));
+    fails_with(&unilift(&["export", &s(&plain), "--ids", "3", "--out", &out]), &["plain.ply", "no instance_id property"]);
+    assert!(!dir.join("out.ply").exists());
+
+    // Malformed numbers are clap errors (exit code 2) naming the flag.
+    for (args, flag) in [
+        (vec!["export", "x.ply", "--ids", "3,a", "--out", "o.ply"], "--ids"),
+        (vec!["paste", "x.ply", "--ids", "3", "--translate", "1,2", "--out", "o.ply"], "--translate"),
+        (vec!["paste", "x.ply", "--ids", "3", "--rotate", "0,0,0,90", "--out", "o.ply"], "--rotate"),
+        (vec!["paste", "x.ply", "--ids", "3", "--scale", "-2", "--out", "o.ply"], "--scale"),
+        (vec!["export", "x.ply", "--invert", "--out", "o.ply"], "--ids"),
+        (vec!["paste", "x.ply", "--out", "o.ply"], "--ids"),
+    ] {
+        let o = unilift(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        fails_with(&o, &[flag]);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
