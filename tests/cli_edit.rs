@@ -272,7 +272,7 @@ fn bad_input_gives_clear_errors() {
     fails_with(&unilift(&["export", &s(&dir.join("missing")), "--out", &out]), &["missing", "no such model"]);
 
     // Unknown ids: the error lists what the file has.
-    fails_with(&unilift(&["export", &s(&input), "--ids", "3,42", "--out", &out]), &["scene.ply", "42", "available ids: 0 (25 Gaussians), 3 (4 Gaussians), 5 (2 Gaussians), 7 (3 Gaussians)"]);
+    fails_with(&unilift(&["export", &s(&input), "--ids", "3,42", "--out", &out]), &["scene.ply", "42", "available ids: 0 (25 Gaussians), 3 (4 Gaussians), 5 (2 Gaussians), 7 (3 Gaussians)", "object-level"]);
     fails_with(&unilift(&["paste", &s(&input), "--ids", "8", "--out", &out]), &["scene.ply", "8", "available ids"]);
     // A level the file has no ids for.
     fails_with(&unilift(&["export", &s(&input), "--ids", "1", "--level", "fine", "--out", &out]), &["scene.ply", "instance_id_fine", "levels present: object, coarse"]);

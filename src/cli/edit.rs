@@ -107,8 +107,8 @@ fn parse_scale(s: &str) -> Result<f32, String> {
     }
 }
 
-fn level_name(level: LevelArg) -> String {
-    format!("{:?}", level.level()).to_lowercase()
+fn level_name(level: LevelArg) -> &'static str {
+    crate::edit::level_name(level.level())
 }
 
 fn ids_text(ids: &[u32]) -> String {

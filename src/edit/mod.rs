@@ -24,11 +24,11 @@ use crate::scene::MaskLevel;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EditError {
-    #[error("no {property} property: the model has no {level:?}-level instance ids{}", levels_note(.present))]
+    #[error("no {property} property: the model has no {}-level instance ids{}", level_name(*.level), levels_note(.present))]
     NoInstanceIds { level: MaskLevel, property: &'static str, present: Vec<MaskLevel> },
-    #[error("no Gaussians with {level:?}-level instance id {} ({property}); available ids: {available}", list(.missing))]
+    #[error("no Gaussians with {}-level instance id {} ({property}); available ids: {available}", level_name(*.level), list(.missing))]
     UnknownIds { level: MaskLevel, property: &'static str, missing: Vec<u32>, available: String },
-    #[error("no {level:?}-level features: the model has {channels} feature channels (obj_dc_*)")]
+    #[error("no {}-level features: the model has {channels} feature channels (obj_dc_*)", level_name(*.level))]
     NoFeatures { level: MaskLevel, channels: usize },
     #[error("selection index {index} is out of range for {len} Gaussians")]
     OutOfRange { index: usize, len: usize },
@@ -36,13 +36,24 @@ pub enum EditError {
     BadTransform(String),
     #[error("the clouds cannot be joined: {0}")]
     Layout(String),
+    #[error("nothing to {0}: the selection holds no opaque Gaussians")]
+    NothingOpaque(&'static str),
+}
+
+/// `object`, `fine`, `coarse`: the spelling of `--level`.
+pub fn level_name(level: MaskLevel) -> &'static str {
+    match level {
+        MaskLevel::Object => "object",
+        MaskLevel::Fine => "fine",
+        MaskLevel::Coarse => "coarse",
+    }
 }
 
 fn levels_note(present: &[MaskLevel]) -> String {
     if present.is_empty() {
         " (it has no instance ids at all; train with masks, or pass a file written by `unilift train`)".into()
     } else {
-        format!(" (levels present: {})", present.iter().map(|l| format!("{l:?}").to_lowercase()).collect::<Vec<_>>().join(", "))
+        format!(" (levels present: {})", present.iter().map(|&l| level_name(l)).collect::<Vec<_>>().join(", "))
     }
 }
 

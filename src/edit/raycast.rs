@@ -222,11 +222,12 @@ pub fn height_range(cloud: &GaussianCloud, sel: &Selection, up: Vec3, opts: &Ray
 
 /// Where the selection lands when dropped along `-up` onto `scene`: a ray from the top of the
 /// selection (above its centroid) straight down; the returned offset moves the selection so its
-/// lowest point sits on the hit. `None` when there is nothing below.
+/// lowest point sits on the hit. `None` when there is nothing below; an error when the selection
+/// has no opaque Gaussian (it has no extent to rest on anything).
 pub fn drop_onto(scene: &GaussianBvh, cloud: &GaussianCloud, sel: &Selection, up: Vec3, opts: &RaycastOptions) -> Result<Option<(Vec3, Hit)>, EditError> {
     let up = up.try_normalize().ok_or_else(|| EditError::BadTransform("the up direction is zero".into()))?;
-    let Some((low, high)) = height_range(cloud, sel, up, opts)? else { return Ok(None) };
-    let Some(center) = super::ops::centroid(cloud, sel)? else { return Ok(None) };
+    let Some((low, high)) = height_range(cloud, sel, up, opts)? else { return Err(EditError::NothingOpaque("place")) };
+    let Some(center) = super::ops::centroid(cloud, sel)? else { return Err(EditError::NothingOpaque("place")) };
     let origin = center + up * (high - center.dot(up));
     Ok(scene.raycast(origin, -up).map(|hit| (up * (hit.point.dot(up) - low), hit)))
 }
@@ -327,5 +328,10 @@ mod tests {
         let (far, far_sel) = ops::paste(&cloud, &object, &RigidTransform::from_translation(Vec3::new(20.0, 0.0, 0.0))).unwrap();
         let far_bvh = GaussianBvh::build_excluding(&far, &opts, &far_sel);
         assert!(drop_onto(&far_bvh, &far, &far_sel, Vec3::Z, &opts).unwrap().is_none());
+        // A transparent set cannot be placed; a zero up is an error, not NaNs.
+        let mut clear = far.clone();
+        far_sel.indices().iter().for_each(|&i| clear.opacity_logits[i] = -9.0);
+        assert_eq!(drop_onto(&far_bvh, &clear, &far_sel, Vec3::Z, &opts), Err(EditError::NothingOpaque("place")));
+        assert!(drop_onto(&far_bvh, &far, &far_sel, Vec3::ZERO, &opts).is_err());
     }
 }

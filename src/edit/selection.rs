@@ -79,7 +79,7 @@ pub fn id_counts(cloud: &GaussianCloud, level: MaskLevel) -> Option<BTreeMap<u32
 pub fn describe_ids(counts: &BTreeMap<u32, usize>) -> String {
     const SHOWN: usize = 40;
     let mut parts: Vec<String> =
-        counts.iter().filter(|(&id, _)| id != NO_ID).take(SHOWN).map(|(id, n)| format!("{id} ({n} Gaussians)")).collect();
+        counts.iter().filter(|(&id, _)| id != NO_ID).take(SHOWN).map(|(id, n)| format!("{id} ({n} Gaussian{})", if *n == 1 { "" } else { "s" })).collect();
     let real = counts.keys().filter(|&&id| id != NO_ID).count();
     if real > SHOWN {
         parts.push(format!("… and {} more", real - SHOWN));
@@ -305,7 +305,7 @@ pub(crate) mod tests {
         match Selection::by_ids(&cloud, MaskLevel::Object, &[3, 99]) {
             Err(e @ EditError::UnknownIds { .. }) => {
                 let msg = e.to_string();
-                assert!(msg.contains("99") && msg.contains("1 (1 Gaussians), 3 (2 Gaussians), 7 (1 Gaussians)"), "{msg}");
+                assert!(msg.contains("99") && msg.contains("1 (1 Gaussian), 3 (2 Gaussians), 7 (1 Gaussian)"), "{msg}");
             }
             other => panic!("{other:?}"),
         }

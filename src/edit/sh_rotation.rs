@@ -283,6 +283,18 @@ mod tests {
     }
 
     #[test]
+    fn constants_match_the_shader() {
+        let wgsl = include_str!("../../shaders/common.wgsl");
+        let shader: Vec<f64> = wgsl
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("const SH_C"))
+            .map(|l| l.split('=').nth(1).unwrap().trim().trim_end_matches(';').parse().unwrap())
+            .collect();
+        let ours: Vec<f64> = [0.28209479177387814, SH_C1].into_iter().chain(SH_C2).chain(SH_C3).collect();
+        assert_eq!(shader, ours);
+    }
+
+    #[test]
     fn degree_limits_the_bands_touched() {
         let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
         let rot = ShRotation::new(random_rotation(&mut rng));
