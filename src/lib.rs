@@ -9,10 +9,12 @@
 //! - [`synth`]: generated benchmark scenes with ground-truth instances.
 //! - [`eval`]: the published segmentation and image metrics.
 //! - [`segment`]: segmentation inference (HDBSCAN clustering of per-Gaussian features).
+//! - [`edit`]: selecting, deleting, copy-pasting and placing Gaussians, with undo.
 
 #[cfg(feature = "gui")]
 pub mod app;
 pub mod cli;
+pub mod edit;
 pub mod eval;
 pub mod gpu;
 pub mod model;
