@@ -364,7 +364,7 @@ impl Present {
             Mode::Depth => 1,
             Mode::Alpha => 2,
             // Feature views (ids, PCA) are not shown by the viewport yet: fall back to colour.
-            Mode::Ids | Mode::Pca => 0,
+            Mode::Ids | Mode::Pca | Mode::Uncertainty => 0,
         };
         gpu.queue.write_buffer(&self.params, 0, bytemuck::cast_slice(&[w, h, mode_id, 0]));
         gpu.queue.write_buffer(&self.depth_bits, 0, bytemuck::cast_slice(&[u32::MAX, 0u32]));

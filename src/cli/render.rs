@@ -30,6 +30,9 @@ pub enum Mode {
     /// First three principal components of the rendered features (fitted on the Gaussians'
     /// own features, so colours agree across views).
     Pca,
+    /// The uncertainty W of each pixel's mask label (1 − softmax probability of its own mask's
+    /// feature centroid, METHOD.md §4) as grey, white = uncertain. Needs the view's masks.
+    Uncertainty,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -103,7 +106,7 @@ pub fn frame_to_rgb8(frame: &FrameImages, mode: Mode) -> Vec<u8> {
     match mode {
         Mode::Rgb => frame.rgb.iter().map(|&v| to8(v)).collect(),
         Mode::Alpha => frame.alpha.iter().flat_map(|&a| [to8(a); 3]).collect(),
-        Mode::Ids | Mode::Pca => unreachable!("feature modes are encoded by their own functions"),
+        Mode::Ids | Mode::Pca | Mode::Uncertainty => unreachable!("feature modes are encoded by their own functions"),
         Mode::Depth => {
             let depth: Vec<f32> = (0..n).map(|i| if frame.alpha[i] > 1e-3 { frame.depth[i] / frame.alpha[i] } else { f32::NAN }).collect();
             let valid = depth.iter().copied().filter(|d| d.is_finite());
@@ -142,7 +145,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let settings = RenderSettings { background: [args.background[0], args.background[1], args.background[2]], sh_degree: cloud.sh_degree, feature_geometry: false };
     let bar = indicatif::ProgressBar::new(views.len() as u64);
     let features = match args.mode {
-        Mode::Ids | Mode::Pca => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level())?),
+        Mode::Ids | Mode::Pca | Mode::Uncertainty => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level())?),
         _ => None,
     };
     for view in views {
@@ -158,6 +161,15 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
                 }
             }
             (Some(f), Mode::Pca) => encode_png_rgb8(frame.width, frame.height, f.pca_rgb(&frame))?,
+            (Some(f), Mode::Uncertainty) => {
+                let level = args.level.level();
+                let path = view.masks.iter().find(|(l, _)| *l == level).map(|(_, p)| p).ok_or_else(|| {
+                    anyhow::anyhow!("view {}: no {} mask, which the uncertainty map needs", view.stem, level.folder())
+                })?;
+                let mask = scene::masks::load_mask(path, frame.width, frame.height)?;
+                let w = crate::train::filter::uncertainty_map(&ctx, &rasterizer.outputs().extra, f.channels, f.offset, &mask)?;
+                encode_png_rgb8(frame.width, frame.height, w.iter().flat_map(|&v| [(v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8; 3]).collect())?
+            }
             _ => encode_png_rgb8(frame.width, frame.height, frame_to_rgb8(&frame, args.mode))?,
         };
         let path = args.out.join(format!("{}.png", view.stem));

@@ -69,6 +69,17 @@ impl NoisyLabelFilter {
     }
 }
 
+/// The uncertainty map W (METHOD.md §4) of a rendered feature image (`channels` floats per pixel,
+/// the level's 16 at `offset`) against the view's mask: one value in [0, 1] per pixel, image order.
+pub fn uncertainty_map(ctx: &GpuContext, features: &wgpu::Buffer, channels: usize, offset: usize, mask: &[u16]) -> Result<Vec<f32>, crate::gpu::GpuError> {
+    let layout = MaskLayout::from_mask(mask);
+    let assoc = super::codebook::CodebookKernels::new(ctx).prepare(&layout, 1);
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    let w = NoisyLabelFilter::new(ctx).record(&mut encoder, features, channels, offset, &layout, &assoc, 0.8);
+    let bytes = crate::gpu::kernel::read_buffers(ctx, encoder, &[(&w, (mask.len() * 4) as u64)])?;
+    Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
