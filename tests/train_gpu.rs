@@ -59,3 +59,45 @@ fn three_hundred_iterations_reach_25_db_on_held_out_views() {
     assert!(after.psnr > 25.0, "held-out PSNR only {:.2} dB after 300 iterations", after.psnr);
     assert!(after.psnr > before.psnr + 5.0);
 }
+
+#[test]
+fn a_non_finite_step_is_skipped_and_changes_nothing() {
+    let Some(ctx) = common::gpu::context() else { return };
+    let scene = common::scenes::training_target_scene();
+    let cam = scene.cameras[0].clone();
+    let mut poisoned = scene.image_f32(0);
+    // One NaN pixel makes the loss and every gradient it reaches NaN.
+    poisoned[7] = f32::NAN;
+    let view = |data: Vec<f32>| ImageView { stem: "00".into(), camera: cam.clone(), image: RgbImage { width: cam.width, height: cam.height, data }, masks: Vec::new() };
+    let mut points = PointCloud::default();
+    for m in &scene.cloud.means {
+        points.positions.push(glam::Vec3::from_array(*m));
+        points.colors.push(glam::Vec3::splat(0.5));
+    }
+    let cloud = init::from_points(&points, 0);
+    let config = TrainConfig { iterations: 50, sh_degree: 0, ..TrainConfig::default() };
+    let mut trainer = Trainer::new(ctx, &cloud, vec![view(poisoned)], config.clone()).expect("trainer");
+    let before = trainer.cloud().expect("download");
+    let stats = trainer.step().expect("a skipped step is not an error");
+    assert!(stats.skipped, "the guard must report the skipped step");
+    assert_eq!(trainer.skipped_total, 1);
+    let after = trainer.cloud().expect("download");
+    assert_eq!(before.means, after.means, "a skipped step must not move any Gaussian");
+    assert_eq!(before.sh, after.sh);
+    assert_eq!(before.opacity_logits, after.opacity_logits);
+    assert!(after.means.iter().flatten().all(|v| v.is_finite()));
+    // Many poisoned steps in a row stop training with an error that says what happened.
+    let err = loop {
+        match trainer.step() {
+            Ok(s) => assert!(s.skipped),
+            Err(e) => break e.to_string(),
+        }
+    };
+    assert!(err.contains("in a row") && err.contains("non-finite"), "{err}");
+
+    // A clean view trains normally.
+    let mut clean = Trainer::new(ctx, &cloud, vec![view(scene.image_f32(0))], config).expect("trainer");
+    let stats = clean.step().expect("step");
+    assert!(!stats.skipped);
+    assert_ne!(clean.cloud().expect("download").means, before.means, "a clean step moves the Gaussians");
+}

@@ -2,6 +2,7 @@
 //! arguments and calls into the domain modules; errors carry context for the user (anyhow).
 
 pub mod bench;
+pub mod bench_seg;
 pub mod demo;
 pub mod edit;
 pub mod render;

@@ -1,0 +1,295 @@
+//! `unilift bench-seg`: trains every segmentation method on generated scenes, renders the test
+//! views' ids, scores them with `unilift eval`'s metrics and writes a Markdown table shaped like
+//! the paper's Tables 2–4 (and its ablation), with training time and speed.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+
+use super::render::{LevelArg, Mode, RenderArgs, Split};
+use super::train::TrainArgs;
+use super::SceneArgs;
+use crate::eval::{evaluate, EvalOptions, EvalReport};
+use crate::train::config::Method;
+
+/// The methods in the order of the paper's tables: comparison systems, then the ablation ladder.
+pub const ALL_METHODS: [Method; 7] =
+    [Method::PlGs, Method::ContrastiveCluster, Method::CodebookBaseline, Method::PlusConcentration, Method::PlusAreaAware, Method::Unilift, Method::UniliftPaper];
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchSegArgs {
+    /// Scene presets (`unilift synth --list`), generated into the cache on first use.
+    #[arg(long, value_delimiter = ',', default_value = "messy-25,messy-100")]
+    pub presets: Vec<String>,
+    /// Training iterations per method.
+    #[arg(long, default_value_t = 1000)]
+    pub iters: u32,
+    /// Methods to run (default: all, in the paper's order).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub methods: Option<Vec<Method>>,
+    /// Train at this longer image side (renders and scores stay at the scene's resolution).
+    #[arg(long)]
+    pub max_side: Option<u32>,
+    /// Pixels per view for the codebook terms (0 = all, as released).
+    #[arg(long, default_value_t = 0)]
+    pub codebook_pixels: usize,
+    /// Codebook learning rate (released: 5e-4, tuned for 30,000 iterations).
+    #[arg(long)]
+    pub codebook_lr: Option<f32>,
+    /// HDBSCAN min-cluster sizes tried for `contrastive-cluster`; the best (Replica mIoU) is
+    /// reported, as the paper did for its clustering baseline.
+    #[arg(long, value_delimiter = ',', default_value = "10,25,50,100,200")]
+    pub cluster_sizes: Vec<usize>,
+    /// Working folder (runs, renders, scores).
+    #[arg(long, default_value = "bench-seg")]
+    pub out: PathBuf,
+    /// Replace the bench-seg section of this Markdown file (e.g. BENCHMARKS.md).
+    #[arg(long)]
+    pub write: Option<PathBuf>,
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+/// One method's scores on one scene.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct MethodResult {
+    pub method: String,
+    pub miou: f64,
+    pub f_score: f64,
+    pub pq_scene: f64,
+    pub lerf_miou: Option<f64>,
+    pub lerf_mbiou: Option<f64>,
+    pub pred_ids: usize,
+    pub train_seconds: f64,
+    pub iterations_per_second: f64,
+    /// HDBSCAN min-cluster size picked (contrastive-cluster only).
+    pub cluster_min_size: Option<usize>,
+}
+
+fn method_name(m: Method) -> String {
+    clap::ValueEnum::to_possible_value(&m).map(|v| v.get_name().to_string()).unwrap_or_else(|| format!("{m:?}"))
+}
+
+fn scores(method: String, r: &EvalReport, train_seconds: f64, iterations_per_second: f64) -> MethodResult {
+    MethodResult {
+        method,
+        miou: r.replica.miou,
+        f_score: r.replica.f_score,
+        pq_scene: r.panoptic.pq,
+        lerf_miou: r.lerf.miou,
+        lerf_mbiou: r.lerf.mbiou,
+        pred_ids: r.replica.pred_ids,
+        train_seconds,
+        iterations_per_second,
+        cluster_min_size: None,
+    }
+}
+
+/// (wall seconds, iterations per second) from a run's metrics.json.
+fn run_speed(run: &Path) -> anyhow::Result<(f64, f64)> {
+    let path = run.join("metrics.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let get = |k: &str| v.get(k).and_then(|x| x.as_f64()).ok_or_else(|| anyhow::anyhow!("{}: no {k}", path.display()));
+    Ok((get("wall_seconds")?, get("iterations_per_second")?))
+}
+
+fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, no_segment: bool) -> anyhow::Result<()> {
+    std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
+    let config = run.join("bench-config.json");
+    // Object masks only: the tables score object ids. The pixel budget goes through a config file.
+    let defaults = crate::train::TrainConfig::default();
+    let cfg = crate::train::TrainConfig {
+        codebook_pixels: args.codebook_pixels,
+        mask_levels: vec![crate::scene::MaskLevel::Object],
+        codebook_lr: args.codebook_lr.unwrap_or(defaults.codebook_lr),
+        ..defaults
+    };
+    super::write_atomic(&config, serde_json::to_string_pretty(&cfg)?.as_bytes())?;
+    super::train::run(&TrainArgs {
+        scene: scene.to_path_buf(),
+        out: run.to_path_buf(),
+        iters: Some(args.iters),
+        config: Some(config),
+        method,
+        no_segment,
+        scene_args: SceneArgs { max_side: args.max_side, eval_every: 8, ..Default::default() },
+        adapter: args.adapter.clone(),
+        quiet: true,
+        ..Default::default()
+    })
+    .with_context(|| format!("training {}", run.display()))
+}
+
+fn render_ids(args: &BenchSegArgs, scene: &Path, run: &Path, out: &Path) -> anyhow::Result<()> {
+    super::render::run(&RenderArgs {
+        model: run.to_path_buf(),
+        scene: scene.to_path_buf(),
+        split: Split::Test,
+        out: out.to_path_buf(),
+        mode: Mode::Ids,
+        level: LevelArg::Object,
+        colorize: false,
+        scene_args: SceneArgs { eval_every: 8, ..Default::default() },
+        background: vec![0.0; 3],
+        adapter: args.adapter.clone(),
+    })
+}
+
+/// Re-clusters a contrastive-cluster run for each min-cluster size and keeps the best codebook.
+fn sweep_clusters(args: &BenchSegArgs, scene: &Path, run: &Path) -> anyhow::Result<(EvalReport, usize)> {
+    let cloud = super::render::load_model(run)?;
+    let mut best: Option<(EvalReport, usize, Vec<f32>)> = None;
+    for &size in &args.cluster_sizes {
+        let books = super::train::cluster_codebooks(&cloud, 1, size, 0);
+        write_object_codebook(run, &books[0])?;
+        let ids = run.join(format!("ids-min{size}"));
+        render_ids(args, scene, run, &ids)?;
+        let report = evaluate(&ids, scene, &EvalOptions::default())?;
+        eprintln!("  contrastive-cluster, min cluster size {size}: {} clusters, mIoU {:.3}", books[0].len() / 16, report.replica.miou);
+        if best.as_ref().is_none_or(|(b, _, _)| report.replica.miou > b.replica.miou) {
+            best = Some((report, size, books[0].clone()));
+        }
+    }
+    let (report, size, book) = best.context("--cluster-sizes is empty")?;
+    write_object_codebook(run, &book)?;
+    Ok((report, size))
+}
+
+fn write_object_codebook(run: &Path, values: &[f32]) -> anyhow::Result<()> {
+    let file = super::train::CodebookFile {
+        levels: vec![super::train::CodebookLevel { level: crate::scene::MaskLevel::Object, codes: values.len() / 16, dim: 16, values: values.to_vec() }],
+    };
+    super::write_atomic(&run.join("codebook.json"), serde_json::to_string(&file)?.as_bytes())?;
+    Ok(())
+}
+
+pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
+    let methods: Vec<Method> = args.methods.clone().unwrap_or_else(|| ALL_METHODS.to_vec());
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let started = Instant::now();
+    let mut tables = Vec::new();
+    for preset in &args.presets {
+        let scene = super::demo::demo_scene(preset, Some(super::demo::cache_dir().join(format!("bench-{preset}"))))?;
+        let dir = args.out.join(preset);
+        let masks = evaluate(&scene.join("object_mask"), &scene, &EvalOptions::default())?;
+        let mut rows = vec![scores("input masks (per-view ids)".into(), &masks, 0.0, 0.0)];
+        for &method in &methods {
+            let name = method_name(method);
+            eprintln!("== {preset}: {name}");
+            let run = dir.join(&name);
+            train(args, &scene, &run, Some(method), false)?;
+            let (seconds, rate) = run_speed(&run)?;
+            let row = if method == Method::ContrastiveCluster {
+                let (report, size) = sweep_clusters(args, &scene, &run)?;
+                MethodResult { cluster_min_size: Some(size), ..scores(name, &report, seconds, rate) }
+            } else {
+                let ids = run.join("ids");
+                render_ids(args, &scene, &run, &ids)?;
+                scores(name, &evaluate(&ids, &scene, &EvalOptions::default())?, seconds, rate)
+            };
+            eprintln!("   mIoU {:.3} F {:.3} PQ {:.3} ({:.2} it/s)", row.miou, row.f_score, row.pq_scene, row.iterations_per_second);
+            rows.push(row);
+        }
+        // The RGB-only reference last, so that it, like the methods, finds the driver's shader
+        // cache warm (the first run of a process otherwise pays every pipeline compile).
+        eprintln!("== {preset}: RGB-only reference");
+        let rgb_run = dir.join("rgb-only");
+        train(args, &scene, &rgb_run, None, true)?;
+        let (rgb_seconds, rgb_rate) = run_speed(&rgb_run)?;
+        let resolution = run_resolution(&rgb_run).unwrap_or_default();
+        std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(&rows)?)?;
+        tables.push(format_table(preset, &rows, rgb_seconds, rgb_rate, resolution));
+    }
+    let device = crate::gpu::GpuContext::new(args.adapter.as_deref()).map(|c| c.describe()).unwrap_or_default();
+    let markdown = format!(
+        "{BEGIN}\n### Segmentation benchmark (`unilift bench-seg`)\n\n{} iterations per method, object masks, codebook pixels per view: {}, codebook lr {}. Device: {device}. Whole bench: {:.0} s.\n\n{}\n{END}\n",
+        args.iters,
+        if args.codebook_pixels == 0 { "all".to_string() } else { args.codebook_pixels.to_string() },
+        args.codebook_lr.unwrap_or(crate::train::TrainConfig::default().codebook_lr),
+        started.elapsed().as_secs_f64(),
+        tables.join("\n"),
+    );
+    let table_path = args.out.join("bench-seg.md");
+    super::write_atomic(&table_path, markdown.as_bytes())?;
+    println!("{markdown}");
+    if let Some(path) = &args.write {
+        let old = std::fs::read_to_string(path).unwrap_or_default();
+        super::write_atomic(path, replace_section(&old, &markdown).as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("updated {}", path.display());
+    }
+    Ok(())
+}
+
+fn run_resolution(run: &Path) -> Option<[u32; 2]> {
+    let text = std::fs::read_to_string(run.join("metrics.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let r = v.get("resolution")?.as_array()?;
+    Some([r.first()?.as_u64()? as u32, r.get(1)?.as_u64()? as u32])
+}
+
+const BEGIN: &str = "<!-- bench-seg:begin -->";
+const END: &str = "<!-- bench-seg:end -->";
+
+/// `old` with its bench-seg section replaced by `section` (appended when absent).
+pub fn replace_section(old: &str, section: &str) -> String {
+    match (old.find(BEGIN), old.find(END)) {
+        (Some(a), Some(b)) if b > a => format!("{}{}{}", &old[..a], section.trim_end(), &old[b + END.len()..]),
+        _ => format!("{}\n{}", old.trim_end(), section),
+    }
+}
+
+fn percent(v: f64) -> String {
+    format!("{:.1}", 100.0 * v)
+}
+
+pub fn format_table(preset: &str, rows: &[MethodResult], rgb_seconds: f64, rgb_rate: f64, resolution: [u32; 2]) -> String {
+    let mut s = format!(
+        "**{preset}** (trained at {}×{}; RGB-only training: {rgb_seconds:.0} s, {rgb_rate:.2} it/s)\n\n| method | mIoU | F-score | PQ^scene | LERF mIoU | LERF mBIoU | ids | train s | it/s | time/it vs RGB |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        resolution[0], resolution[1]
+    );
+    for r in rows {
+        let opt = |v: Option<f64>| v.map(percent).unwrap_or_else(|| "–".into());
+        let (secs, rate, ratio) = if r.iterations_per_second > 0.0 {
+            (format!("{:.0}", r.train_seconds), format!("{:.2}", r.iterations_per_second), format!("{:.2}×", rgb_rate / r.iterations_per_second))
+        } else {
+            ("–".into(), "–".into(), "–".into())
+        };
+        let name = match r.cluster_min_size {
+            Some(m) => format!("{} (min cluster {m})", r.method),
+            None => r.method.clone(),
+        };
+        s += &format!(
+            "| {name} | {} | {} | {} | {} | {} | {} | {secs} | {rate} | {ratio} |\n",
+            percent(r.miou),
+            percent(r.f_score),
+            percent(r.pq_scene),
+            opt(r.lerf_miou),
+            opt(r.lerf_mbiou),
+            r.pred_ids
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn section_is_replaced_or_appended() {
+        let section = format!("{BEGIN}\nnew\n{END}\n");
+        let appended = replace_section("# Bench\n", &section);
+        assert!(appended.starts_with("# Bench\n") && appended.contains("new"));
+        let replaced = replace_section(&format!("a\n{BEGIN}\nold\n{END}\nb\n"), &section);
+        assert_eq!(replaced, format!("a\n{BEGIN}\nnew\n{END}\nb\n"));
+    }
+
+    #[test]
+    fn method_names_are_the_cli_names() {
+        assert_eq!(method_name(Method::PlusAreaAware), "+area-aware");
+        assert_eq!(method_name(Method::PlGs), "pl-gs");
+        assert_eq!(method_name(Method::ContrastiveCluster), "contrastive-cluster");
+    }
+}
