@@ -14,6 +14,7 @@ fn softmax_row(f: &[f64], book: &[f64], codes: usize) -> Vec<f64> {
     z.iter().map(|v| (v - m).exp() / s).collect()
 }
 
+#[allow(clippy::too_many_arguments)]
 fn losses(features: &[f64], book: &[f64], codes: usize, mask: &[u16], layout: &MaskLayout, labels: &[u32], w: &CodebookLossWeights, l1: bool) -> f64 {
     let n = mask.len() as f64;
     let mut total = 0.0;

@@ -7,9 +7,6 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use super::render::{LevelArg, Mode, RenderArgs, Split};
-use super::train::TrainArgs;
-use super::SceneArgs;
 use crate::eval::{evaluate, EvalOptions, EvalReport};
 use crate::train::config::Method;
 
@@ -95,6 +92,19 @@ fn run_speed(run: &Path) -> anyhow::Result<(f64, f64)> {
     Ok((get("wall_seconds")?, get("iterations_per_second")?))
 }
 
+/// Runs this binary as a child process: each training run gets a fresh process, so no GPU
+/// memory or driver state carries over from one method to the next.
+fn child(args: &[String]) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("locating the unilift binary")?;
+    let status = std::process::Command::new(&exe).args(args).status().with_context(|| format!("starting {}", exe.display()))?;
+    anyhow::ensure!(status.success(), "`unilift {}` failed ({status})", args.join(" "));
+    Ok(())
+}
+
+fn path_arg(p: &Path) -> String {
+    p.display().to_string()
+}
+
 fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, no_segment: bool) -> anyhow::Result<()> {
     std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     let config = run.join("bench-config.json");
@@ -107,34 +117,28 @@ fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, 
         ..defaults
     };
     super::write_atomic(&config, serde_json::to_string_pretty(&cfg)?.as_bytes())?;
-    super::train::run(&TrainArgs {
-        scene: scene.to_path_buf(),
-        out: run.to_path_buf(),
-        iters: Some(args.iters),
-        config: Some(config),
-        method,
-        no_segment,
-        scene_args: SceneArgs { max_side: args.max_side, eval_every: 8, ..Default::default() },
-        adapter: args.adapter.clone(),
-        quiet: true,
-        ..Default::default()
-    })
-    .with_context(|| format!("training {}", run.display()))
+    let mut a: Vec<String> = vec!["train".into(), path_arg(scene), "--out".into(), path_arg(run), "--iters".into(), args.iters.to_string(), "--config".into(), path_arg(&config), "--quiet".into()];
+    if let Some(m) = method {
+        a.extend(["--method".into(), method_name(m)]);
+    }
+    if no_segment {
+        a.push("--no-segment".into());
+    }
+    if let Some(s) = args.max_side {
+        a.extend(["--max-side".into(), s.to_string()]);
+    }
+    if let Some(ad) = &args.adapter {
+        a.extend(["--adapter".into(), ad.clone()]);
+    }
+    child(&a).with_context(|| format!("training {}", run.display()))
 }
 
 fn render_ids(args: &BenchSegArgs, scene: &Path, run: &Path, out: &Path) -> anyhow::Result<()> {
-    super::render::run(&RenderArgs {
-        model: run.to_path_buf(),
-        scene: scene.to_path_buf(),
-        split: Split::Test,
-        out: out.to_path_buf(),
-        mode: Mode::Ids,
-        level: LevelArg::Object,
-        colorize: false,
-        scene_args: SceneArgs { eval_every: 8, ..Default::default() },
-        background: vec![0.0; 3],
-        adapter: args.adapter.clone(),
-    })
+    let mut a: Vec<String> = vec!["render".into(), path_arg(run), "--scene".into(), path_arg(scene), "--split".into(), "test".into(), "--mode".into(), "ids".into(), "--out".into(), path_arg(out)];
+    if let Some(ad) = &args.adapter {
+        a.extend(["--adapter".into(), ad.clone()]);
+    }
+    child(&a)
 }
 
 /// Re-clusters a contrastive-cluster run for each min-cluster size and keeps the best codebook.

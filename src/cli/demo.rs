@@ -18,8 +18,8 @@ pub struct DemoArgs {
     /// Training iterations.
     #[arg(long, default_value_t = 500)]
     pub iters: u32,
-    /// Also learn instance features and codebooks from the scene's masks (slow on CPU
-    /// drivers: the codebook passes cost ~7 GFLOP per step at 320×240 with three levels).
+    /// Also learn instance features and codebooks from the scene's masks (on lavapipe about
+    /// 3× the time per iteration of colour-only training with the three mask levels).
     #[arg(long)]
     pub segment: bool,
     /// Run folder.
