@@ -54,7 +54,8 @@ fn synth_train_resume_render() {
 
     let stems: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(scene.join("splits.json")).unwrap()).unwrap();
     let test_stems: Vec<&str> = stems["test"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
-    for mode in ["rgb", "depth", "alpha"] {
+    // The run trained segmentation (the tiny scene has masks): feature views too.
+    for mode in ["rgb", "depth", "alpha", "pca", "uncertainty"] {
         let out = dir.join(format!("render-{mode}"));
         ok(&unilift(&["render", &s(&run), "--scene", &s(&scene), "--split", "test", "--mode", mode, "--out", &s(&out)]));
         for stem in &test_stems {

@@ -46,36 +46,30 @@ fn association_and_codebook_gradients_match_reference() {
     let layout = MaskLayout::from_mask(&mask);
     let kernels = CodebookKernels::new(ctx);
 
-    let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    let assoc = kernels.prepare(&layout, codes);
-    kernels.record_association(&mut encoder, &feature_buf, D, 0, &assoc, &codebook);
-    let bytes = read_buffers(ctx, encoder, &[(&assoc.chunk_sums, (layout.num_chunks() * codes * 4) as u64)]).unwrap();
-    let gpu_assoc = layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), codes);
-    let mut cpu_assoc = vec![0.0; layout.ids.len() * codes];
-    for (p, &id) in mask.iter().enumerate() {
-        let m = layout.ids.iter().position(|&i| i == id).unwrap();
-        for (k, v) in softmax_row(&features[p * D..(p + 1) * D], &book, codes).into_iter().enumerate() {
-            cpu_assoc[m * codes + k] += v;
+    // GPU association of a feature set with the codebook, and its f64 reference.
+    let association = |f: &[f64]| {
+        let buf = unilift::gpu::kernel::storage_from(ctx, "features", &to32(f));
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let assoc = kernels.prepare(&layout, codes);
+        kernels.record_association(&mut encoder, &buf, D, 0, &assoc, &codebook);
+        let bytes = read_buffers(ctx, encoder, &[(&assoc.chunk_sums, (layout.num_chunks() * codes * 4) as u64)]).unwrap();
+        let gpu = layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), codes);
+        let mut cpu = vec![0.0; layout.ids.len() * codes];
+        for (p, &id) in mask.iter().enumerate() {
+            let m = layout.ids.iter().position(|&i| i == id).unwrap();
+            for (k, v) in softmax_row(&f[p * D..(p + 1) * D], &book, codes).into_iter().enumerate() {
+                cpu[m * codes + k] += v;
+            }
         }
-    }
+        (gpu, cpu)
+    };
+    let (gpu_assoc, cpu_assoc) = association(&features);
     let err = common::max_abs_diff(&gpu_assoc, &cpu_assoc);
     assert!(err < 1e-3, "association differs by {err}");
     // Large features make the logits' bound loose enough to underflow the fast sum: the exact
     // fallback must give the same association.
     let big: Vec<f64> = features.iter().map(|v| v * 400.0).collect();
-    let big_buf = unilift::gpu::kernel::storage_from(ctx, "features", &to32(&big));
-    let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    let assoc_big = kernels.prepare(&layout, codes);
-    kernels.record_association(&mut encoder, &big_buf, D, 0, &assoc_big, &codebook);
-    let bytes = read_buffers(ctx, encoder, &[(&assoc_big.chunk_sums, (layout.num_chunks() * codes * 4) as u64)]).unwrap();
-    let gpu_big = layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), codes);
-    let mut cpu_big = vec![0.0; layout.ids.len() * codes];
-    for (p, &id) in mask.iter().enumerate() {
-        let m = layout.ids.iter().position(|&i| i == id).unwrap();
-        for (k, v) in softmax_row(&big[p * D..(p + 1) * D], &book, codes).into_iter().enumerate() {
-            cpu_big[m * codes + k] += v;
-        }
-    }
+    let (gpu_big, cpu_big) = association(&big);
     let err = common::max_abs_diff(&gpu_big, &cpu_big);
     assert!(err < 1e-2 && gpu_big.iter().all(|v| v.is_finite()), "association with large features differs by {err}");
 
