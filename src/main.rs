@@ -30,6 +30,9 @@ enum Command {
     /// Train every segmentation method on generated scenes, score the test views and write a
     /// Markdown table like the paper's (mIoU, F-score, PQ^scene, LERF mIoU/mBIoU, time, it/s).
     BenchSeg(unilift::cli::bench_seg::BenchSegArgs),
+    /// Recompute a run's codebooks by HDBSCAN on its per-Gaussian features (the clustering
+    /// baseline's post-processing).
+    Cluster(unilift::cli::train::ClusterArgs),
     /// The main job on a built-in scene: generate a synthetic room, train it, render test views.
     Demo(unilift::cli::demo::DemoArgs),
     /// Open the viewer on a scene folder (trains it live), a run folder or a PLY file.
@@ -67,6 +70,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Render(args)) => unilift::cli::render::run(&args),
         Some(Command::Bench(args)) => unilift::cli::bench::run(&args),
         Some(Command::BenchSeg(args)) => unilift::cli::bench_seg::run(&args),
+        Some(Command::Cluster(args)) => unilift::cli::train::run_cluster(&args),
         Some(Command::Demo(args)) => unilift::cli::demo::run(&args),
         Some(Command::Export(args)) => unilift::cli::edit::run_export(&args),
         Some(Command::Paste(args)) => unilift::cli::edit::run_paste(&args),

@@ -38,6 +38,9 @@ pub struct BenchSegArgs {
     /// reported, as the paper did for its clustering baseline.
     #[arg(long, value_delimiter = ',', default_value = "10,25,50,100,200")]
     pub cluster_sizes: Vec<usize>,
+    /// Keep the RGB-only reference run of an earlier bench in the same folder.
+    #[arg(long)]
+    pub keep_reference: bool,
     /// Working folder (runs, renders, scores).
     #[arg(long, default_value = "bench-seg")]
     pub out: PathBuf,
@@ -49,7 +52,7 @@ pub struct BenchSegArgs {
 }
 
 /// One method's scores on one scene.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct MethodResult {
     pub method: String,
     pub miou: f64,
@@ -178,7 +181,10 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         let scene = super::demo::demo_scene(preset, Some(super::demo::cache_dir().join(format!("bench-{preset}"))))?;
         let dir = args.out.join(preset);
         let masks = evaluate(&scene.join("object_mask"), &scene, &EvalOptions::default())?;
+        // Rows of an earlier bench in the same folder stay, unless their method is run again.
+        let earlier: Vec<MethodResult> = std::fs::read_to_string(dir.join("results.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
         let mut rows = vec![scores("input masks (per-view ids)".into(), &masks, 0.0, 0.0)];
+        rows.extend(ALL_METHODS.iter().map(|&m| method_name(m)).filter(|n| !methods.iter().any(|&m| method_name(m) == *n)).filter_map(|n| earlier.iter().find(|r| r.method == n).cloned()));
         for &method in &methods {
             let name = method_name(method);
             eprintln!("== {preset}: {name}");
@@ -198,9 +204,11 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         }
         // The RGB-only reference last, so that it, like the methods, finds the driver's shader
         // cache warm (the first run of a process otherwise pays every pipeline compile).
-        eprintln!("== {preset}: RGB-only reference");
         let rgb_run = dir.join("rgb-only");
-        train(args, &scene, &rgb_run, None, true)?;
+        if !args.keep_reference || run_speed(&rgb_run).is_err() {
+            eprintln!("== {preset}: RGB-only reference");
+            train(args, &scene, &rgb_run, None, true)?;
+        }
         let (rgb_seconds, rgb_rate) = run_speed(&rgb_run)?;
         let resolution = run_resolution(&rgb_run).unwrap_or_default();
         std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(&rows)?)?;

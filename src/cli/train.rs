@@ -365,22 +365,27 @@ pub fn read_codebooks(run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow:
         .collect()
 }
 
-/// Per-Gaussian features clustered with HDBSCAN (the contrastive-clustering baseline), one
+/// Per-Gaussian features (of the Gaussians with opacity above ½) clustered with HDBSCAN (the
+/// contrastive-clustering baseline), one
 /// codebook per level: code k is the unit mean direction of cluster k, so that rendering with
 /// the usual argmax assigns each pixel its most similar cluster. Code 0 collects noise-free
 /// Gaussians when no cluster is found.
 pub fn cluster_codebooks(cloud: &GaussianCloud, levels: usize, min_cluster_size: usize, seed: u64) -> Vec<Vec<f32>> {
     use crate::segment::hdbscan::{hdbscan_subsampled, HdbscanParams};
     const D: usize = crate::train::contrastive::FEATURE_DIM;
+    // Only Gaussians that show: the many faint ones a short run leaves behind carry untrained
+    // features and would drown the clusters in noise.
+    let opaque: Vec<usize> = (0..cloud.len()).filter(|&i| cloud.opacity_logits[i] > 0.0).collect();
+    let members: Vec<usize> = if opaque.len() >= 2 * min_cluster_size.max(2) { opaque } else { (0..cloud.len()).collect() };
     (0..levels)
         .map(|l| {
-            let n = cloud.len();
+            let n = members.len();
             let mut unit = vec![0.0f32; n * D];
-            for i in 0..n {
+            for (row, &i) in members.iter().enumerate() {
                 let f = &cloud.extra[i * cloud.extra_channels + l * D..i * cloud.extra_channels + (l + 1) * D];
                 let norm = f.iter().map(|v| v * v).sum::<f32>().sqrt() + 1e-6;
                 for d in 0..D {
-                    unit[i * D + d] = f[d] / norm;
+                    unit[row * D + d] = f[d] / norm;
                 }
             }
             let params = HdbscanParams { min_cluster_size, min_samples: min_cluster_size.min(16) };
@@ -410,4 +415,37 @@ pub fn cluster_codebooks(cloud: &GaussianCloud, levels: usize, min_cluster_size:
             book
         })
         .collect()
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct ClusterArgs {
+    /// A run folder (point_cloud.ply with feature channels, codebook.json naming its levels).
+    pub run: PathBuf,
+    /// HDBSCAN min-cluster size.
+    #[arg(long, default_value_t = 50)]
+    pub min_cluster_size: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// `unilift cluster`: (re)computes a run's codebooks by HDBSCAN on its per-Gaussian features,
+/// the post-processing of the contrastive-clustering baseline, e.g. to try another min-cluster
+/// size without retraining. Rewrites codebook.json; render with `--mode ids` afterwards.
+pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
+    let cloud = super::render::load_model(&args.run)?;
+    let path = args.run.join("codebook.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {} (it names the trained levels)", path.display()))?;
+    let file: CodebookFile = serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))?;
+    let levels: Vec<crate::scene::MaskLevel> = file.levels.iter().map(|l| l.level).collect();
+    if cloud.extra_channels < levels.len() * 16 {
+        bail!("{}: {} feature channels, too few for {} levels", super::render::model_path(&args.run).display(), cloud.extra_channels, levels.len());
+    }
+    let books = cluster_codebooks(&cloud, levels.len(), args.min_cluster_size, args.seed);
+    let file = CodebookFile {
+        levels: levels.iter().zip(&books).map(|(level, values)| CodebookLevel { level: *level, codes: values.len() / 16, dim: 16, values: values.clone() }).collect(),
+    };
+    for l in &file.levels {
+        eprintln!("{:?}: {} clusters", l.level, l.codes);
+    }
+    write_atomic(&path, serde_json::to_string(&file)?.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
