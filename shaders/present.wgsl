@@ -1,14 +1,21 @@
 // The viewer's display pass: turns the rasterizer's f32 outputs into the rgba8 texture that egui
 // draws, on the GPU (no readback). `depth_range` first finds the frame's expected-depth range
 // (bits of positive floats order like u32, so u32 atomics suffice), `present` then writes
-// RGB, depth (near = bright, normalised per frame like `unilift render --mode depth`) or alpha.
+// RGB, depth (near = bright, normalised per frame like `unilift render --mode depth`), alpha,
+// or a feature view of one mask level: codebook ids (argmax_k F·c_k, coloured with the palette
+// of `unilift render --colorize`), PCA of the features, or the uncertainty map W.
 
 struct Present {
     width: u32,
     height: u32,
-    // 0 rgb, 1 depth, 2 alpha
+    // 0 rgb, 1 depth, 2 alpha, 3 ids, 4 pca, 5 uncertainty
     mode: u32,
-    _pad: u32,
+    // extra channels per pixel, first channel of the level, codes in its codebook
+    channels: u32,
+    offset: u32,
+    codes: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Present;
@@ -18,6 +25,37 @@ struct Present {
 // [min, max] of the expected depth as float bits; cleared to [0xffffffff, 0] before each frame.
 @group(0) @binding(4) var<storage, read_write> depth_bits: array<atomic<u32>, 2>;
 @group(0) @binding(5) var out_image: texture_storage_2d<rgba8unorm, write>;
+@group(0) @binding(6) var<storage, read> extra: array<f32>;
+@group(0) @binding(7) var<storage, read> codebook: array<f32>;
+// The uncertainty map W of this frame (one float per pixel).
+@group(0) @binding(8) var<storage, read> aux: array<f32>;
+// mean[16], axes[3][16], lo[3] (+pad), hi[3] (+pad)
+@group(0) @binding(9) var<storage, read> pca: array<f32>;
+
+// `cli::render::palette`, bit for bit.
+fn palette(id: u32) -> vec3<f32> {
+    let m = id * 2654435761u;
+    let h = ((m << 13u) | (m >> 19u)) ^ 0x9e3779b9u;
+    return vec3<f32>(f32((h & 0xffu) | 0x20u), f32(((h >> 8u) & 0xffu) | 0x20u), f32(((h >> 16u) & 0xffu) | 0x20u)) / 255.0;
+}
+
+fn code_argmax(i: u32) -> u32 {
+    let base = i * params.channels + params.offset;
+    var best = 0u;
+    var best_score = -3.4e38;
+    for (var k = 0u; k < params.codes; k++) {
+        var s = 0.0;
+        for (var c = 0u; c < 16u; c++) {
+            s += extra[base + c] * codebook[k * 16u + c];
+        }
+        // Strictly greater: ties go to the lowest code, as the CPU argmax of a click.
+        if s > best_score {
+            best_score = s;
+            best = k;
+        }
+    }
+    return best;
+}
 
 // Σ z·α·T / Σ α·T where something was hit, else -1.
 fn expected_depth(i: u32) -> f32 {
@@ -58,6 +96,27 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         case 2u: {
             c = vec3<f32>(1.0 - transmittance[i]);
+        }
+        case 3u: {
+            // Background pixels have no object: black.
+            if 1.0 - transmittance[i] > 0.1 {
+                c = palette(code_argmax(i));
+            }
+        }
+        case 4u: {
+            let base = i * params.channels + params.offset;
+            for (var a = 0u; a < 3u; a++) {
+                var v = 0.0;
+                for (var k = 0u; k < 16u; k++) {
+                    v += (extra[base + k] - pca[k]) * pca[16u + a * 16u + k];
+                }
+                let lo = pca[64u + a];
+                let hi = pca[68u + a];
+                c[a] = (v - lo) / max(hi - lo, 1e-6);
+            }
+        }
+        case 5u: {
+            c = vec3<f32>(aux[i]);
         }
         default: {
             c = vec3<f32>(rgb[3u * i], rgb[3u * i + 1u], rgb[3u * i + 2u]);

@@ -17,6 +17,8 @@ use unilift::cli::render::Mode;
 use unilift::synth::SynthConfig;
 
 const TIMEOUT: Duration = Duration::from_secs(600);
+/// Waits for interactive work (a click's pick), far longer than it takes on lavapipe.
+const SHORT: Duration = Duration::from_secs(60);
 const TICK: Duration = Duration::from_millis(20);
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -91,6 +93,28 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     }
     assert_ne!(modes[0], modes[1], "depth differs from rgb");
     assert_ne!(modes[1], modes[2], "alpha differs from depth");
+
+    // The scene has masks: training learned segmentation, and the final snapshot carries the
+    // per-Gaussian ids and codebooks (so the model can be selected and edited).
+    let seg = h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap().segmentation.clone().expect("segmentation trained");
+    assert!(seg.has_ids() && !seg.codebooks.is_empty(), "{:?}", seg.levels);
+    assert!(h.app.session.as_ref().unwrap().editor.is_some());
+    for mode in [Mode::Ids, Mode::Pca] {
+        h.app.options.mode = mode;
+        h.settle(TIMEOUT);
+        let info = h.app.viewport_info().unwrap();
+        assert_eq!((info.error.clone(), info.note.clone()), (None, None), "{mode:?}");
+        assert!(spread(&h.viewport_pixels().unwrap()).0 > 4.0, "{mode:?} viewport is degenerate");
+    }
+    // Uncertainty needs a training view's mask: snapped to one, it is a map.
+    h.app.options.mode = Mode::Uncertainty;
+    h.app.session.as_mut().unwrap().snap_to(ViewRef { test: false, index: 0 });
+    h.settle(TIMEOUT);
+    let info = h.app.viewport_info().unwrap();
+    assert_eq!((info.error.clone(), info.note.clone()), (None, None));
+    assert!(spread(&h.viewport_pixels().unwrap()).0 > 1.0, "uncertainty viewport is degenerate");
+    h.app.session.as_mut().unwrap().unsnap();
+    h.app.options.mode = Mode::Rgb;
 
     // A left drag across the viewport orbits: the view turns about a fixed target.
     let before = h.app.session.as_ref().unwrap().camera.clone().unwrap();
@@ -209,4 +233,218 @@ fn without_a_display_the_viewer_points_to_the_headless_commands() {
         assert!(err.contains("needs a display") && err.contains("unilift train") && err.contains("unilift render"), "{err}");
         assert!(!err.contains("panicked"), "{err}");
     }
+}
+
+/// A run folder with three tile objects of 216 Gaussians (ids 0, 1, 2; see `app::synthetic`).
+fn cube_run(dir: &Path) -> (PathBuf, unilift::model::GaussianCloud) {
+    let (cloud, codebook) = unilift::app::synthetic::segmented_tiles(3, 216);
+    let run = dir.join("cubes");
+    unilift::app::synthetic::write_run(&run, &cloud, &codebook).unwrap();
+    (run, cloud)
+}
+
+fn ids_of(cloud: &unilift::model::GaussianCloud) -> Vec<u32> {
+    unilift::edit::instance_ids(cloud, unilift::scene::MaskLevel::Object).unwrap()
+}
+
+fn selection_of(ids: &[u32], wanted: &[u32]) -> Vec<usize> {
+    (0..ids.len()).filter(|&g| wanted.contains(&ids[g])).collect()
+}
+
+fn open_model(h: &mut Harness, path: PathBuf) {
+    h.app.open(Source::Model { path });
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.editor.is_some())), "no editor: {:?}", state(h));
+    h.settle(TIMEOUT);
+}
+
+/// An interior pixel of each object in the ids view (its 5×5 neighbourhood all shows the
+/// object's palette colour).
+fn object_pixels(img: &image::RgbaImage, objects: u32) -> Vec<(u32, u32)> {
+    (0..objects)
+        .map(|k| {
+            let [r, g, b] = unilift::cli::render::palette(k);
+            let is_k = |x: u32, y: u32| {
+                let p = img.get_pixel(x, y);
+                (p[0], p[1], p[2]) == (r, g, b)
+            };
+            let (w, h) = img.dimensions();
+            (2..h - 2)
+                .flat_map(|y| (2..w - 2).map(move |x| (x, y)))
+                .find(|&(x, y)| (0..5).all(|dy| (0..5).all(|dx| is_k(x + dx - 2, y + dy - 2))))
+                .unwrap_or_else(|| panic!("object {k} is not visible in the ids view"))
+        })
+        .collect()
+}
+
+fn click(h: &mut Harness, pixel: (u32, u32), modifiers: egui::Modifiers) {
+    let info = h.app.viewport_info().unwrap();
+    let rect = h.app.session.as_ref().unwrap().image_rect.unwrap();
+    let pos = unilift::app::window::point_of(rect, (info.width, info.height), (pixel.0 as f32 + 0.5, pixel.1 as f32 + 0.5));
+    let button = |pressed| egui::Event::PointerButton { pos, button: egui::PointerButton::Primary, pressed, modifiers };
+    h.step_with(vec![egui::Event::PointerMoved(pos)]);
+    h.step_with(vec![button(true)]);
+    h.step_with(vec![button(false)]);
+}
+
+fn selected(h: &Harness) -> Vec<usize> {
+    h.app.session.as_ref().and_then(|s| s.editor.as_ref()).map(|e| e.selection.indices().to_vec()).unwrap_or_default()
+}
+
+fn key(h: &mut Harness, key: egui::Key, modifiers: egui::Modifiers) {
+    h.step_with(vec![egui::Event::Key { key, physical_key: None, pressed: true, repeat: false, modifiers }]);
+}
+
+#[test]
+fn clicking_an_object_selects_its_gaussians_shift_adds_ctrl_removes_and_undo_restores() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("click");
+    let (run, cloud) = cube_run(&dir);
+    let ids = ids_of(&cloud);
+    let mut h = Harness::new(gpu, 1400, 700, options(10));
+    open_model(&mut h, run);
+    h.app.options.mode = Mode::Ids;
+    h.settle(TIMEOUT);
+    let pixels = object_pixels(&h.viewport_pixels().unwrap(), 3);
+    h.app.options.mode = Mode::Rgb;
+    h.settle(TIMEOUT);
+    let plain = h.viewport_pixels().unwrap();
+
+    // A click on object 1's pixel selects exactly the Gaussians with id 1.
+    click(&mut h, pixels[1], egui::Modifiers::NONE);
+    assert!(h.run_until(SHORT, TICK, |app| !app.session.as_ref().unwrap().editor.as_ref().unwrap().selection.is_empty()), "the click selected nothing: {:?}", h.app.status);
+    assert_eq!(selected(&h), selection_of(&ids, &[1]));
+    h.settle(TIMEOUT);
+    assert_ne!(h.viewport_pixels().unwrap(), plain, "the selection is highlighted");
+
+    // Shift-click adds object 2; ctrl-click removes object 1.
+    click(&mut h, pixels[2], egui::Modifiers::SHIFT);
+    let both = selection_of(&ids, &[1, 2]);
+    assert!(h.run_until(SHORT, TICK, |app| app.session.as_ref().unwrap().editor.as_ref().unwrap().selection.indices() == both.as_slice()));
+    click(&mut h, pixels[1], egui::Modifiers::CTRL | egui::Modifiers::COMMAND);
+    let two = selection_of(&ids, &[2]);
+    assert!(h.run_until(SHORT, TICK, |app| app.session.as_ref().unwrap().editor.as_ref().unwrap().selection.indices() == two.as_slice()));
+
+    // Ctrl+Z restores the previous selection, Ctrl+Shift+Z redoes; a click on the background
+    // clears the selection.
+    key(&mut h, egui::Key::Z, egui::Modifiers::CTRL | egui::Modifiers::COMMAND);
+    assert_eq!(selected(&h), both);
+    key(&mut h, egui::Key::Z, egui::Modifiers::CTRL | egui::Modifiers::COMMAND | egui::Modifiers::SHIFT);
+    assert_eq!(selected(&h), two);
+    click(&mut h, (1, 1), egui::Modifiers::NONE);
+    assert!(h.run_until(SHORT, TICK, |app| app.session.as_ref().unwrap().editor.as_ref().unwrap().selection.is_empty()));
+
+    // The object list: three objects of 216 Gaussians.
+    let rows = h.app.session.as_mut().unwrap().editor.as_mut().unwrap().objects();
+    assert_eq!(rows.iter().map(|r| (r.id, r.count)).collect::<Vec<_>>(), vec![(0, 216), (1, 216), (2, 216)]);
+    h.render().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn editor_len(h: &Harness) -> usize {
+    h.app.session.as_ref().unwrap().editor.as_ref().unwrap().cloud().len()
+}
+
+#[test]
+fn edits_undo_and_export_through_the_editor() {
+    use unilift::app::editor::ClickMode;
+    use unilift::app::window::{EditAction, ExportKind};
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("edit");
+    let (run, cloud) = cube_run(&dir);
+    let n = cloud.len();
+    let mut h = Harness::new(gpu, 1400, 700, options(10));
+    open_model(&mut h, run);
+
+    // Copy-paste doubles object 0: the copy keeps its ids.
+    h.app.edit_with_status(EditAction::SelectObject(0, ClickMode::Replace));
+    assert_eq!(selected(&h).len(), 216);
+    h.app.edit_with_status(EditAction::Copy);
+    h.app.session.as_mut().unwrap().editor.as_mut().unwrap().gizmo.translation = [0.0, 1.5, 0.0];
+    h.app.edit_with_status(EditAction::Paste);
+    assert_eq!(editor_len(&h), n + 216, "{:?}", h.app.status);
+    assert_eq!(selected(&h), (n..n + 216).collect::<Vec<_>>(), "the pasted copy is selected");
+    h.app.edit_with_status(EditAction::SelectObject(0, ClickMode::Replace));
+    assert_eq!(selected(&h).len(), 2 * 216);
+    h.settle(TIMEOUT);
+    assert_eq!(h.app.viewport_info().unwrap().num_gaussians, n + 216, "the viewport shows the edited model");
+
+    // Undo (selection, then the paste) restores the cloud; redo reapplies it; undo again.
+    h.app.edit_with_status(EditAction::Undo);
+    h.app.edit_with_status(EditAction::Undo);
+    assert_eq!(editor_len(&h), n);
+    assert_eq!(selected(&h).len(), 216);
+    h.app.edit_with_status(EditAction::Redo);
+    assert_eq!(editor_len(&h), n + 216);
+    h.app.edit_with_status(EditAction::Undo);
+
+    // Delete object 1 (the Delete key), export, re-import.
+    h.app.edit_with_status(EditAction::SelectObject(1, ClickMode::Replace));
+    key(&mut h, egui::Key::Delete, egui::Modifiers::NONE);
+    assert_eq!(editor_len(&h), n - 216);
+    assert!(h.app.session.as_ref().unwrap().has_unsaved_work());
+    assert!(h.request_close(), "closing with unsaved edits asks first");
+    h.app.confirm = None;
+    let edited = dir.join("edited.ply");
+    let clean = dir.join("clean.ply");
+    let part = dir.join("selection.ply");
+    h.app.export(ExportKind::Scene, edited.clone());
+    h.app.export(ExportKind::Clean, clean.clone());
+    h.app.edit_with_status(EditAction::SelectObject(2, ClickMode::Replace));
+    h.app.export(ExportKind::Selection, part.clone());
+    assert!(h.run_until(TIMEOUT, TICK, |app| !app.exporting()));
+    assert!(!h.app.session.as_ref().unwrap().has_unsaved_work(), "the export saved the edits: {:?}", h.app.status);
+    let back = unilift::model::ply::read_ply(&edited).unwrap();
+    assert_eq!(back.len(), n - 216);
+    assert_eq!(back.extra_channels, 16);
+    assert!(!ids_of(&back).contains(&1));
+    let c = unilift::model::ply::read_ply(&clean).unwrap();
+    assert_eq!((c.len(), c.extra_channels, c.passthrough.len()), (n - 216, 0, 0));
+    let p = unilift::model::ply::read_ply(&part).unwrap();
+    assert_eq!(ids_of(&p), vec![2; 216]);
+
+    // Isolate keeps only the selection.
+    h.app.edit_with_status(EditAction::Isolate);
+    assert_eq!(editor_len(&h), 216);
+
+    h.app.open(Source::Model { path: edited });
+    assert!(h.app.confirm.is_some(), "opening over unsaved edits asks");
+    h.app.confirm = None;
+    h.app.session.as_mut().unwrap().editor.as_mut().unwrap().mark_saved();
+    open_model(&mut h, dir.join("edited.ply"));
+    assert_eq!(editor_len(&h), n - 216);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn feature_views_of_a_segmented_model_are_not_degenerate() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("modes");
+    let (run, _) = cube_run(&dir);
+    let mut h = Harness::new(gpu, 1400, 700, options(10));
+    open_model(&mut h, run);
+    let mut images = Vec::new();
+    for mode in [Mode::Rgb, Mode::Depth, Mode::Alpha, Mode::Ids, Mode::Pca] {
+        h.app.options.mode = mode;
+        h.settle(TIMEOUT);
+        let info = h.app.viewport_info().unwrap();
+        assert_eq!((info.error.clone(), info.note.clone()), (None, None), "{mode:?}");
+        let img = h.viewport_pixels().unwrap();
+        assert!(spread(&img).0 > 8.0, "{mode:?} is degenerate");
+        images.push(img);
+    }
+    for i in 1..images.len() {
+        assert_ne!(images[i - 1], images[i]);
+    }
+    // Ids: exactly the palette colours of the three objects and the black background.
+    let mut colours: Vec<[u8; 3]> = images[3].pixels().map(|p| [p[0], p[1], p[2]]).collect();
+    colours.sort_unstable();
+    colours.dedup();
+    let mut want: Vec<[u8; 3]> = (0..3).map(unilift::cli::render::palette).chain([[0, 0, 0]]).collect();
+    want.sort_unstable();
+    assert_eq!(colours, want);
+    // Uncertainty without a snapped training view: a note, not a map.
+    h.app.options.mode = Mode::Uncertainty;
+    h.settle(TIMEOUT);
+    assert!(h.app.viewport_info().unwrap().note.is_some_and(|n| n.contains("snap")));
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -4,13 +4,17 @@
 //! - [`training_thread`]: the one channel to training (commands in, stats and snapshots out).
 //! - [`viewport`]: the render thread and the present kernel that feed the 3D view's texture.
 //! - [`viewer`]: orbit / fly camera math.
+//! - [`editor`]: selection, edits with undo/redo, object list state.
 //! - [`window`]: the app's state and per-frame logic; `panels`: the UI around the viewport.
 //! - [`offscreen`]: the app without a window (screenshots, tests); [`screenshot`]: the command.
 
+pub mod click_bench;
+pub mod editor;
 pub mod offscreen;
 mod panels;
 pub mod recent;
 pub mod screenshot;
+pub mod synthetic;
 pub mod training_thread;
 pub mod viewer;
 pub mod viewport;

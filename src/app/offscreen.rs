@@ -55,6 +55,17 @@ impl Harness {
     fn frame(&mut self, events: Vec<egui::Event>, viewport_events: Vec<egui::ViewportEvent>) {
         let dt = 1.0 / 30.0;
         self.time += dt as f64;
+        // Held modifiers as a window system reports them: those of this frame's button and key
+        // events (so a shift-click or Ctrl+Z in a test is what the app sees).
+        let modifiers = events
+            .iter()
+            .find_map(|e| match e {
+                egui::Event::PointerButton { modifiers, .. } | egui::Event::Key { modifiers, .. } => Some(*modifiers),
+                _ => None,
+            })
+            .unwrap_or_default();
+        let mut events = events;
+        events.insert(0, egui::Event::ModifiersChanged(modifiers));
         let mut input = egui::RawInput {
             screen_rect: Some(egui::Rect::from_min_size(egui::Pos2::ZERO, egui::vec2(self.size[0] as f32, self.size[1] as f32))),
             time: Some(self.time),

@@ -7,7 +7,8 @@ use egui_plot::{Corner, Legend, Line, Plot, Points};
 
 use super::training_thread::{Command, RunState};
 use super::viewer::CameraMode;
-use super::window::{AppOptions, Pick, Session, ViewRef, ViewerApp};
+use super::editor::ClickMode;
+use super::window::{AppOptions, EditAction, ExportKind, Pick, Session, SideTab, ViewRef, ViewerApp};
 use crate::cli::render::Mode;
 
 pub enum Action {
@@ -15,6 +16,7 @@ pub enum Action {
     /// A scene, run or PLY, told apart by `app::classify`.
     OpenPath(std::path::PathBuf),
     Command(Command),
+    Edit(EditAction),
     Quit,
 }
 
@@ -51,12 +53,40 @@ pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
                 if ui.add_enabled(training, egui::Button::new("Save run (checkpoint + PLY)…")).clicked() {
                     action = Some(Action::Pick(Pick::SaveRun));
                 }
-                if ui.add_enabled(has_model, egui::Button::new("Export PLY…")).clicked() {
+                let editing = app.session.as_ref().is_some_and(|s| s.editor.is_some());
+                let selected = app.session.as_ref().and_then(|s| s.editor.as_ref()).is_some_and(|e| !e.selection.is_empty());
+                if ui.add_enabled(has_model, egui::Button::new("Export scene PLY (features + ids)…")).clicked() {
                     action = Some(Action::Pick(Pick::ExportPly));
+                }
+                if ui.add_enabled(selected, egui::Button::new("Export selection PLY…")).clicked() {
+                    action = Some(Action::Pick(Pick::Export(ExportKind::Selection)));
+                }
+                if ui.add_enabled(editing, egui::Button::new("Export clean PLY (standard 3DGS only)…")).clicked() {
+                    action = Some(Action::Pick(Pick::Export(ExportKind::Clean)));
                 }
                 ui.separator();
                 if ui.button("Quit").clicked() {
                     action = Some(Action::Quit);
+                }
+            });
+            ui.menu_button("Edit", |ui| {
+                let editor = app.session.as_ref().and_then(|s| s.editor.as_ref());
+                let (undo, redo) = editor.map(|e| (e.can_undo(), e.can_redo())).unwrap_or((false, false));
+                for (enabled, label, a) in [
+                    (undo, "Undo (Ctrl+Z)", EditAction::Undo),
+                    (redo, "Redo (Ctrl+Shift+Z)", EditAction::Redo),
+                    (true, "Select all", EditAction::SelectAll),
+                    (true, "Select none", EditAction::SelectNone),
+                    (true, "Invert selection", EditAction::Invert),
+                    (true, "Delete selection (Del)", EditAction::Delete),
+                    (true, "Isolate selection", EditAction::Isolate),
+                    (true, "Copy (Ctrl+C)", EditAction::Copy),
+                    (true, "Paste moved by the gizmo (Ctrl+V)", EditAction::Paste),
+                    (true, "Place selection on surface", EditAction::PlaceOnSurface),
+                ] {
+                    if ui.add_enabled(enabled, egui::Button::new(label)).clicked() {
+                        action = Some(Action::Edit(a));
+                    }
                 }
             });
             ui.menu_button("View", |ui| {
@@ -89,6 +119,137 @@ fn mode_choice(ui: &mut egui::Ui, mode: &mut Mode) {
     ui.radio_value(mode, Mode::Rgb, "RGB");
     ui.radio_value(mode, Mode::Depth, "Depth");
     ui.radio_value(mode, Mode::Alpha, "Alpha");
+    ui.radio_value(mode, Mode::Ids, "Ids");
+    ui.radio_value(mode, Mode::Pca, "PCA");
+    ui.radio_value(mode, Mode::Uncertainty, "Uncertainty");
+}
+
+fn swatch(ui: &mut egui::Ui, id: u32) {
+    let [r, g, b] = crate::cli::render::palette(id);
+    let (rect, _) = ui.allocate_exact_size(egui::vec2(12.0, 12.0), egui::Sense::hover());
+    ui.painter().rect_filled(rect, 2.0, egui::Color32::from_rgb(r, g, b));
+}
+
+/// Selection, edits and the object list.
+fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOptions) -> Vec<EditAction> {
+    let mut actions = Vec::new();
+    let levels = session.levels();
+    let running = session.state == RunState::Running;
+    {
+        egui::ScrollArea::vertical().id_salt("edit scroll").show(ui, |ui| {
+            ui.horizontal_wrapped(|ui| mode_choice(ui, &mut options.mode));
+            ui.heading("Select & edit");
+            if running {
+                ui.label("Clicking or editing pauses training; resuming training drops the edits.");
+            }
+            if !levels.is_empty() {
+                ui.horizontal(|ui| {
+                    ui.label("level");
+                    for l in &levels {
+                        ui.radio_value(&mut session.level, *l, crate::edit::level_name(*l));
+                    }
+                });
+            } else {
+                ui.label("this model has no instance features: click-select needs a model trained with masks");
+            }
+            let level = session.level;
+            let Some(editor) = session.editor.as_mut() else {
+                if !running {
+                    ui.label("waiting for the model…");
+                }
+                return;
+            };
+            editor.set_level(level);
+            ui.label(format!("{} of {} Gaussians selected", editor.selection.len(), editor.cloud().len()));
+            ui.label("click: select object · shift: add · ctrl: remove");
+            ui.horizontal_wrapped(|ui| {
+                for (label, a) in [("All", EditAction::SelectAll), ("None", EditAction::SelectNone), ("Invert", EditAction::Invert)] {
+                    if ui.button(label).clicked() {
+                        actions.push(a);
+                    }
+                }
+            });
+            ui.horizontal(|ui| {
+                ui.add(egui::Slider::new(&mut editor.similarity, 0.0..=1.0).text("similar"));
+                if ui.button("Grow").on_hover_text("add Gaussians whose feature is this similar (cosine) to the selection's mean").clicked() {
+                    actions.push(EditAction::GrowSimilar);
+                }
+            });
+            let mut highlight = editor.highlight;
+            if ui.checkbox(&mut highlight, "highlight selection").changed() {
+                editor.set_highlight(highlight);
+            }
+            ui.separator();
+            ui.horizontal_wrapped(|ui| {
+                if ui.add_enabled(editor.can_undo(), egui::Button::new("Undo")).clicked() {
+                    actions.push(EditAction::Undo);
+                }
+                if ui.add_enabled(editor.can_redo(), egui::Button::new("Redo")).clicked() {
+                    actions.push(EditAction::Redo);
+                }
+                for (label, a) in [("Delete", EditAction::Delete), ("Isolate", EditAction::Isolate), ("Copy", EditAction::Copy), ("Place on surface", EditAction::PlaceOnSurface)] {
+                    if ui.button(label).clicked() {
+                        actions.push(a);
+                    }
+                }
+            });
+            ui.label("gizmo (about the selection's centre)");
+            egui::Grid::new("gizmo").num_columns(4).show(ui, |ui| {
+                ui.label("move");
+                for v in editor.gizmo.translation.iter_mut() {
+                    ui.add(egui::DragValue::new(v).speed(0.01).max_decimals(3));
+                }
+                ui.end_row();
+                ui.label("rotate °");
+                for v in editor.gizmo.rotation_deg.iter_mut() {
+                    ui.add(egui::DragValue::new(v).speed(1.0).range(-360.0..=360.0));
+                }
+                ui.end_row();
+                ui.label("scale");
+                ui.add(egui::DragValue::new(&mut editor.gizmo.scale).speed(0.01).range(0.01..=100.0));
+                ui.end_row();
+            });
+            ui.horizontal(|ui| {
+                if ui.button("Paste copy").on_hover_text("a copy of the copied set (or the selection), moved by the gizmo").clicked() {
+                    actions.push(EditAction::Paste);
+                }
+                if ui.button("Move selection").clicked() {
+                    actions.push(EditAction::Transform);
+                }
+                if ui.button("Reset").clicked() {
+                    editor.gizmo = Default::default();
+                }
+            });
+            ui.separator();
+            ui.heading("Objects");
+            let rows = editor.objects();
+            if rows.is_empty() {
+                ui.label("no instance ids at this level");
+            }
+            egui::Grid::new("objects").num_columns(4).striped(true).show(ui, |ui| {
+                for row in rows {
+                    let mut visible = !row.hidden;
+                    if ui.checkbox(&mut visible, "").on_hover_text("visible").changed() {
+                        editor.set_hidden(row.id, !visible);
+                    }
+                    swatch(ui, row.id);
+                    let key = (editor.level, row.id);
+                    let mut name = editor.name(row.id);
+                    if ui.add(egui::TextEdit::singleline(&mut name).desired_width(90.0)).changed() {
+                        editor.names.insert(key, name);
+                    }
+                    let text = if row.selected > 0 { format!("{} ({} sel.)", row.count, row.selected) } else { row.count.to_string() };
+                    if ui.selectable_label(row.selected == row.count, text).on_hover_text(format!("id {}: click selects, shift adds, ctrl removes", row.id)).clicked() {
+                        let m = ui.input(|i| i.modifiers);
+                        let mode = if m.shift { ClickMode::Add } else if m.command || m.ctrl { ClickMode::Remove } else { ClickMode::Replace };
+                        actions.push(EditAction::SelectObject(row.id, mode));
+                    }
+                    ui.end_row();
+                }
+            });
+        });
+    }
+    actions
 }
 
 pub fn status_bar(ui: &mut egui::Ui, app: &ViewerApp) {
@@ -184,7 +345,10 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                     if ui.button("Pause").clicked() {
                         actions.push(Action::Command(Command::Pause));
                     }
-                } else if ui.add_enabled(state == RunState::Paused, egui::Button::new("Resume")).clicked() {
+                } else if ui
+                    .add_enabled(state == RunState::Paused, egui::Button::new(if session.has_unsaved_edits() { "Resume (drops the edits)" } else { "Resume" }))
+                    .clicked()
+                {
                     actions.push(Action::Command(Command::Resume));
                 }
                 let stoppable = matches!(state, RunState::Ready | RunState::Running | RunState::Paused);
@@ -214,10 +378,30 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
     actions
 }
 
-pub fn camera_panel(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOptions) {
-    egui::Panel::right("cameras").default_size(230.0).show(ui, |ui| {
+/// The right side: view and cameras, or selection and editing (one panel, so the viewport
+/// keeps its width).
+pub fn side_panel(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOptions) -> Vec<EditAction> {
+    let mut actions = Vec::new();
+    egui::Panel::right("cameras").default_size(250.0).show(ui, |ui| {
+        ui.horizontal(|ui| {
+            ui.selectable_value(&mut session.side_tab, SideTab::View, "View & cameras");
+            let selected = session.editor.as_ref().map(|e| e.selection.len()).unwrap_or(0);
+            let label = if selected > 0 { format!("Edit ({selected} sel.)") } else { "Edit".to_string() };
+            ui.selectable_value(&mut session.side_tab, SideTab::Edit, label);
+        });
+        ui.separator();
+        match session.side_tab {
+            SideTab::View => camera_contents(ui, session, options),
+            SideTab::Edit => actions = edit_contents(ui, session, options),
+        }
+    });
+    actions
+}
+
+fn camera_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOptions) {
+    {
         ui.heading("View");
-        ui.horizontal(|ui| mode_choice(ui, &mut options.mode));
+        ui.horizontal_wrapped(|ui| mode_choice(ui, &mut options.mode));
         if let Some(cam) = session.camera.as_mut() {
             ui.horizontal(|ui| {
                 ui.radio_value(&mut cam.mode, CameraMode::Orbit, "orbit");
@@ -281,7 +465,7 @@ pub fn camera_panel(ui: &mut egui::Ui, session: &mut Session, options: &mut AppO
                 }
             }
         });
-    });
+    }
 }
 
 #[cfg(test)]

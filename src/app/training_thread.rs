@@ -13,8 +13,9 @@ use anyhow::{bail, Context};
 use crate::cli::train::{initial_cloud, load_images, save_checkpoint};
 use crate::gpu::GpuContext;
 use crate::model::{ply, GaussianCloud};
-use crate::render::FlatParams;
-use crate::scene::{self, LoadOptions};
+use crate::edit::selection::FEATURE_DIM;
+use crate::render::{FlatParams, ParamGroup};
+use crate::scene::{self, LoadOptions, MaskLevel};
 use crate::train::{ImageView, TrainConfig, Trainer, ViewMetrics};
 
 /// How often the model is copied to the viewer while training runs.
@@ -98,6 +99,96 @@ pub struct Snapshot {
     pub params: Arc<FlatParams>,
     pub sh_degree: u32,
     pub background: [f32; 3],
+    /// The instance segmentation, when the model has one (trained with masks, or a file with
+    /// `instance_id*` and features).
+    pub segmentation: Option<Arc<SegmentationSnapshot>>,
+}
+
+/// Levels (16 feature channels each, in this order), their codebooks and per-Gaussian ids.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SegmentationSnapshot {
+    pub levels: Vec<MaskLevel>,
+    /// `codes × 16` values per level.
+    pub codebooks: Vec<Vec<f32>>,
+    /// Per level, `argmax_k F·c_k` of every Gaussian. Empty while training runs: they are only
+    /// computed for the snapshots sent when training pauses, stops or finishes (selection and
+    /// editing happen then), so live snapshots cost training nothing extra.
+    pub ids: Vec<Vec<u32>>,
+}
+
+impl SegmentationSnapshot {
+    pub fn has_ids(&self) -> bool {
+        !self.levels.is_empty() && self.ids.len() == self.levels.len()
+    }
+
+    pub fn codebook(&self, level: MaskLevel) -> Option<&[f32]> {
+        let i = self.levels.iter().position(|&l| l == level)?;
+        self.codebooks.get(i).map(Vec::as_slice)
+    }
+}
+
+impl Snapshot {
+    /// The model as a cloud, with the instance ids as `instance_id*` properties (what
+    /// `unilift train` writes), ready for editing and export.
+    pub fn cloud(&self) -> GaussianCloud {
+        let mut cloud = self.params.to_cloud(self.sh_degree);
+        if let Some(seg) = self.segmentation.as_deref().filter(|s| s.has_ids()) {
+            add_id_properties(&mut cloud, &seg.levels, &seg.ids);
+        }
+        cloud
+    }
+}
+
+/// Writes per-level ids as the `instance_id*` PLY properties, replacing existing ones.
+pub fn add_id_properties(cloud: &mut GaussianCloud, levels: &[MaskLevel], ids: &[Vec<u32>]) {
+    for (level, ids) in levels.iter().zip(ids) {
+        let name = crate::edit::instance_property(*level);
+        cloud.passthrough.retain(|p| p.name != name);
+        cloud.passthrough.push(ply::PassthroughProperty {
+            name: name.to_string(),
+            scalar: ply::PlyScalar::I32,
+            data: ids.iter().flat_map(|&i| (i as i32).to_le_bytes()).collect(),
+        });
+    }
+}
+
+/// Codebooks of a model opened from a file: the run folder's `codebook.json` when there is one,
+/// else one code per instance id, the unit mean feature of that id's Gaussians (scaled like
+/// `cluster_codebooks`, so the argmax is a nearest-direction rule and reproduces the ids).
+fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<SegmentationSnapshot> {
+    let levels = crate::edit::present_levels(cloud);
+    if levels.is_empty() || cloud.extra_channels < levels.len() * FEATURE_DIM {
+        return None;
+    }
+    let ids: Vec<Vec<u32>> = levels.iter().map(|&l| crate::edit::instance_ids(cloud, l).unwrap_or_default()).collect();
+    let dir = if path.is_dir() { Some(path.to_path_buf()) } else { path.parent().map(Path::to_path_buf) };
+    let from_file = dir.and_then(|d| crate::cli::train::read_codebooks(&d, &levels).ok());
+    let codebooks = from_file.unwrap_or_else(|| {
+        levels
+            .iter()
+            .enumerate()
+            .map(|(li, _)| {
+                let max_id = ids[li].iter().copied().filter(|&i| i != crate::edit::selection::NO_ID).max().unwrap_or(0) as usize;
+                let mut sums = vec![0.0f64; (max_id + 1) * FEATURE_DIM];
+                for (g, &id) in ids[li].iter().enumerate() {
+                    if id == crate::edit::selection::NO_ID {
+                        continue;
+                    }
+                    let f = &cloud.extra[g * cloud.extra_channels + li * FEATURE_DIM..][..FEATURE_DIM];
+                    for d in 0..FEATURE_DIM {
+                        sums[id as usize * FEATURE_DIM + d] += f[d] as f64;
+                    }
+                }
+                sums.chunks_exact(FEATURE_DIM)
+                    .flat_map(|c| {
+                        let norm = c.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
+                        c.iter().map(move |v| (v / norm * 10.0) as f32).collect::<Vec<_>>()
+                    })
+                    .collect()
+            })
+            .collect()
+    });
+    Some(SegmentationSnapshot { levels, codebooks, ids })
 }
 
 /// Training → UI.
@@ -178,7 +269,7 @@ impl Outbox {
 
 enum Job {
     Train { trainer: Box<Trainer>, test: Vec<ImageView>, config: TrainConfig },
-    View { cloud: GaussianCloud },
+    View { cloud: GaussianCloud, segmentation: Option<Arc<SegmentationSnapshot>> },
 }
 
 struct Worker {
@@ -202,10 +293,16 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
             }
             let train = load_images(&scene.train)?;
             let test = load_images(&scene.test)?;
-            let cloud = initial_cloud(&scene, config);
-            let trainer = Trainer::new(gpu, &cloud, train.clone(), (**config).clone())?;
+            let mut config = (**config).clone();
+            // As `unilift train`: segmentation whenever the scene has masks (every level it has).
+            let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? } else { Vec::new() };
+            if !levels.is_empty() {
+                config.extra_channels = levels.len() * FEATURE_DIM;
+            }
+            let cloud = initial_cloud(&scene, &config);
+            let trainer = Trainer::new(gpu, &cloud, train.clone(), config.clone())?.with_segmentation(levels)?;
             let loaded = Loaded { name, train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings.clone() };
-            (Job::Train { trainer: Box::new(trainer), test, config: (**config).clone() }, loaded)
+            (Job::Train { trainer: Box::new(trainer), test, config }, loaded)
         }
         Source::Model { path } => {
             let cloud = crate::cli::render::load_model(path)?;
@@ -213,7 +310,8 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
                 bail!("{}: the model has no Gaussians", path.display());
             }
             let (train, test, warnings) = run_scene_views(path);
-            (Job::View { cloud }, Loaded { name, train, test, iterations: 0, warnings })
+            let segmentation = model_segmentation(path, &cloud).map(Arc::new);
+            (Job::View { cloud, segmentation }, Loaded { name, train, test, iterations: 0, warnings })
         }
     };
     out.send(Message::Loaded(Arc::new(loaded)));
@@ -317,13 +415,14 @@ impl Worker {
                 save_checkpoint(&dir, &trainer.checkpoint()?)?;
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
                     .with_context(|| format!("writing {}", dir.join("config.json").display()))?;
-                ply::write_ply(&dir.join("point_cloud.ply"), &trainer.cloud()?)?;
+                crate::cli::train::save_codebooks(&dir, trainer)?;
+                ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer)?)?;
                 out.send(Message::Saved(dir));
             }
             Command::Export(path) => {
                 match &self.job {
-                    Job::Train { trainer, .. } => ply::write_ply(&path, &trainer.cloud()?)?,
-                    Job::View { cloud } => ply::write_ply(&path, cloud)?,
+                    Job::Train { trainer, .. } => ply::write_ply(&path, &trained_cloud(trainer)?)?,
+                    Job::View { cloud, .. } => ply::write_ply(&path, cloud)?,
                 }
                 out.send(Message::Saved(path));
             }
@@ -379,17 +478,47 @@ impl Worker {
     fn snapshot(&mut self, out: &Outbox) -> anyhow::Result<()> {
         self.last_snapshot = Instant::now();
         let snapshot = match &self.job {
-            Job::Train { trainer, config, .. } => Snapshot {
-                iteration: trainer.step_count(),
-                params: Arc::new(trainer.model().download_flat(&self.gpu)?),
-                sh_degree: config.active_sh_degree(trainer.step_count()),
-                background: config.background,
+            Job::Train { trainer, config, .. } => {
+                let segmentation = match trainer.segmentation() {
+                    Some(seg) => {
+                        let ids = if self.state == RunState::Running && !trainer.is_done() {
+                            Vec::new()
+                        } else {
+                            seg.ids(trainer.model().buffer(ParamGroup::Extra), trainer.num_gaussians(), config.extra_channels)?
+                        };
+                        Some(Arc::new(SegmentationSnapshot { levels: seg.levels.clone(), codebooks: seg.codebook_values()?, ids }))
+                    }
+                    None => None,
+                };
+                Snapshot {
+                    iteration: trainer.step_count(),
+                    params: Arc::new(trainer.model().download_flat(&self.gpu)?),
+                    sh_degree: config.active_sh_degree(trainer.step_count()),
+                    background: config.background,
+                    segmentation,
+                }
+            }
+            Job::View { cloud, segmentation } => Snapshot {
+                iteration: 0,
+                params: Arc::new(FlatParams::from_cloud(cloud)),
+                sh_degree: cloud.sh_degree,
+                background: [0.0; 3],
+                segmentation: segmentation.clone(),
             },
-            Job::View { cloud } => Snapshot { iteration: 0, params: Arc::new(FlatParams::from_cloud(cloud)), sh_degree: cloud.sh_degree, background: [0.0; 3] },
         };
         out.send(Message::Snapshot(snapshot));
         Ok(())
     }
+}
+
+/// The trained model with its per-Gaussian instance ids (as `unilift train` writes it).
+fn trained_cloud(trainer: &Trainer) -> anyhow::Result<GaussianCloud> {
+    let mut cloud = trainer.cloud()?;
+    if let Some(seg) = trainer.segmentation() {
+        let ids = seg.ids(trainer.model().buffer(ParamGroup::Extra), cloud.len(), cloud.extra_channels)?;
+        add_id_properties(&mut cloud, &seg.levels, &ids);
+    }
+    Ok(cloud)
 }
 
 /// Iterations per second over roughly the last second.

@@ -6,6 +6,7 @@
 //! would wait for training. Requests overwrite each other (only the newest camera matters), so
 //! the viewport renders as fast as the GPU allows and the UI never waits for it.
 
+use std::path::PathBuf;
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -15,7 +16,8 @@ use eframe::egui_wgpu;
 
 use crate::cli::render::Mode;
 use crate::gpu::{GpuContext, GpuError};
-use crate::render::{FlatParams, GpuGaussians, Rasterizer, RenderSettings};
+use crate::gpu::kernel::{read_buffers, storage_buffer, storage_from};
+use crate::render::{FlatParams, GpuGaussians, ParamGroup, Rasterizer, RenderSettings};
 use crate::scene::Camera;
 
 pub type SharedRenderer = Arc<egui::mutex::RwLock<egui_wgpu::Renderer>>;
@@ -31,6 +33,36 @@ pub struct RenderRequest {
     pub camera: Camera,
     pub mode: Mode,
     pub settings: RenderSettings,
+    /// The level shown by the feature modes (ids, PCA, uncertainty); `None` without features.
+    pub features: Option<FeatureView>,
+    /// The instance mask of the snapped training view at that level (uncertainty mode).
+    pub mask: Option<PathBuf>,
+}
+
+/// One mask level's 16 feature channels and its codebook.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FeatureView {
+    pub offset: usize,
+    /// `codes × 16` values.
+    pub codebook: Arc<Vec<f32>>,
+}
+
+/// Display-only replacements of the model's colour (SH DC) and opacity, for the selection
+/// highlight and hidden objects: two small buffers are rewritten instead of the whole model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Overlay {
+    pub sh_dc: Vec<f32>,
+    pub opacity: Vec<f32>,
+}
+
+/// The rendered feature of one pixel of the frame on screen (a click).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Picked {
+    pub ticket: u64,
+    /// All extra channels of the pixel (empty when the pixel is outside the frame).
+    pub features: Vec<f32>,
+    /// Accumulated opacity at the pixel (≈ 0 over the background).
+    pub alpha: f32,
 }
 
 /// What the render thread last produced.
@@ -46,6 +78,8 @@ pub struct FrameInfo {
     pub frame_ms: f64,
     pub frames: u64,
     pub error: Option<String>,
+    /// Why the requested mode shows something else (e.g. uncertainty without a mask).
+    pub note: Option<String>,
     /// The texture egui shows (for tests and screenshots to read back).
     pub texture: Option<wgpu::Texture>,
 }
@@ -53,7 +87,10 @@ pub struct FrameInfo {
 #[derive(Default)]
 struct Inbox {
     model: Option<(u64, Arc<FlatParams>)>,
+    /// Applies to the newest model (generations count with the models').
+    overlay: Option<(u64, Option<Arc<Overlay>>)>,
     request: Option<(u64, RenderRequest)>,
+    picks: Vec<(u64, u32, u32)>,
     /// Something else (training) needs the GPU queue too.
     share_gpu: bool,
     shutdown: bool,
@@ -64,6 +101,7 @@ struct Shared {
     wake: Condvar,
     info: Mutex<FrameInfo>,
     rendered: Condvar,
+    picked: Mutex<Vec<Picked>>,
 }
 
 pub struct Viewport {
@@ -73,6 +111,7 @@ pub struct Viewport {
     thread: Option<JoinHandle<()>>,
     next_request: u64,
     next_model: u64,
+    next_pick: u64,
     last_request: Option<RenderRequest>,
 }
 
@@ -88,13 +127,19 @@ impl Viewport {
         let placeholder = present.texture(gpu, 1, 1);
         let view = placeholder.create_view(&Default::default());
         let texture_id = renderer.write().register_native_texture(&gpu.device, &view, wgpu::FilterMode::Linear);
-        let shared = Arc::new(Shared { inbox: Mutex::new(Inbox::default()), wake: Condvar::new(), info: Mutex::new(FrameInfo::default()), rendered: Condvar::new() });
+        let shared = Arc::new(Shared {
+            inbox: Mutex::new(Inbox::default()),
+            wake: Condvar::new(),
+            info: Mutex::new(FrameInfo::default()),
+            rendered: Condvar::new(),
+            picked: Mutex::new(Vec::new()),
+        });
         let worker = Worker { gpu: gpu.clone(), shared: shared.clone(), renderer: renderer.clone(), texture_id, present, repaint };
         let thread = std::thread::Builder::new().name("unilift-viewport".into()).spawn(move || worker.run()).ok();
         if thread.is_none() {
             lock(&shared.info).error = Some("could not start the render thread".into());
         }
-        Viewport { shared, texture_id, renderer, thread, next_request: 0, next_model: 0, last_request: None }
+        Viewport { shared, texture_id, renderer, thread, next_request: 0, next_model: 0, next_pick: 0, last_request: None }
     }
 
     pub fn texture_id(&self) -> egui::TextureId {
@@ -108,6 +153,31 @@ impl Viewport {
         inbox.model = Some((self.next_model, params));
         self.shared.wake.notify_one();
         self.next_model
+    }
+
+    /// Replaces the display colour and opacity of the current model (`None`: the model's own).
+    /// Ignored by the render thread when the sizes do not match the model.
+    pub fn set_overlay(&mut self, overlay: Option<Arc<Overlay>>) -> u64 {
+        self.next_model += 1;
+        let mut inbox = lock(&self.shared.inbox);
+        inbox.overlay = Some((self.next_model, overlay));
+        self.shared.wake.notify_one();
+        self.next_model
+    }
+
+    /// Asks for the rendered feature at pixel (x, y) of the frame now on screen; the answer
+    /// arrives in [`take_picked`](Self::take_picked) with the returned ticket. Only that pixel is
+    /// read back.
+    pub fn pick(&mut self, x: u32, y: u32) -> u64 {
+        self.next_pick += 1;
+        let mut inbox = lock(&self.shared.inbox);
+        inbox.picks.push((self.next_pick, x, y));
+        self.shared.wake.notify_one();
+        self.next_pick
+    }
+
+    pub fn take_picked(&self) -> Vec<Picked> {
+        std::mem::take(&mut *lock(&self.shared.picked))
     }
 
     /// Asks for a frame; a request equal to the previous one is dropped. Returns its generation.
@@ -173,19 +243,23 @@ struct Worker {
 impl Worker {
     fn run(self) {
         let mut model: Option<(u64, GpuGaussians)> = None;
+        let mut params: Option<Arc<FlatParams>> = None;
         let mut request: Option<(u64, RenderRequest)> = None;
         let mut rasterizer: Option<Rasterizer> = None;
         let mut texture: Option<wgpu::Texture> = None;
+        let mut features = FeatureState::new(&self.gpu);
+        // Size of the frame in the rasterizer's outputs (what a pick reads).
+        let mut rendered_size: Option<(u32, u32)> = None;
         // When the last frame ended and how long it took (spacing of model-only frames).
         let mut last_frame = (Instant::now(), Duration::ZERO);
         loop {
-            let (new_model, new_request) = {
+            let new_model = {
                 let mut inbox = lock(&self.shared.inbox);
                 loop {
                     if inbox.shutdown {
                         return;
                     }
-                    if inbox.request.is_some() {
+                    if inbox.request.is_some() || inbox.overlay.is_some() || !inbox.picks.is_empty() {
                         break;
                     }
                     if inbox.model.is_some() {
@@ -201,27 +275,61 @@ impl Worker {
                     }
                     inbox = self.shared.wake.wait(inbox).unwrap_or_else(|e| e.into_inner());
                 }
-                (inbox.model.take(), inbox.request.take())
+                (inbox.model.take(), inbox.overlay.take(), inbox.request.take(), std::mem::take(&mut inbox.picks))
             };
-            if let Some((generation, params)) = new_model {
-                match GpuGaussians::upload_flat(&self.gpu, &params) {
-                    Ok(m) => model = Some((generation, m)),
+            let (new_model, new_overlay, new_request, picks) = new_model;
+            // Picks first: they refer to the frame on screen, which the next render replaces.
+            for (ticket, x, y) in picks {
+                let picked = match (rasterizer.as_ref(), rendered_size) {
+                    (Some(r), Some(size)) => self.pick(r, size, ticket, x, y),
+                    _ => Ok(Picked { ticket, features: Vec::new(), alpha: 0.0 }),
+                };
+                match picked {
+                    Ok(p) => lock(&self.shared.picked).push(p),
                     Err(e) => self.fail(e),
                 }
+            }
+            let had_picks = lock(&self.shared.picked).len();
+            if let Some((generation, p)) = new_model {
+                match GpuGaussians::upload_flat(&self.gpu, &p) {
+                    Ok(m) => {
+                        model = Some((generation, m));
+                        params = Some(p);
+                    }
+                    Err(e) => self.fail(e),
+                }
+            }
+            if let (Some((generation, overlay)), Some((model_gen, m)), Some(p)) = (new_overlay, model.as_mut(), params.as_ref()) {
+                // No overlay: the model's own colour and opacity again.
+                let (dc, opacity) = match overlay.as_deref() {
+                    Some(o) if o.sh_dc.len() == m.count * 3 && o.opacity.len() == m.count => (o.sh_dc.as_slice(), o.opacity.as_slice()),
+                    _ => (p.groups[4].as_slice(), p.groups[3].as_slice()),
+                };
+                if dc.len() == m.count * 3 {
+                    self.gpu.queue.write_buffer(m.buffer(ParamGroup::ShDc), 0, bytemuck::cast_slice(dc));
+                    self.gpu.queue.write_buffer(m.buffer(ParamGroup::Opacity), 0, bytemuck::cast_slice(opacity));
+                }
+                *model_gen = generation;
             }
             if new_request.is_some() {
                 request = new_request;
             }
             let (Some((model_gen, m)), Some((request_gen, req))) = (&model, &request) else {
+                if had_picks > 0 {
+                    (self.repaint)();
+                }
                 continue;
             };
             if rasterizer.as_ref().is_none_or(|r| r.extra_channels() != m.extra_channels) {
                 rasterizer = Some(Rasterizer::new(&self.gpu, m.extra_channels));
+                rendered_size = None;
             }
             let Some(r) = rasterizer.as_mut() else { continue };
             let started = Instant::now();
-            match self.render(r, m, req, &mut texture) {
+            let mut note = None;
+            match self.render(r, m, params.as_deref(), req, &mut texture, &mut features, &mut note) {
                 Ok(()) => {
+                    rendered_size = Some((req.camera.width, req.camera.height));
                     let ms = started.elapsed().as_secs_f64() * 1e3;
                     let mut info = lock(&self.shared.info);
                     info.frame_ms = if info.frames == 0 { ms } else { 0.8 * info.frame_ms + 0.2 * ms };
@@ -232,6 +340,7 @@ impl Worker {
                     info.height = req.camera.height;
                     info.num_gaussians = m.count;
                     info.error = None;
+                    info.note = note;
                     info.texture = texture.clone();
                 }
                 Err(e) => self.fail(e),
@@ -248,7 +357,43 @@ impl Worker {
         (self.repaint)();
     }
 
-    fn render(&self, r: &mut Rasterizer, model: &GpuGaussians, req: &RenderRequest, texture: &mut Option<wgpu::Texture>) -> Result<(), GpuError> {
+    /// Copies one pixel's extra channels and transmittance out of the last frame's outputs.
+    fn pick(&self, r: &Rasterizer, (w, h): (u32, u32), ticket: u64, x: u32, y: u32) -> Result<Picked, GpuError> {
+        if x >= w || y >= h {
+            return Ok(Picked { ticket, features: Vec::new(), alpha: 0.0 });
+        }
+        let pixel = (y * w + x) as u64;
+        let channels = r.extra_channels() as u64;
+        let out = r.outputs();
+        let bytes = (channels + 1) * 4;
+        let dst = self.gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("picked pixel"),
+            size: bytes.next_multiple_of(16),
+            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.gpu.device.create_command_encoder(&Default::default());
+        if channels > 0 {
+            encoder.copy_buffer_to_buffer(&out.extra, pixel * channels * 4, &dst, 0, channels * 4);
+        }
+        encoder.copy_buffer_to_buffer(&out.transmittance, pixel * 4, &dst, channels * 4, 4);
+        let read = read_buffers(&self.gpu, encoder, &[(&dst, bytes)])?;
+        let values: Vec<f32> = bytemuck::pod_collect_to_vec(&read[0]);
+        let alpha = 1.0 - values[channels as usize];
+        Ok(Picked { ticket, features: values[..channels as usize].to_vec(), alpha })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn render(
+        &self,
+        r: &mut Rasterizer,
+        model: &GpuGaussians,
+        params: Option<&FlatParams>,
+        req: &RenderRequest,
+        texture: &mut Option<wgpu::Texture>,
+        features: &mut FeatureState,
+        note: &mut Option<String>,
+    ) -> Result<(), GpuError> {
         let (w, h) = (req.camera.width, req.camera.height);
         if w == 0 || h == 0 {
             return Ok(());
@@ -262,7 +407,8 @@ impl Worker {
             *texture = Some(self.present.texture(&self.gpu, w, h));
         }
         let Some(tex) = texture.as_ref() else { return Ok(()) };
-        self.present.run(&self.gpu, r, tex, req.mode);
+        let mode = features.prepare(&self.gpu, r, params, req, note)?;
+        self.present.run(&self.gpu, r, tex, mode, features);
         // Wait for the frame: gives an honest frame time and never queues more than one frame.
         self.gpu.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(e.to_string()))?;
         if resized {
@@ -302,6 +448,10 @@ impl Present {
                 buffer(2, read),
                 buffer(3, read),
                 buffer(4, wgpu::BufferBindingType::Storage { read_only: false }),
+                buffer(6, read),
+                buffer(7, read),
+                buffer(8, read),
+                buffer(9, read),
                 wgpu::BindGroupLayoutEntry {
                     binding: 5,
                     visibility: wgpu::ShaderStages::COMPUTE,
@@ -334,7 +484,7 @@ impl Present {
             depth_range: pipeline("depth_range"),
             present: pipeline("present"),
             layout,
-            params: uniform("present params", 16),
+            params: uniform("present params", 32),
             depth_bits: device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("depth range"),
                 size: 8,
@@ -357,16 +507,19 @@ impl Present {
         })
     }
 
-    fn run(&self, gpu: &GpuContext, r: &Rasterizer, texture: &wgpu::Texture, mode: Mode) {
+    fn run(&self, gpu: &GpuContext, r: &Rasterizer, texture: &wgpu::Texture, mode: Mode, f: &FeatureState) {
         let (w, h) = (texture.width(), texture.height());
         let mode_id: u32 = match mode {
             Mode::Rgb => 0,
             Mode::Depth => 1,
             Mode::Alpha => 2,
-            // Feature views (ids, PCA) are not shown by the viewport yet: fall back to colour.
-            Mode::Ids | Mode::Pca | Mode::Uncertainty => 0,
+            Mode::Ids => 3,
+            Mode::Pca => 4,
+            Mode::Uncertainty => 5,
         };
-        gpu.queue.write_buffer(&self.params, 0, bytemuck::cast_slice(&[w, h, mode_id, 0]));
+        let feature_mode = mode_id >= 3;
+        let channels = r.extra_channels() as u32;
+        gpu.queue.write_buffer(&self.params, 0, bytemuck::cast_slice(&[w, h, mode_id, channels, f.offset as u32, f.codes as u32, 0, 0]));
         gpu.queue.write_buffer(&self.depth_bits, 0, bytemuck::cast_slice(&[u32::MAX, 0u32]));
         let out = r.outputs();
         let view = texture.create_view(&Default::default());
@@ -380,6 +533,10 @@ impl Present {
                 wgpu::BindGroupEntry { binding: 3, resource: out.transmittance.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 4, resource: self.depth_bits.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 5, resource: wgpu::BindingResource::TextureView(&view) },
+                wgpu::BindGroupEntry { binding: 6, resource: if feature_mode && channels > 0 { out.extra.as_entire_binding() } else { f.dummy.as_entire_binding() } },
+                wgpu::BindGroupEntry { binding: 7, resource: f.codebook.as_ref().map(|c| &c.1).unwrap_or(&f.dummy).as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 8, resource: f.aux.as_ref().unwrap_or(&f.dummy).as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 9, resource: f.pca.as_ref().map(|p| &p.2).unwrap_or(&f.dummy).as_entire_binding() },
             ],
         });
         let mut encoder = gpu.device.create_command_encoder(&Default::default());
@@ -396,6 +553,99 @@ impl Present {
         }
         gpu.queue.submit([encoder.finish()]);
     }
+}
+
+/// The feature modes' inputs on the GPU: the shown level's codebook, a PCA basis of the
+/// per-Gaussian features (fitted once per model, so colours agree across views), and the
+/// uncertainty map of the current frame.
+struct FeatureState {
+    dummy: wgpu::Buffer,
+    offset: usize,
+    codes: usize,
+    codebook: Option<(Arc<Vec<f32>>, wgpu::Buffer)>,
+    /// (model identity, offset, [mean 16, basis 3×16, lo 3, pad, hi 3, pad]).
+    pca: Option<(usize, usize, wgpu::Buffer)>,
+    aux: Option<wgpu::Buffer>,
+    mask: Option<(PathBuf, u32, u32, Vec<u16>)>,
+}
+
+impl FeatureState {
+    fn new(gpu: &GpuContext) -> FeatureState {
+        FeatureState { dummy: storage_buffer(gpu, "unused", 16), offset: 0, codes: 0, codebook: None, pca: None, aux: None, mask: None }
+    }
+
+    /// Uploads what `req.mode` needs and returns the mode to present (colour, with a note,
+    /// when the model or view lacks what the feature mode needs).
+    fn prepare(&mut self, gpu: &GpuContext, r: &Rasterizer, params: Option<&FlatParams>, req: &RenderRequest, note: &mut Option<String>) -> Result<Mode, GpuError> {
+        if !matches!(req.mode, Mode::Ids | Mode::Pca | Mode::Uncertainty) {
+            return Ok(req.mode);
+        }
+        let channels = r.extra_channels();
+        let Some(fv) = req.features.as_ref().filter(|f| f.offset + 16 <= channels && f.codebook.len() >= 16) else {
+            *note = Some("this model has no instance features: showing colour".into());
+            return Ok(Mode::Rgb);
+        };
+        self.offset = fv.offset;
+        if self.codebook.as_ref().is_none_or(|(c, _)| !Arc::ptr_eq(c, &fv.codebook) && **c != *fv.codebook) {
+            self.codebook = Some((fv.codebook.clone(), storage_from(gpu, "viewport codebook", &fv.codebook)));
+        }
+        self.codes = fv.codebook.len() / 16;
+        match req.mode {
+            Mode::Pca => {
+                let Some(p) = params else { return Ok(Mode::Rgb) };
+                let identity = p as *const FlatParams as usize ^ p.count;
+                if self.pca.as_ref().is_none_or(|(id, off, _)| *id != identity || *off != fv.offset) {
+                    self.pca = Some((identity, fv.offset, storage_from(gpu, "pca basis", &pca_basis(p, fv.offset))));
+                }
+            }
+            Mode::Uncertainty => {
+                let Some(path) = &req.mask else {
+                    *note = Some("uncertainty needs the masks of a training view: snap to a training camera".into());
+                    return Ok(Mode::Rgb);
+                };
+                let (w, h) = (req.camera.width, req.camera.height);
+                if self.mask.as_ref().is_none_or(|(p, mw, mh, _)| p != path || *mw != w || *mh != h) {
+                    match crate::scene::masks::load_mask(path, w, h) {
+                        Ok(m) => self.mask = Some((path.clone(), w, h, m)),
+                        Err(e) => {
+                            *note = Some(format!("no uncertainty map: {e}"));
+                            return Ok(Mode::Rgb);
+                        }
+                    }
+                }
+                let Some((_, _, _, mask)) = &self.mask else { return Ok(Mode::Rgb) };
+                let map = crate::train::filter::uncertainty_map(gpu, &r.outputs().extra, channels, fv.offset, mask)?;
+                if self.aux.as_ref().is_none_or(|b| b.size() < (map.len() * 4) as u64) {
+                    self.aux = Some(storage_buffer(gpu, "uncertainty map", (map.len() * 4) as u64));
+                }
+                if let Some(b) = &self.aux {
+                    gpu.queue.write_buffer(b, 0, bytemuck::cast_slice(&map));
+                }
+            }
+            _ => {}
+        }
+        Ok(req.mode)
+    }
+}
+
+/// PCA of the per-Gaussian features at `offset` (as `unilift render --mode pca`), packed for the
+/// present kernel: mean, three axes, and the 1st / 99th percentile of each projection.
+fn pca_basis(p: &FlatParams, offset: usize) -> Vec<f32> {
+    let c = p.extra_channels;
+    let feats: Vec<[f32; 16]> = p.groups[6].chunks_exact(c.max(1)).map(|f| std::array::from_fn(|k| f.get(offset + k).copied().unwrap_or(0.0))).collect();
+    let (mean, basis) = crate::eval::pca::principal_components(&feats);
+    let mut out = vec![0.0f32; 72];
+    out[..16].copy_from_slice(&mean);
+    for a in 0..3 {
+        out[16 + a * 16..32 + a * 16].copy_from_slice(&basis[a]);
+        let mut proj: Vec<f32> = feats.iter().map(|f| (0..16).map(|k| (f[k] - mean[k]) * basis[a][k]).sum()).collect();
+        proj.sort_by(|x, y| x.partial_cmp(y).unwrap_or(std::cmp::Ordering::Equal));
+        if !proj.is_empty() {
+            out[64 + a] = proj[proj.len() / 100];
+            out[68 + a] = proj[proj.len() * 99 / 100];
+        }
+    }
+    out
 }
 
 /// Reads an rgba8 texture back (tests, screenshots): `width × height × 4` bytes, rows unpadded.

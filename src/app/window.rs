@@ -9,15 +9,17 @@ use std::time::Duration;
 
 use eframe::egui;
 
+use super::editor::{ClickMode, Editor};
 use super::panels;
 use super::recent::RecentFiles;
 use super::training_thread::{Command, Loaded, Message, RunState, Snapshot, Source, Stats, TrainingHandle};
 use super::viewer::{frame_scene, CameraMode, ViewerCamera};
-use super::viewport::{FrameInfo, RenderRequest, SharedRenderer, Viewport};
+use super::viewport::{FeatureView, FrameInfo, Picked, RenderRequest, SharedRenderer, Viewport};
 use crate::cli::render::Mode;
 use crate::gpu::GpuContext;
 use crate::render::RenderSettings;
-use crate::scene::{Camera, LoadOptions};
+use crate::model::ply;
+use crate::scene::{Camera, LoadOptions, MaskLevel};
 use crate::train::{ImageView, TrainConfig, ViewMetrics};
 
 /// How scenes opened from the File menu are trained, and how the viewer starts.
@@ -36,9 +38,15 @@ pub struct AppOptions {
 
 impl Default for AppOptions {
     fn default() -> Self {
-        AppOptions { load: LoadOptions::default(), config: TrainConfig::default(), autostart: true, eval_every: 200, max_side: 512, mode: Mode::Rgb }
+        // The codebook terms on 16k sampled pixels per view instead of all: the viewer trains
+        // interactively on slow (CPU) GPUs; `unilift train` keeps the released default (all).
+        let config = TrainConfig { codebook_pixels: APP_CODEBOOK_PIXELS, ..TrainConfig::default() };
+        AppOptions { load: LoadOptions::default(), config, autostart: true, eval_every: 200, max_side: 512, mode: Mode::Rgb }
     }
 }
+
+/// `TrainConfig::codebook_pixels` of scenes the viewer trains.
+pub const APP_CODEBOOK_PIXELS: usize = 16384;
 
 /// How long after the last camera motion the viewport renders at half resolution.
 const INTERACTIVE_SECONDS: f64 = 0.3;
@@ -61,6 +69,46 @@ pub enum Pick {
     OpenRun,
     SaveRun,
     ExportPly,
+    Export(ExportKind),
+}
+
+/// What File ▸ Export writes from the editor (all PLY, written atomically on a helper thread).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportKind {
+    /// The edited scene: standard properties, features (`obj_dc_*`) and `instance_id*`.
+    Scene,
+    /// The selected Gaussians alone, with features and ids.
+    Selection,
+    /// The edited scene with the standard 3DGS properties only.
+    Clean,
+}
+
+/// What the right-hand panel shows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SideTab {
+    View,
+    Edit,
+}
+
+/// An editing command (menus, panels, keys). While training runs, it pauses training and waits
+/// for the paused model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum EditAction {
+    Undo,
+    Redo,
+    Delete,
+    Isolate,
+    Copy,
+    Paste,
+    /// Move the selection by the gizmo.
+    Transform,
+    PlaceOnSurface,
+    SelectAll,
+    SelectNone,
+    Invert,
+    GrowSimilar,
+    /// An object-list click: that object alone, added or removed.
+    SelectObject(u32, ClickMode),
 }
 
 /// Something the user must confirm before work is lost.
@@ -95,6 +143,20 @@ pub struct Session {
     /// egui time of the last camera motion (interactive resolution).
     last_motion: Option<f64>,
     gt_textures: HashMap<ViewRef, egui::TextureHandle>,
+    /// Selection and edits; exists whenever training is not running (see `pump`).
+    pub editor: Option<Editor>,
+    /// Level of the feature views and of clicks.
+    pub level: MaskLevel,
+    /// Clicks sent to the render thread (ticket, mode) and answers waiting for an editor.
+    pending_picks: Vec<(u64, ClickMode)>,
+    waiting_picks: Vec<(Picked, ClickMode)>,
+    waiting_edits: Vec<EditAction>,
+    /// (editor generation, cloud generation, display generation) the viewport shows.
+    shown: Option<(u64, u64, u64)>,
+    editor_serial: u64,
+    /// Where the viewport image is drawn, in points (clicks map through it).
+    pub image_rect: Option<egui::Rect>,
+    pub side_tab: SideTab,
 }
 
 impl Session {
@@ -124,9 +186,134 @@ impl Session {
         self.views(r.test).get(r.index)
     }
 
-    /// Training is running or paused with results that no file holds.
+    /// Training results or edits that no file holds.
     pub fn has_unsaved_work(&self) -> bool {
-        self.source.trains() && self.unsaved && matches!(self.state, RunState::Running | RunState::Paused | RunState::Finished | RunState::Stopped)
+        let training = self.source.trains() && self.unsaved && matches!(self.state, RunState::Running | RunState::Paused | RunState::Finished | RunState::Stopped);
+        training || self.has_unsaved_edits()
+    }
+
+    pub fn has_unsaved_edits(&self) -> bool {
+        self.editor.as_ref().is_some_and(Editor::is_dirty)
+    }
+
+    /// Levels with features and codebooks (from the latest snapshot).
+    pub fn levels(&self) -> Vec<MaskLevel> {
+        self.snapshot.as_ref().and_then(|s| s.segmentation.as_ref()).map(|s| s.levels.clone()).unwrap_or_default()
+    }
+
+    /// The chosen level's channels and codebook, for the feature views.
+    fn feature_view(&self) -> Option<FeatureView> {
+        let seg = self.snapshot.as_ref()?.segmentation.as_ref()?;
+        let index = seg.levels.iter().position(|&l| l == self.level)?;
+        Some(FeatureView { offset: index * 16, codebook: Arc::new(seg.codebooks.get(index)?.clone()) })
+    }
+
+    /// The snapped view's mask at the chosen level (the uncertainty map needs it).
+    fn mask_path(&self) -> Option<PathBuf> {
+        let view = self.view(self.snapped?)?;
+        view.masks.iter().find(|(l, _)| *l == self.level).map(|(_, p)| p.clone())
+    }
+
+    /// Whenever training is not running, the latest snapshot is editable.
+    fn ensure_editor(&mut self) {
+        if self.editor.is_some() || matches!(self.state, RunState::Running | RunState::Loading | RunState::Failed) {
+            return;
+        }
+        let Some(snapshot) = self.snapshot.as_ref() else { return };
+        let mut editor = Editor::new(snapshot);
+        editor.set_level(self.level);
+        self.editor = Some(editor);
+        self.editor_serial += 1;
+        self.shown = None;
+    }
+
+    /// A click at render pixel (x, y) of the frame on screen. Training is paused first if it
+    /// runs: selection and edits need a fixed model.
+    pub fn click_pixel(&mut self, x: u32, y: u32, mode: ClickMode) {
+        if self.state == RunState::Running {
+            self.send(Command::Pause);
+        }
+        self.side_tab = SideTab::Edit;
+        let ticket = self.viewport.pick(x, y);
+        self.pending_picks.push((ticket, mode));
+    }
+
+    /// Applies the answers of the render thread to clicks; returns status lines.
+    fn resolve_picks(&mut self) -> Vec<String> {
+        for p in self.viewport.take_picked() {
+            if let Some(i) = self.pending_picks.iter().position(|(t, _)| *t == p.ticket) {
+                let (_, mode) = self.pending_picks.remove(i);
+                self.waiting_picks.push((p, mode));
+            }
+        }
+        let Some(editor) = self.editor.as_mut() else { return Vec::new() };
+        let mut lines: Vec<String> = self.waiting_picks.drain(..).map(|(p, mode)| editor.click(&p, mode)).collect();
+        for a in std::mem::take(&mut self.waiting_edits) {
+            if let Some(line) = self.edit(a) {
+                lines.push(line);
+            }
+        }
+        lines
+    }
+
+    /// Runs an editing command; returns a status line (errors start with "cannot").
+    pub fn edit(&mut self, action: EditAction) -> Option<String> {
+        let up = self.camera.as_ref().map(|c| c.home.up).unwrap_or(glam::Vec3::Z);
+        let Some(editor) = self.editor.as_mut() else {
+            if self.state == RunState::Running {
+                self.send(Command::Pause);
+                self.waiting_edits.push(action);
+                return Some("training paused for editing".into());
+            }
+            return Some("cannot edit: no model yet".into());
+        };
+        let result = match action {
+            EditAction::Undo => editor.undo().map(|t| t.unwrap_or_else(|| "nothing to undo".into())),
+            EditAction::Redo => editor.redo().map(|t| t.unwrap_or_else(|| "nothing to redo".into())),
+            EditAction::Delete => editor.delete(),
+            EditAction::Isolate => editor.isolate(),
+            EditAction::Copy => editor.copy(),
+            EditAction::Paste => editor.paste(),
+            EditAction::Transform => editor.transform_selection(),
+            EditAction::PlaceOnSurface => editor.place_on_surface(up),
+            EditAction::SelectAll => Ok(editor.select_all()).map(|_| format!("{} selected", editor.selection.len())),
+            EditAction::SelectNone => Ok(editor.select_none()).map(|_| "selection cleared".into()),
+            EditAction::Invert => Ok(editor.invert()).map(|_| format!("{} selected", editor.selection.len())),
+            EditAction::GrowSimilar => editor.grow_similar().map(|_| format!("{} selected", editor.selection.len())),
+            EditAction::SelectObject(id, mode) => {
+                let object = editor.select_ids(id);
+                let sel = match mode {
+                    ClickMode::Replace => object,
+                    ClickMode::Add => editor.selection.union(&object),
+                    ClickMode::Remove => editor.selection.subtract(&object),
+                };
+                editor.set_selection(sel);
+                Ok(format!("{} selected", editor.selection.len()))
+            }
+        };
+        Some(result.unwrap_or_else(|e| format!("cannot: {e}")))
+    }
+
+    /// Sends the editor's model and overlay to the viewport when they changed.
+    fn sync_viewport(&mut self) {
+        let Some(editor) = self.editor.as_mut() else { return };
+        let key = (self.editor_serial, editor.cloud_generation, editor.display_generation);
+        let Some(shown) = self.shown else {
+            // A fresh editor shares the snapshot's parameters, which the viewport has.
+            self.shown = Some(key);
+            if let Some(o) = editor.overlay() {
+                self.viewport.set_overlay(Some(Arc::new(o)));
+            }
+            return;
+        };
+        if shown == key {
+            return;
+        }
+        if shown.0 != key.0 || shown.1 != key.1 {
+            self.viewport.set_model(editor.flat());
+        }
+        self.viewport.set_overlay(editor.overlay().map(Arc::new));
+        self.shown = Some(key);
     }
 
     /// Snaps the viewport to a training or test camera.
@@ -181,6 +368,8 @@ pub struct ViewerApp {
     pub error_popup: Option<String>,
     pub confirm: Option<Confirm>,
     dialog: Option<Receiver<(Pick, Option<PathBuf>)>>,
+    /// Exports being written on helper threads: (kind, editor serial, cloud generation, answer).
+    exports: Vec<(ExportKind, u64, u64, Receiver<Result<PathBuf, String>>)>,
     quit_confirmed: bool,
 }
 
@@ -197,6 +386,7 @@ impl ViewerApp {
             error_popup: None,
             confirm: None,
             dialog: None,
+            exports: Vec::new(),
             quit_confirmed: false,
         }
     }
@@ -255,6 +445,15 @@ impl ViewerApp {
             target_iterations,
             last_motion: None,
             gt_textures: HashMap::new(),
+            editor: None,
+            level: MaskLevel::Object,
+            pending_picks: Vec::new(),
+            waiting_picks: Vec::new(),
+            waiting_edits: Vec::new(),
+            shown: None,
+            editor_serial: 0,
+            image_rect: None,
+            side_tab: SideTab::View,
         });
     }
 
@@ -276,6 +475,81 @@ impl ViewerApp {
     /// Screenshots and tests: waits until the viewport shows the newest model and camera.
     pub fn wait_for_viewport(&self, timeout: Duration) -> Option<FrameInfo> {
         self.session.as_ref().map(|s| s.viewport.wait_until_current(timeout))
+    }
+
+    /// Writes the edited scene, the selection or a clean standard-only PLY on a helper thread
+    /// (atomically: a reader never sees half a file). Without an editor (training runs), the
+    /// scene export goes through the training thread.
+    pub fn export(&mut self, kind: ExportKind, path: PathBuf) {
+        let Some(session) = self.session.as_mut() else { return };
+        let Some(editor) = session.editor.as_ref() else {
+            match kind {
+                ExportKind::Scene => session.send(Command::Export(path)),
+                _ => self.error("pause or stop training to export a selection or a clean PLY".into()),
+            }
+            return;
+        };
+        let cloud = match kind {
+            ExportKind::Scene => editor.cloud().clone(),
+            ExportKind::Selection if editor.selection.is_empty() => {
+                self.error("nothing selected to export".into());
+                return;
+            }
+            ExportKind::Selection => editor.cloud().gather(editor.selection.indices()),
+            ExportKind::Clean => crate::edit::ops::strip_extensions(editor.cloud()),
+        };
+        let (tx, rx) = std::sync::mpsc::channel();
+        let ctx = self.egui_ctx.clone();
+        let target = path.clone();
+        let write = move || {
+            let _ = tx.send(ply::write_ply(&target, &cloud).map(|_| target.clone()).map_err(|e| format!("{}: {e}", target.display())));
+            ctx.request_repaint();
+        };
+        match std::thread::Builder::new().name("unilift-export".into()).spawn(write) {
+            Ok(_) => {
+                self.exports.push((kind, session.editor_serial, editor.cloud_generation, rx));
+                self.status = (format!("writing {}", path.display()), false);
+            }
+            Err(e) => self.error(format!("could not start the export: {e}")),
+        }
+    }
+
+    /// Whether exports are still being written.
+    pub fn exporting(&self) -> bool {
+        !self.exports.is_empty()
+    }
+
+    fn poll_exports(&mut self) {
+        let mut done = Vec::new();
+        self.exports.retain(|(kind, serial, generation, rx)| match rx.try_recv() {
+            Ok(r) => {
+                done.push((*kind, *serial, *generation, r));
+                false
+            }
+            Err(std::sync::mpsc::TryRecvError::Empty) => true,
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                done.push((*kind, *serial, *generation, Err("the export thread ended without an answer".into())));
+                false
+            }
+        });
+        for (kind, serial, generation, result) in done {
+            match result {
+                Ok(path) => {
+                    if let Some(s) = self.session.as_mut() {
+                        // The whole edited scene is in a file now (if nothing changed since).
+                        let same = s.editor_serial == serial && s.editor.as_ref().is_some_and(|e| e.cloud_generation == generation);
+                        if kind == ExportKind::Scene && same {
+                            if let Some(e) = s.editor.as_mut() {
+                                e.mark_saved();
+                            }
+                            s.unsaved = false;
+                        }
+                    }
+                    self.status = (format!("saved {}", path.display()), false);
+                }
+                Err(e) => self.error(format!("export failed: {e}")),
+            }
+        }
     }
 
     fn error(&mut self, message: String) {
@@ -306,6 +580,13 @@ impl ViewerApp {
                 Message::State(state) => {
                     session.state = state;
                     session.viewport.share_gpu(state == RunState::Running);
+                    if state == RunState::Running && session.editor.take().is_some() {
+                        // Training goes on from its own model: edits made while paused are gone.
+                        session.shown = None;
+                        if let Some(s) = &session.snapshot {
+                            session.viewport.set_model(s.params.clone());
+                        }
+                    }
                 }
                 Message::Stats(stats) => {
                     session.loss_history.push([stats.iteration as f64, stats.loss]);
@@ -319,7 +600,16 @@ impl ViewerApp {
                         let means: Vec<[f32; 3]> = snapshot.params.groups[0].chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
                         session.camera = Some(ViewerCamera::new(frame_scene(&cams, &means)));
                     }
-                    session.viewport.set_model(snapshot.params.clone());
+                    let levels = snapshot.segmentation.as_ref().map(|s| s.levels.clone()).unwrap_or_default();
+                    if !levels.contains(&session.level) {
+                        session.level = levels.first().copied().unwrap_or(MaskLevel::Object);
+                    }
+                    // A new model replaces an editor without edits (`ensure_editor` makes a new
+                    // one from it); edits are kept over a late snapshot.
+                    if !session.has_unsaved_edits() {
+                        session.editor = None;
+                        session.viewport.set_model(snapshot.params.clone());
+                    }
                     session.snapshot = Some(snapshot);
                 }
                 Message::Eval { iteration, metrics } => {
@@ -328,12 +618,17 @@ impl ViewerApp {
                 }
                 Message::Saved(path) => {
                     session.unsaved = false;
+                    if let Some(e) = session.editor.as_mut().filter(|e| e.cloud_generation == 0) {
+                        // The training thread wrote the unedited model: that is the editor's base.
+                        e.mark_saved();
+                    }
                     errors.push((format!("saved {}", path.display()), false));
                 }
                 Message::Error(e) => errors.push((e, true)),
                 Message::Finished { iteration } => errors.push((format!("training finished at iteration {iteration}"), false)),
             }
         }
+        session.ensure_editor();
         for (text, is_error) in errors {
             if is_error {
                 self.error(text);
@@ -347,6 +642,15 @@ impl ViewerApp {
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.pump();
         self.poll_dialog();
+        self.poll_exports();
+        self.shortcuts(ui.ctx());
+        if let Some(session) = self.session.as_mut() {
+            let lines = session.resolve_picks();
+            session.sync_viewport();
+            if let Some(last) = lines.into_iter().last() {
+                self.status = (last, false);
+            }
+        }
         self.handle_close(ui.ctx());
 
         if let Some(action) = panels::menu_bar(ui, self) {
@@ -360,7 +664,13 @@ impl ViewerApp {
             }
         }
         if let Some(session) = self.session.as_mut() {
-            panels::camera_panel(ui, session, &mut self.options);
+            let actions = panels::side_panel(ui, session, &mut self.options);
+            for a in actions {
+                self.edit_with_status(a);
+            }
+            if let Some(s) = self.session.as_mut() {
+                s.sync_viewport();
+            }
         }
         egui::CentralPanel::default().show(ui, |ui| self.viewport_ui(ui));
         self.modals(ui.ctx());
@@ -425,13 +735,34 @@ impl ViewerApp {
                 (cam, avail, None)
             }
         };
-        session.viewport.request(RenderRequest { camera, mode, settings });
+        let features = session.feature_view();
+        let mask = if mode == Mode::Uncertainty { session.mask_path() } else { None };
+        session.viewport.request(RenderRequest { camera, mode, settings, features, mask });
 
         let info = session.viewport.info();
         let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
         if info.frames > 0 {
             let rect = fit(render_rect, info.width as f32 / info.height.max(1) as f32);
             ui.painter().image(session.viewport.texture_id(), rect, uv, egui::Color32::WHITE);
+            session.image_rect = Some(rect);
+            if let Some(note) = &info.note {
+                ui.painter().text(rect.left_bottom() + egui::vec2(4.0, -4.0), egui::Align2::LEFT_BOTTOM, note, egui::FontId::proportional(13.0), egui::Color32::YELLOW);
+            }
+            // A click (not a drag) picks the object under the cursor.
+            if response.clicked() {
+                let modifiers = ui.input(|i| i.modifiers);
+                let click_mode = if modifiers.shift {
+                    ClickMode::Add
+                } else if modifiers.command || modifiers.ctrl {
+                    ClickMode::Remove
+                } else {
+                    ClickMode::Replace
+                };
+                if let Some(pos) = response.interact_pointer_pos().filter(|p| rect.contains(*p)) {
+                    let (x, y) = pixel_of(rect, (info.width, info.height), pos);
+                    session.click_pixel(x, y, click_mode);
+                }
+            }
         } else {
             ui.painter().text(render_rect.center(), egui::Align2::CENTER_CENTER, "rendering…", egui::FontId::proportional(16.0), ui.visuals().text_color());
         }
@@ -443,6 +774,44 @@ impl ViewerApp {
                 let label = format!("photo: {}", session.view(r).map(|v| v.stem.as_str()).unwrap_or(""));
                 ui.painter().text(rect.left_top() + egui::vec2(4.0, 4.0), egui::Align2::LEFT_TOP, label, egui::FontId::proportional(13.0), egui::Color32::WHITE);
             }
+        }
+    }
+
+    pub fn edit_with_status(&mut self, action: EditAction) {
+        let Some(session) = self.session.as_mut() else { return };
+        if let Some(line) = session.edit(action) {
+            let is_error = line.starts_with("cannot");
+            self.status = (line, is_error);
+        }
+    }
+
+    /// Ctrl+Z / Ctrl+Shift+Z (or Ctrl+Y) undo / redo, Delete deletes, Ctrl+C / Ctrl+V copy and
+    /// paste (egui turns those two into copy / paste events), unless a text field has the keys.
+    fn shortcuts(&mut self, ctx: &egui::Context) {
+        if ctx.egui_wants_keyboard_input() || self.session.is_none() {
+            return;
+        }
+        let mut actions = Vec::new();
+        ctx.input_mut(|i| {
+            if i.consume_key(egui::Modifiers::COMMAND | egui::Modifiers::SHIFT, egui::Key::Z) || i.consume_key(egui::Modifiers::COMMAND, egui::Key::Y) {
+                actions.push(EditAction::Redo);
+            }
+            if i.consume_key(egui::Modifiers::COMMAND, egui::Key::Z) {
+                actions.push(EditAction::Undo);
+            }
+            if i.consume_key(egui::Modifiers::NONE, egui::Key::Delete) {
+                actions.push(EditAction::Delete);
+            }
+            for e in &i.events {
+                match e {
+                    egui::Event::Copy => actions.push(EditAction::Copy),
+                    egui::Event::Paste(_) => actions.push(EditAction::Paste),
+                    _ => {}
+                }
+            }
+        });
+        for a in actions {
+            self.edit_with_status(a);
         }
     }
 
@@ -469,18 +838,22 @@ impl ViewerApp {
         }
         let Some(confirm) = self.confirm.clone() else { return };
         let question = match &confirm {
-            Confirm::Quit => "Quit and discard the training results that are not saved?",
-            Confirm::Open(_) => "Open another file and discard the training results that are not saved?",
+            Confirm::Quit => "Quit and discard the training results or edits that are not saved?",
+            Confirm::Open(_) => "Open another file and discard the training results or edits that are not saved?",
         };
         let mut answer = None;
         let r = egui::Modal::new(egui::Id::unique("unilift confirm dialog")).show(ctx, |ui| {
-            ui.heading("Unsaved training");
+            ui.heading("Unsaved work");
             ui.label(question);
             ui.horizontal(|ui| {
                 if ui.button("Discard").clicked() {
                     answer = Some(true);
                 }
-                if ui.button("Save run…").clicked() {
+                let edits = self.session.as_ref().is_some_and(Session::has_unsaved_edits);
+                if edits && ui.button("Export edited PLY…").clicked() {
+                    answer = Some(false);
+                    self.pick(Pick::Export(ExportKind::Scene));
+                } else if !edits && ui.button("Save run…").clicked() {
                     answer = Some(false);
                     self.pick(Pick::SaveRun);
                 }
@@ -517,6 +890,7 @@ impl ViewerApp {
                 Err(e) => self.error(format!("{e:#}")),
             },
             Action::Command(c) => self.send(c),
+            Action::Edit(a) => self.edit_with_status(a),
             Action::Quit => self.egui_ctx.send_viewport_cmd(egui::ViewportCommand::Close),
         }
     }
@@ -536,6 +910,9 @@ impl ViewerApp {
                 Pick::OpenPly => d.set_title("Open a PLY model").add_filter("PLY", &["ply"]).pick_file(),
                 Pick::SaveRun => d.set_title("Save the run into a folder").pick_folder(),
                 Pick::ExportPly => d.set_title("Export PLY").add_filter("PLY", &["ply"]).set_file_name("point_cloud.ply").save_file(),
+                Pick::Export(ExportKind::Scene) => d.set_title("Export the edited scene").add_filter("PLY", &["ply"]).set_file_name("edited.ply").save_file(),
+                Pick::Export(ExportKind::Selection) => d.set_title("Export the selection").add_filter("PLY", &["ply"]).set_file_name("selection.ply").save_file(),
+                Pick::Export(ExportKind::Clean) => d.set_title("Export a standard 3DGS PLY").add_filter("PLY", &["ply"]).set_file_name("clean.ply").save_file(),
             };
             let _ = tx.send((pick, path));
             ctx.request_repaint();
@@ -572,9 +949,22 @@ impl ViewerApp {
             Pick::OpenScene => self.open(self.scene_source(path)),
             Pick::OpenRun | Pick::OpenPly => self.open(Source::Model { path }),
             Pick::SaveRun => self.send(Command::Save(path)),
-            Pick::ExportPly => self.send(Command::Export(path)),
+            Pick::ExportPly => self.export(ExportKind::Scene, path),
+            Pick::Export(kind) => self.export(kind, path),
         }
     }
+}
+
+/// The render pixel under a point of the image drawn in `rect`.
+pub fn pixel_of(rect: egui::Rect, (w, h): (u32, u32), pos: egui::Pos2) -> (u32, u32) {
+    let u = ((pos.x - rect.min.x) / rect.width().max(1e-3)).clamp(0.0, 0.9999);
+    let v = ((pos.y - rect.min.y) / rect.height().max(1e-3)).clamp(0.0, 0.9999);
+    ((u * w as f32) as u32, (v * h as f32) as u32)
+}
+
+/// The centre of render pixel (x, y) on screen (tests click through it).
+pub fn point_of(rect: egui::Rect, (w, h): (u32, u32), (x, y): (f32, f32)) -> egui::Pos2 {
+    egui::pos2(rect.min.x + x / w as f32 * rect.width(), rect.min.y + y / h as f32 * rect.height())
 }
 
 fn left_half(r: egui::Rect) -> egui::Rect {

@@ -39,6 +39,14 @@ pub struct BenchArgs {
     pub train_channels: Vec<usize>,
     #[arg(long)]
     pub adapter: Option<String>,
+    /// Only time the viewer's click ⇒ id ⇒ selection ⇒ highlighted frame (needs the `gui`
+    /// feature), on a synthetic segmented model of `--click-gaussians` at `--click-size`.
+    #[arg(long)]
+    pub click: bool,
+    #[arg(long, default_value_t = 100_000)]
+    pub click_gaussians: usize,
+    #[arg(long, default_value_t = 512)]
+    pub click_size: u32,
 }
 
 /// A camera at distance 4 looking at the origin down +z.
@@ -133,6 +141,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     println!("adapter: {}", ctx.describe());
     println!("caps: {:?}", ctx.caps);
     println!();
+    if args.click {
+        return click(&ctx, args);
+    }
     println!("| Gaussians | image | C | intersections | forward ms | forward+backward ms |");
     println!("|---:|---:|---:|---:|---:|---:|");
     for &n in &args.gaussians {
@@ -168,6 +179,20 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(feature = "gui")]
+fn click(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
+    let t = crate::app::click_bench::time_clicks(ctx, args.click_gaussians, args.click_size, args.reps.max(3))?;
+    println!("| viewer click (median of {}) | Gaussians | viewport | click ⇒ selection ms | selection ⇒ highlighted frame ms | total ms |", t.reps);
+    println!("|---|---:|---:|---:|---:|---:|");
+    println!("| one-pixel pick, CPU argmax, id match, overlay upload, forward + present | {} | {}×{} | {:.1} | {:.1} | {:.1} |", t.gaussians, t.width, t.height, t.pick_ms, t.frame_ms, t.total_ms);
+    Ok(())
+}
+
+#[cfg(not(feature = "gui"))]
+fn click(_: &GpuContext, _: &BenchArgs) -> anyhow::Result<()> {
+    anyhow::bail!("--click times the viewer: build with the `gui` feature")
 }
 
 pub struct TrainingTiming {

@@ -1,0 +1,98 @@
+//! `unilift bench --click`: click ⇒ instance id ⇒ selection ⇒ highlighted frame, through the
+//! real app (offscreen harness, render thread, one-pixel pick, overlay upload), on a synthetic
+//! segmented model.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use eframe::egui;
+
+use super::offscreen::Harness;
+use super::training_thread::Source;
+use super::window::AppOptions;
+use crate::gpu::GpuContext;
+
+pub struct ClickTiming {
+    pub gaussians: usize,
+    pub width: u32,
+    pub height: u32,
+    /// Medians in ms: release ⇒ selection made; selection ⇒ highlighted frame finished; total.
+    pub pick_ms: f64,
+    pub frame_ms: f64,
+    pub total_ms: f64,
+    pub reps: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -> anyhow::Result<ClickTiming> {
+    const OBJECTS: usize = 8;
+    let (cloud, codebook) = super::synthetic::segmented_tiles(OBJECTS, gaussians.div_ceil(OBJECTS));
+    let dir = std::env::temp_dir().join(format!("unilift-click-bench-{}", std::process::id()));
+    super::synthetic::write_run(&dir, &cloud, &codebook)?;
+    let timeout = Duration::from_secs(600);
+    // A window whose viewport area is about square, so the free camera renders side × side.
+    let options = AppOptions { max_side: side, autostart: false, ..AppOptions::default() };
+    let mut h = Harness::new(ctx, 1400, 700, options);
+    h.app.open(Source::Model { path: dir.clone() });
+    let opened = h.run_until(timeout, Duration::from_millis(20), |app| app.session.as_ref().is_some_and(|s| s.editor.is_some()));
+    if !opened {
+        bail!("the synthetic model did not open: {}", h.app.status.0);
+    }
+    h.settle(timeout);
+    // Where each object is: the ids view.
+    h.app.options.mode = crate::cli::render::Mode::Ids;
+    h.settle(timeout);
+    let ids = h.viewport_pixels()?;
+    h.app.options.mode = crate::cli::render::Mode::Rgb;
+    h.settle(timeout);
+    let targets: Vec<(u32, u32)> = (0..OBJECTS as u32)
+        .filter_map(|k| {
+            let [r, g, b] = crate::cli::render::palette(k);
+            ids.enumerate_pixels().find(|(_, _, p)| (p[0], p[1], p[2]) == (r, g, b)).map(|(x, y, _)| (x, y))
+        })
+        .collect();
+    if targets.len() < 2 {
+        bail!("fewer than two objects are visible");
+    }
+    let info = h.app.viewport_info().context("no viewport")?;
+    let rect = h.app.session.as_ref().and_then(|s| s.image_rect).context("no viewport image")?;
+    let (mut picks, mut frames, mut totals) = (Vec::new(), Vec::new(), Vec::new());
+    for rep in 0..reps + 1 {
+        let (x, y) = targets[rep % targets.len()];
+        let pos = super::window::point_of(rect, (info.width, info.height), (x as f32 + 0.5, y as f32 + 0.5));
+        let button = |pressed| egui::Event::PointerButton { pos, button: egui::PointerButton::Primary, pressed, modifiers: Default::default() };
+        h.step_with(vec![egui::Event::PointerMoved(pos)]);
+        h.step_with(vec![button(true)]);
+        let before = selection(&h);
+        let t0 = Instant::now();
+        // The release frame registers the click and sends the pick.
+        h.step_with(vec![button(false)]);
+        while selection(&h) == before {
+            if t0.elapsed() > timeout {
+                bail!("the click selected nothing");
+            }
+            std::thread::sleep(Duration::from_micros(200));
+            h.step();
+        }
+        let t1 = Instant::now();
+        // That frame handed the highlight to the render thread: wait for the frame showing it.
+        h.app.wait_for_viewport(timeout);
+        let t2 = Instant::now();
+        // The first click compiles nothing new, but skip it anyway (first overlay upload).
+        if rep > 0 {
+            picks.push((t1 - t0).as_secs_f64() * 1e3);
+            frames.push((t2 - t1).as_secs_f64() * 1e3);
+            totals.push((t2 - t0).as_secs_f64() * 1e3);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(ClickTiming { gaussians: cloud.len(), width: info.width, height: info.height, pick_ms: median(picks), frame_ms: median(frames), total_ms: median(totals), reps })
+}
+
+fn selection(h: &Harness) -> Vec<usize> {
+    h.app.session.as_ref().and_then(|s| s.editor.as_ref()).map(|e| e.selection.indices().to_vec()).unwrap_or_default()
+}

@@ -1,0 +1,451 @@
+//! The viewer's editing state: the edit history over the model the training thread handed over,
+//! the selection, per-object names and visibility, and the display overlay (selection tint,
+//! hidden objects) the viewport draws. All CPU work on the UI thread; every edit goes through
+//! [`EditHistory`], so undo/redo cover all of them, and selection changes have their own undo
+//! steps in the same stack.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
+use std::sync::Arc;
+
+use glam::{EulerRot, Quat, Vec3};
+
+use super::training_thread::Snapshot;
+use super::viewport::{Overlay, Picked};
+use crate::edit::raycast::drop_onto;
+use crate::edit::selection::{FEATURE_DIM, NO_ID};
+use crate::edit::{ops, Edit, EditHistory, GaussianBvh, RaycastOptions, RigidTransform, Selection};
+use crate::model::gaussians::SH_C0;
+use crate::model::GaussianCloud;
+use crate::render::FlatParams;
+use crate::scene::MaskLevel;
+
+/// Pixels more transparent than this show no object: a click there selects nothing.
+const MIN_PICK_ALPHA: f32 = 0.3;
+/// Colour the selected Gaussians are blended towards.
+const HIGHLIGHT: [f32; 3] = [1.0, 0.45, 0.05];
+/// Opacity logit of hidden Gaussians (sigmoid ≈ 1e-13: the rasterizer culls them).
+const HIDDEN_LOGIT: f32 = -30.0;
+
+/// What a click does with the object under it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClickMode {
+    Replace,
+    /// Shift-click.
+    Add,
+    /// Ctrl-click.
+    Remove,
+}
+
+/// The numeric translate / rotate / scale gizmo (rotation as XYZ Euler angles in degrees,
+/// about the selection's centroid).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Gizmo {
+    pub translation: [f32; 3],
+    pub rotation_deg: [f32; 3],
+    pub scale: f32,
+}
+
+impl Default for Gizmo {
+    fn default() -> Self {
+        Gizmo { translation: [0.0; 3], rotation_deg: [0.0; 3], scale: 1.0 }
+    }
+}
+
+impl Gizmo {
+    pub fn transform(&self, pivot: Vec3) -> RigidTransform {
+        let [x, y, z] = self.rotation_deg.map(f32::to_radians);
+        RigidTransform::new(Vec3::from(self.translation), Quat::from_euler(EulerRot::XYZ, x, y, z), self.scale).with_pivot(pivot)
+    }
+}
+
+/// One entry of the undo stack: a selection change, or an edit (with the selections around it).
+#[derive(Clone, Debug)]
+enum Step {
+    Select { before: Selection, after: Selection },
+    Edit { before: Selection, after: Selection },
+}
+
+/// A row of the object list.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObjectRow {
+    pub id: u32,
+    pub count: usize,
+    pub selected: usize,
+    pub hidden: bool,
+}
+
+pub struct Editor {
+    history: EditHistory,
+    pub selection: Selection,
+    /// Levels with features and codebooks, in feature-channel order.
+    pub levels: Vec<MaskLevel>,
+    pub codebooks: Vec<Arc<Vec<f32>>>,
+    pub level: MaskLevel,
+    undo: Vec<Step>,
+    redo: Vec<Step>,
+    pub names: HashMap<(MaskLevel, u32), String>,
+    hidden: HashSet<(MaskLevel, u32)>,
+    /// Cosine-similarity threshold of "grow similar".
+    pub similarity: f32,
+    pub gizmo: Gizmo,
+    /// Tint the selection in the viewport.
+    pub highlight: bool,
+    /// The copied selection and the cloud generation it indexes.
+    clipboard: Option<(u64, Selection)>,
+    /// Bumps whenever the cloud changes (the viewport needs the new model).
+    pub cloud_generation: u64,
+    /// Bumps whenever the overlay changes (selection, visibility, highlight).
+    pub display_generation: u64,
+    flat: Arc<FlatParams>,
+    ids: Vec<Option<Vec<u32>>>,
+}
+
+impl Editor {
+    /// Editing starts from a snapshot (training paused, stopped or finished, or a model file).
+    pub fn new(snapshot: &Snapshot) -> Editor {
+        let cloud = snapshot.cloud();
+        let (levels, codebooks) = match snapshot.segmentation.as_deref() {
+            Some(s) => (s.levels.clone(), s.codebooks.iter().map(|c| Arc::new(c.clone())).collect()),
+            None => (Vec::new(), Vec::new()),
+        };
+        let n_levels = levels.len();
+        Editor {
+            level: levels.first().copied().unwrap_or(MaskLevel::Object),
+            levels,
+            codebooks,
+            selection: Selection::none(),
+            undo: Vec::new(),
+            redo: Vec::new(),
+            names: HashMap::new(),
+            hidden: HashSet::new(),
+            similarity: 0.9,
+            gizmo: Gizmo::default(),
+            highlight: true,
+            clipboard: None,
+            cloud_generation: 0,
+            display_generation: 0,
+            // The snapshot's own parameters: the viewport already has them, no second upload.
+            flat: snapshot.params.clone(),
+            ids: vec![None; n_levels],
+            history: EditHistory::new(cloud),
+        }
+    }
+
+    pub fn cloud(&self) -> &GaussianCloud {
+        self.history.current()
+    }
+
+    pub fn flat(&self) -> Arc<FlatParams> {
+        self.flat.clone()
+    }
+
+    pub fn is_dirty(&self) -> bool {
+        self.history.is_dirty()
+    }
+
+    pub fn mark_saved(&mut self) {
+        self.history.mark_saved();
+    }
+
+    pub fn can_undo(&self) -> bool {
+        !self.undo.is_empty()
+    }
+
+    pub fn can_redo(&self) -> bool {
+        !self.redo.is_empty()
+    }
+
+    pub fn has_ids(&self) -> bool {
+        !self.levels.is_empty() && self.levels.iter().all(|&l| crate::edit::instance_ids(self.cloud(), l).is_some())
+    }
+
+    fn level_index(&self) -> Option<usize> {
+        self.levels.iter().position(|&l| l == self.level)
+    }
+
+    /// Per-Gaussian ids at the current level (cached until the cloud changes).
+    pub fn ids(&mut self) -> Option<&[u32]> {
+        let li = self.level_index()?;
+        if self.ids[li].is_none() {
+            self.ids[li] = crate::edit::instance_ids(self.history.current(), self.level);
+        }
+        self.ids[li].as_deref()
+    }
+
+    /// The codebook id of a rendered feature: `argmax_k F·c_k` (ties to the lowest code, as the
+    /// viewport's id view).
+    pub fn id_of_feature(&self, features: &[f32]) -> Option<u32> {
+        let li = self.level_index()?;
+        let f = features.get(li * FEATURE_DIM..(li + 1) * FEATURE_DIM)?;
+        let book = self.codebooks.get(li)?;
+        let mut best = None;
+        let mut best_score = f32::NEG_INFINITY;
+        for (k, code) in book.chunks_exact(FEATURE_DIM).enumerate() {
+            let s: f32 = code.iter().zip(f).map(|(a, b)| a * b).sum();
+            if s > best_score {
+                best_score = s;
+                best = Some(k as u32);
+            }
+        }
+        best
+    }
+
+    /// The Gaussians with id `id` at the current level.
+    pub fn select_ids(&mut self, id: u32) -> Selection {
+        match self.ids() {
+            Some(ids) => Selection::from_indices(ids.iter().enumerate().filter(|(_, &i)| i == id).map(|(g, _)| g)),
+            None => Selection::none(),
+        }
+    }
+
+    /// A click's picked pixel: select (or add, or remove) the object under it. Returns a line
+    /// for the status bar.
+    pub fn click(&mut self, picked: &Picked, mode: ClickMode) -> String {
+        let id = if picked.alpha < MIN_PICK_ALPHA { None } else { self.id_of_feature(&picked.features) };
+        let Some(id) = id else {
+            if mode == ClickMode::Replace {
+                self.set_selection(Selection::none());
+            }
+            return "nothing under the cursor".into();
+        };
+        let object = self.select_ids(id);
+        let level = crate::edit::level_name(self.level);
+        if object.is_empty() {
+            return format!("{level} id {id} is under the cursor, but no Gaussian has that id");
+        }
+        let (sel, verb) = match mode {
+            ClickMode::Replace => (object.clone(), "selected"),
+            ClickMode::Add => (self.selection.union(&object), "added"),
+            ClickMode::Remove => (self.selection.subtract(&object), "removed"),
+        };
+        self.set_selection(sel);
+        format!("{verb} {level} object {id} ({} Gaussians); {} selected", object.len(), self.selection.len())
+    }
+
+    /// Changes the selection as one undo step (no step when nothing changes).
+    pub fn set_selection(&mut self, sel: Selection) {
+        if sel == self.selection {
+            return;
+        }
+        let before = std::mem::replace(&mut self.selection, sel);
+        self.undo.push(Step::Select { before, after: self.selection.clone() });
+        self.redo.clear();
+        self.display_generation += 1;
+    }
+
+    pub fn select_all(&mut self) {
+        self.set_selection(Selection::all(self.cloud().len()));
+    }
+
+    pub fn select_none(&mut self) {
+        self.set_selection(Selection::none());
+    }
+
+    pub fn invert(&mut self) {
+        let inv = self.selection.invert(self.cloud().len());
+        self.set_selection(inv);
+    }
+
+    /// Adds every Gaussian whose feature is within the similarity threshold of the selection's
+    /// mean feature.
+    pub fn grow_similar(&mut self) -> Result<(), String> {
+        let grown = self.selection.grow_similar(self.cloud(), self.level, self.similarity).map_err(|e| e.to_string())?;
+        self.set_selection(grown);
+        Ok(())
+    }
+
+    fn changed_cloud(&mut self) {
+        self.cloud_generation += 1;
+        self.display_generation += 1;
+        self.flat = Arc::new(FlatParams::from_cloud(self.history.current()));
+        self.ids.iter_mut().for_each(|i| *i = None);
+    }
+
+    /// Applies an edit as one undo step; the selection becomes what the edit leaves selected.
+    pub fn apply(&mut self, edit: Edit) -> Result<String, String> {
+        let label = edit.label();
+        let after = self.history.apply(edit).map_err(|e| e.to_string())?;
+        let before = std::mem::replace(&mut self.selection, after.clone());
+        self.undo.push(Step::Edit { before, after });
+        self.redo.clear();
+        self.changed_cloud();
+        Ok(label)
+    }
+
+    fn need_selection(&self, what: &str) -> Result<(), String> {
+        if self.selection.is_empty() {
+            return Err(format!("nothing to {what}: select something first (click an object)"));
+        }
+        Ok(())
+    }
+
+    pub fn delete(&mut self) -> Result<String, String> {
+        self.need_selection("delete")?;
+        self.apply(Edit::Delete(self.selection.clone()))
+    }
+
+    pub fn isolate(&mut self) -> Result<String, String> {
+        self.need_selection("isolate")?;
+        self.apply(Edit::Isolate(self.selection.clone()))
+    }
+
+    pub fn copy(&mut self) -> Result<String, String> {
+        self.need_selection("copy")?;
+        self.clipboard = Some((self.cloud_generation, self.selection.clone()));
+        Ok(format!("copied {} Gaussians", self.selection.len()))
+    }
+
+    /// Pastes the copied set (or, with nothing copied, the selection) moved by the gizmo, about
+    /// its centroid. The copy is selected afterwards, ready to be moved.
+    pub fn paste(&mut self) -> Result<String, String> {
+        let source = match &self.clipboard {
+            Some((generation, sel)) if *generation == self.cloud_generation => sel.clone(),
+            _ => self.selection.clone(),
+        };
+        if source.is_empty() {
+            return Err("nothing to paste: select and copy something first".into());
+        }
+        let pivot = ops::centroid(self.cloud(), &source).map_err(|e| e.to_string())?.unwrap_or(Vec3::ZERO);
+        let transform = self.gizmo.transform(pivot);
+        self.apply(Edit::Paste { selection: source, transform })
+    }
+
+    /// Moves the selection by the gizmo (about its centroid).
+    pub fn transform_selection(&mut self) -> Result<String, String> {
+        self.need_selection("move")?;
+        let pivot = ops::centroid(self.cloud(), &self.selection).map_err(|e| e.to_string())?.unwrap_or(Vec3::ZERO);
+        let transform = self.gizmo.transform(pivot);
+        self.apply(Edit::Transform { selection: self.selection.clone(), transform })
+    }
+
+    /// Drops the selection along −`up` onto the rest of the scene.
+    pub fn place_on_surface(&mut self, up: Vec3) -> Result<String, String> {
+        self.need_selection("place")?;
+        let opts = RaycastOptions::default();
+        let bvh = GaussianBvh::build_excluding(self.cloud(), &opts, &self.selection);
+        match drop_onto(&bvh, self.cloud(), &self.selection, up, &opts).map_err(|e| e.to_string())? {
+            Some((offset, _)) => self.apply(Edit::Transform { selection: self.selection.clone(), transform: RigidTransform::from_translation(offset) }),
+            None => Err("nothing below the selection to place it on".into()),
+        }
+    }
+
+    pub fn undo(&mut self) -> Result<Option<String>, String> {
+        let Some(step) = self.undo.pop() else { return Ok(None) };
+        let text = match &step {
+            Step::Select { before, .. } => {
+                self.selection = before.clone();
+                self.display_generation += 1;
+                "undid a selection change".to_string()
+            }
+            Step::Edit { before, .. } => {
+                let label = self.history.applied().last().map(Edit::label).unwrap_or_default();
+                self.history.undo().map_err(|e| e.to_string())?;
+                self.selection = before.clone();
+                self.changed_cloud();
+                format!("undid {label}")
+            }
+        };
+        self.redo.push(step);
+        Ok(Some(text))
+    }
+
+    pub fn redo(&mut self) -> Result<Option<String>, String> {
+        let Some(step) = self.redo.pop() else { return Ok(None) };
+        let text = match &step {
+            Step::Select { after, .. } => {
+                self.selection = after.clone();
+                self.display_generation += 1;
+                "redid a selection change".to_string()
+            }
+            Step::Edit { after, .. } => {
+                let label = self.history.redoable().first().map(Edit::label).unwrap_or_default();
+                self.history.redo().map_err(|e| e.to_string())?;
+                self.selection = after.clone();
+                self.changed_cloud();
+                format!("redid {label}")
+            }
+        };
+        self.undo.push(step);
+        Ok(Some(text))
+    }
+
+    pub fn is_hidden(&self, id: u32) -> bool {
+        self.hidden.contains(&(self.level, id))
+    }
+
+    pub fn set_hidden(&mut self, id: u32, hidden: bool) {
+        let changed = if hidden { self.hidden.insert((self.level, id)) } else { self.hidden.remove(&(self.level, id)) };
+        if changed {
+            self.display_generation += 1;
+        }
+    }
+
+    pub fn set_highlight(&mut self, on: bool) {
+        if self.highlight != on {
+            self.highlight = on;
+            self.display_generation += 1;
+        }
+    }
+
+    pub fn set_level(&mut self, level: MaskLevel) {
+        if self.levels.contains(&level) && self.level != level {
+            self.level = level;
+            self.display_generation += 1;
+        }
+    }
+
+    /// The objects at the current level: id, size, how much of it is selected, visibility.
+    pub fn objects(&mut self) -> Vec<ObjectRow> {
+        let selection = self.selection.clone();
+        let level = self.level;
+        let hidden: BTreeSet<u32> = self.hidden.iter().filter(|(l, _)| *l == level).map(|(_, i)| *i).collect();
+        let Some(ids) = self.ids() else { return Vec::new() };
+        let mut counts: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+        for (g, &id) in ids.iter().enumerate() {
+            if id == NO_ID {
+                continue;
+            }
+            let e = counts.entry(id).or_default();
+            e.0 += 1;
+            if selection.contains(g) {
+                e.1 += 1;
+            }
+        }
+        counts.into_iter().map(|(id, (count, selected))| ObjectRow { id, count, selected, hidden: hidden.contains(&id) }).collect()
+    }
+
+    pub fn name(&self, id: u32) -> String {
+        self.names.get(&(self.level, id)).cloned().unwrap_or_else(|| format!("object {id}"))
+    }
+
+    /// The display colour and opacity: selected Gaussians tinted, hidden objects transparent.
+    /// `None` when nothing changes the model's own look.
+    pub fn overlay(&mut self) -> Option<Overlay> {
+        let tint = self.highlight && !self.selection.is_empty();
+        let hidden: Vec<(MaskLevel, u32)> = self.hidden.iter().copied().collect();
+        if !tint && hidden.is_empty() {
+            return None;
+        }
+        let mut sh_dc = self.flat.groups[4].clone();
+        let mut opacity = self.flat.groups[3].clone();
+        if tint {
+            for &g in self.selection.indices() {
+                for c in 0..3 {
+                    let colour = 0.5 + SH_C0 * sh_dc[g * 3 + c];
+                    let mixed = 0.35 * colour + 0.65 * HIGHLIGHT[c];
+                    sh_dc[g * 3 + c] = (mixed - 0.5) / SH_C0;
+                }
+            }
+        }
+        for (level, id) in hidden {
+            if let Some(ids) = crate::edit::instance_ids(self.cloud(), level) {
+                for (g, &i) in ids.iter().enumerate() {
+                    if i == id {
+                        opacity[g] = HIDDEN_LOGIT;
+                    }
+                }
+            }
+        }
+        Some(Overlay { sh_dc, opacity })
+    }
+}
