@@ -98,8 +98,8 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
             c = vec3<f32>(1.0 - transmittance[i]);
         }
         case 3u: {
-            // Background pixels have no object: black.
-            if 1.0 - transmittance[i] > 0.1 {
+            // Pixels a click would find empty (`editor::MIN_PICK_ALPHA`) show no object: black.
+            if 1.0 - transmittance[i] >= 0.3 {
                 c = palette(code_argmax(i));
             }
         }

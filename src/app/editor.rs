@@ -20,7 +20,8 @@ use crate::render::FlatParams;
 use crate::scene::MaskLevel;
 
 /// Pixels more transparent than this show no object: a click there selects nothing.
-const MIN_PICK_ALPHA: f32 = 0.3;
+/// The viewport's id view uses the same threshold (shaders/present.wgsl).
+pub const MIN_PICK_ALPHA: f32 = 0.3;
 /// Colour the selected Gaussians are blended towards.
 const HIGHLIGHT: [f32; 3] = [1.0, 0.45, 0.05];
 /// Opacity logit of hidden Gaussians (sigmoid ≈ 1e-13: the rasterizer culls them).

@@ -290,6 +290,8 @@ impl Worker {
                 }
             }
             let had_picks = lock(&self.shared.picked).len();
+            // Woken only for picks: the frame on screen stays, nothing to render.
+            let redraw = new_model.is_some() || new_overlay.is_some() || new_request.is_some();
             if let Some((generation, p)) = new_model {
                 match GpuGaussians::upload_flat(&self.gpu, &p) {
                     Ok(m) => {
@@ -314,10 +316,10 @@ impl Worker {
             if new_request.is_some() {
                 request = new_request;
             }
-            let (Some((model_gen, m)), Some((request_gen, req))) = (&model, &request) else {
-                if had_picks > 0 {
-                    (self.repaint)();
-                }
+            if had_picks > 0 {
+                (self.repaint)();
+            }
+            let (true, Some((model_gen, m)), Some((request_gen, req))) = (redraw, &model, &request) else {
                 continue;
             };
             if rasterizer.as_ref().is_none_or(|r| r.extra_channels() != m.extra_channels) {

@@ -184,9 +184,12 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
 #[cfg(feature = "gui")]
 fn click(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     let t = crate::app::click_bench::time_clicks(ctx, args.click_gaussians, args.click_size, args.reps.max(3))?;
-    println!("| viewer click (median of {}) | Gaussians | viewport | click ⇒ selection ms | selection ⇒ highlighted frame ms | total ms |", t.reps);
-    println!("|---|---:|---:|---:|---:|---:|");
-    println!("| one-pixel pick, CPU argmax, id match, overlay upload, forward + present | {} | {}×{} | {:.1} | {:.1} | {:.1} |", t.gaussians, t.width, t.height, t.pick_ms, t.frame_ms, t.total_ms);
+    println!("| viewer click (median of {}) | Gaussians | viewport | click ⇒ selection ms | selection ⇒ highlighted frame ms | total ms | render thread frame ms |", t.reps);
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    println!(
+        "| one-pixel pick, CPU argmax, id match, overlay upload, forward + present | {} | {}×{} | {:.1} | {:.1} | {:.1} | {:.1} |",
+        t.gaussians, t.width, t.height, t.pick_ms, t.frame_ms, t.total_ms, t.render_ms
+    );
     Ok(())
 }
 
