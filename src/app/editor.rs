@@ -450,3 +450,73 @@ impl Editor {
         Some(Overlay { sh_dc, opacity })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::app::training_thread::SegmentationSnapshot;
+
+    fn editor() -> Editor {
+        let (cloud, codebook) = crate::app::synthetic::segmented_tiles(3, 10);
+        let ids = crate::edit::instance_ids(&cloud, MaskLevel::Object).unwrap();
+        let snapshot = Snapshot {
+            iteration: 0,
+            params: Arc::new(FlatParams::from_cloud(&cloud)),
+            sh_degree: 0,
+            background: [0.0; 3],
+            segmentation: Some(Arc::new(SegmentationSnapshot { levels: vec![MaskLevel::Object], codebooks: vec![codebook], ids: vec![ids] })),
+        };
+        Editor::new(&snapshot)
+    }
+
+    fn pick(k: usize, alpha: f32) -> Picked {
+        let mut features = vec![0.0; 16];
+        features[k] = 0.7 * alpha;
+        Picked { ticket: 1, features, alpha }
+    }
+
+    #[test]
+    fn clicks_select_add_and_remove_objects_and_undo_walks_back() {
+        let mut e = editor();
+        assert_eq!(e.id_of_feature(&pick(2, 1.0).features), Some(2));
+        e.click(&pick(1, 0.9), ClickMode::Replace);
+        assert_eq!(e.selection.indices(), (10..20).collect::<Vec<_>>());
+        e.click(&pick(2, 0.9), ClickMode::Add);
+        assert_eq!(e.selection.len(), 20);
+        e.click(&pick(1, 0.9), ClickMode::Remove);
+        assert_eq!(e.selection.indices(), (20..30).collect::<Vec<_>>());
+        // A faint pixel is background: a plain click there clears, a shift-click keeps.
+        e.click(&pick(0, 0.1), ClickMode::Add);
+        assert_eq!(e.selection.len(), 10);
+        e.undo().unwrap();
+        assert_eq!(e.selection.len(), 20);
+        e.redo().unwrap();
+        assert_eq!(e.selection.len(), 10);
+        e.click(&pick(0, 0.1), ClickMode::Replace);
+        assert!(e.selection.is_empty());
+    }
+
+    #[test]
+    fn edits_undo_with_their_selection_and_the_overlay_tints_and_hides() {
+        let mut e = editor();
+        assert!(e.overlay().is_none(), "nothing to change");
+        let zero = e.select_ids(0);
+        e.set_selection(zero);
+        let o = e.overlay().unwrap();
+        assert_ne!(o.sh_dc[..3], e.flat().groups[4][..3], "selected: tinted");
+        assert_eq!(o.sh_dc[30..], e.flat().groups[4][30..], "others untouched");
+        e.paste().unwrap();
+        assert_eq!((e.cloud().len(), e.selection.indices()), (40, (30..40).collect::<Vec<_>>().as_slice()));
+        assert!(e.is_dirty());
+        e.undo().unwrap();
+        assert_eq!((e.cloud().len(), e.selection.len()), (30, 10));
+        e.delete().unwrap();
+        assert_eq!(e.cloud().len(), 20);
+        assert!(e.select_ids(0).is_empty());
+        e.set_hidden(1, true);
+        let o = e.overlay().unwrap();
+        assert!(o.opacity[..10].iter().all(|&l| l == HIDDEN_LOGIT) && o.opacity[10..].iter().all(|&l| l > 0.0));
+        assert_eq!(e.objects().iter().map(|r| (r.id, r.count, r.hidden)).collect::<Vec<_>>(), vec![(1, 10, true), (2, 10, false)]);
+        assert!(e.delete().is_err(), "nothing selected after a delete");
+    }
+}

@@ -40,6 +40,9 @@ pub struct ScreenshotArgs {
     /// (the camera orbits every frame).
     #[arg(long)]
     pub measure_fps: Option<f64>,
+    /// Select these object-level instance ids (highlighted) and show the Edit panel.
+    #[arg(long, value_delimiter = ',')]
+    pub select: Vec<u32>,
     #[arg(long)]
     pub adapter: Option<String>,
 }
@@ -77,6 +80,15 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
             bail!("--view {index}: there are {} training views", session.views(false).len());
         }
         session.snap_to(ViewRef { test: false, index });
+    }
+    if !args.select.is_empty() {
+        let session = h.app.session.as_mut().context("nothing is open")?;
+        session.side_tab = super::window::SideTab::Edit;
+        for (i, &id) in args.select.iter().enumerate() {
+            let mode = if i == 0 { super::editor::ClickMode::Replace } else { super::editor::ClickMode::Add };
+            h.app.edit_with_status(super::window::EditAction::SelectObject(id, mode));
+        }
+        h.step();
     }
     h.settle(Duration::from_secs(60));
     let image = h.render()?;
