@@ -185,6 +185,22 @@ fn pause_resume_and_stop_through_the_channel() {
     assert_eq!(h.app.session.as_ref().unwrap().iteration(), paused_at);
     h.app.send(Command::Resume);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > paused_at)));
+    assert!(h.app.session.as_ref().unwrap().editor.is_none(), "no editing while training runs");
+
+    // A click while training runs pauses it, and the click is answered on the paused model.
+    h.settle(TIMEOUT);
+    let info = h.app.viewport_info().unwrap();
+    h.app.session.as_mut().unwrap().click_pixel(info.width / 2, info.height / 2, unilift::app::editor::ClickMode::Replace);
+    assert!(
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.editor.is_some() && !s.clicks_pending())),
+        "{:?} {}",
+        state(&h),
+        h.app.status.0
+    );
+    let status = h.app.status.0.clone();
+    assert!(status.contains("selected") || status.contains("nothing under") || status.contains("no Gaussian"), "{status}");
+    h.app.send(Command::Resume);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Running && s.editor.is_none())));
     h.app.send(Command::Stop);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Stopped)));
     let _ = std::fs::remove_dir_all(&dir);

@@ -220,6 +220,10 @@ impl Session {
             return;
         }
         let Some(snapshot) = self.snapshot.as_ref() else { return };
+        // A live snapshot has codebooks but no per-Gaussian ids: wait for the paused one.
+        if snapshot.segmentation.as_ref().is_some_and(|s| !s.has_ids()) {
+            return;
+        }
         let mut editor = Editor::new(snapshot);
         editor.set_level(self.level);
         self.editor = Some(editor);
@@ -236,6 +240,11 @@ impl Session {
         self.side_tab = SideTab::Edit;
         let ticket = self.viewport.pick(x, y);
         self.pending_picks.push((ticket, mode));
+    }
+
+    /// Clicks not yet applied to the selection.
+    pub fn clicks_pending(&self) -> bool {
+        !self.pending_picks.is_empty() || !self.waiting_picks.is_empty()
     }
 
     /// Applies the answers of the render thread to clicks; returns status lines.
