@@ -318,6 +318,8 @@ fn clicking_an_object_selects_its_gaussians_shift_adds_ctrl_removes_and_undo_res
     let ids = ids_of(&cloud);
     let mut h = Harness::new(gpu, 1400, 700, options(10));
     open_model(&mut h, run);
+    // The Edit tab (a click opens it) first, so the viewport keeps its size from here on.
+    h.app.session.as_mut().unwrap().side_tab = unilift::app::window::SideTab::Edit;
     h.app.options.mode = Mode::Ids;
     h.settle(TIMEOUT);
     let pixels = object_pixels(&h.viewport_pixels().unwrap(), 3);

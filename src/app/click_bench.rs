@@ -39,7 +39,7 @@ pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -
     let click_timeout = Duration::from_secs(60);
     // A window whose viewport area is about square, so the free camera renders side × side.
     let options = AppOptions { max_side: side, autostart: false, ..AppOptions::default() };
-    let mut h = Harness::new(ctx, 1125, 700, options);
+    let mut h = Harness::new(ctx, 1160, 700, options);
     h.app.open(Source::Model { path: dir.clone() });
     let opened = h.run_until(timeout, Duration::from_millis(20), |app| app.session.as_ref().is_some_and(|s| s.editor.is_some()));
     if !opened {

@@ -235,7 +235,8 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                     swatch(ui, row.id);
                     let key = (editor.level, row.id);
                     let mut name = editor.name(row.id);
-                    if ui.add(egui::TextEdit::singleline(&mut name).desired_width(90.0)).changed() {
+                    // A fixed width: the grid would otherwise shrink the field to a few letters.
+                    if ui.add_sized([110.0, 18.0], egui::TextEdit::singleline(&mut name)).changed() {
                         editor.names.insert(key, name);
                     }
                     let text = if row.selected > 0 { format!("{} ({} sel.)", row.count, row.selected) } else { row.count.to_string() };
@@ -382,7 +383,9 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
 /// keeps its width).
 pub fn side_panel(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOptions) -> Vec<EditAction> {
     let mut actions = Vec::new();
-    egui::Panel::right("cameras").default_size(250.0).show(ui, |ui| {
+    // A fixed width: the viewport must not change size (and re-render) as the selection or the
+    // tab changes the panel's content.
+    egui::Panel::right("cameras").exact_size(285.0).show(ui, |ui| {
         ui.horizontal(|ui| {
             ui.selectable_value(&mut session.side_tab, SideTab::View, "View & cameras");
             let selected = session.editor.as_ref().map(|e| e.selection.len()).unwrap_or(0);
