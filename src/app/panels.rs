@@ -337,6 +337,12 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                 let test = session.last_eval.map(|(i, m)| format!("{:.2} dB (it {i})", m.psnr)).unwrap_or_else(|| "–".into());
                 row(ui, "test PSNR", test);
             });
+            let levels = session.levels();
+            if let (false, super::training_thread::Source::Scene { config, .. }) = (levels.is_empty(), &session.source) {
+                let pixels = if config.codebook_pixels == 0 { "all pixels".to_string() } else { format!("{} sampled pixels", config.codebook_pixels) };
+                ui.label(format!("segmentation: {} level(s), codebook terms on {pixels} per view", levels.len()))
+                    .on_hover_text("the viewer samples pixels so training stays interactive on slow GPUs; `unilift train` uses all (--codebook-pixels)");
+            }
             ui.horizontal_wrapped(|ui| {
                 let state = session.state;
                 if ui.add_enabled(state == RunState::Ready, egui::Button::new("Start")).clicked() {
