@@ -14,8 +14,10 @@ fn softmax_row(f: &[f64], book: &[f64], codes: usize) -> Vec<f64> {
     z.iter().map(|v| (v - m).exp() / s).collect()
 }
 
+/// The codebook losses of a view; `norms` freezes the features' norms (the concentration term
+/// holds them constant in the feature gradient), None uses the features' own.
 #[allow(clippy::too_many_arguments)]
-fn losses(features: &[f64], book: &[f64], codes: usize, mask: &[u16], layout: &MaskLayout, labels: &[u32], w: &CodebookLossWeights, l1: bool) -> f64 {
+fn losses(features: &[f64], norms: Option<&[f64]>, book: &[f64], codes: usize, mask: &[u16], layout: &MaskLayout, labels: &[u32], w: &CodebookLossWeights, l1: bool) -> f64 {
     let n = mask.len() as f64;
     let mut total = 0.0;
     for (p, &id) in mask.iter().enumerate() {
@@ -24,7 +26,7 @@ fn losses(features: &[f64], book: &[f64], codes: usize, mask: &[u16], layout: &M
         let f = &features[p * D..(p + 1) * D];
         let prob = softmax_row(f, book, codes);
         total += w.sparsity as f64 * -prob[label].ln() / ((codes as f64).ln() * n);
-        let norm = f.iter().map(|v| v * v).sum::<f64>().sqrt() + 1e-6;
+        let norm = norms.map(|v| v[p]).unwrap_or_else(|| f.iter().map(|v| v * v).sum::<f64>().sqrt() + 1e-6);
         let diff: Vec<f64> = (0..D).map(|d| book[label * D + d] - f[d] / norm).collect();
         let dist = if l1 { diff.iter().map(|v| v.abs()).sum::<f64>() } else { diff.iter().map(|v| v * v).sum::<f64>().sqrt() };
         total += w.concentration as f64 * dist / n;
@@ -84,7 +86,7 @@ fn association_and_codebook_gradients_match_reference() {
         let (grad, loss_part) = kernels.record_losses(&mut encoder, &feature_buf, D, 0, &assoc, &labels, &weights, &codebook, Some(&v_extra));
         let bytes = read_buffers(ctx, encoder, &[(&grad, (codes * D * 4) as u64), (&loss_part, (layout.num_chunks() * LOSS_PARTS * 4) as u64), (&v_extra, (pixels * D * 4) as u64)]).unwrap();
         let got: Vec<f64> = bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]).iter().map(|&v| v as f64).collect();
-        let fd = common::central_difference(|b| losses(&features, b, codes, &mask, &layout, &labels, &weights, l1), &book, 1e-5);
+        let fd = common::central_difference(|b| losses(&features, None, b, codes, &mask, &layout, &labels, &weights, l1), &book, 1e-5);
         let err = common::relative_error(&got, &fd, 1e-9);
         eprintln!("codebook gradient (L1 concentration: {l1}) relative error {err:.2e}");
         assert!(err < 1e-3, "codebook gradient relative error {err:.3e}");
@@ -97,29 +99,13 @@ fn association_and_codebook_gradients_match_reference() {
         // contrastive loss), so the reference differentiates with the norm frozen.
         let got_f: Vec<f64> = bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[2]).iter().map(|&v| v as f64).collect();
         let norms: Vec<f64> = (0..pixels).map(|p| features[p * D..(p + 1) * D].iter().map(|v| v * v).sum::<f64>().sqrt() + 1e-6).collect();
-        let fd_f = common::central_difference(|f| losses_frozen_norm(f, &norms, &book, codes, &mask, &layout, &labels, &weights, l1), &features, 1e-5);
+        let fd_f = common::central_difference(|f| losses(f, Some(&norms), &book, codes, &mask, &layout, &labels, &weights, l1), &features, 1e-5);
         let err = common::relative_error(&got_f, &fd_f, 1e-9);
         eprintln!("feature gradient (L1 concentration: {l1}) relative error {err:.2e}");
         assert!(err < 1e-3, "feature gradient relative error {err:.3e}");
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn losses_frozen_norm(features: &[f64], norms: &[f64], book: &[f64], codes: usize, mask: &[u16], layout: &MaskLayout, labels: &[u32], w: &CodebookLossWeights, l1: bool) -> f64 {
-    let n = mask.len() as f64;
-    let mut total = 0.0;
-    for (p, &id) in mask.iter().enumerate() {
-        let m = layout.ids.iter().position(|&i| i == id).unwrap();
-        let label = labels[m] as usize;
-        let f = &features[p * D..(p + 1) * D];
-        let prob = softmax_row(f, book, codes);
-        total += w.sparsity as f64 * -prob[label].ln() / ((codes as f64).ln() * n);
-        let diff: Vec<f64> = (0..D).map(|d| book[label * D + d] - f[d] / norms[p]).collect();
-        let dist = if l1 { diff.iter().map(|v| v.abs()).sum::<f64>() } else { diff.iter().map(|v| v * v).sum::<f64>().sqrt() };
-        total += w.concentration as f64 * dist / n;
-    }
-    total
-}
 
 #[test]
 fn sparsity_is_skipped_when_every_argmax_agrees() {

@@ -272,25 +272,7 @@ impl CodebookKernels {
         let params = self.params(assoc, channels, offset, codebook, None);
         let r = self.dummy();
         let w: [wgpu::Buffer; 5] = std::array::from_fn(|_| self.dummy());
-        let b = [
-            &params,
-            features,
-            &codebook.values,
-            &assoc.layout_pixels,
-            &assoc.layout_chunks,
-            &r,
-            &assoc.keep,
-            &assoc.lse,
-            &assoc.argmax,
-            &assoc.chunk_sums,
-            &assoc.grad_part,
-            &w[0],
-            &w[1],
-            &assoc.kept,
-            &w[2],
-            &w[3],
-            &w[4],
-        ];
+        let b = view_bindings(&params, features, codebook, assoc, [&r, &w[0], &w[1], &w[2], &w[3], &w[4]]);
         self.kernels[1].dispatch(ctx, encoder, &b, [assoc.num_chunks as u32, 1, 1]);
     }
 
@@ -321,25 +303,7 @@ impl CodebookKernels {
         let mismatches = storage_buffer(ctx, "disagreeing pixels", 16);
         let unused = self.dummy();
         let v_extra = feature_grad.unwrap_or(&unused);
-        let b = [
-            &params,
-            features,
-            &codebook.values,
-            &assoc.layout_pixels,
-            &assoc.layout_chunks,
-            &labels,
-            &assoc.keep,
-            &assoc.lse,
-            &assoc.argmax,
-            &assoc.chunk_sums,
-            &assoc.grad_part,
-            &loss_part,
-            &grad,
-            &assoc.kept,
-            &chunk_terms,
-            &mismatches,
-            v_extra,
-        ];
+        let b = view_bindings(&params, features, codebook, assoc, [&labels, &loss_part, &grad, &chunk_terms, &mismatches, v_extra]);
         self.kernels[2].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
         self.kernels[3].dispatch_1d(ctx, encoder, &b, (codes * CODE_DIM) as u32);
         if feature_grad.is_some() {
@@ -347,6 +311,32 @@ impl CodebookKernels {
         }
         (grad, loss_part)
     }
+}
+
+/// The bindings of the per-view entry points: the view's buffers and the label step's
+/// [labels, loss_part, grad, chunk_terms, mismatches, v_extra] (placeholders before the
+/// assignment).
+fn view_bindings<'a>(params: &'a wgpu::Buffer, features: &'a wgpu::Buffer, codebook: &'a Codebook, assoc: &'a Association, step: [&'a wgpu::Buffer; 6]) -> [&'a wgpu::Buffer; 17] {
+    let [labels, loss_part, grad, chunk_terms, mismatches, v_extra] = step;
+    [
+        params,
+        features,
+        &codebook.values,
+        &assoc.layout_pixels,
+        &assoc.layout_chunks,
+        labels,
+        &assoc.keep,
+        &assoc.lse,
+        &assoc.argmax,
+        &assoc.chunk_sums,
+        &assoc.grad_part,
+        loss_part,
+        grad,
+        &assoc.kept,
+        chunk_terms,
+        mismatches,
+        v_extra,
+    ]
 }
 
 #[cfg(test)]
