@@ -97,6 +97,9 @@ pub struct TrainConfig {
     /// 0 = every pixel (released code). Sampling keeps the area-aware sums proportional to mask
     /// areas; it trades noise for speed on slow devices.
     pub codebook_pixels: usize,
+    /// Treat mask id 0 as "no mask": its pixels join neither the contrastive loss nor the
+    /// codebook terms (released code: id 0 is an ordinary mask).
+    pub ignore_mask_zero: bool,
     /// Mask levels to train; empty = every level the scene has.
     pub mask_levels: Vec<crate::scene::MaskLevel>,
     /// HDBSCAN min-cluster size (per-Gaussian features) for runs without a trained codebook.
@@ -157,6 +160,7 @@ impl Default for TrainConfig {
             cluster_min_size: 50,
             codebook_pixels: 0,
             mask_levels: Vec::new(),
+            ignore_mask_zero: false,
         }
     }
 }

@@ -69,6 +69,25 @@ impl SampleSet {
         }
         set
     }
+
+    /// The same samples without the cluster of mask id `id` (e.g. 0 when it marks "no mask").
+    pub fn without_id(self, id: u16) -> SampleSet {
+        let Some(k) = self.ids.iter().position(|&i| i == id) else { return self };
+        let (from, to) = (self.offsets[k] as usize, self.offsets[k + 1] as usize);
+        let removed = (to - from) as u32;
+        let mut set = self;
+        set.pixels.drain(from..to);
+        set.cluster.drain(from..to);
+        for c in set.cluster.iter_mut().skip(from) {
+            *c -= 1;
+        }
+        set.offsets.remove(k + 1);
+        for o in set.offsets.iter_mut().skip(k + 1) {
+            *o -= removed;
+        }
+        set.ids.remove(k);
+        set
+    }
 }
 
 pub struct ContrastiveLoss {
@@ -163,6 +182,18 @@ mod tests {
         assert_eq!(*set.offsets.last().unwrap() as usize, set.pixels.len());
         assert!(set.pixels.iter().all(|&p| mask[p as usize] == 3));
         let big = SampleSet::draw(&mask, 4000, &mut rng);
+        // Dropping a cluster keeps the others' samples, offsets and cluster numbers consistent.
+        let first = big.ids[0];
+        let dropped = big.clone().without_id(first);
+        assert_eq!(dropped.ids, big.ids[1..].to_vec());
+        assert_eq!(dropped.offsets.len(), dropped.ids.len() + 1);
+        assert_eq!(*dropped.offsets.last().unwrap() as usize, dropped.pixels.len());
+        for (k, w) in dropped.offsets.windows(2).enumerate() {
+            for i in w[0] as usize..w[1] as usize {
+                assert_eq!(dropped.cluster[i], k as u32);
+                assert_eq!(mask[dropped.pixels[i] as usize], dropped.ids[k]);
+            }
+        }
         assert_eq!(big.ids, vec![3, 9]);
         let k9 = &big.pixels[big.offsets[1] as usize..big.offsets[2] as usize];
         assert!(k9.iter().all(|&p| mask[p as usize] == 9));

@@ -31,15 +31,15 @@ pub struct Segmentation {
     contrastive: ContrastiveLoss,
     kernels: CodebookKernels,
     filter: super::filter::NoisyLabelFilter,
-    /// The last step's codebook gradients, per level, for the trainer's guarded Adam step.
-    pending_grads: Vec<wgpu::Buffer>,
+    /// The last step's codebook gradients (level, gradient), for the trainer's guarded Adam step.
+    pending_grads: Vec<(usize, wgpu::Buffer)>,
 }
 
 /// A level's work in flight within one step.
 struct LevelStep {
+    level: usize,
     layout: MaskLayout,
     assoc: super::codebook::Association,
-    contrastive: Option<super::contrastive::ContrastivePartials>,
 }
 
 impl Segmentation {
@@ -74,7 +74,7 @@ impl Segmentation {
         encoder.clear_buffer(v_extra, 0, None);
         self.pending_grads.clear();
         let mut steps = Vec::with_capacity(self.levels.len());
-        let mut contrastive_only = Vec::new();
+        let mut contrastive_parts = Vec::new();
         for (l, level) in self.levels.clone().into_iter().enumerate() {
             let path = masks
                 .iter()
@@ -82,19 +82,28 @@ impl Segmentation {
                 .map(|(_, p)| p.clone())
                 .ok_or_else(|| super::TrainError::Input(format!("a training view has no {} mask", level.folder())))?;
             let mask = crate::scene::masks::load_mask(&path, width, height).map_err(|e| super::TrainError::Input(e.to_string()))?;
-            let samples = SampleSet::draw(&mask, config.contrastive_samples, rng);
+            let mut samples = SampleSet::draw(&mask, config.contrastive_samples, rng);
+            if config.ignore_mask_zero {
+                samples = samples.without_id(0);
+            }
             timer.mark(&ctx, &mut encoder, "mask load");
             let contrastive = if config.contrastive {
                 self.contrastive.record(&mut encoder, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight)
             } else {
                 None
             };
+            contrastive_parts.extend(contrastive);
             if !config.codebook {
-                contrastive_only.extend(contrastive);
                 continue;
             }
             timer.mark(&ctx, &mut encoder, "contrastive");
-            let layout = MaskLayout::sampled(&mask, config.codebook_pixels, rng);
+            let mut layout = MaskLayout::sampled(&mask, config.codebook_pixels, rng);
+            if config.ignore_mask_zero {
+                layout = MaskLayout::from_pixels(&mask, layout.pixels.iter().copied().filter(|&p| mask[p as usize] != 0));
+            }
+            if layout.pixels.is_empty() {
+                continue;
+            }
             let assoc = self.kernels.prepare(&layout, config.codebook_size);
             // The filter first: the association pass sums the kept pixels' gradient part.
             if config.noisy_label_filter {
@@ -103,10 +112,10 @@ impl Segmentation {
             timer.mark(&ctx, &mut encoder, "filter");
             self.kernels.record_association(&mut encoder, features, channels, l * FEATURE_DIM, &assoc, &self.codebooks[l]);
             timer.mark(&ctx, &mut encoder, "association");
-            steps.push(LevelStep { layout, assoc, contrastive });
+            steps.push(LevelStep { level: l, layout, assoc });
         }
         if !config.codebook {
-            let sources: Vec<(&wgpu::Buffer, u64)> = contrastive_only.iter().map(|c| (&c.buffer, (c.len * 4) as u64)).collect();
+            let sources: Vec<(&wgpu::Buffer, u64)> = contrastive_parts.iter().map(|c| (&c.buffer, (c.len * 4) as u64)).collect();
             let sums = read_buffers(&ctx, encoder, &sources)?;
             let contrastive = sums.iter().flat_map(|b| bytemuck::pod_collect_to_vec::<u8, f32>(b)).map(|v| v as f64).sum();
             return Ok(SegmentationLosses { contrastive, kept_fraction: 1.0, ..Default::default() });
@@ -117,7 +126,7 @@ impl Segmentation {
         let mut sources: Vec<(&wgpu::Buffer, u64)> =
             steps.iter().map(|s| (&s.assoc.chunk_sums, (s.layout.num_chunks() * codes * 4) as u64)).collect();
         let contrastive_at = sources.len();
-        sources.extend(steps.iter().filter_map(|s| s.contrastive.as_ref()).map(|c| (&c.buffer, (c.len * 4) as u64)));
+        sources.extend(contrastive_parts.iter().map(|c| (&c.buffer, (c.len * 4) as u64)));
         let sums = read_buffers(&ctx, encoder, &sources)?;
         let contrastive: f64 = sums[contrastive_at..]
             .iter()
@@ -133,13 +142,13 @@ impl Segmentation {
             skip_agreeing: config.skip_agreeing_sparsity,
         };
         let mut loss_parts = Vec::new();
-        for (l, s) in steps.iter().enumerate() {
-            let association = s.layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&sums[l]), codes);
+        for (i, s) in steps.iter().enumerate() {
+            let association = s.layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&sums[i]), codes);
             let labels = assign_codes(&association, &s.layout.areas, codes, config.area_aware);
-            let offset = l * FEATURE_DIM;
+            let offset = s.level * FEATURE_DIM;
             let feature_grad = config.codebook_grad_to_features.then_some(v_extra);
-            let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.assoc, &labels, &weights, &self.codebooks[l], feature_grad);
-            self.pending_grads.push(grad);
+            let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.assoc, &labels, &weights, &self.codebooks[s.level], feature_grad);
+            self.pending_grads.push((s.level, grad));
             loss_parts.push((losses, s.layout.num_chunks()));
             timer.mark(&ctx, &mut encoder, "assign+losses");
         }
@@ -147,11 +156,11 @@ impl Segmentation {
         let mut sources: Vec<(&wgpu::Buffer, u64)> = loss_parts.iter().map(|(b, chunks)| (b, (*chunks * LOSS_PARTS * 4) as u64)).collect();
         sources.extend(steps.iter().map(|s| (&s.assoc.kept, 4)));
         let bytes = read_buffers(&ctx, encoder, &sources)?;
-        let levels = steps.len();
+        let levels = steps.len().max(1);
         let mut out = SegmentationLosses { contrastive, ..Default::default() };
         for (l, s) in steps.iter().enumerate() {
             let parts: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[l]);
-            let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[levels + l]);
+            let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[steps.len() + l]);
             out.kept_fraction += kept[0] as f64 / s.layout.pixels.len().max(1) as f64 / levels as f64;
             let n = kept[0].max(1) as f64;
             out.sparsity += parts.chunks_exact(LOSS_PARTS).map(|p| p[0] as f64).sum::<f64>() / (n * (codes as f64).ln());
@@ -163,9 +172,17 @@ impl Segmentation {
     /// Adam jobs for the codebooks' gradients of the last `step` (advances their step counts).
     pub fn adam_jobs(&mut self, lr: f32) -> Vec<AdamJob<'_>> {
         let mut jobs = Vec::new();
-        for (book, grad) in self.codebooks.iter_mut().zip(&self.pending_grads) {
-            book.step += 1;
-            let book: &Codebook = book;
+        let mut stepped = vec![false; self.codebooks.len()];
+        for (level, _) in &self.pending_grads {
+            stepped[*level] = true;
+        }
+        for (book, on) in self.codebooks.iter_mut().zip(&stepped) {
+            if *on {
+                book.step += 1;
+            }
+        }
+        for (level, grad) in &self.pending_grads {
+            let book = &self.codebooks[*level];
             jobs.push(AdamJob { values: &book.values, grads: grad, m: &book.m, v: &book.v, count: (book.codes * FEATURE_DIM) as u32, lr, step: book.step });
         }
         jobs
@@ -173,7 +190,8 @@ impl Segmentation {
 
     /// Takes back the step counts of a step the guard skipped.
     pub fn unstep(&mut self) {
-        for book in self.codebooks.iter_mut().take(self.pending_grads.len()) {
+        for (level, _) in &self.pending_grads {
+            let book = &mut self.codebooks[*level];
             book.step = book.step.saturating_sub(1);
         }
     }
