@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
     about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks",
     long_about = "Segmented 3D Gaussian Splatting from posed photos and 2D instance masks.\n\n\
         `demo` runs everything on a generated scene. Headless jobs: `train` a scene folder, `render` a trained model, `bench` the GPU kernels, \
+        `bench-seg` every segmentation method against the others, `cluster` a run's features with HDBSCAN, \
         `synth` benchmark scenes with ground truth, `eval` segmentation metrics, \
         `export` instances (or everything but them) to a PLY, `paste` a moved copy of instances into the scene. \
         GPU work runs through wgpu (Vulkan/Metal/DX12); without a GPU install lavapipe \
