@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::Context;
 
-use crate::cli::train::{CodebookFile, CodebookLevel};
+use crate::cli::train::CodebookFile;
 use crate::edit::selection::FEATURE_DIM;
 use crate::model::gaussians::SH_C0;
 use crate::model::{ply, GaussianCloud};
@@ -54,7 +54,6 @@ pub fn segmented_tiles(objects: usize, per_object: usize) -> (GaussianCloud, Vec
 pub fn write_run(dir: &Path, cloud: &GaussianCloud, codebook: &[f32]) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     ply::write_ply(&dir.join("point_cloud.ply"), cloud)?;
-    let file = CodebookFile { levels: vec![CodebookLevel { level: MaskLevel::Object, codes: codebook.len() / FEATURE_DIM, dim: FEATURE_DIM, values: codebook.to_vec() }] };
-    crate::cli::write_atomic(&dir.join("codebook.json"), serde_json::to_string(&file)?.as_bytes()).with_context(|| format!("writing {}", dir.display()))?;
+    CodebookFile::new(&[MaskLevel::Object], &[codebook.to_vec()]).write(dir)?;
     Ok(())
 }

@@ -153,8 +153,8 @@ pub fn add_id_properties(cloud: &mut GaussianCloud, levels: &[MaskLevel], ids: &
 }
 
 /// Codebooks of a model opened from a file: the run folder's `codebook.json` when there is one,
-/// else one code per instance id, the unit mean feature of that id's Gaussians (scaled like
-/// `cluster_codebooks`, so the argmax is a nearest-direction rule and reproduces the ids).
+/// else one code per instance id, the unit mean feature of that id's Gaussians (`direction_codes`,
+/// so the argmax is a nearest-direction rule and reproduces the ids).
 fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<SegmentationSnapshot> {
     let levels = crate::edit::present_levels(cloud);
     if levels.is_empty() || cloud.extra_channels < levels.len() * FEATURE_DIM {
@@ -179,12 +179,7 @@ fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<Segmentation
                         sums[id as usize * FEATURE_DIM + d] += f[d] as f64;
                     }
                 }
-                sums.chunks_exact(FEATURE_DIM)
-                    .flat_map(|c| {
-                        let norm = c.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
-                        c.iter().map(move |v| (v / norm * 10.0) as f32).collect::<Vec<_>>()
-                    })
-                    .collect()
+                crate::cli::train::direction_codes(&sums)
             })
             .collect()
     });

@@ -165,11 +165,7 @@ fn sweep_clusters(args: &BenchSegArgs, scene: &Path, run: &Path) -> anyhow::Resu
 }
 
 fn write_object_codebook(run: &Path, values: &[f32]) -> anyhow::Result<()> {
-    let file = super::train::CodebookFile {
-        levels: vec![super::train::CodebookLevel { level: crate::scene::MaskLevel::Object, codes: values.len() / 16, dim: 16, values: values.to_vec() }],
-    };
-    super::write_atomic(&run.join("codebook.json"), serde_json::to_string(&file)?.as_bytes())?;
-    Ok(())
+    super::train::CodebookFile::new(&[crate::scene::MaskLevel::Object], &[values.to_vec()]).write(run)
 }
 
 pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {

@@ -209,8 +209,7 @@ pub struct FeatureLevel {
 impl FeatureLevel {
     pub fn load(ctx: &crate::gpu::GpuContext, run: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel) -> anyhow::Result<FeatureLevel> {
         let path = run.join("codebook.json");
-        let text = std::fs::read_to_string(&path).with_context(|| format!("{}: feature modes need a run folder trained with masks", path.display()))?;
-        let file: super::train::CodebookFile = serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))?;
+        let file = super::train::CodebookFile::read(run).context("feature modes need a run folder trained with masks")?;
         let index = file.levels.iter().position(|l| l.level == level).ok_or_else(|| anyhow::anyhow!("{}: the run has no {level:?} level", path.display()))?;
         let offset = index * 16;
         if cloud.extra_channels < offset + 16 {

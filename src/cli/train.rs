@@ -261,7 +261,6 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let iterations_done = trainer.step_count() - start_step;
 
     save_checkpoint(&out, &trainer.checkpoint()?)?;
-    save_codebooks(&out, &trainer)?;
     if !config.codebook && !levels.is_empty() {
         let cloud = trainer.cloud()?;
         let books = cluster_codebooks(&cloud, levels.len(), config.cluster_min_size, config.seed);
@@ -334,25 +333,34 @@ pub struct CodebookLevel {
     pub values: Vec<f32>,
 }
 
+impl CodebookFile {
+    /// One 16-d codebook per level, `values[i]` for `levels[i]`.
+    pub fn new(levels: &[crate::scene::MaskLevel], values: &[Vec<f32>]) -> CodebookFile {
+        CodebookFile { levels: levels.iter().zip(values).map(|(level, v)| CodebookLevel { level: *level, codes: v.len() / 16, dim: 16, values: v.clone() }).collect() }
+    }
+
+    /// `<run>/codebook.json`.
+    pub fn read(run: &Path) -> anyhow::Result<CodebookFile> {
+        let path = run.join("codebook.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))
+    }
+
+    /// Writes `<run>/codebook.json` (atomically).
+    pub fn write(&self, run: &Path) -> anyhow::Result<()> {
+        let path = run.join("codebook.json");
+        write_atomic(&path, serde_json::to_string(self)?.as_bytes()).with_context(|| format!("writing {}", path.display()))
+    }
+}
+
 pub fn save_codebooks(out: &Path, trainer: &Trainer) -> anyhow::Result<()> {
     let Some(seg) = trainer.segmentation() else { return Ok(()) };
-    let values = seg.codebook_values()?;
-    let file = CodebookFile {
-        levels: seg
-            .levels
-            .iter()
-            .zip(values)
-            .map(|(level, values)| CodebookLevel { level: *level, codes: values.len() / 16, dim: 16, values })
-            .collect(),
-    };
-    let path = out.join("codebook.json");
-    write_atomic(&path, serde_json::to_string(&file)?.as_bytes()).with_context(|| format!("writing {}", path.display()))
+    CodebookFile::new(&seg.levels, &seg.codebook_values()?).write(out)
 }
 
 pub fn read_codebooks(run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow::Result<Vec<Vec<f32>>> {
+    let file = CodebookFile::read(run)?;
     let path = run.join("codebook.json");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let file: CodebookFile = serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))?;
     levels
         .iter()
         .map(|l| {
@@ -404,15 +412,18 @@ pub fn cluster_codebooks(cloud: &GaussianCloud, levels: usize, min_cluster_size:
                     sums[c * D + d] += unit[i * D + d] as f64;
                 }
             }
-            let mut book = vec![0.0f32; clusters * D];
-            for c in 0..clusters {
-                let norm = (0..D).map(|d| sums[c * D + d].powi(2)).sum::<f64>().sqrt().max(1e-12);
-                for d in 0..D {
-                    // A large scale makes the argmax a nearest-direction rule, whatever |F|.
-                    book[c * D + d] = (sums[c * D + d] / norm * 10.0) as f32;
-                }
-            }
-            book
+            direction_codes(&sums)
+        })
+        .collect()
+}
+
+/// A codebook from per-code sums of features (16 floats each): each code is its sum's unit
+/// direction, scaled up so that the argmax is a nearest-direction rule whatever |F|.
+pub fn direction_codes(sums: &[f64]) -> Vec<f32> {
+    sums.chunks_exact(crate::train::contrastive::FEATURE_DIM)
+        .flat_map(|c| {
+            let norm = c.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-12);
+            c.iter().map(move |v| (v / norm * 10.0) as f32)
         })
         .collect()
 }
@@ -433,19 +444,15 @@ pub struct ClusterArgs {
 /// size without retraining. Rewrites codebook.json; render with `--mode ids` afterwards.
 pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
     let cloud = super::render::load_model(&args.run)?;
-    let path = args.run.join("codebook.json");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {} (it names the trained levels)", path.display()))?;
-    let file: CodebookFile = serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))?;
+    let file = CodebookFile::read(&args.run).context("the run's codebook.json names its trained levels")?;
     let levels: Vec<crate::scene::MaskLevel> = file.levels.iter().map(|l| l.level).collect();
     if cloud.extra_channels < levels.len() * 16 {
         bail!("{}: {} feature channels, too few for {} levels", super::render::model_path(&args.run).display(), cloud.extra_channels, levels.len());
     }
     let books = cluster_codebooks(&cloud, levels.len(), args.min_cluster_size, args.seed);
-    let file = CodebookFile {
-        levels: levels.iter().zip(&books).map(|(level, values)| CodebookLevel { level: *level, codes: values.len() / 16, dim: 16, values: values.clone() }).collect(),
-    };
+    let file = CodebookFile::new(&levels, &books);
     for l in &file.levels {
         eprintln!("{:?}: {} clusters", l.level, l.codes);
     }
-    write_atomic(&path, serde_json::to_string(&file)?.as_bytes()).with_context(|| format!("writing {}", path.display()))
+    file.write(&args.run)
 }

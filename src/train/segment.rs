@@ -114,12 +114,6 @@ impl Segmentation {
             timer.mark(&ctx, &mut encoder, "association");
             steps.push(LevelStep { level: l, layout, assoc });
         }
-        if !config.codebook {
-            let sources: Vec<(&wgpu::Buffer, u64)> = contrastive_parts.iter().map(|c| (&c.buffer, (c.len * 4) as u64)).collect();
-            let sums = read_buffers(&ctx, encoder, &sources)?;
-            let contrastive = sums.iter().flat_map(|b| bytemuck::pod_collect_to_vec::<u8, f32>(b)).map(|v| v as f64).sum();
-            return Ok(SegmentationLosses { contrastive, kept_fraction: 1.0, ..Default::default() });
-        }
         let codes = config.codebook_size;
         // One readback for every level: association sums (the assignment needs them) and the
         // contrastive partial sums (for the log).
@@ -133,6 +127,11 @@ impl Segmentation {
             .flat_map(|b| bytemuck::pod_collect_to_vec::<u8, f32>(b))
             .map(|v| v as f64)
             .sum();
+        // No level reached the codebook (not trained, or no usable pixels): nothing more to do.
+        if steps.is_empty() {
+            let kept_fraction = if config.codebook { 0.0 } else { 1.0 };
+            return Ok(SegmentationLosses { contrastive, kept_fraction, ..Default::default() });
+        }
 
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         let weights = CodebookLossWeights {
@@ -172,14 +171,9 @@ impl Segmentation {
     /// Adam jobs for the codebooks' gradients of the last `step` (advances their step counts).
     pub fn adam_jobs(&mut self, lr: f32) -> Vec<AdamJob<'_>> {
         let mut jobs = Vec::new();
-        let mut stepped = vec![false; self.codebooks.len()];
+        // Each level appears at most once among the pending gradients.
         for (level, _) in &self.pending_grads {
-            stepped[*level] = true;
-        }
-        for (book, on) in self.codebooks.iter_mut().zip(&stepped) {
-            if *on {
-                book.step += 1;
-            }
+            self.codebooks[*level].step += 1;
         }
         for (level, grad) in &self.pending_grads {
             let book = &self.codebooks[*level];
