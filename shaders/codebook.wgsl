@@ -5,7 +5,8 @@
 // and kept[0] the number kept (the losses are means over kept pixels).
 // Entry points, in order within a step:
 //  code_lse:     one thread per item: lse[n] = log Σ_k exp(F·c_k), argmax[n] = best code
-//                (per-Gaussian ids and any lone argmax).
+//                (per-Gaussian ids and any lone argmax). Here the codebook carries one flag per
+//                code after its values (1 = left out of the argmax: a code training never used).
 //  associate:    one workgroup per chunk, before the assignment: lse/argmax of its pixels, then per
 //                code k (a thread each): cost[c·L + k] = Σ_pixels P(k) (the area-aware association,
 //                summed per mask on the CPU) and grad_part[(c·L + k)·16 + d] = Σ_kept P(k)·F_d,
@@ -105,6 +106,11 @@ fn code(k: u32) -> V16 {
     return V16(codebook[b], codebook[b + 1u], codebook[b + 2u], codebook[b + 3u]);
 }
 
+// The flag after the values (only `code_lse`'s codebook has them).
+fn excluded(k: u32) -> bool {
+    return codebook[4u * params.codes + k / 4u][k % 4u] > 0.5;
+}
+
 fn dot16(x: V16, y: V16) -> f32 {
     return dot(x.a, y.a) + dot(x.b, y.b) + dot(x.c, y.c) + dot(x.d, y.d);
 }
@@ -133,7 +139,7 @@ struct Lse {
 // (log Σ_k exp(F·c_k), argmax). Fast path: one exp per code, shifted by the Cauchy–Schwarz bound
 // |F|·max_k |c_k| ≥ every logit (never overflows). If that bound is so loose that the sum
 // underflows, a second pass with a running maximum (rescaled sum) gives the exact value.
-fn log_sum_exp(f: V16, max_code_norm: f32) -> Lse {
+fn log_sum_exp(f: V16, max_code_norm: f32, skip_excluded: bool) -> Lse {
     let bound = sqrt(dot16(f, f)) * max_code_norm;
     var best = -3.0e38;
     var best_k = 0u;
@@ -141,7 +147,7 @@ fn log_sum_exp(f: V16, max_code_norm: f32) -> Lse {
     for (var k = 0u; k < params.codes; k++) {
         let z = dot16(f, code(k));
         sum += exp(z - bound);
-        if z > best {
+        if z > best && !(skip_excluded && excluded(k)) {
             best = z;
             best_k = k;
         }
@@ -163,7 +169,7 @@ fn code_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
     if n >= params.count {
         return;
     }
-    let r = log_sum_exp(feature(n), norm);
+    let r = log_sum_exp(feature(n), norm, true);
     lse[n] = r.value;
     argmax[n] = r.best;
 }
@@ -177,7 +183,7 @@ fn associate(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
     if li < len {
         let p = pixels[start + li];
         let f = feature(p);
-        let r = log_sum_exp(f, norm);
+        let r = log_sum_exp(f, norm, false);
         lse[p] = r.value;
         argmax[p] = r.best;
         chunk_feat[li] = f;

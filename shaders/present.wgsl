@@ -3,7 +3,10 @@
 // (bits of positive floats order like u32, so u32 atomics suffice), `present` then writes
 // RGB, depth (near = bright, normalised per frame like `unilift render --mode depth`), alpha,
 // or a feature view of one mask level: codebook ids (argmax_k F·c_k, coloured with the palette
-// of `unilift render --colorize`), PCA of the features, or the uncertainty map W.
+// of `unilift render --colorize`), PCA of the features, or the uncertainty map W. With
+// `highlight` set, pixels whose dominant Gaussian (the rasterizer's `out_dominant`) is in the
+// `selected` bitset are tinted: a new selection shows without rendering the model again.
+// Layout: 16x16 threads, one per pixel.
 
 struct Present {
     width: u32,
@@ -14,8 +17,10 @@ struct Present {
     channels: u32,
     offset: u32,
     codes: u32,
-    _pad0: u32,
-    _pad1: u32,
+    // 1 = tint the selected Gaussians' pixels
+    highlight: u32,
+    // Gaussians the bitset covers
+    gaussians: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Present;
@@ -26,11 +31,24 @@ struct Present {
 @group(0) @binding(4) var<storage, read_write> depth_bits: array<atomic<u32>, 2>;
 @group(0) @binding(5) var out_image: texture_storage_2d<rgba8unorm, write>;
 @group(0) @binding(6) var<storage, read> extra: array<f32>;
+// codes × 16 values, then one flag per code (1 = left out of the argmax).
 @group(0) @binding(7) var<storage, read> codebook: array<f32>;
 // The uncertainty map W of this frame (one float per pixel).
 @group(0) @binding(8) var<storage, read> aux: array<f32>;
 // mean[16], axes[3][16], lo[3] (+pad), hi[3] (+pad)
 @group(0) @binding(9) var<storage, read> pca: array<f32>;
+// Per pixel, the Gaussian with the largest blending weight (0xffffffff: none).
+@group(0) @binding(10) var<storage, read> dominant: array<u32>;
+// One bit per Gaussian: selected.
+@group(0) @binding(11) var<storage, read> selected: array<u32>;
+
+// `editor::HIGHLIGHT`, mixed in as the editor's tint was.
+const HIGHLIGHT: vec3<f32> = vec3<f32>(1.0, 0.45, 0.05);
+
+fn is_selected(i: u32) -> bool {
+    let g = dominant[i];
+    return g < params.gaussians && (selected[g / 32u] & (1u << (g % 32u))) != 0u;
+}
 
 // `cli::render::palette`, bit for bit.
 fn palette(id: u32) -> vec3<f32> {
@@ -44,6 +62,9 @@ fn code_argmax(i: u32) -> u32 {
     var best = 0u;
     var best_score = -3.4e38;
     for (var k = 0u; k < params.codes; k++) {
+        if codebook[params.codes * 16u + k] > 0.5 {
+            continue;
+        }
         var s = 0.0;
         for (var c = 0u; c < 16u; c++) {
             s += extra[base + c] * codebook[k * 16u + c];
@@ -121,6 +142,9 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
         default: {
             c = vec3<f32>(rgb[3u * i], rgb[3u * i + 1u], rgb[3u * i + 2u]);
         }
+    }
+    if params.highlight == 1u && is_selected(i) {
+        c = 0.35 * clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)) + 0.65 * HIGHLIGHT;
     }
     textureStore(out_image, vec2<i32>(gid.xy), vec4<f32>(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0));
 }

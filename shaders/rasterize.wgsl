@@ -3,7 +3,9 @@
 //         ranges[2 * tiles], extra[N * C].
 // Writes: out_rgb[3 * pixels] (with background), out_extra[C * pixels] (no background),
 //         out_depth[pixels] (sum of z·α·T), out_transmittance[pixels], out_count[pixels]
-//         (position in the tile's list just past the last contributor, for the backward pass).
+//         (position in the tile's list just past the last contributor, for the backward pass),
+//         out_dominant[pixels] (the Gaussian with the largest blending weight α·T, or 0xffffffff:
+//         the viewer tints a selection per pixel from it without rendering again).
 // Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels (rows y, y+4, y+8,
 //         y+12, kept in separate variables: CPU drivers turn loop-indexed private arrays into
 //         gathers). Gaussians are staged through workgroup memory in batches of 64.
@@ -25,6 +27,7 @@ const BATCH: u32 = 64u;
 @group(0) @binding(7) var<storage, read_write> out_depth: array<f32>;
 @group(0) @binding(8) var<storage, read_write> out_transmittance: array<f32>;
 @group(0) @binding(9) var<storage, read_write> out_count: array<u32>;
+@group(0) @binding(10) var<storage, read_write> out_dominant: array<u32>;
 
 var<workgroup> batch_xy_depth: array<vec4<f32>, BATCH>;
 var<workgroup> batch_conic_opacity: array<vec4<f32>, BATCH>;
@@ -42,6 +45,8 @@ struct Pixel {
     rgb: vec3<f32>,
     depth: f32,
     last: u32,
+    best_w: f32,
+    best: u32,
     feat: array<vec4<f32>, C4_ALLOC>,
 }
 
@@ -53,6 +58,7 @@ fn new_pixel(xy: vec2<u32>) -> Pixel {
     var q: Pixel;
     q.centre = vec2<f32>(xy) + 0.5;
     q.T = 1.0;
+    q.best = 0xffffffffu;
     q.done = xy.x >= u.image.x || xy.y >= u.image.y;
     return q;
 }
@@ -83,6 +89,10 @@ fn blend(q: ptr<function, Pixel>, j: u32, list_pos: u32) {
     let w = alpha * t;
     (*q).rgb += w * batch_rgb[j].xyz;
     (*q).depth += w * xyd.z;
+    if w > (*q).best_w {
+        (*q).best_w = w;
+        (*q).best = batch_ids[j];
+    }
     for (var c = 0u; c < C4; c++) {
         (*q).feat[c] += w * batch_feat[j * C4 + c];
     }
@@ -102,6 +112,7 @@ fn store_pixel(q: Pixel, xy: vec2<u32>) {
     out_depth[pix] = q.depth;
     out_transmittance[pix] = q.T;
     out_count[pix] = q.last;
+    out_dominant[pix] = q.best;
     for (var c = 0u; c < C4; c++) {
         out_extra[pix * C4 + c] = q.feat[c];
     }

@@ -207,3 +207,27 @@ fn noisy_label_filter_matches_reference() {
     assert!((kept[0] as i64 - expected_kept as i64).abs() <= 2, "kept {} vs {expected_kept}", kept[0]);
     assert!(kept[0] > 0 && (kept[0] as usize) < pixels, "the filter should drop the outliers only");
 }
+
+#[test]
+fn gpu_argmax_leaves_out_unused_codes_like_the_cpu_rule() {
+    let Some(ctx) = common::gpu::context() else { return };
+    let (count, codes) = (500usize, 13usize);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(9);
+    let features: Vec<f32> = (0..count * D).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let values: Vec<f32> = (0..codes * D).map(|_| rng.random_range(-0.5..0.5)).collect();
+    // Codes 0, 3, 4 and 12 barely used: left out at 1e-3.
+    let usage: Vec<f32> = (0..codes).map(|k| if [0, 3, 4, 12].contains(&k) { 1e-4 } else { 0.05 }).collect();
+    let kernels = CodebookKernels::new(ctx);
+    let feature_buf = unilift::gpu::kernel::storage_from(ctx, "features", &features);
+    let codebook = Codebook::from_values(ctx, &values);
+    for min_usage in [0.0, 1e-3] {
+        let book = unilift::segment::InferenceCodebook::with_usage(values.clone(), Some(&usage), min_usage);
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let (_, argmax) = kernels.record_argmax(&mut encoder, &feature_buf, count, D, 0, &codebook, Some(&book.excluded));
+        let gpu: Vec<u32> = bytemuck::pod_collect_to_vec(&read_buffers(ctx, encoder, &[(&argmax, (count * 4) as u64)]).unwrap()[0]);
+        let cpu: Vec<u32> = features.chunks_exact(D).map(|f| book.argmax(f).unwrap()).collect();
+        assert_eq!(gpu, cpu, "min usage {min_usage}");
+        let hits_excluded = gpu.iter().any(|&k| [0, 3, 4, 12].contains(&k));
+        assert_eq!(hits_excluded, min_usage == 0.0, "min usage {min_usage}: the rarely used codes win some items only when kept");
+    }
+}

@@ -46,6 +46,11 @@ fn forward_matches_reference_on_stress_scenes() {
             let (e, i) = max_err(&gpu.extra, &reference.extra, &|i| fragile[i / c]);
             assert!(e <= 1e-3, "seed {seed}: extra channel differs by {e} at pixel {} channel {}", i / c, i % c);
         }
+        // The dominant Gaussian (the viewer's selection tint), where no near tie makes it fragile.
+        let settled: Vec<usize> = (0..fragile.len()).filter(|&i| !fragile[i] && reference.dominant_margin[i] > 1e-3).collect();
+        let wrong: Vec<usize> = settled.iter().copied().filter(|&i| gpu.dominant[i] != reference.dominant[i]).collect();
+        assert!(wrong.is_empty(), "seed {seed}: dominant Gaussian differs at {} of {} pixels, e.g. pixel {:?}: gpu {:?} reference {:?}", wrong.len(), settled.len(), wrong.first(), wrong.first().map(|&i| gpu.dominant[i]), wrong.first().map(|&i| reference.dominant[i]));
+        assert!(settled.iter().any(|&i| reference.dominant[i] != u32::MAX), "seed {seed}: no pixel has a dominant Gaussian");
         // Not a trivially empty picture.
         let covered = gpu.alpha.iter().filter(|&&a| a > 0.1).count();
         assert!(covered * 4 > gpu.alpha.len(), "seed {seed}: only {covered} pixels covered");

@@ -1,5 +1,5 @@
 //! `unilift bench --click`: click ⇒ instance id ⇒ selection ⇒ highlighted frame, through the
-//! real app (offscreen harness, render thread, one-pixel pick, overlay upload), on a synthetic
+//! real app (offscreen harness, render thread, one-pixel pick, selection bitset, display pass), on a synthetic
 //! segmented model.
 
 use std::time::{Duration, Instant};
@@ -44,6 +44,10 @@ pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -
     let opened = h.run_until(timeout, Duration::from_millis(20), |app| app.session.as_ref().is_some_and(|s| s.editor.is_some()));
     if !opened {
         bail!("the synthetic model did not open: {}", h.app.status.0);
+    }
+    // A click opens the Edit panel; open it now so the viewport keeps its size while timing.
+    if let Some(session) = h.app.session.as_mut() {
+        session.side_tab = super::window::SideTab::Edit;
     }
     h.settle(timeout);
     eprintln!("opened {} Gaussians; timing {reps} clicks", cloud.len());
@@ -95,7 +99,8 @@ pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -
         let t2 = Instant::now();
         if std::env::var_os("UNILIFT_CLICK_DEBUG").is_some() {
             let frames = h.app.viewport_info().map(|i| i.frames).unwrap_or(0) - frames0;
-            eprintln!("click {rep}: {:.1} + {:.1} ms, {frames} frames rendered", (t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3);
+            let i = h.app.viewport_info().unwrap_or_default();
+            eprintln!("click {rep} at {x},{y}: {:.1} + {:.1} ms, {frames} frames rendered, frame {}x{}", (t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3, i.width, i.height);
         }
         // The first click compiles nothing new, but skip it anyway (first overlay upload).
         if rep > 0 {

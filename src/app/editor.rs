@@ -14,7 +14,6 @@ use super::viewport::{Overlay, Picked};
 use crate::edit::raycast::drop_onto;
 use crate::edit::selection::{FEATURE_DIM, NO_ID};
 use crate::edit::{ops, Edit, EditHistory, GaussianBvh, RaycastOptions, RigidTransform, Selection};
-use crate::model::gaussians::SH_C0;
 use crate::model::GaussianCloud;
 use crate::render::FlatParams;
 use crate::scene::MaskLevel;
@@ -23,7 +22,6 @@ use crate::scene::MaskLevel;
 /// The viewport's id view uses the same threshold (shaders/present.wgsl).
 pub const MIN_PICK_ALPHA: f32 = 0.3;
 /// Colour the selected Gaussians are blended towards.
-const HIGHLIGHT: [f32; 3] = [1.0, 0.45, 0.05];
 /// Opacity logit of hidden Gaussians (sigmoid ≈ 1e-13: the rasterizer culls them).
 const HIDDEN_LOGIT: f32 = -30.0;
 
@@ -80,7 +78,7 @@ pub struct Editor {
     pub selection: Selection,
     /// Levels with features and codebooks, in feature-channel order.
     pub levels: Vec<MaskLevel>,
-    pub codebooks: Vec<Arc<Vec<f32>>>,
+    pub codebooks: Vec<Arc<crate::segment::InferenceCodebook>>,
     pub level: MaskLevel,
     undo: Vec<Step>,
     redo: Vec<Step>,
@@ -178,17 +176,7 @@ impl Editor {
     pub fn id_of_feature(&self, features: &[f32]) -> Option<u32> {
         let li = self.level_index()?;
         let f = features.get(li * FEATURE_DIM..(li + 1) * FEATURE_DIM)?;
-        let book = self.codebooks.get(li)?;
-        let mut best = None;
-        let mut best_score = f32::NEG_INFINITY;
-        for (k, code) in book.chunks_exact(FEATURE_DIM).enumerate() {
-            let s: f32 = code.iter().zip(f).map(|(a, b)| a * b).sum();
-            if s > best_score {
-                best_score = s;
-                best = Some(k as u32);
-            }
-        }
-        best
+        self.codebooks.get(li)?.argmax(f)
     }
 
     /// The Gaussians with id `id` at the current level.
@@ -419,25 +407,28 @@ impl Editor {
         self.names.get(&(self.level, id)).cloned().unwrap_or_else(|| format!("object {id}"))
     }
 
-    /// The display colour and opacity: selected Gaussians tinted, hidden objects transparent.
-    /// `None` when nothing changes the model's own look.
-    pub fn overlay(&mut self) -> Option<Overlay> {
-        let tint = self.highlight && !self.selection.is_empty();
-        let hidden: Vec<(MaskLevel, u32)> = self.hidden.iter().copied().collect();
-        if !tint && hidden.is_empty() {
+    /// The selection tint: one bit per Gaussian (the viewport tints the pixels each selected
+    /// Gaussian dominates). `None` when nothing is tinted.
+    pub fn selection_bits(&self) -> Option<Vec<u32>> {
+        if !self.highlight || self.selection.is_empty() {
             return None;
         }
-        let mut sh_dc = self.flat.groups[4].clone();
-        let mut opacity = self.flat.groups[3].clone();
-        if tint {
-            for &g in self.selection.indices() {
-                for c in 0..3 {
-                    let colour = 0.5 + SH_C0 * sh_dc[g * 3 + c];
-                    let mixed = 0.35 * colour + 0.65 * HIGHLIGHT[c];
-                    sh_dc[g * 3 + c] = (mixed - 0.5) / SH_C0;
-                }
-            }
+        let mut bits = vec![0u32; self.cloud().len().div_ceil(32)];
+        for &g in self.selection.indices() {
+            bits[g / 32] |= 1 << (g % 32);
         }
+        Some(bits)
+    }
+
+    /// The display colour and opacity: hidden objects transparent. `None` when nothing changes
+    /// the model's own look.
+    pub fn overlay(&mut self) -> Option<Overlay> {
+        let hidden: Vec<(MaskLevel, u32)> = self.hidden.iter().copied().collect();
+        if hidden.is_empty() {
+            return None;
+        }
+        let sh_dc = self.flat.groups[4].clone();
+        let mut opacity = self.flat.groups[3].clone();
         for (level, id) in hidden {
             if let Some(ids) = crate::edit::instance_ids(self.cloud(), level) {
                 for (g, &i) in ids.iter().enumerate() {
@@ -464,7 +455,7 @@ mod tests {
             params: Arc::new(FlatParams::from_cloud(&cloud)),
             sh_degree: 0,
             background: [0.0; 3],
-            segmentation: Some(Arc::new(SegmentationSnapshot { levels: vec![MaskLevel::Object], codebooks: vec![codebook], ids: vec![ids] })),
+            segmentation: Some(Arc::new(SegmentationSnapshot { levels: vec![MaskLevel::Object], codebooks: vec![crate::segment::InferenceCodebook::new(codebook)], ids: vec![ids] })),
         };
         Editor::new(&snapshot)
     }
@@ -499,12 +490,17 @@ mod tests {
     #[test]
     fn edits_undo_with_their_selection_and_the_overlay_tints_and_hides() {
         let mut e = editor();
-        assert!(e.overlay().is_none(), "nothing to change");
+        assert!(e.overlay().is_none() && e.selection_bits().is_none(), "nothing to change");
         let zero = e.select_ids(0);
         e.set_selection(zero);
-        let o = e.overlay().unwrap();
-        assert_ne!(o.sh_dc[..3], e.flat().groups[4][..3], "selected: tinted");
-        assert_eq!(o.sh_dc[30..], e.flat().groups[4][30..], "others untouched");
+        assert!(e.overlay().is_none(), "a selection alone does not change the model");
+        let bits = e.selection_bits().unwrap();
+        assert_eq!(bits.len(), 1);
+        assert_eq!(bits[0], (0..30).filter(|g| e.selection.indices().contains(g)).map(|g| 1u32 << g).sum::<u32>());
+        assert_eq!(bits[0].count_ones(), 10, "selected: tinted, others not");
+        e.set_highlight(false);
+        assert!(e.selection_bits().is_none());
+        e.set_highlight(true);
         e.paste().unwrap();
         assert_eq!((e.cloud().len(), e.selection.indices()), (40, (30..40).collect::<Vec<_>>().as_slice()));
         assert!(e.is_dirty());

@@ -391,18 +391,21 @@ pub fn side_panel(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpt
     let mut actions = Vec::new();
     // A fixed width: the viewport must not change size (and re-render) as the selection or the
     // tab changes the panel's content.
-    egui::Panel::right("cameras").exact_size(285.0).show(ui, |ui| {
-        ui.horizontal(|ui| {
-            ui.selectable_value(&mut session.side_tab, SideTab::View, "View & cameras");
-            let selected = session.editor.as_ref().map(|e| e.selection.len()).unwrap_or(0);
-            let label = if selected > 0 { format!("Edit ({selected} sel.)") } else { "Edit".to_string() };
-            ui.selectable_value(&mut session.side_tab, SideTab::Edit, label);
+    // Wider content scrolls instead of widening the panel.
+    egui::Panel::right("cameras").exact_size(285.0).resizable(false).show(ui, |ui| {
+        egui::ScrollArea::both().auto_shrink([false, false]).show(ui, |ui| {
+            ui.horizontal(|ui| {
+                ui.selectable_value(&mut session.side_tab, SideTab::View, "View & cameras");
+                let selected = session.editor.as_ref().map(|e| e.selection.len()).unwrap_or(0);
+                let label = if selected > 0 { format!("Edit ({selected} sel.)") } else { "Edit".to_string() };
+                ui.selectable_value(&mut session.side_tab, SideTab::Edit, label);
+            });
+            ui.separator();
+            match session.side_tab {
+                SideTab::View => camera_contents(ui, session, options),
+                SideTab::Edit => actions = edit_contents(ui, session, options),
+            }
         });
-        ui.separator();
-        match session.side_tab {
-            SideTab::View => camera_contents(ui, session, options),
-            SideTab::Edit => actions = edit_contents(ui, session, options),
-        }
     });
     actions
 }

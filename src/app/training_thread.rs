@@ -3,6 +3,7 @@
 //! `Message`s over `std::sync::mpsc`. Loading runs on the thread too, so nothing the user opens
 //! can block or crash the UI: every failure arrives as `Message::Error`.
 
+use crate::segment::InferenceCodebook;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::sync::Arc;
@@ -108,8 +109,8 @@ pub struct Snapshot {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SegmentationSnapshot {
     pub levels: Vec<MaskLevel>,
-    /// `codes × 16` values per level.
-    pub codebooks: Vec<Vec<f32>>,
+    /// Per level, the codebook for inference (codes training never used left out).
+    pub codebooks: Vec<InferenceCodebook>,
     /// Per level, `argmax_k F·c_k` of every Gaussian. Empty while training runs: they are only
     /// computed for the snapshots sent when training pauses, stops or finishes (selection and
     /// editing happen then), so live snapshots cost training nothing extra.
@@ -121,9 +122,9 @@ impl SegmentationSnapshot {
         !self.levels.is_empty() && self.ids.len() == self.levels.len()
     }
 
-    pub fn codebook(&self, level: MaskLevel) -> Option<&[f32]> {
+    pub fn codebook(&self, level: MaskLevel) -> Option<&InferenceCodebook> {
         let i = self.levels.iter().position(|&l| l == level)?;
-        self.codebooks.get(i).map(Vec::as_slice)
+        self.codebooks.get(i)
     }
 }
 
@@ -162,7 +163,7 @@ fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<Segmentation
     }
     let ids: Vec<Vec<u32>> = levels.iter().map(|&l| crate::edit::instance_ids(cloud, l).unwrap_or_default()).collect();
     let dir = if path.is_dir() { Some(path.to_path_buf()) } else { path.parent().map(Path::to_path_buf) };
-    let from_file = dir.and_then(|d| crate::cli::train::read_codebooks(&d, &levels).ok());
+    let from_file = dir.and_then(|d| crate::cli::train::read_inference_codebooks(&d, &levels, None).ok());
     let codebooks = from_file.unwrap_or_else(|| {
         levels
             .iter()
@@ -179,7 +180,7 @@ fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<Segmentation
                         sums[id as usize * FEATURE_DIM + d] += f[d] as f64;
                     }
                 }
-                crate::cli::train::direction_codes(&sums)
+                InferenceCodebook::new(crate::cli::train::direction_codes(&sums))
             })
             .collect()
     });
@@ -410,13 +411,13 @@ impl Worker {
                 save_checkpoint(&dir, &trainer.checkpoint()?)?;
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
                     .with_context(|| format!("writing {}", dir.join("config.json").display()))?;
-                crate::cli::train::save_codebooks(&dir, trainer)?;
-                ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer)?)?;
+                crate::cli::train::save_codebooks(&dir, trainer, config.min_code_usage)?;
+                ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer, config.min_code_usage)?)?;
                 out.send(Message::Saved(dir));
             }
             Command::Export(path) => {
                 match &self.job {
-                    Job::Train { trainer, .. } => ply::write_ply(&path, &trained_cloud(trainer)?)?,
+                    Job::Train { trainer, config, .. } => ply::write_ply(&path, &trained_cloud(trainer, config.min_code_usage)?)?,
                     Job::View { cloud, .. } => ply::write_ply(&path, cloud)?,
                 }
                 out.send(Message::Saved(path));
@@ -479,9 +480,9 @@ impl Worker {
                         let ids = if self.state == RunState::Running && !trainer.is_done() {
                             Vec::new()
                         } else {
-                            seg.ids(trainer.model().buffer(ParamGroup::Extra), trainer.num_gaussians(), config.extra_channels)?
+                            seg.ids(trainer.model().buffer(ParamGroup::Extra), trainer.num_gaussians(), config.extra_channels, config.min_code_usage)?
                         };
-                        Some(Arc::new(SegmentationSnapshot { levels: seg.levels.clone(), codebooks: seg.codebook_values()?, ids }))
+                        Some(Arc::new(SegmentationSnapshot { levels: seg.levels.clone(), codebooks: seg.inference_codebooks(config.min_code_usage)?, ids }))
                     }
                     None => None,
                 };
@@ -507,10 +508,10 @@ impl Worker {
 }
 
 /// The trained model with its per-Gaussian instance ids (as `unilift train` writes it).
-fn trained_cloud(trainer: &Trainer) -> anyhow::Result<GaussianCloud> {
+fn trained_cloud(trainer: &Trainer, min_usage: f32) -> anyhow::Result<GaussianCloud> {
     let mut cloud = trainer.cloud()?;
     if let Some(seg) = trainer.segmentation() {
-        let ids = seg.ids(trainer.model().buffer(ParamGroup::Extra), cloud.len(), cloud.extra_channels)?;
+        let ids = seg.ids(trainer.model().buffer(ParamGroup::Extra), cloud.len(), cloud.extra_channels, min_usage)?;
         add_id_properties(&mut cloud, &seg.levels, &ids);
     }
     Ok(cloud)

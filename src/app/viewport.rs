@@ -43,12 +43,11 @@ pub struct RenderRequest {
 #[derive(Clone, Debug, PartialEq)]
 pub struct FeatureView {
     pub offset: usize,
-    /// `codes × 16` values.
-    pub codebook: Arc<Vec<f32>>,
+    pub codebook: Arc<crate::segment::InferenceCodebook>,
 }
 
-/// Display-only replacements of the model's colour (SH DC) and opacity, for the selection
-/// highlight and hidden objects: two small buffers are rewritten instead of the whole model.
+/// Display-only replacements of the model's colour (SH DC) and opacity, for hidden objects:
+/// two small buffers are rewritten instead of the whole model.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Overlay {
     pub sh_dc: Vec<f32>,
@@ -74,6 +73,8 @@ pub struct FrameInfo {
     pub width: u32,
     pub height: u32,
     pub num_gaussians: usize,
+    /// Generation of the selection tint in the texture.
+    pub selection: u64,
     /// Smoothed time per frame (forward + present, GPU finished).
     pub frame_ms: f64,
     pub frames: u64,
@@ -90,6 +91,8 @@ struct Inbox {
     /// Applies to the newest model (generations count with the models').
     overlay: Option<(u64, Option<Arc<Overlay>>)>,
     request: Option<(u64, RenderRequest)>,
+    /// One bit per Gaussian of the current model (`None`: no tint).
+    selection: Option<(u64, Option<Arc<Vec<u32>>>)>,
     picks: Vec<(u64, u32, u32)>,
     /// Something else (training) needs the GPU queue too.
     share_gpu: bool,
@@ -112,7 +115,11 @@ pub struct Viewport {
     next_request: u64,
     next_model: u64,
     next_pick: u64,
+    next_selection: u64,
     last_request: Option<RenderRequest>,
+    /// What the render thread was last told (repeats are not sent).
+    last_overlay: Option<Arc<Overlay>>,
+    last_selection: Option<Arc<Vec<u32>>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -139,7 +146,7 @@ impl Viewport {
         if thread.is_none() {
             lock(&shared.info).error = Some("could not start the render thread".into());
         }
-        Viewport { shared, texture_id, renderer, thread, next_request: 0, next_model: 0, next_pick: 0, last_request: None }
+        Viewport { shared, texture_id, renderer, thread, next_request: 0, next_model: 0, next_pick: 0, next_selection: 0, last_request: None, last_overlay: None, last_selection: None }
     }
 
     pub fn texture_id(&self) -> egui::TextureId {
@@ -149,6 +156,8 @@ impl Viewport {
     /// Hands a new model to the render thread (replacing any not yet uploaded).
     pub fn set_model(&mut self, params: Arc<FlatParams>) -> u64 {
         self.next_model += 1;
+        // The new model shows its own colours until told otherwise.
+        self.last_overlay = None;
         let mut inbox = lock(&self.shared.inbox);
         inbox.model = Some((self.next_model, params));
         self.shared.wake.notify_one();
@@ -158,11 +167,30 @@ impl Viewport {
     /// Replaces the display colour and opacity of the current model (`None`: the model's own).
     /// Ignored by the render thread when the sizes do not match the model.
     pub fn set_overlay(&mut self, overlay: Option<Arc<Overlay>>) -> u64 {
+        if self.last_overlay == overlay {
+            return self.next_model;
+        }
+        self.last_overlay = overlay.clone();
         self.next_model += 1;
         let mut inbox = lock(&self.shared.inbox);
         inbox.overlay = Some((self.next_model, overlay));
         self.shared.wake.notify_one();
         self.next_model
+    }
+
+    /// Tints the pixels whose dominant Gaussian is selected (one bit per Gaussian of the current
+    /// model; `None`: no tint). Only the display pass runs again, not the rasterizer, so a click
+    /// shows at once. Ignored by the render thread when the size does not match the model.
+    pub fn set_selection(&mut self, bits: Option<Arc<Vec<u32>>>) -> u64 {
+        if self.last_selection == bits {
+            return self.next_selection;
+        }
+        self.last_selection = bits.clone();
+        self.next_selection += 1;
+        let mut inbox = lock(&self.shared.inbox);
+        inbox.selection = Some((self.next_selection, bits));
+        self.shared.wake.notify_one();
+        self.next_selection
     }
 
     /// Asks for the rendered feature at pixel (x, y) of the frame now on screen; the answer
@@ -210,7 +238,7 @@ impl Viewport {
         let deadline = Instant::now() + timeout;
         let mut info = lock(&self.shared.info);
         loop {
-            let current = info.request >= self.next_request && info.model >= self.next_model;
+            let current = info.request >= self.next_request && info.model >= self.next_model && info.selection >= self.next_selection;
             let now = Instant::now();
             if current || info.error.is_some() || now >= deadline {
                 return info.clone();
@@ -248,6 +276,9 @@ impl Worker {
         let mut rasterizer: Option<Rasterizer> = None;
         let mut texture: Option<wgpu::Texture> = None;
         let mut features = FeatureState::new(&self.gpu);
+        let mut selection = SelectionTint::default();
+        // The mode of the frame in the texture (a selection change presents it again).
+        let mut presented: Option<Mode> = None;
         // Size of the frame in the rasterizer's outputs (what a pick reads).
         let mut rendered_size: Option<(u32, u32)> = None;
         // When the last frame ended and how long it took (spacing of model-only frames).
@@ -259,7 +290,7 @@ impl Worker {
                     if inbox.shutdown {
                         return;
                     }
-                    if inbox.request.is_some() || inbox.overlay.is_some() || !inbox.picks.is_empty() {
+                    if inbox.request.is_some() || inbox.overlay.is_some() || inbox.selection.is_some() || !inbox.picks.is_empty() {
                         break;
                     }
                     if inbox.model.is_some() {
@@ -275,9 +306,9 @@ impl Worker {
                     }
                     inbox = self.shared.wake.wait(inbox).unwrap_or_else(|e| e.into_inner());
                 }
-                (inbox.model.take(), inbox.overlay.take(), inbox.request.take(), std::mem::take(&mut inbox.picks))
+                (inbox.model.take(), inbox.overlay.take(), inbox.request.take(), inbox.selection.take(), std::mem::take(&mut inbox.picks))
             };
-            let (new_model, new_overlay, new_request, picks) = new_model;
+            let (new_model, new_overlay, new_request, new_selection, picks) = new_model;
             // Picks first: they refer to the frame on screen, which the next render replaces.
             for (ticket, x, y) in picks {
                 let picked = match (rasterizer.as_ref(), rendered_size) {
@@ -316,10 +347,29 @@ impl Worker {
             if new_request.is_some() {
                 request = new_request;
             }
+            let selection_changed = new_selection.is_some();
+            if let Some((generation, bits)) = new_selection {
+                selection.set(&self.gpu, generation, bits);
+            }
             if had_picks > 0 {
                 (self.repaint)();
             }
-            let (true, Some((model_gen, m)), Some((request_gen, req))) = (redraw, &model, &request) else {
+            if !redraw && selection_changed {
+                // Only the tint changed: present the frame on screen again.
+                if let (Some(r), Some(mode), Some(tex), Some(m)) = (rasterizer.as_ref(), presented, texture.as_ref(), model.as_ref()) {
+                    self.present.run(&self.gpu, r, tex, mode, &features, selection.bits_for(m.1.count));
+                    match self.gpu.device.poll(wgpu::PollType::wait_indefinitely()) {
+                        Ok(_) => lock(&self.shared.info).selection = selection.generation,
+                        Err(e) => self.fail(GpuError::Readback(e.to_string())),
+                    }
+                    self.shared.rendered.notify_all();
+                    (self.repaint)();
+                    continue;
+                }
+            }
+            let (true, Some((model_gen, m)), Some((request_gen, req))) = (redraw || selection_changed, &model, &request) else {
+                // Nothing on screen yet: the tint applies to the first frame.
+                lock(&self.shared.info).selection = selection.generation;
                 continue;
             };
             if rasterizer.as_ref().is_none_or(|r| r.extra_channels() != m.extra_channels) {
@@ -329,8 +379,9 @@ impl Worker {
             let Some(r) = rasterizer.as_mut() else { continue };
             let started = Instant::now();
             let mut note = None;
-            match self.render(r, m, params.as_deref(), req, &mut texture, &mut features, &mut note) {
-                Ok(()) => {
+            match self.render(r, m, params.as_deref(), req, &mut texture, &mut features, selection.bits_for(m.count), &mut note) {
+                Ok(mode) => {
+                    presented = mode;
                     rendered_size = Some((req.camera.width, req.camera.height));
                     let ms = started.elapsed().as_secs_f64() * 1e3;
                     let mut info = lock(&self.shared.info);
@@ -338,6 +389,7 @@ impl Worker {
                     info.frames += 1;
                     info.request = *request_gen;
                     info.model = *model_gen;
+                    info.selection = selection.generation;
                     info.width = req.camera.width;
                     info.height = req.camera.height;
                     info.num_gaussians = m.count;
@@ -394,11 +446,12 @@ impl Worker {
         req: &RenderRequest,
         texture: &mut Option<wgpu::Texture>,
         features: &mut FeatureState,
+        selected: Option<(&wgpu::Buffer, u32)>,
         note: &mut Option<String>,
-    ) -> Result<(), GpuError> {
+    ) -> Result<Option<Mode>, GpuError> {
         let (w, h) = (req.camera.width, req.camera.height);
         if w == 0 || h == 0 {
-            return Ok(());
+            return Ok(None);
         }
         if model.count == 0 {
             return Err(GpuError::Limit("the model has no Gaussians".into()));
@@ -408,9 +461,9 @@ impl Worker {
         if resized {
             *texture = Some(self.present.texture(&self.gpu, w, h));
         }
-        let Some(tex) = texture.as_ref() else { return Ok(()) };
+        let Some(tex) = texture.as_ref() else { return Ok(None) };
         let mode = features.prepare(&self.gpu, r, params, req, note)?;
-        self.present.run(&self.gpu, r, tex, mode, features);
+        self.present.run(&self.gpu, r, tex, mode, features, selected);
         // Wait for the frame: gives an honest frame time and never queues more than one frame.
         self.gpu.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(e.to_string()))?;
         if resized {
@@ -419,7 +472,7 @@ impl Worker {
             let view = tex.create_view(&Default::default());
             self.renderer.write().update_egui_texture_from_wgpu_texture(&self.gpu.device, &view, wgpu::FilterMode::Linear, self.texture_id);
         }
-        Ok(())
+        Ok(Some(mode))
     }
 }
 
@@ -454,6 +507,8 @@ impl Present {
                 buffer(7, read),
                 buffer(8, read),
                 buffer(9, read),
+                buffer(10, read),
+                buffer(11, read),
                 wgpu::BindGroupLayoutEntry {
                     binding: 5,
                     visibility: wgpu::ShaderStages::COMPUTE,
@@ -509,7 +564,7 @@ impl Present {
         })
     }
 
-    fn run(&self, gpu: &GpuContext, r: &Rasterizer, texture: &wgpu::Texture, mode: Mode, f: &FeatureState) {
+    fn run(&self, gpu: &GpuContext, r: &Rasterizer, texture: &wgpu::Texture, mode: Mode, f: &FeatureState, selected: Option<(&wgpu::Buffer, u32)>) {
         let (w, h) = (texture.width(), texture.height());
         let mode_id: u32 = match mode {
             Mode::Rgb => 0,
@@ -521,7 +576,8 @@ impl Present {
         };
         let feature_mode = mode_id >= 3;
         let channels = r.extra_channels() as u32;
-        gpu.queue.write_buffer(&self.params, 0, bytemuck::cast_slice(&[w, h, mode_id, channels, f.offset as u32, f.codes as u32, 0, 0]));
+        let (highlight, gaussians) = selected.map_or((0, 0), |(_, n)| (1, n));
+        gpu.queue.write_buffer(&self.params, 0, bytemuck::cast_slice(&[w, h, mode_id, channels, f.offset as u32, f.codes as u32, highlight, gaussians]));
         gpu.queue.write_buffer(&self.depth_bits, 0, bytemuck::cast_slice(&[u32::MAX, 0u32]));
         let out = r.outputs();
         let view = texture.create_view(&Default::default());
@@ -539,6 +595,8 @@ impl Present {
                 wgpu::BindGroupEntry { binding: 7, resource: f.codebook.as_ref().map(|c| &c.1).unwrap_or(&f.dummy).as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 8, resource: f.aux.as_ref().unwrap_or(&f.dummy).as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 9, resource: f.pca.as_ref().map(|p| &p.2).unwrap_or(&f.dummy).as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 10, resource: out.dominant.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 11, resource: selected.map_or(&f.dummy, |(b, _)| b).as_entire_binding() },
             ],
         });
         let mut encoder = gpu.device.create_command_encoder(&Default::default());
@@ -557,6 +615,26 @@ impl Present {
     }
 }
 
+/// The selection tint's bitset on the GPU and the generation it came with.
+#[derive(Default)]
+struct SelectionTint {
+    generation: u64,
+    /// (Gaussians covered, one bit each).
+    bits: Option<(usize, wgpu::Buffer)>,
+}
+
+impl SelectionTint {
+    fn set(&mut self, gpu: &GpuContext, generation: u64, bits: Option<Arc<Vec<u32>>>) {
+        self.generation = generation;
+        self.bits = bits.filter(|b| !b.is_empty()).map(|b| (b.len() * 32, storage_from(gpu, "selected Gaussians", &b)));
+    }
+
+    /// The bitset, when it covers a model of `count` Gaussians (and the count it covers).
+    fn bits_for(&self, count: usize) -> Option<(&wgpu::Buffer, u32)> {
+        self.bits.as_ref().filter(|(n, _)| count.div_ceil(32) * 32 == *n).map(|(_, b)| (b, count as u32))
+    }
+}
+
 /// The feature modes' inputs on the GPU: the shown level's codebook, a PCA basis of the
 /// per-Gaussian features (fitted once per model, so colours agree across views), and the
 /// uncertainty map of the current frame.
@@ -564,7 +642,7 @@ struct FeatureState {
     dummy: wgpu::Buffer,
     offset: usize,
     codes: usize,
-    codebook: Option<(Arc<Vec<f32>>, wgpu::Buffer)>,
+    codebook: Option<(Arc<crate::segment::InferenceCodebook>, wgpu::Buffer)>,
     /// (model identity, offset, [mean 16, basis 3×16, lo 3, pad, hi 3, pad]).
     pca: Option<(usize, usize, wgpu::Buffer)>,
     aux: Option<wgpu::Buffer>,
@@ -583,15 +661,15 @@ impl FeatureState {
             return Ok(req.mode);
         }
         let channels = r.extra_channels();
-        let Some(fv) = req.features.as_ref().filter(|f| f.offset + 16 <= channels && f.codebook.len() >= 16) else {
+        let Some(fv) = req.features.as_ref().filter(|f| f.offset + 16 <= channels && f.codebook.codes() > 0) else {
             *note = Some("this model has no instance features: showing colour".into());
             return Ok(Mode::Rgb);
         };
         self.offset = fv.offset;
         if self.codebook.as_ref().is_none_or(|(c, _)| !Arc::ptr_eq(c, &fv.codebook) && **c != *fv.codebook) {
-            self.codebook = Some((fv.codebook.clone(), storage_from(gpu, "viewport codebook", &fv.codebook)));
+            self.codebook = Some((fv.codebook.clone(), storage_from(gpu, "viewport codebook", &fv.codebook.gpu_words())));
         }
-        self.codes = fv.codebook.len() / 16;
+        self.codes = fv.codebook.codes();
         match req.mode {
             Mode::Pca => {
                 let Some(p) = params else { return Ok(Mode::Rgb) };

@@ -313,6 +313,7 @@ impl Session {
             if let Some(o) = editor.overlay() {
                 self.viewport.set_overlay(Some(Arc::new(o)));
             }
+            self.viewport.set_selection(editor.selection_bits().map(Arc::new));
             return;
         };
         if shown == key {
@@ -322,6 +323,7 @@ impl Session {
             self.viewport.set_model(editor.flat());
         }
         self.viewport.set_overlay(editor.overlay().map(Arc::new));
+        self.viewport.set_selection(editor.selection_bits().map(Arc::new));
         self.shown = Some(key);
     }
 

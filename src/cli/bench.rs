@@ -187,7 +187,7 @@ fn click(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     println!("| viewer click (median of {}) | Gaussians | viewport | click ⇒ selection ms | selection ⇒ highlighted frame ms | total ms | render thread frame ms |", t.reps);
     println!("|---|---:|---:|---:|---:|---:|---:|");
     println!(
-        "| one-pixel pick, CPU argmax, id match, overlay upload, forward + present | {} | {}×{} | {:.1} | {:.1} | {:.1} | {:.1} |",
+        "| one-pixel pick, CPU argmax, id match, selection bitset upload, present (no re-render) | {} | {}×{} | {:.1} | {:.1} | {:.1} | {:.1} |",
         t.gaussians, t.width, t.height, t.pick_ms, t.frame_ms, t.total_ms, t.render_ms
     );
     Ok(())

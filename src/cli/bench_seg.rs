@@ -41,6 +41,14 @@ pub struct BenchSegArgs {
     /// Keep the RGB-only reference run of an earlier bench in the same folder.
     #[arg(long)]
     pub keep_reference: bool,
+    /// Reuse finished runs of an earlier bench in the same folder (same iteration count): only
+    /// render and score them again, e.g. after changing `--min-usage`.
+    #[arg(long)]
+    pub reuse_runs: bool,
+    /// Inference leaves out codes whose training usage is below this (`min_code_usage`;
+    /// default: the config default, 1e-3; 0 = every code, as released).
+    #[arg(long)]
+    pub min_usage: Option<f32>,
     /// Working folder (runs, renders, scores).
     #[arg(long, default_value = "bench-seg")]
     pub out: PathBuf,
@@ -117,6 +125,7 @@ fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, 
         codebook_pixels: args.codebook_pixels,
         mask_levels: vec![crate::scene::MaskLevel::Object],
         codebook_lr: args.codebook_lr.unwrap_or(defaults.codebook_lr),
+        min_code_usage: args.min_usage.unwrap_or(defaults.min_code_usage),
         ..defaults
     };
     super::write_atomic(&config, serde_json::to_string_pretty(&cfg)?.as_bytes())?;
@@ -138,6 +147,9 @@ fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, 
 
 fn render_ids(args: &BenchSegArgs, scene: &Path, run: &Path, out: &Path) -> anyhow::Result<()> {
     let mut a: Vec<String> = vec!["render".into(), path_arg(run), "--scene".into(), path_arg(scene), "--split".into(), "test".into(), "--mode".into(), "ids".into(), "--out".into(), path_arg(out)];
+    if let Some(u) = args.min_usage {
+        a.extend(["--min-usage".into(), u.to_string()]);
+    }
     if let Some(ad) = &args.adapter {
         a.extend(["--adapter".into(), ad.clone()]);
     }
@@ -185,7 +197,11 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
             let name = method_name(method);
             eprintln!("== {preset}: {name}");
             let run = dir.join(&name);
-            train(args, &scene, &run, Some(method), false)?;
+            if args.reuse_runs && run_iterations(&run) == Some(args.iters) {
+                eprintln!("   reusing the finished run in {}", run.display());
+            } else {
+                train(args, &scene, &run, Some(method), false)?;
+            }
             let (seconds, rate) = run_speed(&run)?;
             let row = if method == Method::ContrastiveCluster {
                 let (report, size) = sweep_clusters(args, &scene, &run)?;
@@ -201,7 +217,7 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         // The RGB-only reference last, so that it, like the methods, finds the driver's shader
         // cache warm (the first run of a process otherwise pays every pipeline compile).
         let rgb_run = dir.join("rgb-only");
-        if !args.keep_reference || run_speed(&rgb_run).is_err() {
+        if !(args.keep_reference || args.reuse_runs) || run_speed(&rgb_run).is_err() {
             eprintln!("== {preset}: RGB-only reference");
             train(args, &scene, &rgb_run, None, true)?;
         }
@@ -212,10 +228,11 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
     }
     let device = crate::gpu::GpuContext::new(args.adapter.as_deref()).map(|c| c.describe()).unwrap_or_default();
     let markdown = format!(
-        "{BEGIN}\n### Segmentation benchmark (`unilift bench-seg`)\n\n{} iterations per method, object masks, codebook pixels per view: {}, codebook lr {}. Device: {device}. Whole bench: {:.0} s.\n\n{}\n{END}\n",
+        "{BEGIN}\n### Segmentation benchmark (`unilift bench-seg`)\n\n{} iterations per method, object masks, codebook pixels per view: {}, codebook lr {}, inference min code usage {}. Device: {device}. Whole bench: {:.0} s.\n\n{}\n{END}\n",
         args.iters,
         if args.codebook_pixels == 0 { "all".to_string() } else { args.codebook_pixels.to_string() },
         args.codebook_lr.unwrap_or(crate::train::TrainConfig::default().codebook_lr),
+        args.min_usage.unwrap_or(crate::train::TrainConfig::default().min_code_usage),
         started.elapsed().as_secs_f64(),
         tables.join("\n"),
     );
@@ -228,6 +245,13 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         eprintln!("updated {}", path.display());
     }
     Ok(())
+}
+
+/// The iteration count a finished run's metrics.json records.
+fn run_iterations(run: &Path) -> Option<u32> {
+    let text = std::fs::read_to_string(run.join("metrics.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    Some(v.get("iterations")?.as_u64()? as u32)
 }
 
 fn run_resolution(run: &Path) -> Option<[u32; 2]> {

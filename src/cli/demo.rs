@@ -76,6 +76,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         mode: Mode::Rgb,
         level: super::render::LevelArg::Object,
         colorize: false,
+        min_usage: None,
         scene_args: SceneArgs { eval_every: 8, ..Default::default() },
         background: vec![0.0, 0.0, 0.0],
         adapter: args.adapter.clone(),

@@ -72,6 +72,11 @@ pub struct RenderArgs {
     /// With `--mode ids`, write a colour palette PNG instead of 16-bit ids.
     #[arg(long)]
     pub colorize: bool,
+    /// With `--mode ids`, leave out codes whose training usage (share of pixels assigned to
+    /// them) is below this; default: the run's own (`min_code_usage`, saved in codebook.json);
+    /// 0 = every code, as released.
+    #[arg(long)]
+    pub min_usage: Option<f32>,
     /// Read the scene as training did (same `--max-side` etc.).
     #[command(flatten)]
     pub scene_args: SceneArgs,
@@ -145,7 +150,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let settings = RenderSettings { background: [args.background[0], args.background[1], args.background[2]], sh_degree: cloud.sh_degree, feature_geometry: false };
     let bar = indicatif::ProgressBar::new(views.len() as u64);
     let features = match args.mode {
-        Mode::Ids | Mode::Pca | Mode::Uncertainty => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level())?),
+        Mode::Ids | Mode::Pca | Mode::Uncertainty => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level(), args.min_usage)?),
         _ => None,
     };
     for view in views {
@@ -199,6 +204,8 @@ pub struct FeatureLevel {
     offset: usize,
     channels: usize,
     codebook: crate::train::codebook::Codebook,
+    /// Codes left out of the argmax (see `InferenceCodebook`).
+    excluded: Vec<bool>,
     kernels: crate::train::codebook::CodebookKernels,
     mean: [f32; 16],
     basis: [[f32; 16]; 3],
@@ -207,11 +214,12 @@ pub struct FeatureLevel {
 }
 
 impl FeatureLevel {
-    pub fn load(ctx: &crate::gpu::GpuContext, run: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel) -> anyhow::Result<FeatureLevel> {
+    pub fn load(ctx: &crate::gpu::GpuContext, run: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel, min_usage: Option<f32>) -> anyhow::Result<FeatureLevel> {
         let path = run.join("codebook.json");
         let file = super::train::CodebookFile::read(run).context("feature modes need a run folder trained with masks")?;
         let index = file.levels.iter().position(|l| l.level == level).ok_or_else(|| anyhow::anyhow!("{}: the run has no {level:?} level", path.display()))?;
         let offset = index * 16;
+        let book = file.inference(run, level, min_usage)?;
         if cloud.extra_channels < offset + 16 {
             bail!("the model has {} feature channels, too few for level {level:?}", cloud.extra_channels);
         }
@@ -230,7 +238,8 @@ impl FeatureLevel {
         Ok(FeatureLevel {
             offset,
             channels: cloud.extra_channels,
-            codebook: crate::train::codebook::Codebook::from_values(ctx, &file.levels[index].values),
+            codebook: crate::train::codebook::Codebook::from_values(ctx, &book.values),
+            excluded: book.excluded,
             kernels: crate::train::codebook::CodebookKernels::new(ctx),
             mean,
             basis,
@@ -242,7 +251,7 @@ impl FeatureLevel {
     pub fn pixel_ids(&self, ctx: &crate::gpu::GpuContext, rasterizer: &Rasterizer, frame: &FrameImages) -> anyhow::Result<Vec<u32>> {
         let pixels = (frame.width * frame.height) as usize;
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        let (_, argmax) = self.kernels.record_argmax(&mut encoder, &rasterizer.outputs().extra, pixels, self.channels, self.offset, &self.codebook);
+        let (_, argmax) = self.kernels.record_argmax(&mut encoder, &rasterizer.outputs().extra, pixels, self.channels, self.offset, &self.codebook, Some(&self.excluded));
         let bytes = crate::gpu::kernel::read_buffers(ctx, encoder, &[(&argmax, (pixels * 4) as u64)])?;
         Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
     }

@@ -202,7 +202,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         let ckpt = load_checkpoint(&out)?;
         trainer.restore(&ckpt)?;
         if let Some(seg) = trainer.segmentation_mut() {
-            seg.set_codebooks(&read_codebooks(&out, &levels)?);
+            let (values, usage) = read_codebooks(&out, &levels)?;
+            seg.set_codebooks(&values);
+            seg.set_usage(&usage);
         }
         eprintln!("resumed at iteration {} with {} Gaussians", ckpt.step, ckpt.params.count);
     }
@@ -228,7 +230,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         if interrupted.load(Ordering::SeqCst) {
             bar.abandon_with_message("interrupted");
             save_checkpoint(&out, &trainer.checkpoint()?)?;
-            save_codebooks(&out, &trainer)?;
+            save_codebooks(&out, &trainer, config.min_code_usage)?;
             eprintln!("interrupted at iteration {}: checkpoint saved; continue with `unilift train {} --resume {}`",
                 trainer.step_count(), args.scene.display(), out.display());
             return Ok(());
@@ -253,7 +255,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         }
         if args.save_every > 0 && stats.step % args.save_every == 0 {
             save_checkpoint(&out, &trainer.checkpoint()?)?;
-            save_codebooks(&out, &trainer)?;
+            save_codebooks(&out, &trainer, config.min_code_usage)?;
         }
     }
     bar.finish();
@@ -268,10 +270,10 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             seg.set_codebooks(&books);
         }
     }
-    save_codebooks(&out, &trainer)?;
+    save_codebooks(&out, &trainer, config.min_code_usage)?;
     let mut model = trainer.cloud()?;
     if let Some(seg) = trainer.segmentation() {
-        let ids = seg.ids(trainer.model().buffer(crate::render::ParamGroup::Extra), model.len(), model.extra_channels)?;
+        let ids = seg.ids(trainer.model().buffer(crate::render::ParamGroup::Extra), model.len(), model.extra_channels, config.min_code_usage)?;
         for (level, ids) in seg.levels.iter().zip(ids) {
             model.passthrough.push(ply::PassthroughProperty {
                 name: instance_property(*level).to_string(),
@@ -319,9 +321,14 @@ pub fn instance_property(level: crate::scene::MaskLevel) -> &'static str {
     crate::edit::instance_property(level)
 }
 
-/// `codebook.json`: `{"levels": [{"level": "Object", "codes": L, "dim": 16, "values": [L·16]}]}`.
+/// `codebook.json`: `{"min_usage": u, "levels": [{"level": "Object", "codes": L, "dim": 16,
+/// "values": [L·16], "usage": [L]}]}`.
 #[derive(serde::Serialize, serde::Deserialize)]
 pub struct CodebookFile {
+    /// Inference leaves out codes with usage below this (`TrainConfig::min_code_usage`); 0 or
+    /// absent = every code.
+    #[serde(default)]
+    pub min_usage: f32,
     pub levels: Vec<CodebookLevel>,
 }
 
@@ -331,12 +338,45 @@ pub struct CodebookLevel {
     pub codes: usize,
     pub dim: usize,
     pub values: Vec<f32>,
+    /// Per code, the running share of training pixels assigned to it (`Codebook::usage`);
+    /// absent for codebooks that were not trained by assignment (clustering, older runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub usage: Option<Vec<f32>>,
 }
 
 impl CodebookFile {
     /// One 16-d codebook per level, `values[i]` for `levels[i]`.
     pub fn new(levels: &[crate::scene::MaskLevel], values: &[Vec<f32>]) -> CodebookFile {
-        CodebookFile { levels: levels.iter().zip(values).map(|(level, v)| CodebookLevel { level: *level, codes: v.len() / 16, dim: 16, values: v.clone() }).collect() }
+        CodebookFile { min_usage: 0.0, levels: levels.iter().zip(values).map(|(level, v)| CodebookLevel { level: *level, codes: v.len() / 16, dim: 16, values: v.clone(), usage: None }).collect() }
+    }
+
+    /// Attaches each level's code usage and the inference threshold.
+    pub fn with_usage(mut self, usage: &[Vec<f64>], min_usage: f32) -> CodebookFile {
+        for (level, u) in self.levels.iter_mut().zip(usage) {
+            level.usage = Some(u.iter().map(|&x| x as f32).collect());
+        }
+        self.min_usage = min_usage;
+        self
+    }
+
+    /// The checked entry of `level`.
+    pub fn level(&self, run: &Path, level: crate::scene::MaskLevel) -> anyhow::Result<&CodebookLevel> {
+        let path = run.join("codebook.json");
+        let entry = self.levels.iter().find(|e| e.level == level).ok_or_else(|| anyhow::anyhow!("{}: no codebook for {level:?}", path.display()))?;
+        if entry.dim != 16 || entry.values.len() != entry.codes * 16 {
+            bail!("{}: the {level:?} codebook has {} values for {} codes", path.display(), entry.values.len(), entry.codes);
+        }
+        if entry.usage.as_ref().is_some_and(|u| u.len() != entry.codes) {
+            bail!("{}: the {level:?} codebook has usage for {} of {} codes", path.display(), entry.usage.as_ref().map_or(0, Vec::len), entry.codes);
+        }
+        Ok(entry)
+    }
+
+    /// The codebook of `level` for inference: codes below the file's `min_usage` (or
+    /// `min_usage`, when given) left out.
+    pub fn inference(&self, run: &Path, level: crate::scene::MaskLevel, min_usage: Option<f32>) -> anyhow::Result<crate::segment::InferenceCodebook> {
+        let entry = self.level(run, level)?;
+        Ok(crate::segment::InferenceCodebook::with_usage(entry.values.clone(), entry.usage.as_deref(), min_usage.unwrap_or(self.min_usage)))
     }
 
     /// `<run>/codebook.json`.
@@ -353,24 +393,29 @@ impl CodebookFile {
     }
 }
 
-pub fn save_codebooks(out: &Path, trainer: &Trainer) -> anyhow::Result<()> {
+/// Writes the trainer's codebooks with their usage (when the assignment recorded any) and the
+/// inference threshold `min_usage`.
+pub fn save_codebooks(out: &Path, trainer: &Trainer, min_usage: f32) -> anyhow::Result<()> {
     let Some(seg) = trainer.segmentation() else { return Ok(()) };
-    CodebookFile::new(&seg.levels, &seg.codebook_values()?).write(out)
+    let file = CodebookFile::new(&seg.levels, &seg.codebook_values()?);
+    let usage = seg.usage();
+    let file = if usage.iter().flatten().any(|&u| u > 0.0) { file.with_usage(&usage, min_usage) } else { file };
+    file.write(out)
 }
 
-pub fn read_codebooks(run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow::Result<Vec<Vec<f32>>> {
+/// The run's codebook values and usage (empty when none was recorded), level by level.
+pub fn read_codebooks(run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow::Result<(Vec<Vec<f32>>, Vec<Vec<f64>>)> {
     let file = CodebookFile::read(run)?;
-    let path = run.join("codebook.json");
-    levels
-        .iter()
-        .map(|l| {
-            let entry = file.levels.iter().find(|e| e.level == *l).ok_or_else(|| anyhow::anyhow!("{}: no codebook for {l:?}", path.display()))?;
-            if entry.dim != 16 || entry.values.len() != entry.codes * 16 {
-                bail!("{}: the {l:?} codebook has {} values for {} codes", path.display(), entry.values.len(), entry.codes);
-            }
-            Ok(entry.values.clone())
-        })
-        .collect()
+    let entries = levels.iter().map(|&l| file.level(run, l)).collect::<anyhow::Result<Vec<_>>>()?;
+    let values = entries.iter().map(|e| e.values.clone()).collect();
+    let usage = entries.iter().map(|e| e.usage.iter().flatten().map(|&u| f64::from(u)).collect()).collect();
+    Ok((values, usage))
+}
+
+/// The run's codebooks for inference (see `CodebookFile::inference`), level by level.
+pub fn read_inference_codebooks(run: &Path, levels: &[crate::scene::MaskLevel], min_usage: Option<f32>) -> anyhow::Result<Vec<crate::segment::InferenceCodebook>> {
+    let file = CodebookFile::read(run)?;
+    levels.iter().map(|&l| file.inference(run, l, min_usage)).collect()
 }
 
 /// Per-Gaussian features (of the Gaussians with opacity above ½) clustered with HDBSCAN (the

@@ -96,6 +96,8 @@ pub struct FrameBuffers {
     pub depth: wgpu::Buffer,
     pub transmittance: wgpu::Buffer,
     pub count: wgpu::Buffer,
+    /// Per pixel, the Gaussian with the largest blending weight (`u32::MAX` where none).
+    pub dominant: wgpu::Buffer,
 }
 
 /// Gradients the backward pass produces, indexed like `ParamGroup::ALL`, plus the
@@ -201,7 +203,7 @@ impl Kernels {
             emit: Kernel::get(ctx, "tiles", &tiles_src, "emit", &tiles_bindings),
             clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
             tile_ranges: Kernel::get(ctx, "tiles", &tiles_src, "tile_ranges", &tiles_bindings),
-            rasterize: Kernel::get(ctx, &format!("rasterize_c{c}"), &raster_src, "rasterize", &[U, R, R, R, R, W, W, W, W, W]),
+            rasterize: Kernel::get(ctx, &format!("rasterize_c{c}"), &raster_src, "rasterize", &[U, R, R, R, R, W, W, W, W, W, W]),
             rasterize_backward: Kernel::get(
                 ctx,
                 &format!("rasterize_backward_c{c}_{}", flags.join("_")),
@@ -245,6 +247,7 @@ pub struct Rasterizer {
     out_depth: Scratch,
     out_transmittance: Scratch,
     out_count: Scratch,
+    out_dominant: Scratch,
     last: FrameStats,
 }
 
@@ -277,6 +280,7 @@ impl Rasterizer {
             out_depth: Scratch::new(ctx, "depth image"),
             out_transmittance: Scratch::new(ctx, "transmittance image"),
             out_count: Scratch::new(ctx, "count image"),
+            out_dominant: Scratch::new(ctx, "dominant Gaussian image"),
             last: FrameStats::default(),
         }
     }
@@ -296,6 +300,7 @@ impl Rasterizer {
             depth: self.out_depth.buffer.clone(),
             transmittance: self.out_transmittance.buffer.clone(),
             count: self.out_count.buffer.clone(),
+            dominant: self.out_dominant.buffer.clone(),
         }
     }
 
@@ -319,7 +324,7 @@ impl Rasterizer {
         self.ranges.ensure(&ctx, tiles * 8)?;
         self.out_rgb.ensure(&ctx, pixels * 12)?;
         self.out_extra.ensure(&ctx, pixels * c * 4)?;
-        for s in [&mut self.out_depth, &mut self.out_transmittance, &mut self.out_count] {
+        for s in [&mut self.out_depth, &mut self.out_transmittance, &mut self.out_count, &mut self.out_dominant] {
             s.ensure(&ctx, pixels * 4)?;
         }
 
@@ -401,6 +406,7 @@ impl Rasterizer {
                 &self.out_depth.buffer,
                 &self.out_transmittance.buffer,
                 &self.out_count.buffer,
+                &self.out_dominant.buffer,
             ],
             [tiles_x, tiles_y, 1],
         );
@@ -484,6 +490,7 @@ impl Rasterizer {
                 (&self.out_depth.buffer, pixels * 4),
                 (&self.out_transmittance.buffer, pixels * 4),
                 (&self.out_count.buffer, pixels * 4),
+                (&self.out_dominant.buffer, pixels * 4),
             ],
         )?;
         let f = |b: &Vec<u8>| bytemuck::pod_collect_to_vec::<u8, f32>(b);
@@ -495,6 +502,7 @@ impl Rasterizer {
             depth: f(&bytes[2]),
             alpha: f(&bytes[3]).iter().map(|t| 1.0 - t).collect(),
             count: bytemuck::pod_collect_to_vec::<u8, u32>(&bytes[4]),
+            dominant: bytemuck::pod_collect_to_vec::<u8, u32>(&bytes[5]),
         })
     }
 }
@@ -509,6 +517,8 @@ pub struct FrameImages {
     pub depth: Vec<f32>,
     pub alpha: Vec<f32>,
     pub count: Vec<u32>,
+    /// Per pixel, the Gaussian with the largest blending weight (`u32::MAX` where none).
+    pub dominant: Vec<u32>,
 }
 
 #[cfg(test)]

@@ -138,7 +138,13 @@ pub struct Codebook {
     pub m: wgpu::Buffer,
     pub v: wgpu::Buffer,
     pub step: u32,
+    /// Per code, a running mean (decay `USAGE_DECAY` per step) of the share of a view's pixels
+    /// whose mask the assignment gave this code. Kept on the CPU: the assignment is there.
+    pub usage: Vec<f64>,
 }
+
+/// Per-step decay of `Codebook::usage`: about the last 100 steps count.
+pub const USAGE_DECAY: f64 = 0.99;
 
 impl Codebook {
     /// Released initialisation: uniform in ±0.25.
@@ -157,6 +163,20 @@ impl Codebook {
             m: storage_buffer(ctx, "codebook m", bytes),
             v: storage_buffer(ctx, "codebook v", bytes),
             step: 0,
+            usage: vec![0.0; values.len() / CODE_DIM],
+        }
+    }
+
+    /// Folds one view's assignment (`labels[m]` for mask `m` of `areas[m]` pixels) into `usage`.
+    pub fn record_usage(&mut self, labels: &[u32], areas: &[u32]) {
+        let total = areas.iter().map(|&a| a as f64).sum::<f64>().max(1.0);
+        for u in &mut self.usage {
+            *u *= USAGE_DECAY;
+        }
+        for (&k, &a) in labels.iter().zip(areas) {
+            if let Some(u) = self.usage.get_mut(k as usize) {
+                *u += (1.0 - USAGE_DECAY) * a as f64 / total;
+            }
         }
     }
 }
@@ -213,16 +233,33 @@ impl CodebookKernels {
         storage_buffer(&self.ctx, "unused", 16)
     }
 
-    /// `argmax_k F_n · c_k` for `count` feature vectors of `channels` floats (16 used at `offset`).
-    pub fn record_argmax(&self, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, count: usize, channels: usize, offset: usize, codebook: &Codebook) -> (wgpu::Buffer, wgpu::Buffer) {
+    /// `argmax_k F_n · c_k` for `count` feature vectors of `channels` floats (16 used at `offset`),
+    /// over the codes not `excluded` (all when `None`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_argmax(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        features: &wgpu::Buffer,
+        count: usize,
+        channels: usize,
+        offset: usize,
+        codebook: &Codebook,
+        excluded: Option<&[bool]>,
+    ) -> (wgpu::Buffer, wgpu::Buffer) {
         let ctx = &self.ctx;
+        // The values, then one flag per code (see `InferenceCodebook::gpu_words`).
+        let value_bytes = (codebook.codes * CODE_DIM * 4) as u64;
+        let flags: Vec<f32> = (0..codebook.codes.next_multiple_of(4)).map(|k| if excluded.and_then(|e| e.get(k)).copied().unwrap_or(false) { 1.0 } else { 0.0 }).collect();
+        let with_flags = storage_buffer(ctx, "codebook with flags", value_bytes + flags.len() as u64 * 4);
+        ctx.queue.write_buffer(&with_flags, value_bytes, bytemuck::cast_slice(&flags));
+        encoder.copy_buffer_to_buffer(&codebook.values, 0, &with_flags, 0, value_bytes);
         let params = CodebookParams { count: count as u32, channels: channels as u32, offset: offset as u32, codes: codebook.codes as u32, ..Default::default() };
         let params = uniform_from(ctx, "codebook params", &params);
         let lse = storage_buffer(ctx, "lse", count as u64 * 4);
         let argmax = storage_buffer(ctx, "argmax", count as u64 * 4);
         let r = self.dummy();
         let w: [wgpu::Buffer; 7] = std::array::from_fn(|_| self.dummy());
-        let b = [&params, features, &codebook.values, &r, &r, &r, &r, &lse, &argmax, &w[0], &w[1], &w[2], &w[3], &r, &w[4], &w[5], &w[6]];
+        let b = [&params, features, &with_flags, &r, &r, &r, &r, &lse, &argmax, &w[0], &w[1], &w[2], &w[3], &r, &w[4], &w[5], &w[6]];
         self.kernels[0].dispatch(ctx, encoder, &b, groups_1d(count as u32));
         (lse, argmax)
     }

@@ -104,6 +104,11 @@ pub struct TrainConfig {
     pub mask_levels: Vec<crate::scene::MaskLevel>,
     /// HDBSCAN min-cluster size (per-Gaussian features) for runs without a trained codebook.
     pub cluster_min_size: usize,
+    /// Inference (ids of Gaussians and rendered pixels) leaves out codes whose usage, the
+    /// running share of training pixels the assignment gave them (about the last 100 steps), is
+    /// below this. Such codes only took stray masks; left in, they split objects into fragments.
+    /// 0 = every code (released code). Stored in codebook.json; `render --min-usage` overrides.
+    pub min_code_usage: f32,
 }
 
 impl Default for TrainConfig {
@@ -161,6 +166,7 @@ impl Default for TrainConfig {
             codebook_pixels: 0,
             mask_levels: Vec::new(),
             ignore_mask_zero: false,
+            min_code_usage: 1e-3,
         }
     }
 }

@@ -144,6 +144,7 @@ impl Segmentation {
         for (i, s) in steps.iter().enumerate() {
             let association = s.layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&sums[i]), codes);
             let labels = assign_codes(&association, &s.layout.areas, codes, config.area_aware);
+            self.codebooks[s.level].record_usage(&labels, &s.layout.areas);
             let offset = s.level * FEATURE_DIM;
             let feature_grad = config.codebook_grad_to_features.then_some(v_extra);
             let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.assoc, &labels, &weights, &self.codebooks[s.level], feature_grad);
@@ -191,11 +192,15 @@ impl Segmentation {
     }
 
     /// Codebook id per item of a feature array (`count` vectors of `channels` floats), level by
-    /// level: `argmax_k F · c_k`, with no clustering.
-    pub fn ids(&self, features: &wgpu::Buffer, count: usize, channels: usize) -> Result<Vec<Vec<u32>>, GpuError> {
+    /// level: `argmax_k F · c_k` over the codes with usage ≥ `min_usage`, with no clustering.
+    pub fn ids(&self, features: &wgpu::Buffer, count: usize, channels: usize, min_usage: f32) -> Result<Vec<Vec<u32>>, GpuError> {
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         let argmax: Vec<wgpu::Buffer> = (0..self.levels.len())
-            .map(|l| self.kernels.record_argmax(&mut encoder, features, count, channels, l * FEATURE_DIM, &self.codebooks[l]).1)
+            .map(|l| {
+                let usage: Vec<f32> = self.codebooks[l].usage.iter().map(|&u| u as f32).collect();
+                let excluded = crate::segment::codebook::exclusions(&usage, min_usage);
+                self.kernels.record_argmax(&mut encoder, features, count, channels, l * FEATURE_DIM, &self.codebooks[l], Some(&excluded)).1
+            })
             .collect();
         let sources: Vec<(&wgpu::Buffer, u64)> = argmax.iter().map(|b| (b, (count * 4) as u64)).collect();
         let bytes = read_buffers(&self.ctx, encoder, &sources)?;
@@ -209,5 +214,32 @@ impl Segmentation {
 
     pub fn set_codebooks(&mut self, values: &[Vec<f32>]) {
         self.codebooks = values.iter().map(|v| Codebook::from_values(&self.ctx, v)).collect();
+    }
+
+    /// Each level's codebook for inference: codes with usage below `min_usage` left out.
+    pub fn inference_codebooks(&self, min_usage: f32) -> Result<Vec<crate::segment::InferenceCodebook>, GpuError> {
+        let values = self.codebook_values()?;
+        Ok(values
+            .into_iter()
+            .zip(&self.codebooks)
+            .map(|(v, b)| {
+                let usage: Vec<f32> = b.usage.iter().map(|&u| u as f32).collect();
+                crate::segment::InferenceCodebook::with_usage(v, Some(&usage), min_usage)
+            })
+            .collect())
+    }
+
+    /// Each level's code usage (see `Codebook::usage`).
+    pub fn usage(&self) -> Vec<Vec<f64>> {
+        self.codebooks.iter().map(|b| b.usage.clone()).collect()
+    }
+
+    /// Restores usage saved with the codebooks (resumed runs).
+    pub fn set_usage(&mut self, usage: &[Vec<f64>]) {
+        for (book, u) in self.codebooks.iter_mut().zip(usage) {
+            if u.len() == book.codes {
+                book.usage = u.clone();
+            }
+        }
     }
 }

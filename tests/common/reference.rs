@@ -446,6 +446,10 @@ pub struct RefImage {
     pub extra_channels: usize,
     /// How many Gaussians were blended into the pixel.
     pub count: Vec<u32>,
+    /// The Gaussian with the largest weight α·T (`u32::MAX` where none), and the runner-up's
+    /// weight (so tests can skip near ties).
+    pub dominant: Vec<u32>,
+    pub dominant_margin: Vec<f64>,
 }
 
 impl RefImage {
@@ -477,6 +481,8 @@ pub fn render_f64(cloud: &CloudF64, cam: &Camera, active_sh_degree: u32, backgro
         extra: vec![0.0; w * h * nc],
         extra_channels: nc,
         count: vec![0; w * h],
+        dominant: vec![u32::MAX; w * h],
+        dominant_margin: vec![f64::INFINITY; w * h],
     };
     for py in 0..h {
         for px in 0..w {
@@ -487,6 +493,7 @@ pub fn render_f64(cloud: &CloudF64, cam: &Camera, active_sh_degree: u32, backgro
             let mut feature = vec![0.0; nc];
             let mut depth = 0.0;
             let mut count = 0;
+            let (mut best, mut best_w, mut second_w) = (u32::MAX, 0.0f64, 0.0f64);
             for p in list {
                 let power = gaussian_power(p, px, py);
                 if power > 0.0 {
@@ -500,6 +507,13 @@ pub fn render_f64(cloud: &CloudF64, cam: &Camera, active_sh_degree: u32, backgro
                     break;
                 }
                 let weight = alpha * t;
+                if weight > best_w {
+                    second_w = best_w;
+                    best_w = weight;
+                    best = p.index as u32;
+                } else if weight > second_w {
+                    second_w = weight;
+                }
                 for ch in 0..3 {
                     color[ch] += p.rgb[ch] * weight;
                 }
@@ -517,6 +531,8 @@ pub fn render_f64(cloud: &CloudF64, cam: &Camera, active_sh_degree: u32, backgro
             out.depth[pix] = depth;
             out.extra[pix * nc..(pix + 1) * nc].copy_from_slice(&feature);
             out.count[pix] = count;
+            out.dominant[pix] = best;
+            out.dominant_margin[pix] = best_w - second_w;
         }
     }
     out
