@@ -9,7 +9,9 @@
 //         memory. A thread sums its pixels' gradients per Gaussian; with subgroups these are summed
 //         across the subgroup too, so one lane adds them to global memory (a global atomic per
 //         Gaussian per 32 pixels on 8-wide subgroups, not per pixel).
-// Feature gradients reach opacity and the 2-D geometry only when counts.z == 1.
+// Feature gradients reach opacity and the 2-D geometry only in the FEATURE_GEOMETRY variant
+// (a compile-time switch: without it the per-pixel feature state behind them is never kept,
+// which on CPU drivers keeps 16 channels × 4 pixels out of spilled registers).
 
 const C: u32 = {{C}}u;
 const C_ALLOC: u32 = {{C_ALLOC}}u;
@@ -19,6 +21,11 @@ const PPT: u32 = 4u; // pixels per thread
 const C4: u32 = {{C4}}u;
 const C4_ALLOC: u32 = {{C4_ALLOC}}u;
 const G2D: u32 = 9u;
+//#if FEATURE_GEOMETRY
+const WITH_FEATURE_GEOMETRY: bool = true;
+//#else
+const WITH_FEATURE_GEOMETRY: bool = false;
+//#endif
 
 @group(0) @binding(0) var<uniform> u: RenderUniforms;
 @group(0) @binding(1) var<storage, read> splats: array<Splat2D>;
@@ -103,8 +110,12 @@ fn load_pixel(wg: vec3<u32>, li: u32, row_block: u32) -> Pixel {
         q.final_rgb = vec3<f32>(out_rgb[3u * pix], out_rgb[3u * pix + 1u], out_rgb[3u * pix + 2u]);
         q.dl_drgb = vec3<f32>(v_rgb[3u * pix], v_rgb[3u * pix + 1u], v_rgb[3u * pix + 2u]);
         for (var c = 0u; c < C4; c++) {
-            q.final_feat[c] = out_extra[pix * C4 + c];
             q.dl_dfeat[c] = v_extra[pix * C4 + c];
+        }
+        if WITH_FEATURE_GEOMETRY {
+            for (var c = 0u; c < C4; c++) {
+                q.final_feat[c] = out_extra[pix * C4 + c];
+            }
         }
     }
     return q;
@@ -166,7 +177,7 @@ fn rasterize_backward(
     let tile = wg.y * u.image.z + wg.x;
     let start = ranges[2u * tile];
     let end = ranges[2u * tile + 1u];
-    let with_feature_geometry = u.counts.z == 1u;
+    let with_feature_geometry = WITH_FEATURE_GEOMETRY;
 
     var q0 = load_pixel(wg, li, 0u);
     var q1 = load_pixel(wg, li, 1u);

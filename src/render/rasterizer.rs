@@ -164,6 +164,8 @@ struct Kernels {
     tile_ranges: Arc<Kernel>,
     rasterize: Arc<Kernel>,
     rasterize_backward: Arc<Kernel>,
+    /// The variant where feature gradients also reach opacity and the 2-D geometry.
+    rasterize_backward_geometry: Arc<Kernel>,
     project_backward: Arc<Kernel>,
 }
 
@@ -194,7 +196,11 @@ impl Kernels {
         if ctx.caps.subgroups {
             flags.push("SUBGROUPS");
         }
-        let bwd_src = preprocess(&with_common(include_str!("../../shaders/rasterize_backward.wgsl")), &flags, &values);
+        let bwd_template = with_common(include_str!("../../shaders/rasterize_backward.wgsl"));
+        let bwd_src = preprocess(&bwd_template, &flags, &values);
+        let geometry_flags: Vec<&str> = flags.iter().copied().chain(["FEATURE_GEOMETRY"]).collect();
+        let bwd_geometry_src = preprocess(&bwd_template, &geometry_flags, &values);
+        let bwd_bindings = [U, R, R, R, R, R, R, R, R, R, R, W, W];
         let pbwd_src = with_common(include_str!("../../shaders/project_backward.wgsl"));
         let tiles_bindings = [U, R, R, R, W, W, W, W];
         Kernels {
@@ -204,12 +210,13 @@ impl Kernels {
             clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
             tile_ranges: Kernel::get(ctx, "tiles", &tiles_src, "tile_ranges", &tiles_bindings),
             rasterize: Kernel::get(ctx, &format!("rasterize_c{c}"), &raster_src, "rasterize", &[U, R, R, R, R, W, W, W, W, W, W]),
-            rasterize_backward: Kernel::get(
+            rasterize_backward: Kernel::get(ctx, &format!("rasterize_backward_c{c}_{}", flags.join("_")), &bwd_src, "rasterize_backward", &bwd_bindings),
+            rasterize_backward_geometry: Kernel::get(
                 ctx,
-                &format!("rasterize_backward_c{c}_{}", flags.join("_")),
-                &bwd_src,
+                &format!("rasterize_backward_c{c}_{}", geometry_flags.join("_")),
+                &bwd_geometry_src,
                 "rasterize_backward",
-                &[U, R, R, R, R, R, R, R, R, R, R, W, W],
+                &bwd_bindings,
             ),
             project_backward: Kernel::get(
                 ctx,
@@ -249,6 +256,8 @@ pub struct Rasterizer {
     out_count: Scratch,
     out_dominant: Scratch,
     last: FrameStats,
+    /// `RenderSettings::feature_geometry` of the last forward (picks the backward variant).
+    last_feature_geometry: bool,
 }
 
 impl Rasterizer {
@@ -282,6 +291,7 @@ impl Rasterizer {
             out_count: Scratch::new(ctx, "count image"),
             out_dominant: Scratch::new(ctx, "dominant Gaussian image"),
             last: FrameStats::default(),
+            last_feature_geometry: false,
         }
     }
 
@@ -414,6 +424,7 @@ impl Rasterizer {
         timer.report();
         ctx.queue.submit([encoder.finish()]);
         self.last = FrameStats { width: cam.width, height: cam.height, num_gaussians: n as u32, num_intersections: m };
+        self.last_feature_geometry = settings.feature_geometry;
         Ok(self.last)
     }
 
@@ -435,7 +446,8 @@ impl Rasterizer {
         timer.mark(ctx, encoder, "start");
         encoder.clear_buffer(&grads.grad2d, 0, None);
         encoder.clear_buffer(grads.param(ParamGroup::Extra), 0, None);
-        self.kernels.rasterize_backward.dispatch(
+        let kernel = if self.last_feature_geometry { &self.kernels.rasterize_backward_geometry } else { &self.kernels.rasterize_backward };
+        kernel.dispatch(
             ctx,
             encoder,
             &[
