@@ -1,6 +1,6 @@
 //! Adam on the GPU, one dispatch per parameter group (shaders/adam.wgsl).
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use crate::gpu::kernel::{uniform_from, Binding, Kernel};
 use crate::gpu::GpuContext;
@@ -32,6 +32,8 @@ pub struct Adam {
     kernel: Arc<Kernel>,
     check: Arc<Kernel>,
     guard: wgpu::Buffer,
+    /// One parameter uniform per job of a step, reused from step to step.
+    uniforms: Mutex<Vec<wgpu::Buffer>>,
     pub beta1: f32,
     pub beta2: f32,
     pub eps: f32,
@@ -45,7 +47,7 @@ impl Adam {
         let kernel = Kernel::get(ctx, "adam", src, "adam_step", &layout);
         let check = Kernel::get(ctx, "adam", src, "check_finite", &layout);
         let guard = crate::gpu::kernel::storage_buffer(ctx, "adam guard", 16);
-        Adam { ctx: ctx.clone(), kernel, check, guard, beta1, beta2, eps }
+        Adam { ctx: ctx.clone(), kernel, check, guard, uniforms: Mutex::new(Vec::new()), beta1, beta2, eps }
     }
 
     pub fn new_state(&self, count: usize, extra_channels: usize) -> AdamState {
@@ -79,11 +81,19 @@ impl Adam {
 
     /// Records one guarded step of every job: the guard is cleared, every gradient checked, and
     /// only then any parameter touched (all of them or none).
+    /// The parameter uniforms are rewritten on the queue, so submit the encoder before the next
+    /// call.
     pub fn record_guarded(&self, encoder: &mut wgpu::CommandEncoder, jobs: &[AdamJob<'_>]) {
         encoder.clear_buffer(&self.guard, 0, None);
-        let params: Vec<wgpu::Buffer> = jobs.iter().map(|j| uniform_from(&self.ctx, "adam params", &self.params_for(j.lr, j.step, j.count))).collect();
+        let mut params = self.uniforms.lock().unwrap_or_else(|e| e.into_inner());
+        while params.len() < jobs.len() {
+            params.push(uniform_from(&self.ctx, "adam params", &AdamParams::default()));
+        }
+        for (job, p) in jobs.iter().zip(params.iter()) {
+            self.ctx.queue.write_buffer(p, 0, bytemuck::bytes_of(&self.params_for(job.lr, job.step, job.count)));
+        }
         for kernel in [&self.check, &self.kernel] {
-            for (job, p) in jobs.iter().zip(&params) {
+            for (job, p) in jobs.iter().zip(params.iter()) {
                 if job.count > 0 {
                     kernel.dispatch_1d(&self.ctx, encoder, &[p, job.grads, job.values, job.m, job.v, &self.guard], job.count);
                 }

@@ -44,11 +44,18 @@ impl MaskLayout {
     /// `count` pixels drawn uniformly without replacement (all of them when `count` is 0 or not
     /// smaller than the mask): sums over a mask then scale with its area, as the area-aware cost
     /// needs, and means over pixels stay unbiased.
-    pub fn sampled(mask: &[u16], count: usize, rng: &mut impl rand::Rng) -> MaskLayout {
-        if count == 0 || count >= mask.len() {
-            return MaskLayout::from_mask(mask);
+    /// With `skip_id`, the pixels of that mask id take no part (and are never drawn).
+    pub fn sampled(mask: &[u16], count: usize, skip_id: Option<u16>, rng: &mut impl rand::Rng) -> MaskLayout {
+        let usable: Vec<u32> = match skip_id {
+            Some(id) => (0..mask.len() as u32).filter(|&p| mask[p as usize] != id).collect(),
+            None => Vec::new(),
+        };
+        let total = if skip_id.is_some() { usable.len() } else { mask.len() };
+        let pixel = |i: usize| if skip_id.is_some() { usable[i] } else { i as u32 };
+        if count == 0 || count >= total {
+            return MaskLayout::from_pixels(mask, (0..total).map(pixel));
         }
-        let mut picked: Vec<u32> = rand::seq::index::sample(rng, mask.len(), count).into_iter().map(|p| p as u32).collect();
+        let mut picked: Vec<u32> = rand::seq::index::sample(rng, total, count).into_iter().map(pixel).collect();
         picked.sort_unstable();
         MaskLayout::from_pixels(mask, picked)
     }
@@ -400,7 +407,7 @@ mod tests {
         use rand::SeedableRng;
         let mask: Vec<u16> = (0..10_000).map(|p| if p < 7_500 { 3 } else { 9 }).collect();
         let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
-        let l = MaskLayout::sampled(&mask, 2_000, &mut rng);
+        let l = MaskLayout::sampled(&mask, 2_000, None, &mut rng);
         assert_eq!(l.pixels.len(), 2_000);
         assert_eq!(l.ids, vec![3, 9]);
         let share = l.areas[0] as f64 / 2_000.0;
@@ -410,7 +417,11 @@ mod tests {
         unique.dedup();
         assert_eq!(unique.len(), 2_000, "sampled without replacement");
         assert!(l.pixels.iter().all(|&p| mask[p as usize] == l.ids[if p < 7_500 { 0 } else { 1 }]));
-        assert_eq!(MaskLayout::sampled(&mask, 0, &mut rng), MaskLayout::from_mask(&mask));
+        assert_eq!(MaskLayout::sampled(&mask, 0, None, &mut rng), MaskLayout::from_mask(&mask));
+        // Skipping an id: the full budget is drawn from the other pixels.
+        let l = MaskLayout::sampled(&mask, 2_000, Some(3), &mut rng);
+        assert_eq!((l.pixels.len(), l.ids.clone()), (2_000, vec![9]));
+        assert_eq!(MaskLayout::sampled(&mask, 0, Some(9), &mut rng).pixels.len(), 7_500);
     }
 
     #[test]

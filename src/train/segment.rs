@@ -97,10 +97,7 @@ impl Segmentation {
                 continue;
             }
             timer.mark(&ctx, &mut encoder, "contrastive");
-            let mut layout = MaskLayout::sampled(&mask, config.codebook_pixels, rng);
-            if config.ignore_mask_zero {
-                layout = MaskLayout::from_pixels(&mask, layout.pixels.iter().copied().filter(|&p| mask[p as usize] != 0));
-            }
+            let layout = MaskLayout::sampled(&mask, config.codebook_pixels, config.ignore_mask_zero.then_some(0), rng);
             if layout.pixels.is_empty() {
                 continue;
             }
