@@ -361,6 +361,27 @@ fn clicking_an_object_selects_its_gaussians_shift_adds_ctrl_removes_and_undo_res
     assert_eq!(selected(&h), both);
     key(&mut h, egui::Key::Z, egui::Modifiers::CTRL | egui::Modifiers::COMMAND | egui::Modifiers::SHIFT);
     assert_eq!(selected(&h), two);
+
+    // The on-canvas gizmo: dragging the x handle along its screen direction moves the pending
+    // translation along x only, and the camera stays.
+    h.settle(TIMEOUT);
+    let view = h.app.session.as_ref().unwrap().gizmo_view.clone().expect("a selection shows the gizmo");
+    let camera = h.app.session.as_ref().unwrap().camera.clone();
+    let along = view.tips[0] - view.origin;
+    let start = view.origin + along * 0.8;
+    let step = along.normalized() * 5.0;
+    h.step_with(vec![egui::Event::PointerMoved(start)]);
+    h.step_with(vec![egui::Event::PointerButton { pos: start, button: egui::PointerButton::Primary, pressed: true, modifiers: egui::Modifiers::NONE }]);
+    for i in 1..=6 {
+        h.step_with(vec![egui::Event::PointerMoved(start + step * i as f32)]);
+    }
+    h.step_with(vec![egui::Event::PointerButton { pos: start + step * 6.0, button: egui::PointerButton::Primary, pressed: false, modifiers: egui::Modifiers::NONE }]);
+    let moved = h.app.session.as_ref().unwrap().editor.as_ref().unwrap().gizmo.translation;
+    let full = 30.0 / along.length() * view.handle_world;
+    assert!(moved[0] > 0.5 * full && moved[0] <= full * 1.01 && moved[1] == 0.0 && moved[2] == 0.0, "translation {moved:?}, a 30-point drag is {full}");
+    assert_eq!(h.app.session.as_ref().unwrap().camera, camera, "the handle drag must not move the camera");
+    assert_eq!(selected(&h), two, "a handle drag is not a click");
+
     click(&mut h, (1, 1), egui::Modifiers::NONE);
     assert!(h.run_until(SHORT, TICK, |app| app.session.as_ref().unwrap().editor.as_ref().unwrap().selection.is_empty()));
 

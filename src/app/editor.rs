@@ -97,6 +97,8 @@ pub struct Editor {
     pub display_generation: u64,
     flat: Arc<FlatParams>,
     ids: Vec<Option<Vec<u32>>>,
+    /// `selection_box` for (cloud generation, display generation).
+    box_cache: Option<((u64, u64), Option<(Vec3, Vec3, Vec3)>)>,
 }
 
 impl Editor {
@@ -126,6 +128,7 @@ impl Editor {
             // The snapshot's own parameters: the viewport already has them, no second upload.
             flat: snapshot.params.clone(),
             ids: vec![None; n_levels],
+            box_cache: None,
             history: EditHistory::new(cloud),
         }
     }
@@ -259,6 +262,28 @@ impl Editor {
         self.redo.clear();
         self.changed_cloud();
         Ok(label)
+    }
+
+    /// The selection's centroid and the box of its Gaussians' centres (the on-canvas gizmo).
+    /// Cached until the selection or the cloud changes.
+    pub fn selection_box(&mut self) -> Option<(Vec3, Vec3, Vec3)> {
+        let key = (self.cloud_generation, self.display_generation);
+        if let Some((k, b)) = self.box_cache {
+            if k == key {
+                return b;
+            }
+        }
+        let cloud = self.history.current();
+        let pivot = ops::centroid(cloud, &self.selection).ok().flatten();
+        let b = pivot.map(|pivot| {
+            let (lo, hi) = self.selection.indices().iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &g| {
+                let p = Vec3::from(cloud.means[g]);
+                (lo.min(p), hi.max(p))
+            });
+            (pivot, lo, hi)
+        });
+        self.box_cache = Some((key, b));
+        b
     }
 
     fn need_selection(&self, what: &str) -> Result<(), String> {

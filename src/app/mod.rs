@@ -10,6 +10,7 @@
 
 pub mod click_bench;
 pub mod editor;
+pub mod gizmo;
 pub mod offscreen;
 mod panels;
 pub mod recent;

@@ -193,7 +193,7 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                     }
                 }
             });
-            ui.label("gizmo (about the selection's centre)");
+            ui.label("gizmo (about the selection's centre; drag the x / y / z handles in the viewport)");
             egui::Grid::new("gizmo").num_columns(4).show(ui, |ui| {
                 ui.label("move");
                 for v in editor.gizmo.translation.iter_mut() {

@@ -157,6 +157,9 @@ pub struct Session {
     /// Where the viewport image is drawn, in points (clicks map through it).
     pub image_rect: Option<egui::Rect>,
     pub side_tab: SideTab,
+    /// The on-canvas gizmo as last drawn, and the handle being dragged.
+    pub gizmo_view: Option<super::gizmo::GizmoView>,
+    gizmo_drag: Option<usize>,
 }
 
 impl Session {
@@ -465,6 +468,8 @@ impl ViewerApp {
             editor_serial: 0,
             image_rect: None,
             side_tab: SideTab::View,
+            gizmo_view: None,
+            gizmo_drag: None,
         });
     }
 
@@ -724,7 +729,20 @@ impl ViewerApp {
             Some((w, h)) => fit(left_half(avail), w as f32 / h.max(1) as f32),
             None => avail,
         };
-        if camera_input(ui, &response, session, input_h, input_h as f32 / input_rect.height().max(1.0)) {
+        // A press on a handle of the gizmo drags the pending translation, not the camera.
+        if response.drag_started() && session.side_tab == SideTab::Edit {
+            let origin = ui.input(|i| i.pointer.press_origin());
+            session.gizmo_drag = session.gizmo_view.as_ref().zip(origin).and_then(|(v, p)| super::gizmo::hit(v, p));
+        }
+        if let Some(axis) = session.gizmo_drag {
+            let delta = response.drag_delta();
+            if let (Some(view), Some(editor)) = (session.gizmo_view.as_ref(), session.editor.as_mut()) {
+                editor.gizmo.translation[axis] += super::gizmo::drag_amount(view, axis, delta);
+            }
+            if !response.dragged() {
+                session.gizmo_drag = None;
+            }
+        } else if camera_input(ui, &response, session, input_h, input_h as f32 / input_rect.height().max(1.0)) {
             session.last_motion = Some(now);
             // Come back for the full-resolution frame once the motion stops.
             ctx.request_repaint_after(Duration::from_secs_f64(INTERACTIVE_SECONDS + 0.02));
@@ -758,6 +776,17 @@ impl ViewerApp {
             session.image_rect = Some(rect);
             if let Some(note) = &info.note {
                 ui.painter().text(rect.left_bottom() + egui::vec2(4.0, -4.0), egui::Align2::LEFT_BOTTOM, note, egui::FontId::proportional(13.0), egui::Color32::YELLOW);
+            }
+            session.gizmo_view = None;
+            let frame_camera = session.camera.as_ref().map(|c| c.camera(info.width, info.height));
+            let snapped_camera = snapped.as_ref().map(|(_, c)| c.resized(info.width, info.height));
+            if let (SideTab::Edit, Some(cam), Some(editor)) = (session.side_tab, snapped_camera.or(frame_camera), session.editor.as_mut()) {
+                if let Some((pivot, lo, hi)) = editor.selection_box() {
+                    session.gizmo_view = super::gizmo::layout(&cam, rect, (info.width, info.height), pivot, lo, hi, &editor.gizmo);
+                }
+            }
+            if let Some(view) = &session.gizmo_view {
+                draw_gizmo(ui.painter(), view, session.gizmo_drag);
             }
             // A click (not a drag) picks the object under the cursor.
             if response.clicked() {
@@ -967,6 +996,22 @@ impl ViewerApp {
 }
 
 /// The render pixel under a point of the image drawn in `rect`.
+/// The selection's moved box (orange) and the x / y / z handles (red / green / blue; the one being
+/// dragged brighter).
+fn draw_gizmo(painter: &egui::Painter, view: &super::gizmo::GizmoView, dragging: Option<usize>) {
+    let outline = egui::Stroke::new(1.0, egui::Color32::from_rgb(255, 140, 20));
+    for &(a, b) in &view.box_edges {
+        painter.line_segment([a, b], outline);
+    }
+    let colours = [egui::Color32::from_rgb(230, 60, 60), egui::Color32::from_rgb(60, 200, 60), egui::Color32::from_rgb(70, 110, 255)];
+    for (axis, tip) in view.tips.iter().enumerate() {
+        let width = if dragging == Some(axis) { 4.0 } else { 2.5 };
+        painter.line_segment([view.origin, *tip], egui::Stroke::new(width, colours[axis]));
+        painter.circle_filled(*tip, 4.0, colours[axis]);
+    }
+    painter.circle_filled(view.origin, 3.0, egui::Color32::WHITE);
+}
+
 pub fn pixel_of(rect: egui::Rect, (w, h): (u32, u32), pos: egui::Pos2) -> (u32, u32) {
     let u = ((pos.x - rect.min.x) / rect.width().max(1e-3)).clamp(0.0, 0.9999);
     let v = ((pos.y - rect.min.y) / rect.height().max(1e-3)).clamp(0.0, 0.9999);
