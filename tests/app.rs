@@ -328,20 +328,20 @@ fn clicking_an_object_selects_its_gaussians_shift_adds_ctrl_removes_and_undo_res
     let plain = h.viewport_pixels().unwrap();
 
     // A click on object 1's pixel selects exactly the Gaussians with id 1.
-    let frames = h.app.viewport_info().unwrap().frames;
+    let presents = h.app.viewport_info().unwrap().tint_presents;
     click(&mut h, pixels[1], egui::Modifiers::NONE);
     assert!(h.run_until(SHORT, TICK, |app| !app.session.as_ref().unwrap().editor.as_ref().unwrap().selection.is_empty()), "the click selected nothing: {:?}", h.app.status);
     assert_eq!(selected(&h), selection_of(&ids, &[1]));
     h.settle(TIMEOUT);
-    // Highlighted by the display pass alone: object 1's pixels mixed with the highlight colour,
-    // the others as they were, and no new rasterizer frame.
+    // Shown at once by the display pass alone, then exactly by a frame with the tinted overlay:
+    // object 1's pixels mixed with the highlight colour, the others as they were.
+    assert!(h.app.viewport_info().unwrap().tint_presents > presents, "the selection was not shown before the next full frame");
     let tinted = h.viewport_pixels().unwrap();
-    assert_eq!(h.app.viewport_info().unwrap().frames, frames, "a selection must not render the model again");
     let at = |img: &image::RgbaImage, (x, y): (u32, u32)| img.get_pixel(x, y).0;
     let (before, after) = (at(&plain, pixels[1]), at(&tinted, pixels[1]));
     for (c, h) in [255.0f32, 114.75, 12.75].into_iter().enumerate() {
         let expected = 0.35 * before[c] as f32 + 0.65 * h;
-        assert!((after[c] as f32 - expected).abs() <= 2.0, "channel {c}: {} tinted to {}, expected {expected}", before[c], after[c]);
+        assert!((after[c] as f32 - expected).abs() <= 6.0, "channel {c}: {} tinted to {}, expected {expected}", before[c], after[c]);
     }
     for k in [0, 2] {
         assert_eq!(at(&tinted, pixels[k]), at(&plain, pixels[k]), "object {k} is not selected");

@@ -22,6 +22,8 @@ pub struct ClickTiming {
     pub total_ms: f64,
     /// The render thread's own smoothed frame time (forward + present) for comparison.
     pub render_ms: f64,
+    /// Median click ⇒ the exact frame (rendered with the tinted overlay).
+    pub exact_ms: f64,
     pub reps: usize,
 }
 
@@ -74,7 +76,7 @@ pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -
     }
     let info = h.app.viewport_info().context("no viewport")?;
     let rect = h.app.session.as_ref().and_then(|s| s.image_rect).context("no viewport image")?;
-    let (mut picks, mut frames, mut totals) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut picks, mut frames, mut totals, mut exact) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for rep in 0..reps + 1 {
         let (x, y) = targets[rep % targets.len()];
         let pos = super::window::point_of(rect, (info.width, info.height), (x as f32 + 0.5, y as f32 + 0.5));
@@ -94,9 +96,12 @@ pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -
             h.step();
         }
         let t1 = Instant::now();
-        // That frame handed the highlight to the render thread: wait for the frame showing it.
-        h.app.wait_for_viewport(timeout);
+        // That frame handed the highlight to the render thread: wait for the frame showing it
+        // (the instant display-pass tint), then for the exact frame rendered with the overlay.
+        h.app.wait_for_selection(timeout);
         let t2 = Instant::now();
+        h.app.wait_for_viewport(timeout);
+        let t3 = Instant::now();
         if std::env::var_os("UNILIFT_CLICK_DEBUG").is_some() {
             let frames = h.app.viewport_info().map(|i| i.frames).unwrap_or(0) - frames0;
             let i = h.app.viewport_info().unwrap_or_default();
@@ -107,10 +112,11 @@ pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -
             picks.push((t1 - t0).as_secs_f64() * 1e3);
             frames.push((t2 - t1).as_secs_f64() * 1e3);
             totals.push((t2 - t0).as_secs_f64() * 1e3);
+            exact.push((t3 - t0).as_secs_f64() * 1e3);
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(ClickTiming { gaussians: cloud.len(), width: info.width, height: info.height, pick_ms: median(picks), frame_ms: median(frames), total_ms: median(totals), render_ms: h.app.viewport_info().map(|i| i.frame_ms).unwrap_or(f64::NAN), reps })
+    Ok(ClickTiming { gaussians: cloud.len(), width: info.width, height: info.height, pick_ms: median(picks), frame_ms: median(frames), total_ms: median(totals), render_ms: h.app.viewport_info().map(|i| i.frame_ms).unwrap_or(f64::NAN), exact_ms: median(exact), reps })
 }
 
 fn selection(h: &Harness) -> Vec<usize> {

@@ -11,6 +11,7 @@ use glam::{EulerRot, Quat, Vec3};
 
 use super::training_thread::Snapshot;
 use super::viewport::{Overlay, Picked};
+use crate::model::gaussians::SH_C0;
 use crate::edit::raycast::drop_onto;
 use crate::edit::selection::{FEATURE_DIM, NO_ID};
 use crate::edit::{ops, Edit, EditHistory, GaussianBvh, RaycastOptions, RigidTransform, Selection};
@@ -23,6 +24,8 @@ use crate::scene::MaskLevel;
 pub const MIN_PICK_ALPHA: f32 = 0.3;
 /// Colour the selected Gaussians are blended towards.
 /// Opacity logit of hidden Gaussians (sigmoid ≈ 1e-13: the rasterizer culls them).
+/// The selection tint (shaders/present.wgsl has the same for its instant tint).
+const HIGHLIGHT: [f32; 3] = [1.0, 0.45, 0.05];
 const HIDDEN_LOGIT: f32 = -30.0;
 
 /// What a click does with the object under it.
@@ -445,15 +448,26 @@ impl Editor {
         Some(bits)
     }
 
-    /// The display colour and opacity: hidden objects transparent. `None` when nothing changes
-    /// the model's own look.
+    /// The display colour and opacity: selected Gaussians tinted, hidden objects transparent.
+    /// `None` when nothing changes the model's own look. (The viewport shows a new selection at
+    /// once from `selection_bits`, then renders this for the exact look.)
     pub fn overlay(&mut self) -> Option<Overlay> {
+        let tint = self.highlight && !self.selection.is_empty();
         let hidden: Vec<(MaskLevel, u32)> = self.hidden.iter().copied().collect();
-        if hidden.is_empty() {
+        if !tint && hidden.is_empty() {
             return None;
         }
-        let sh_dc = self.flat.groups[4].clone();
+        let mut sh_dc = self.flat.groups[4].clone();
         let mut opacity = self.flat.groups[3].clone();
+        if tint {
+            for &g in self.selection.indices() {
+                for c in 0..3 {
+                    let colour = 0.5 + SH_C0 * sh_dc[g * 3 + c];
+                    let mixed = 0.35 * colour + 0.65 * HIGHLIGHT[c];
+                    sh_dc[g * 3 + c] = (mixed - 0.5) / SH_C0;
+                }
+            }
+        }
         for (level, id) in hidden {
             if let Some(ids) = crate::edit::instance_ids(self.cloud(), level) {
                 for (g, &i) in ids.iter().enumerate() {
@@ -463,7 +477,7 @@ impl Editor {
                 }
             }
         }
-        Some(Overlay { sh_dc, opacity })
+        Some(Overlay { sh_dc, opacity, tinted: tint })
     }
 }
 
@@ -518,7 +532,10 @@ mod tests {
         assert!(e.overlay().is_none() && e.selection_bits().is_none(), "nothing to change");
         let zero = e.select_ids(0);
         e.set_selection(zero);
-        assert!(e.overlay().is_none(), "a selection alone does not change the model");
+        let o = e.overlay().unwrap();
+        assert!(o.tinted);
+        assert_ne!(o.sh_dc[..3], e.flat().groups[4][..3], "selected: tinted");
+        assert_eq!(o.sh_dc[30..], e.flat().groups[4][30..], "others untouched");
         let bits = e.selection_bits().unwrap();
         assert_eq!(bits.len(), 1);
         assert_eq!(bits[0], (0..30).filter(|g| e.selection.indices().contains(g)).map(|g| 1u32 << g).sum::<u32>());

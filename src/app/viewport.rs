@@ -46,12 +46,14 @@ pub struct FeatureView {
     pub codebook: Arc<crate::segment::InferenceCodebook>,
 }
 
-/// Display-only replacements of the model's colour (SH DC) and opacity, for hidden objects:
-/// two small buffers are rewritten instead of the whole model.
+/// Display-only replacements of the model's colour (SH DC) and opacity, for the selection tint
+/// and hidden objects: two small buffers are rewritten instead of the whole model.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Overlay {
     pub sh_dc: Vec<f32>,
     pub opacity: Vec<f32>,
+    /// The selection tint is in `sh_dc` (frames rendered with it need no display-pass tint).
+    pub tinted: bool,
 }
 
 /// The rendered feature of one pixel of the frame on screen (a click).
@@ -73,8 +75,11 @@ pub struct FrameInfo {
     pub width: u32,
     pub height: u32,
     pub num_gaussians: usize,
-    /// Generation of the selection tint in the texture.
+    /// Generation of the selection tint in the texture (the instant display-pass tint, or a
+    /// frame rendered with the tinted overlay).
     pub selection: u64,
+    /// Display passes run for a selection alone (no rasterizer frame).
+    pub tint_presents: u64,
     /// Smoothed time per frame (forward + present, GPU finished).
     pub frame_ms: f64,
     pub frames: u64,
@@ -180,7 +185,8 @@ impl Viewport {
 
     /// Tints the pixels whose dominant Gaussian is selected (one bit per Gaussian of the current
     /// model; `None`: no tint). Only the display pass runs again, not the rasterizer, so a click
-    /// shows at once. Ignored by the render thread when the size does not match the model.
+    /// shows at once; a tinted overlay sent with it gives the exact look in the next full frame.
+    /// Ignored by the render thread when the size does not match the model.
     pub fn set_selection(&mut self, bits: Option<Arc<Vec<u32>>>) -> u64 {
         if self.last_selection == bits {
             return self.next_selection;
@@ -232,6 +238,20 @@ impl Viewport {
         lock(&self.shared.info).clone()
     }
 
+    /// Blocks until the texture shows the newest selection (the instant tint; or an error, or the
+    /// timeout). For the click benchmark.
+    pub fn wait_for_selection(&self, timeout: Duration) -> FrameInfo {
+        let deadline = Instant::now() + timeout;
+        let mut info = lock(&self.shared.info);
+        loop {
+            let now = Instant::now();
+            if info.selection >= self.next_selection || info.error.is_some() || now >= deadline {
+                return info.clone();
+            }
+            info = self.shared.rendered.wait_timeout(info, deadline - now).unwrap_or_else(|e| e.into_inner()).0;
+        }
+    }
+
     /// Blocks until the frame for the newest request and model is in the texture (or an error,
     /// or the timeout). For screenshots and tests; the UI never calls it.
     pub fn wait_until_current(&self, timeout: Duration) -> FrameInfo {
@@ -277,6 +297,8 @@ impl Worker {
         let mut texture: Option<wgpu::Texture> = None;
         let mut features = FeatureState::new(&self.gpu);
         let mut selection = SelectionTint::default();
+        // The model's display buffers hold a tinted overlay (no display-pass tint on top).
+        let mut overlay_tinted = false;
         // The mode of the frame in the texture (a selection change presents it again).
         let mut presented: Option<Mode> = None;
         // Size of the frame in the rasterizer's outputs (what a pick reads).
@@ -328,6 +350,7 @@ impl Worker {
                     Ok(m) => {
                         model = Some((generation, m));
                         params = Some(p);
+                        overlay_tinted = false;
                     }
                     Err(e) => self.fail(e),
                 }
@@ -341,6 +364,7 @@ impl Worker {
                 if dc.len() == m.count * 3 {
                     self.gpu.queue.write_buffer(m.buffer(ParamGroup::ShDc), 0, bytemuck::cast_slice(dc));
                     self.gpu.queue.write_buffer(m.buffer(ParamGroup::Opacity), 0, bytemuck::cast_slice(opacity));
+                    overlay_tinted = overlay.as_deref().is_some_and(|o| o.tinted && o.sh_dc.len() == m.count * 3);
                 }
                 *model_gen = generation;
             }
@@ -354,18 +378,27 @@ impl Worker {
             if had_picks > 0 {
                 (self.repaint)();
             }
-            if !redraw && selection_changed {
-                // Only the tint changed: present the frame on screen again.
+            // A new selection shows at once: the frame on screen presented again with the
+            // display-pass tint (the model's new overlay, if any, renders after).
+            let mut tinted_now = false;
+            if selection_changed {
                 if let (Some(r), Some(mode), Some(tex), Some(m)) = (rasterizer.as_ref(), presented, texture.as_ref(), model.as_ref()) {
                     self.present.run(&self.gpu, r, tex, mode, &features, selection.bits_for(m.1.count));
                     match self.gpu.device.poll(wgpu::PollType::wait_indefinitely()) {
-                        Ok(_) => lock(&self.shared.info).selection = selection.generation,
+                        Ok(_) => {
+                            let mut info = lock(&self.shared.info);
+                            info.selection = selection.generation;
+                            info.tint_presents += 1;
+                        }
                         Err(e) => self.fail(GpuError::Readback(e.to_string())),
                     }
                     self.shared.rendered.notify_all();
                     (self.repaint)();
-                    continue;
+                    tinted_now = true;
                 }
+            }
+            if !redraw && tinted_now {
+                continue;
             }
             let (true, Some((model_gen, m)), Some((request_gen, req))) = (redraw || selection_changed, &model, &request) else {
                 // Nothing on screen yet: the tint applies to the first frame.
@@ -379,7 +412,8 @@ impl Worker {
             let Some(r) = rasterizer.as_mut() else { continue };
             let started = Instant::now();
             let mut note = None;
-            match self.render(r, m, params.as_deref(), req, &mut texture, &mut features, selection.bits_for(m.count), &mut note) {
+            let tint = if overlay_tinted { None } else { selection.bits_for(m.count) };
+            match self.render(r, m, params.as_deref(), req, &mut texture, &mut features, tint, &mut note) {
                 Ok(mode) => {
                     presented = mode;
                     rendered_size = Some((req.camera.width, req.camera.height));

@@ -325,8 +325,9 @@ impl Session {
         if shown.0 != key.0 || shown.1 != key.1 {
             self.viewport.set_model(editor.flat());
         }
-        self.viewport.set_overlay(editor.overlay().map(Arc::new));
+        // The selection first: the render thread shows it at once, before the overlay's frame.
         self.viewport.set_selection(editor.selection_bits().map(Arc::new));
+        self.viewport.set_overlay(editor.overlay().map(Arc::new));
         self.shown = Some(key);
     }
 
@@ -491,6 +492,11 @@ impl ViewerApp {
     /// Screenshots and tests: waits until the viewport shows the newest model and camera.
     pub fn wait_for_viewport(&self, timeout: Duration) -> Option<FrameInfo> {
         self.session.as_ref().map(|s| s.viewport.wait_until_current(timeout))
+    }
+
+    /// The click benchmark: waits until the viewport shows the newest selection.
+    pub fn wait_for_selection(&self, timeout: Duration) -> Option<FrameInfo> {
+        self.session.as_ref().map(|s| s.viewport.wait_for_selection(timeout))
     }
 
     /// Writes the edited scene, the selection or a clean standard-only PLY on a helper thread

@@ -184,11 +184,11 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
 #[cfg(feature = "gui")]
 fn click(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     let t = crate::app::click_bench::time_clicks(ctx, args.click_gaussians, args.click_size, args.reps.max(3))?;
-    println!("| viewer click (median of {}) | Gaussians | viewport | click ⇒ selection ms | selection ⇒ highlighted frame ms | total ms | render thread frame ms |", t.reps);
-    println!("|---|---:|---:|---:|---:|---:|---:|");
+    println!("| viewer click (median of {}) | Gaussians | viewport | click ⇒ selection ms | selection ⇒ highlighted frame ms | click ⇒ highlight ms | click ⇒ exact frame ms | render thread frame ms |", t.reps);
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
     println!(
-        "| one-pixel pick, CPU argmax, id match, selection bitset upload, present (no re-render) | {} | {}×{} | {:.1} | {:.1} | {:.1} | {:.1} |",
-        t.gaussians, t.width, t.height, t.pick_ms, t.frame_ms, t.total_ms, t.render_ms
+        "| one-pixel pick, CPU argmax, id match, selection bitset upload, display pass; then the tinted overlay's full frame | {} | {}×{} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+        t.gaussians, t.width, t.height, t.pick_ms, t.frame_ms, t.total_ms, t.exact_ms, t.render_ms
     );
     Ok(())
 }
