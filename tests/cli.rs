@@ -51,6 +51,15 @@ fn synth_train_resume_render() {
     let text = ok(&unilift(&["train", &s(&scene), "--resume", &s(&run), "--iters", "60", "--quiet"]));
     assert!(text.contains("resumed at iteration 40"), "{text}");
     assert_eq!(metrics(&run)["iterations"], 60);
+    // Code usage: each step every mask of the view is assigned a code, so a level's usage
+    // (a running mean with decay 0.99) sums to 1 − 0.99^steps; the resumed run carried it on.
+    let book: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("codebook.json")).unwrap()).unwrap();
+    assert!((book["min_usage"].as_f64().unwrap() - 1e-3).abs() < 1e-9, "{}", book["min_usage"]);
+    for level in book["levels"].as_array().unwrap() {
+        let usage: f64 = level["usage"].as_array().unwrap().iter().map(|u| u.as_f64().unwrap()).sum();
+        let expected = 1.0 - 0.99f64.powi(60);
+        assert!((usage - expected).abs() < 1e-3, "{}: usage sums to {usage}, expected {expected}", level["level"]);
+    }
 
     let stems: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(scene.join("splits.json")).unwrap()).unwrap();
     let test_stems: Vec<&str> = stems["test"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
