@@ -345,6 +345,8 @@ impl Worker {
             let had_picks = lock(&self.shared.picked).len();
             // Woken only for picks: the frame on screen stays, nothing to render.
             let redraw = new_model.is_some() || new_overlay.is_some() || new_request.is_some();
+            // The frame on screen indexes the previous model's Gaussians: no instant tint then.
+            let model_changed = new_model.is_some();
             if let Some((generation, p)) = new_model {
                 match GpuGaussians::upload_flat(&self.gpu, &p) {
                     Ok(m) => {
@@ -381,7 +383,7 @@ impl Worker {
             // A new selection shows at once: the frame on screen presented again with the
             // display-pass tint (the model's new overlay, if any, renders after).
             let mut tinted_now = false;
-            if selection_changed {
+            if selection_changed && !model_changed {
                 if let (Some(r), Some(mode), Some(tex), Some(m)) = (rasterizer.as_ref(), presented, texture.as_ref(), model.as_ref()) {
                     self.present.run(&self.gpu, r, tex, mode, &features, selection.bits_for(m.1.count));
                     match self.gpu.device.poll(wgpu::PollType::wait_indefinitely()) {
