@@ -94,12 +94,17 @@ fn scores(method: String, r: &EvalReport, train_seconds: f64, iterations_per_sec
     }
 }
 
-/// (wall seconds, iterations per second) from a run's metrics.json.
-fn run_speed(run: &Path) -> anyhow::Result<(f64, f64)> {
+/// A finished run's metrics.json.
+fn run_metrics(run: &Path) -> anyhow::Result<serde_json::Value> {
     let path = run.join("metrics.json");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    let get = |k: &str| v.get(k).and_then(|x| x.as_f64()).ok_or_else(|| anyhow::anyhow!("{}: no {k}", path.display()));
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+/// (wall seconds, iterations per second) from a run's metrics.json.
+fn run_speed(run: &Path) -> anyhow::Result<(f64, f64)> {
+    let v = run_metrics(run)?;
+    let get = |k: &str| v.get(k).and_then(|x| x.as_f64()).ok_or_else(|| anyhow::anyhow!("{}: no {k}", run.join("metrics.json").display()));
     Ok((get("wall_seconds")?, get("iterations_per_second")?))
 }
 
@@ -249,14 +254,11 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
 
 /// The iteration count a finished run's metrics.json records.
 fn run_iterations(run: &Path) -> Option<u32> {
-    let text = std::fs::read_to_string(run.join("metrics.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    Some(v.get("iterations")?.as_u64()? as u32)
+    Some(run_metrics(run).ok()?.get("iterations")?.as_u64()? as u32)
 }
 
 fn run_resolution(run: &Path) -> Option<[u32; 2]> {
-    let text = std::fs::read_to_string(run.join("metrics.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let v = run_metrics(run).ok()?;
     let r = v.get("resolution")?.as_array()?;
     Some([r.first()?.as_u64()? as u32, r.get(1)?.as_u64()? as u32])
 }

@@ -174,6 +174,11 @@ impl Codebook {
         }
     }
 
+    /// `usage` as stored in codebook.json and read by the inference rule.
+    pub fn usage_f32(&self) -> Vec<f32> {
+        self.usage.iter().map(|&u| u as f32).collect()
+    }
+
     /// Folds one view's assignment (`labels[m]` for mask `m` of `areas[m]` pixels) into `usage`.
     pub fn record_usage(&mut self, labels: &[u32], areas: &[u32]) {
         let total = areas.iter().map(|&a| a as f64).sum::<f64>().max(1.0);

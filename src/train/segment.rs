@@ -194,8 +194,7 @@ impl Segmentation {
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         let argmax: Vec<wgpu::Buffer> = (0..self.levels.len())
             .map(|l| {
-                let usage: Vec<f32> = self.codebooks[l].usage.iter().map(|&u| u as f32).collect();
-                let excluded = crate::segment::codebook::exclusions(&usage, min_usage);
+                let excluded = crate::segment::codebook::exclusions(&self.codebooks[l].usage_f32(), min_usage);
                 self.kernels.record_argmax(&mut encoder, features, count, channels, l * FEATURE_DIM, &self.codebooks[l], Some(&excluded)).1
             })
             .collect();
@@ -219,10 +218,7 @@ impl Segmentation {
         Ok(values
             .into_iter()
             .zip(&self.codebooks)
-            .map(|(v, b)| {
-                let usage: Vec<f32> = b.usage.iter().map(|&u| u as f32).collect();
-                crate::segment::InferenceCodebook::with_usage(v, Some(&usage), min_usage)
-            })
+            .map(|(v, b)| crate::segment::InferenceCodebook::with_usage(v, Some(&b.usage_f32()), min_usage))
             .collect())
     }
 
