@@ -6,9 +6,10 @@
 //         (position in the tile's list just past the last contributor, for the backward pass),
 //         out_dominant[pixels] (the Gaussian with the largest blending weight α·T, or 0xffffffff:
 //         the viewer tints a selection per pixel from it without rendering again).
-// Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels (rows y, y+4, y+8,
-//         y+12, kept in separate variables: CPU drivers turn loop-indexed private arrays into
-//         gathers). Gaussians are staged through workgroup memory in batches of 64.
+// Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels of a column of an
+//         8x4 block (tile_layout.wgsl), kept in separate variables (CPU drivers turn
+//         loop-indexed private arrays into gathers). Gaussians are staged through workgroup
+//         memory in batches of 64; each subgroup blends only those that reach its pixels.
 
 const C: u32 = {{C}}u;
 const C_ALLOC: u32 = {{C_ALLOC}}u;
@@ -48,10 +49,6 @@ struct Pixel {
     best_w: f32,
     best: u32,
     feat: array<vec4<f32>, C4_ALLOC>,
-}
-
-fn pixel_coords(wg: vec3<u32>, li: u32, row_block: u32) -> vec2<u32> {
-    return vec2<u32>(wg.x * TILE + li % TILE, wg.y * TILE + li / TILE + 4u * row_block);
 }
 
 fn new_pixel(xy: vec2<u32>) -> Pixel {
@@ -149,21 +146,33 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
             batch_conic_opacity[li] = s.conic_opacity;
             batch_rgb[li] = s.rgb_power_min;
             batch_ids[li] = g;
+            batch_bbox[li] = splat_bbox(s.xy_depth_radius.xy, s.conic_opacity, s.rgb_power_min.w);
             for (var c = 0u; c < C4; c++) {
                 batch_feat[li * C4 + c] = extra[g * C4 + c];
             }
         }
         workgroupBarrier();
         let count = min(BATCH, end - start - b * BATCH);
-        for (var j = 0u; j < count; j++) {
-            if q0.done && q1.done && q2.done && q3.done {
-                break;
+        // This thread's column of 4 pixel centres (an empty box once they are all done).
+        let all_done = q0.done && q1.done && q2.done && q3.done;
+        let lo = select(q0.centre, vec2<f32>(1e30), all_done);
+        let hi = select(q3.centre, vec2<f32>(-1e30), all_done);
+        let mask = batch_mask(count, lo, hi);
+        // Front to back over the set bits (lowest first).
+        for (var w = 0u; w < 2u; w++) {
+            var m = mask[w];
+            loop {
+                if m == 0u || (q0.done && q1.done && q2.done && q3.done) {
+                    break;
+                }
+                let j = 32u * w + firstTrailingBit(m);
+                m &= m - 1u;
+                let list_pos = b * BATCH + j;
+                blend(&q0, j, list_pos);
+                blend(&q1, j, list_pos);
+                blend(&q2, j, list_pos);
+                blend(&q3, j, list_pos);
             }
-            let list_pos = b * BATCH + j;
-            blend(&q0, j, list_pos);
-            blend(&q1, j, list_pos);
-            blend(&q2, j, list_pos);
-            blend(&q3, j, list_pos);
         }
     }
     store_pixel(q0, pixel_coords(wg, li, 0u));

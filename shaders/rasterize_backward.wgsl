@@ -4,11 +4,13 @@
 //         v_rgb[3 * pixels], v_extra[C * pixels].
 // Writes (atomic adds): grad2d[9 N] = d/d(mean x, mean y, conic a, b, c, opacity, r, g, b) and
 //         grad_extra[C N].
-// Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels (rows y, y+4, y+8,
-//         y+12) and walks the tile's list front to back in batches of 64 staged in workgroup
-//         memory. A thread sums its pixels' gradients per Gaussian; with subgroups these are summed
-//         across the subgroup too, so one lane adds them to global memory (a global atomic per
-//         Gaussian per 32 pixels on 8-wide subgroups, not per pixel).
+// Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels of a column of an
+//         8x4 block (tile_layout.wgsl) and walks the tile's list front to back in batches of 64
+//         staged in workgroup memory, each subgroup visiting only the splats that reach its
+//         pixels. A thread sums its pixels' gradients per Gaussian; with subgroups these are
+//         summed across the subgroup too (the 16-channel feature sums by a transposing shuffle
+//         reduction that leaves 2 channels per lane on 8-wide subgroups), so few lanes add them to
+//         global memory.
 // Feature gradients reach opacity and the 2-D geometry only in the FEATURE_GEOMETRY variant
 // (a compile-time switch: without it the per-pixel feature state behind them is never kept,
 // which on CPU drivers keeps 16 channels × 4 pixels out of spilled registers).
@@ -99,8 +101,9 @@ struct Grad {
 
 fn load_pixel(wg: vec3<u32>, li: u32, row_block: u32) -> Pixel {
     var q: Pixel;
-    let px = wg.x * TILE + li % TILE;
-    let py = wg.y * TILE + li / TILE + 4u * row_block;
+    let xy = pixel_coords(wg, li, row_block);
+    let px = xy.x;
+    let py = xy.y;
     q.centre = vec2<f32>(f32(px) + 0.5, f32(py) + 0.5);
     q.T = 1.0;
     q.last = 0u;
@@ -172,6 +175,7 @@ fn rasterize_backward(
     @builtin(local_invocation_index) li: u32,
 //#if SUBGROUPS
     @builtin(subgroup_invocation_id) lane: u32,
+    @builtin(subgroup_size) sg_size: u32,
 //#endif
 ) {
     let tile = wg.y * u.image.z + wg.x;
@@ -205,35 +209,58 @@ fn rasterize_backward(
             batch_conic_opacity[li] = s.conic_opacity;
             batch_rgb[li] = s.rgb_power_min;
             batch_ids[li] = g;
+            batch_bbox[li] = splat_bbox(s.xy_depth_radius.xy, s.conic_opacity, s.rgb_power_min.w);
         }
         workgroupBarrier();
         let count = min(BATCH, tile_count - b * BATCH);
-        for (var j = 0u; j < count; j++) {
-            let list_pos = b * BATCH + j;
-            var g: Grad;
-            contribute(&q0, &g, j, list_pos, with_feature_geometry);
-            contribute(&q1, &g, j, list_pos, with_feature_geometry);
-            contribute(&q2, &g, j, list_pos, with_feature_geometry);
-            contribute(&q3, &g, j, list_pos, with_feature_geometry);
-            let gid = batch_ids[j];
-//#if SUBGROUPS
-            if subgroupAny(g.any) {
-                g.xy = subgroupAdd(g.xy);
-                g.conic = subgroupAdd(g.conic);
-                g.opacity = subgroupAdd(g.opacity);
-                g.rgb = subgroupAdd(g.rgb);
-                for (var c = 0u; c < C4; c++) {
-                    g.feat[c] = subgroupAdd(g.feat[c]);
+        // This thread's column of 4 pixel centres, empty once all 4 are past their last splat.
+        let finished = max(max(q0.last, q1.last), max(q2.last, q3.last)) <= b * BATCH;
+        let lo = select(q0.centre, vec2<f32>(1e30), finished);
+        let hi = select(q3.centre, vec2<f32>(-1e30), finished);
+        let mask = batch_mask(count, lo, hi);
+        for (var w = 0u; w < 2u; w++) {
+            var m = mask[w];
+            loop {
+                if m == 0u {
+                    break;
                 }
-                if lane == 0u {
+                let j = 32u * w + firstTrailingBit(m);
+                m &= m - 1u;
+                let list_pos = b * BATCH + j;
+                var g: Grad;
+                contribute(&q0, &g, j, list_pos, with_feature_geometry);
+                contribute(&q1, &g, j, list_pos, with_feature_geometry);
+                contribute(&q2, &g, j, list_pos, with_feature_geometry);
+                contribute(&q3, &g, j, list_pos, with_feature_geometry);
+                let gid = batch_ids[j];
+//#if SUBGROUPS
+                if subgroupAny(g.any) {
+                    g.xy = subgroupAdd(g.xy);
+                    g.conic = subgroupAdd(g.conic);
+                    g.opacity = subgroupAdd(g.opacity);
+                    g.rgb = subgroupAdd(g.rgb);
+                    if lane == 0u {
+                        accumulate(gid, g);
+                    }
+                    for (var l = 0u; l < C4 / 4u; l++) {
+                        reduce_add_16(gid, 16u * l, g.feat[4u * l], g.feat[4u * l + 1u], g.feat[4u * l + 2u], g.feat[4u * l + 3u], lane, sg_size);
+                    }
+                    // Channels past the last whole group of 16 (C = 4, 8, 12).
+                    for (var c = C4 / 4u * 4u; c < C4; c++) {
+                        let sum = subgroupAdd(g.feat[c]);
+                        if lane == 0u {
+                            for (var k = 0u; k < 4u; k++) {
+                                add_grad_extra(gid * C + 4u * c + k, sum[k]);
+                            }
+                        }
+                    }
+                }
+//#else
+                if g.any {
                     accumulate(gid, g);
                 }
-            }
-//#else
-            if g.any {
-                accumulate(gid, g);
-            }
 //#endif
+            }
         }
     }
 }
@@ -249,9 +276,93 @@ fn accumulate(gid: u32, g: Grad) {
     add_grad2d(o + 6u, g.rgb.x);
     add_grad2d(o + 7u, g.rgb.y);
     add_grad2d(o + 8u, g.rgb.z);
+//#if !SUBGROUPS
     for (var c = 0u; c < C4; c++) {
         for (var k = 0u; k < 4u; k++) {
             add_grad_extra(gid * C + 4u * c + k, g.feat[c][k]);
         }
     }
+//#endif
 }
+
+//#if SUBGROUPS
+// Sums 16 channels (a0..a3) over the subgroup and adds them to grad_extra[gid * C + first ..].
+// A transposing reduction: each shuffle step halves the channels a lane carries (the lanes of
+// one half keep the lower channels, the other half the upper), so the subgroup shuffles 14
+// floats per lane on 8-wide subgroups instead of 48, and up to 16 lanes share the atomics.
+fn reduce_add_16(gid: u32, first: u32, a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>, lane: u32, sg_size: u32) {
+    var off = sg_size / 2u;
+    var base = 0u;
+    // 16 -> 8 channels per lane.
+    var b0 = a0 + a2;
+    var b1 = a1 + a3;
+    if off > 0u {
+        let hi = (lane & off) != 0u;
+        b0 = select(a0, a2, hi) + subgroupShuffleXor(select(a2, a0, hi), off);
+        b1 = select(a1, a3, hi) + subgroupShuffleXor(select(a3, a1, hi), off);
+        base += select(0u, 8u, hi);
+        off /= 2u;
+    }
+    // 8 -> 4.
+    var c0 = b0 + b1;
+    if off > 0u {
+        let hi = (lane & off) != 0u;
+        c0 = select(b0, b1, hi) + subgroupShuffleXor(select(b1, b0, hi), off);
+        base += select(0u, 4u, hi);
+        off /= 2u;
+    }
+    // 4 -> 2.
+    var d0 = c0.xy + c0.zw;
+    if off > 0u {
+        let hi = (lane & off) != 0u;
+        d0 = select(c0.xy, c0.zw, hi) + subgroupShuffleXor(select(c0.zw, c0.xy, hi), off);
+        base += select(0u, 2u, hi);
+        off /= 2u;
+    }
+    // 2 -> 1.
+    var e0 = d0.x + d0.y;
+    if off > 0u {
+        let hi = (lane & off) != 0u;
+        e0 = select(d0.x, d0.y, hi) + subgroupShuffleXor(select(d0.y, d0.x, hi), off);
+        base += select(0u, 1u, hi);
+        off /= 2u;
+    }
+    let o = gid * C + first;
+    if sg_size < 2u {
+        for (var k = 0u; k < 4u; k++) {
+            add_grad_extra(o + k, a0[k]);
+            add_grad_extra(o + 4u + k, a1[k]);
+            add_grad_extra(o + 8u + k, a2[k]);
+            add_grad_extra(o + 12u + k, a3[k]);
+        }
+        return;
+    }
+    if sg_size == 2u {
+        // Lane 0 holds channels 0..7, lane 1 channels 8..15.
+        for (var k = 0u; k < 4u; k++) {
+            add_grad_extra(o + base + k, b0[k]);
+            add_grad_extra(o + base + 4u + k, b1[k]);
+        }
+        return;
+    }
+    if sg_size == 4u {
+        for (var k = 0u; k < 4u; k++) {
+            add_grad_extra(o + base + k, c0[k]);
+        }
+        return;
+    }
+    if sg_size == 8u {
+        add_grad_extra(o + base, d0.x);
+        add_grad_extra(o + base + 1u, d0.y);
+        return;
+    }
+    // Wider subgroups: the lanes that differ only in the low bits hold partial sums of the same
+    // channel; a plain butterfly finishes them and one lane per channel adds.
+    for (; off > 0u; off /= 2u) {
+        e0 += subgroupShuffleXor(e0, off);
+    }
+    if (lane & (sg_size / 16u - 1u)) == 0u {
+        add_grad_extra(o + base, e0);
+    }
+}
+//#endif

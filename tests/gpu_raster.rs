@@ -130,3 +130,38 @@ fn backward_matches_finite_differences_with_features() {
 fn backward_matches_finite_differences_features_reach_geometry() {
     check_gradients(9, 16, true);
 }
+
+/// Several batches per tile and many splats per subgroup: the per-subgroup culling of the tile
+/// lists and the transposing subgroup reduction of the feature gradients, checked along random
+/// directions (the loss is linear in the features, so a central difference along a direction is
+/// exact up to rounding: 2 reference renders per direction instead of 2 per parameter).
+#[test]
+fn feature_gradients_match_the_reference_on_a_stress_scene() {
+    use rand::{Rng, SeedableRng};
+    let Some(ctx) = common::gpu::context() else { return };
+    let channels = 16;
+    let scene = random_scene(7, 300, 3, channels, SceneKind::Stress);
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let weights = ImageWeights::random(41, w, h, channels);
+    let settings = common::gpu::settings(scene.active_sh_degree, scene.background, false);
+    let v_rgb: Vec<f32> = weights.rgb.iter().map(|&v| v as f32).collect();
+    let v_extra: Vec<f32> = weights.extra.iter().map(|&v| v as f32).collect();
+    let gpu = gpu_group(&common::gpu::gradients(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra), Group::Extra, scene.cloud.sh_degree);
+    let cloud64 = CloudF64::new(&scene.cloud);
+    let base = Group::Extra.get(&cloud64);
+    let loss = |values: &[f64]| weights.dot(&render_f64(&Group::Extra.set(&cloud64, values), &scene.camera, scene.active_sh_degree, scene.background));
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(43);
+    let (mut got, mut want) = (Vec::new(), Vec::new());
+    for _ in 0..12 {
+        let dir: Vec<f64> = (0..base.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let eps = 1e-3;
+        let plus: Vec<f64> = base.iter().zip(&dir).map(|(b, d)| b + eps * d).collect();
+        let minus: Vec<f64> = base.iter().zip(&dir).map(|(b, d)| b - eps * d).collect();
+        want.push((loss(&plus) - loss(&minus)) / (2.0 * eps));
+        got.push(gpu.iter().zip(&dir).map(|(g, d)| g * d).sum::<f64>());
+    }
+    let err = relative_error(&got, &want, 1e-6);
+    eprintln!("stress scene, C={channels}: directional feature gradients, relative error {err:.2e}");
+    assert!(want.iter().any(|v| v.abs() > 1e-3), "the directional derivatives are all ~0: degenerate scene");
+    assert!(err <= 2e-3, "feature gradients differ from the reference by {err:.3e}\n gpu {got:?}\n ref {want:?}");
+}

@@ -19,7 +19,8 @@ pub enum Binding {
     ReadWrite,
 }
 
-/// Expands `//#if NAME` / `//#else` / `//#endif` blocks (flags) and `{{KEY}}` substitutions.
+/// Expands `//#if NAME` (or `//#if !NAME`) / `//#else` / `//#endif` blocks (flags) and `{{KEY}}`
+/// substitutions.
 pub fn preprocess(source: &str, flags: &[&str], values: &[(&str, String)]) -> String {
     let mut out = String::with_capacity(source.len());
     // Each entry: (this block is active, some enclosing block is inactive).
@@ -29,7 +30,12 @@ pub fn preprocess(source: &str, flags: &[&str], values: &[(&str, String)]) -> St
         let t = line.trim();
         if let Some(name) = t.strip_prefix("//#if ") {
             let parent_off = !active(&stack);
-            stack.push((flags.contains(&name.trim()), parent_off));
+            let name = name.trim();
+            let on = match name.strip_prefix('!') {
+                Some(negated) => !flags.contains(&negated),
+                None => flags.contains(&name),
+            };
+            stack.push((on, parent_off));
             continue;
         }
         if t == "//#else" {
@@ -267,6 +273,9 @@ mod tests {
         let src = "a\n//#if X\nb {{N}}\n//#else\nc\n//#endif\n//#if Y\nd\n//#endif\n";
         assert_eq!(preprocess(src, &["X"], &[("N", "3".into())]), "a\nb 3\n");
         assert_eq!(preprocess(src, &["Y"], &[]), "a\nc\nd\n");
+        let negated = "//#if !X\nn\n//#endif\n";
+        assert_eq!(preprocess(negated, &[], &[]), "n\n");
+        assert_eq!(preprocess(negated, &["X"], &[]), "");
     }
 
     #[test]

@@ -175,6 +175,13 @@ fn with_common(src: &str) -> String {
     format!("{COMMON}\n{src}")
 }
 
+const TILE_LAYOUT: &str = include_str!("../../shaders/tile_layout.wgsl");
+
+/// The tile rasterizers also share their pixel layout and batch culling.
+fn with_tile_layout(src: &str) -> String {
+    format!("{COMMON}\n{TILE_LAYOUT}\n{src}")
+}
+
 impl Kernels {
     fn new(ctx: &GpuContext, extra_channels: usize) -> Kernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
@@ -188,7 +195,6 @@ impl Kernels {
             ("C4", (extra_channels / 4).to_string()),
             ("C4_ALLOC", (extra_channels / 4).max(1).to_string()),
         ];
-        let raster_src = preprocess(&with_common(include_str!("../../shaders/rasterize.wgsl")), &[], &values);
         let mut flags = Vec::new();
         if ctx.caps.float_atomics {
             flags.push("FLOAT_ATOMICS");
@@ -196,7 +202,9 @@ impl Kernels {
         if ctx.caps.subgroups {
             flags.push("SUBGROUPS");
         }
-        let bwd_template = with_common(include_str!("../../shaders/rasterize_backward.wgsl"));
+        let raster_flags: Vec<&str> = flags.iter().copied().filter(|f| *f == "SUBGROUPS").collect();
+        let raster_src = preprocess(&with_tile_layout(include_str!("../../shaders/rasterize.wgsl")), &raster_flags, &values);
+        let bwd_template = with_tile_layout(include_str!("../../shaders/rasterize_backward.wgsl"));
         let bwd_src = preprocess(&bwd_template, &flags, &values);
         let geometry_flags: Vec<&str> = flags.iter().copied().chain(["FEATURE_GEOMETRY"]).collect();
         let bwd_geometry_src = preprocess(&bwd_template, &geometry_flags, &values);
@@ -209,7 +217,7 @@ impl Kernels {
             emit: Kernel::get(ctx, "tiles", &tiles_src, "emit", &tiles_bindings),
             clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
             tile_ranges: Kernel::get(ctx, "tiles", &tiles_src, "tile_ranges", &tiles_bindings),
-            rasterize: Kernel::get(ctx, &format!("rasterize_c{c}"), &raster_src, "rasterize", &[U, R, R, R, R, W, W, W, W, W, W]),
+            rasterize: Kernel::get(ctx, &format!("rasterize_c{c}_{}", raster_flags.join("_")), &raster_src, "rasterize", &[U, R, R, R, R, W, W, W, W, W, W]),
             rasterize_backward: Kernel::get(ctx, &format!("rasterize_backward_c{c}_{}", flags.join("_")), &bwd_src, "rasterize_backward", &bwd_bindings),
             rasterize_backward_geometry: Kernel::get(
                 ctx,
