@@ -1,15 +1,16 @@
 // Contrastive loss on rendered instance features (Unified-Lift Eq. 1, OmniSeg3D's released form)
-// for one 16-channel level, on pixels sampled on the CPU and grouped by mask id (clusters with
-// more than 20 samples; others are dropped before upload).
+// for one 16-channel level, on pixels sampled on the CPU with replacement and grouped by mask id
+// (clusters with more than 20 draws; others are dropped before upload). Each distinct pixel is one
+// sample with a count (sample_count[S]; cluster_draws[K] sums them): every term of a sample is
+// weighted by its count, which equals the released loss over all draws.
 // Entry points, in order:
 //  normalize:      reads features[pixels·C] at sample_pixels; writes fhat[S·16] = F/(|F|+1e-6).
-//  centroids:      one workgroup per cluster: centroids[K·16] = mean fhat, phi[K] temperatures.
+//  centroids:      one workgroup per cluster: centroids[K·16] = mean fhat over draws, phi[K].
 //  logits:         one thread per sample: sample_sum[S] = Σ_k exp(fhat·u_k/φ_k),
 //                  sample_grad[S·16] = d loss / d fhat through the logits, partials[wg] = Σ loss.
 //  centroid_grad:  one workgroup per cluster: centroid_grad[K·16] = d loss / d u_k.
 //  scatter:        one thread per sample: adds loss_weight · d loss / d F (norm held constant)
-//                  plus the norm regulariser's gradient into v_extra[pixels·C] (atomic: samples
-//                  are drawn with replacement).
+//                  plus the norm regulariser's gradient into v_extra[pixels·C] (each pixel once).
 // Layout: 256 threads per workgroup; per-sample kernels use 2-D folded dispatch.
 
 struct ContrastParams {
@@ -19,8 +20,8 @@ struct ContrastParams {
     offset: u32,
     loss_weight: f32,
     norm_weight: f32,
-    _pad0: f32,
-    _pad1: f32,
+    total_draws: f32,
+    _pad: f32,
 }
 
 const D: u32 = 16u;
@@ -51,6 +52,8 @@ fn add_v_extra(i: u32, v: f32) {
 }
 //#endif
 @group(0) @binding(12) var<storage, read_write> partials: array<f32>;
+@group(0) @binding(13) var<storage, read> sample_count: array<u32>;
+@group(0) @binding(14) var<storage, read> cluster_draws: array<u32>;
 
 var<workgroup> red: array<array<vec4<f32>, 4>, 256>;
 var<workgroup> red_scalar: array<f32, 256>;
@@ -124,12 +127,13 @@ fn centroids_and_temperatures(@builtin(workgroup_id) wid: vec3<u32>, @builtin(lo
     let hi = cluster_offsets[k + 1u];
     var acc: array<vec4<f32>, 4>;
     for (var s = lo + li; s < hi; s += 256u) {
+        let w = f32(sample_count[s]);
         for (var j = 0u; j < 4u; j++) {
-            acc[j] += load4(s * D, j);
+            acc[j] += w * load4(s * D, j);
         }
     }
     let total = reduce16(li, acc);
-    let n = f32(hi - lo);
+    let n = f32(cluster_draws[k]);
     var u: array<vec4<f32>, 4>;
     for (var j = 0u; j < 4u; j++) {
         u[j] = total[j] / n;
@@ -141,7 +145,7 @@ fn centroids_and_temperatures(@builtin(workgroup_id) wid: vec3<u32>, @builtin(lo
             let d = load4(s * D, j) - u[j];
             d2 += dot(d, d);
         }
-        spread += sqrt(d2);
+        spread += f32(sample_count[s]) * sqrt(d2);
     }
     let spread_total = reduce1(li, spread);
     if li == 0u {
@@ -183,7 +187,7 @@ fn logits(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             own_dot += dot(f[j], centroid4(own, j));
         }
         let denom = sum + 1e-6;
-        loss = -own_dot / phi[own] + log(denom);
+        loss = f32(sample_count[s]) * (-own_dot / phi[own] + log(denom));
         sample_sum[s] = sum;
         let inv_k = 1.0 / f32(params.num_clusters);
         for (var j = 0u; j < 4u; j++) {
@@ -209,17 +213,18 @@ fn centroid_grad_kernel(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_in
     let inv_phi = 1.0 / phi[k];
     var acc: array<vec4<f32>, 4>;
     for (var s = li; s < params.num_samples; s += 256u) {
-        var dotp = 0.0;
-        for (var j = 0u; j < 4u; j++) {
-            dotp += dot(load4(s * D, j), u[j]);
-        }
+        let f0 = load4(s * D, 0u);
+        let f1 = load4(s * D, 1u);
+        let f2 = load4(s * D, 2u);
+        let f3 = load4(s * D, 3u);
+        let dotp = dot(f0, u[0]) + dot(f1, u[1]) + dot(f2, u[2]) + dot(f3, u[3]);
         var w = exp(dotp * inv_phi) / (sample_sum[s] + 1e-6);
-        if sample_cluster[s] == k {
-            w -= 1.0;
-        }
-        for (var j = 0u; j < 4u; j++) {
-            acc[j] += w * load4(s * D, j);
-        }
+        w -= select(0.0, 1.0, sample_cluster[s] == k);
+        w *= f32(sample_count[s]);
+        acc[0] += w * f0;
+        acc[1] += w * f1;
+        acc[2] += w * f2;
+        acc[3] += w * f3;
     }
     let total = reduce16(li, acc);
     if li == 0u {
@@ -239,7 +244,8 @@ fn scatter(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         return;
     }
     let k = sample_cluster[s];
-    let n_k = f32(cluster_offsets[k + 1u] - cluster_offsets[k]);
+    let n_k = f32(cluster_draws[k]);
+    let draws = f32(sample_count[s]);
     let base = sample_pixels[s] * params.channels + params.offset;
     var n2 = 0.0;
     for (var c = 0u; c < D; c++) {
@@ -248,10 +254,11 @@ fn scatter(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     }
     let norm = sqrt(n2);
     let inv = 1.0 / (norm + 1e-6);
-    // Norm regulariser mean_s (|F_s| - 1)^2.
-    let reg = params.norm_weight * 2.0 * (norm - 1.0) / (max(norm, 1e-12) * f32(params.num_samples));
+    // Norm regulariser: the mean over draws of (|F| - 1)^2.
+    let reg = params.norm_weight * 2.0 * (norm - 1.0) / (max(norm, 1e-12) * params.total_draws);
     for (var c = 0u; c < D; c++) {
         let g_hat = sample_grad[s * D + c] + centroid_grad[k * D + c] / n_k;
-        add_v_extra(base + c, params.loss_weight * g_hat * inv + reg * features[base + c]);
+        // Distinct pixels: no other sample adds here (atomic only for the bindings' type).
+        add_v_extra(base + c, draws * (params.loss_weight * g_hat * inv + reg * features[base + c]));
     }
 }

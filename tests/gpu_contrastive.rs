@@ -100,6 +100,9 @@ fn contrastive_loss_and_gradient_match_reference() {
     let grad: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[0]);
     let partials: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[1]);
 
+    // The reference sums over every draw, duplicates spelled out (the GPU weights distinct pixels).
+    assert!(set.counts.iter().any(|&c| c > 1), "the test must exercise duplicate draws");
+    let set = set.expanded();
     let frozen = freeze(&features, channels, offset, &set);
     let reference = contrastive(&features, channels, offset, &set, &frozen);
     let gpu_loss: f64 = partials.iter().map(|&v| v as f64).sum();

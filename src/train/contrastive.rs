@@ -24,18 +24,27 @@ pub struct ContrastParams {
     pub offset: u32,
     pub loss_weight: f32,
     pub norm_weight: f32,
-    pub _pad: [f32; 2],
+    /// Draws in all (Σ counts): the norm regulariser is a mean over draws.
+    pub total_draws: f32,
+    pub _pad: f32,
 }
 
-/// Sampled pixels grouped by cluster (mask id), as the kernels want them.
+/// Sampled pixels grouped by cluster (mask id), as the kernels want them. Pixels are drawn with
+/// replacement (the released loss), but each distinct pixel is one sample with a count: its
+/// duplicates would repeat the same terms, and at low resolution most draws are duplicates
+/// (32,768 draws over 128×96 pixels hit each about 2.7 times).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SampleSet {
     /// Pixel index per sample, cluster by cluster.
     pub pixels: Vec<u32>,
     /// Cluster index per sample.
     pub cluster: Vec<u32>,
+    /// How many draws hit each sample's pixel.
+    pub counts: Vec<u32>,
     /// `offsets[k]..offsets[k + 1]` are cluster k's samples.
     pub offsets: Vec<u32>,
+    /// Draws per cluster (Σ counts of its samples).
+    pub cluster_draws: Vec<u32>,
     /// Mask id of each cluster.
     pub ids: Vec<u16>,
 }
@@ -48,24 +57,54 @@ impl SampleSet {
     /// Draws `count` pixels uniformly with replacement and keeps the mask ids with more than
     /// `MIN_CLUSTER_SAMPLES` samples.
     pub fn draw(mask: &[u16], count: usize, rng: &mut impl Rng) -> SampleSet {
-        let mut by_id: BTreeMap<u16, Vec<u32>> = BTreeMap::new();
         if mask.is_empty() {
             return SampleSet::default();
         }
+        let mut hits = vec![0u32; mask.len()];
+        // Distinct pixels per mask id, in the order they were first drawn, and the id's draws.
+        let mut by_id: BTreeMap<u16, (Vec<u32>, usize)> = BTreeMap::new();
         for _ in 0..count {
             let p = rng.random_range(0..mask.len());
-            by_id.entry(mask[p]).or_default().push(p as u32);
+            let entry = by_id.entry(mask[p]).or_default();
+            if hits[p] == 0 {
+                entry.0.push(p as u32);
+            }
+            hits[p] += 1;
+            entry.1 += 1;
         }
         let mut set = SampleSet { offsets: vec![0], ..Default::default() };
-        for (id, pixels) in by_id {
-            if pixels.len() <= MIN_CLUSTER_SAMPLES {
+        for (id, (pixels, draws)) in by_id {
+            if draws <= MIN_CLUSTER_SAMPLES {
                 continue;
             }
             let k = set.ids.len() as u32;
             set.cluster.extend(std::iter::repeat_n(k, pixels.len()));
+            set.counts.extend(pixels.iter().map(|&p| hits[p as usize]));
             set.pixels.extend(pixels);
             set.offsets.push(set.pixels.len() as u32);
+            set.cluster_draws.push(draws as u32);
             set.ids.push(id);
+        }
+        set
+    }
+
+    /// Draws in all.
+    pub fn total_draws(&self) -> u32 {
+        self.cluster_draws.iter().sum()
+    }
+
+    /// The same draws with every duplicate spelled out (counts all 1): the form of the released
+    /// loss, for reference implementations.
+    pub fn expanded(&self) -> SampleSet {
+        let mut set = SampleSet { offsets: vec![0], cluster_draws: self.cluster_draws.clone(), ids: self.ids.clone(), ..Default::default() };
+        for k in 0..self.num_clusters() {
+            for i in self.offsets[k] as usize..self.offsets[k + 1] as usize {
+                let n = self.counts[i] as usize;
+                set.pixels.extend(std::iter::repeat_n(self.pixels[i], n));
+                set.cluster.extend(std::iter::repeat_n(k as u32, n));
+                set.counts.extend(std::iter::repeat_n(1, n));
+            }
+            set.offsets.push(set.pixels.len() as u32);
         }
         set
     }
@@ -78,6 +117,8 @@ impl SampleSet {
         let mut set = self;
         set.pixels.drain(from..to);
         set.cluster.drain(from..to);
+        set.counts.drain(from..to);
+        set.cluster_draws.remove(k);
         for c in set.cluster.iter_mut().skip(from) {
             *c -= 1;
         }
@@ -107,7 +148,7 @@ impl ContrastiveLoss {
         let flags: &[&str] = if ctx.caps.float_atomics { &["FLOAT_ATOMICS"] } else { &[] };
         let src = preprocess(include_str!("../../shaders/contrastive.wgsl"), flags, &[]);
         let key = format!("contrastive_{}", flags.join("_"));
-        let b = [U, R, R, R, R, W, W, W, W, W, W, W, W];
+        let b = [U, R, R, R, R, W, W, W, W, W, W, W, W, R, R];
         let kernels = ["normalize", "centroids_and_temperatures", "logits", "centroid_grad_kernel", "scatter"]
             .map(|e| Kernel::get(ctx, &key, &src, e, &b));
         ContrastiveLoss { ctx: ctx.clone(), kernels }
@@ -141,12 +182,15 @@ impl ContrastiveLoss {
             offset: offset as u32,
             loss_weight,
             norm_weight,
-            _pad: [0.0; 2],
+            total_draws: samples.total_draws() as f32,
+            _pad: 0.0,
         };
         let params = uniform_from(ctx, "contrastive params", &params);
         let pixels = storage_from(ctx, "sample pixels", &samples.pixels);
         let cluster = storage_from(ctx, "sample clusters", &samples.cluster);
         let offsets = storage_from(ctx, "cluster offsets", &samples.offsets);
+        let counts = storage_from(ctx, "sample counts", &samples.counts);
+        let cluster_draws = storage_from(ctx, "cluster draws", &samples.cluster_draws);
         let d = FEATURE_DIM as u64 * 4;
         let fhat = storage_buffer(ctx, "normalised samples", s as u64 * d);
         let centroids = storage_buffer(ctx, "centroids", k as u64 * d);
@@ -157,7 +201,7 @@ impl ContrastiveLoss {
         let g = groups_1d(s as u32);
         let len = (g[0] * g[1]) as usize;
         let partials = storage_buffer(ctx, "contrastive partials", (len * 4) as u64);
-        let b = [&params, features, &pixels, &cluster, &offsets, &fhat, &centroids, &phi, &sums, &sample_grad, &centroid_grad, v_extra, &partials];
+        let b = [&params, features, &pixels, &cluster, &offsets, &fhat, &centroids, &phi, &sums, &sample_grad, &centroid_grad, v_extra, &partials, &counts, &cluster_draws];
         self.kernels[0].dispatch(ctx, encoder, &b, g);
         self.kernels[1].dispatch(ctx, encoder, &b, [k as u32, 1, 1]);
         self.kernels[2].dispatch(ctx, encoder, &b, g);
@@ -199,5 +243,24 @@ mod tests {
         assert!(k9.iter().all(|&p| mask[p as usize] == 9));
         assert!(big.cluster[..big.offsets[1] as usize].iter().all(|&c| c == 0));
         assert_eq!(std::mem::size_of::<ContrastParams>(), 32);
+        // Distinct pixels with counts: the draws add up, and spelled out they are the same draws.
+        let dense = SampleSet::draw(&mask, 5000, &mut rng);
+        assert_eq!(dense.total_draws(), 5000);
+        assert!(dense.pixels.len() < 5000, "duplicates must merge");
+        let mut seen = dense.pixels.clone();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen.len(), dense.pixels.len(), "a pixel appears once");
+        for k in 0..dense.num_clusters() {
+            let (lo, hi) = (dense.offsets[k] as usize, dense.offsets[k + 1] as usize);
+            assert_eq!(dense.counts[lo..hi].iter().sum::<u32>(), dense.cluster_draws[k]);
+        }
+        let spelled = dense.expanded();
+        assert_eq!(spelled.pixels.len(), 5000);
+        assert_eq!(spelled.cluster_draws, dense.cluster_draws);
+        assert!(spelled.counts.iter().all(|&c| c == 1));
+        let dropped = dense.clone().without_id(dense.ids[0]);
+        assert_eq!(dropped.total_draws(), 5000 - dense.cluster_draws[0]);
+        assert_eq!(dropped.counts.len(), dropped.pixels.len());
     }
 }
