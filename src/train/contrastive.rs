@@ -11,7 +11,7 @@ use crate::gpu::GpuContext;
 
 /// Channels per level.
 pub const FEATURE_DIM: usize = 16;
-/// Clusters with at most this many samples take no part (released OmniSeg3D code).
+/// Clusters with at most this many draws take no part (released OmniSeg3D code).
 pub const MIN_CLUSTER_SAMPLES: usize = 20;
 
 /// Mirrors `ContrastParams` in shaders/contrastive.wgsl.
@@ -43,8 +43,6 @@ pub struct SampleSet {
     pub counts: Vec<u32>,
     /// `offsets[k]..offsets[k + 1]` are cluster k's samples.
     pub offsets: Vec<u32>,
-    /// Draws per cluster (Σ counts of its samples).
-    pub cluster_draws: Vec<u32>,
     /// Mask id of each cluster.
     pub ids: Vec<u16>,
 }
@@ -55,7 +53,7 @@ impl SampleSet {
     }
 
     /// Draws `count` pixels uniformly with replacement and keeps the mask ids with more than
-    /// `MIN_CLUSTER_SAMPLES` samples.
+    /// `MIN_CLUSTER_SAMPLES` draws.
     pub fn draw(mask: &[u16], count: usize, rng: &mut impl Rng) -> SampleSet {
         if mask.is_empty() {
             return SampleSet::default();
@@ -82,21 +80,25 @@ impl SampleSet {
             set.counts.extend(pixels.iter().map(|&p| hits[p as usize]));
             set.pixels.extend(pixels);
             set.offsets.push(set.pixels.len() as u32);
-            set.cluster_draws.push(draws as u32);
             set.ids.push(id);
         }
         set
     }
 
+    /// Draws per cluster (Σ counts of its samples).
+    pub fn cluster_draws(&self) -> Vec<u32> {
+        self.offsets.windows(2).map(|w| self.counts[w[0] as usize..w[1] as usize].iter().sum()).collect()
+    }
+
     /// Draws in all.
     pub fn total_draws(&self) -> u32 {
-        self.cluster_draws.iter().sum()
+        self.counts.iter().sum()
     }
 
     /// The same draws with every duplicate spelled out (counts all 1): the form of the released
     /// loss, for reference implementations.
     pub fn expanded(&self) -> SampleSet {
-        let mut set = SampleSet { offsets: vec![0], cluster_draws: self.cluster_draws.clone(), ids: self.ids.clone(), ..Default::default() };
+        let mut set = SampleSet { offsets: vec![0], ids: self.ids.clone(), ..Default::default() };
         for k in 0..self.num_clusters() {
             for i in self.offsets[k] as usize..self.offsets[k + 1] as usize {
                 let n = self.counts[i] as usize;
@@ -118,7 +120,6 @@ impl SampleSet {
         set.pixels.drain(from..to);
         set.cluster.drain(from..to);
         set.counts.drain(from..to);
-        set.cluster_draws.remove(k);
         for c in set.cluster.iter_mut().skip(from) {
             *c -= 1;
         }
@@ -190,7 +191,7 @@ impl ContrastiveLoss {
         let cluster = storage_from(ctx, "sample clusters", &samples.cluster);
         let offsets = storage_from(ctx, "cluster offsets", &samples.offsets);
         let counts = storage_from(ctx, "sample counts", &samples.counts);
-        let cluster_draws = storage_from(ctx, "cluster draws", &samples.cluster_draws);
+        let cluster_draws = storage_from(ctx, "cluster draws", &samples.cluster_draws());
         let d = FEATURE_DIM as u64 * 4;
         let fhat = storage_buffer(ctx, "normalised samples", s as u64 * d);
         let centroids = storage_buffer(ctx, "centroids", k as u64 * d);
@@ -251,16 +252,18 @@ mod tests {
         seen.sort_unstable();
         seen.dedup();
         assert_eq!(seen.len(), dense.pixels.len(), "a pixel appears once");
+        let draws = dense.cluster_draws();
         for k in 0..dense.num_clusters() {
             let (lo, hi) = (dense.offsets[k] as usize, dense.offsets[k + 1] as usize);
-            assert_eq!(dense.counts[lo..hi].iter().sum::<u32>(), dense.cluster_draws[k]);
+            assert_eq!(dense.counts[lo..hi].iter().sum::<u32>(), draws[k]);
+            assert!(draws[k] as usize > MIN_CLUSTER_SAMPLES);
         }
         let spelled = dense.expanded();
         assert_eq!(spelled.pixels.len(), 5000);
-        assert_eq!(spelled.cluster_draws, dense.cluster_draws);
+        assert_eq!(spelled.cluster_draws(), draws);
         assert!(spelled.counts.iter().all(|&c| c == 1));
         let dropped = dense.clone().without_id(dense.ids[0]);
-        assert_eq!(dropped.total_draws(), 5000 - dense.cluster_draws[0]);
+        assert_eq!(dropped.total_draws(), 5000 - draws[0]);
         assert_eq!(dropped.counts.len(), dropped.pixels.len());
     }
 }
