@@ -1,17 +1,19 @@
 // Object-level codebook (Unified-Lift Eq. 2, 5, 8) for one 16-channel level of a feature array
 // (rendered pixels, or the Gaussians themselves for per-Gaussian ids).
 // Pixels are grouped by mask id and cut into chunks of ≤ 256 pixels of one mask
-// (chunks[3·c] = mask, start, end into `pixels`); keep[pixel] is the noisy-label filter's verdict
-// and kept[0] the number kept (the losses are means over kept pixels).
+// (chunks[3·c] = mask, start, end into `pixels`). Per-pixel values (keep, lse, argmax) are in
+// grouped order: index i stands for image pixel pixels[i]. keep[i] is the noisy-label filter's
+// verdict and kept[0] the number kept (the losses are means over kept pixels).
 // Entry points, in order within a step:
-//  code_lse:     one thread per item: lse[n] = log Σ_k exp(F·c_k), argmax[n] = best code
+//  code_lse:     four items a thread: lse[n] = log Σ_k exp(F·c_k), argmax[n] = best code
 //                (per-Gaussian ids and any lone argmax). Here the codebook carries one flag per
 //                code after its values (1 = left out of the argmax: a code training never used).
-//  associate:    one workgroup per chunk, before the assignment: lse/argmax of its pixels, then per
-//                code k (a thread each): cost[c·L + k] = Σ_pixels P(k) (the area-aware association,
-//                summed per mask on the CPU) and grad_part[(c·L + k)·16 + d] = Σ_kept P(k)·F_d,
-//                the label-free half of the sparsity gradient. Every (pixel, code) logit is
-//                computed twice here and never again.
+//  pixel_lse:    the same for the grouped pixels (lse[i], argmax[i]), before `associate`.
+//  associate:    one workgroup per chunk, before the assignment, four codes a thread:
+//                cost[c·L + k] = Σ_pixels P(k) (the area-aware association, summed per mask on
+//                the CPU) and grad_part[(c·L + k)·16 + d] = Σ_kept P(k)·F_d, the label-free half
+//                of the sparsity gradient. Every (pixel, code) logit is computed twice (here and
+//                in pixel_lse) and never again.
 //  label_terms:  one workgroup per chunk, after the assignment (labels[mask] = its code), a thread
 //                per pixel: chunk_terms[c·32 + d] = Σ_kept F_d, [c·32 + 16 + d] = Σ_kept the
 //                concentration direction; loss_part[4c..] = (Σ cross-entropy, Σ concentration,
@@ -22,9 +24,9 @@
 //  grad_reduce:  one thread per codebook scalar: grad[k·16 + d] from grad_part and chunk_terms.
 //                The sparsity term is skipped when no kept pixel's argmax differs from its
 //                label (released rule).
-// Layout: 256 threads per workgroup (1-D); per-item kernels use 2-D folded dispatch.
-// 16-d vectors live in a struct of four vec4 (never a loop-indexed private array: lavapipe turns
-// those into memory gathers).
+// Layout: code_lse, pixel_lse and associate run 64 threads per workgroup (a workgroup of the
+// per-item passes covers 256 items), the others 256; per-item kernels use 2-D folded dispatch.
+// 16-d vectors are V16 (vec16.wgsl, prepended).
 
 struct CodebookParams {
     count: u32,
@@ -41,13 +43,6 @@ struct CodebookParams {
     concentration_scale: f32,
     _pad2: f32,
     _pad3: f32,
-}
-
-struct V16 {
-    a: vec4<f32>,
-    b: vec4<f32>,
-    c: vec4<f32>,
-    d: vec4<f32>,
 }
 
 const CHUNK: u32 = 256u;
@@ -78,16 +73,17 @@ var<workgroup> chunk_keep: array<u32, CHUNK>;
 var<workgroup> red_s: array<vec4<f32>, CHUNK>;
 var<workgroup> red_max: array<f32, CHUNK>;
 
-// max_k |c_k|, computed by the whole workgroup (call from uniform control flow).
-fn max_code_norm(li: u32) -> f32 {
+// max_k |c_k|, computed by the whole workgroup of `wg` threads (a power of two ≤ CHUNK; call
+// from uniform control flow).
+fn max_code_norm(li: u32, wg: u32) -> f32 {
     var m = 0.0;
-    for (var k = li; k < params.codes; k += CHUNK) {
+    for (var k = li; k < params.codes; k += wg) {
         let c = code(k);
         m = max(m, dot16(c, c));
     }
     red_max[li] = m;
     workgroupBarrier();
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
+    for (var stride = wg / 2u; stride > 0u; stride >>= 1u) {
         if li < stride {
             red_max[li] = max(red_max[li], red_max[li + stride]);
         }
@@ -111,104 +107,160 @@ fn excluded(k: u32) -> bool {
     return codebook[4u * params.codes + k / 4u][k % 4u] > 0.5;
 }
 
-fn dot16(x: V16, y: V16) -> f32 {
-    return dot(x.a, y.a) + dot(x.b, y.b) + dot(x.c, y.c) + dot(x.d, y.d);
+
+
+// Items (pixels or Gaussians) per thread in the per-item passes, and their workgroup size: each
+// code read from memory serves ITEMS logits (CPU drivers turn even uniform loads into gathers,
+// so the loads, not the arithmetic, bound a one-item-per-thread loop).
+const ITEMS: u32 = 4u;
+const ITEM_WG: u32 = 64u;
+// Codes per thread in `associate` (64 threads cover 256 codes per round): each pixel feature read
+// from workgroup memory serves CODES_PER_THREAD logits.
+const CODES_PER_THREAD: u32 = 4u;
+const ASSOC_WG: u32 = 64u;
+
+struct Items {
+    f0: V16,
+    f1: V16,
+    f2: V16,
+    f3: V16,
 }
 
-fn scale16(x: V16, s: f32) -> V16 {
-    return V16(x.a * s, x.b * s, x.c * s, x.d * s);
+struct Lse4 {
+    value: vec4<f32>,
+    best: vec4<u32>,
 }
 
-fn add16(x: V16, y: V16) -> V16 {
-    return V16(x.a + y.a, x.b + y.b, x.c + y.c, x.d + y.d);
+fn logits4(x: Items, c: V16) -> vec4<f32> {
+    return vec4<f32>(dot16(x.f0, c), dot16(x.f1, c), dot16(x.f2, c), dot16(x.f3, c));
 }
 
-fn sub16(x: V16, y: V16) -> V16 {
-    return V16(x.a - y.a, x.b - y.b, x.c - y.c, x.d - y.d);
-}
-
-fn zero16() -> V16 {
-    return V16(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
-}
-
-struct Lse {
-    value: f32,
-    best: u32,
-}
-
-// (log Σ_k exp(F·c_k), argmax). Fast path: one exp per code, shifted by the Cauchy–Schwarz bound
-// |F|·max_k |c_k| ≥ every logit (never overflows). If that bound is so loose that the sum
-// underflows, a second pass with a running maximum (rescaled sum) gives the exact value.
-fn log_sum_exp(f: V16, max_code_norm: f32, skip_excluded: bool) -> Lse {
-    let bound = sqrt(dot16(f, f)) * max_code_norm;
-    var best = -3.0e38;
-    var best_k = 0u;
-    var sum = 0.0;
+// (log Σ_k exp(F·c_k), argmax) of four items. Fast path: one exp per code, shifted by the
+// Cauchy–Schwarz bound |F|·max_k |c_k| ≥ every logit (never overflows). Where that bound is so
+// loose that the sum underflows, a second pass with a running maximum (rescaled sum) gives the
+// exact value. With `skip_excluded`, flagged codes take no part in the argmax.
+fn log_sum_exp4(x: Items, max_code_norm: f32, skip_excluded: bool) -> Lse4 {
+    let norms = vec4<f32>(dot16(x.f0, x.f0), dot16(x.f1, x.f1), dot16(x.f2, x.f2), dot16(x.f3, x.f3));
+    let bound = sqrt(norms) * max_code_norm;
+    var best = vec4<f32>(-3.0e38);
+    var best_k = vec4<u32>(0u);
+    var sum = vec4<f32>(0.0);
     for (var k = 0u; k < params.codes; k++) {
-        let z = dot16(f, code(k));
+        let z = logits4(x, code(k));
         sum += exp(z - bound);
-        if z > best && !(skip_excluded && excluded(k)) {
-            best = z;
-            best_k = k;
+        let eligible = !(skip_excluded && excluded(k));
+        let better = (z > best) & vec4<bool>(eligible);
+        best = select(best, z, better);
+        best_k = select(best_k, vec4<u32>(k), better);
+    }
+    if all(sum > vec4<f32>(1e-30)) {
+        return Lse4(bound + log(sum), best_k);
+    }
+    var top = vec4<f32>(-3.0e38);
+    var rescaled = vec4<f32>(0.0);
+    for (var k = 0u; k < params.codes; k++) {
+        let z = logits4(x, code(k));
+        let next = max(top, z);
+        rescaled = rescaled * exp(top - next) + exp(z - next);
+        top = next;
+    }
+    let exact = top + log(rescaled);
+    return Lse4(select(exact, bound + log(sum), sum > vec4<f32>(1e-30)), best_k);
+}
+
+// The ITEMS items of thread t: feature rows n (code_lse) or grouped pixels pixels[n] (pixel_lse),
+// clamped to the last item (its results are not stored).
+fn item_row(n: u32, grouped: bool) -> u32 {
+    let m = min(n, params.count - 1u);
+    if grouped {
+        return pixels[m];
+    }
+    return m;
+}
+
+fn items(first: u32, grouped: bool) -> Items {
+    return Items(feature(item_row(first, grouped)), feature(item_row(first + 1u, grouped)), feature(item_row(first + 2u, grouped)), feature(item_row(first + 3u, grouped)));
+}
+
+fn store_lse(first: u32, r: Lse4) {
+    for (var j = 0u; j < ITEMS; j++) {
+        if first + j < params.count {
+            lse[first + j] = r.value[j];
+            argmax[first + j] = r.best[j];
         }
     }
-    if sum > 1e-30 {
-        return Lse(bound + log(sum), best_k);
-    }
-    sum = 0.0;
-    for (var k = 0u; k < params.codes; k++) {
-        sum += exp(dot16(f, code(k)) - best);
-    }
-    return Lse(best + log(sum), best_k);
 }
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(64, 1, 1)
 fn code_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let n = gid.x + gid.y * nwg.x * 256u;
-    let norm = max_code_norm(li);
-    if n >= params.count {
+    let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
+    let norm = max_code_norm(li, ITEM_WG);
+    if first >= params.count {
         return;
     }
-    let r = log_sum_exp(feature(n), norm, true);
-    lse[n] = r.value;
-    argmax[n] = r.best;
+    store_lse(first, log_sum_exp4(items(first, false), norm, true));
 }
 
-@compute @workgroup_size(256, 1, 1)
+// lse[i], argmax[i] of the grouped pixels (i indexes `pixels`, like keep).
+@compute @workgroup_size(64, 1, 1)
+fn pixel_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
+    let norm = max_code_norm(li, ITEM_WG);
+    if first >= params.count {
+        return;
+    }
+    store_lse(first, log_sum_exp4(items(first, true), norm, false));
+}
+
+fn store_association(c: u32, k: u32, sum: f32, g: V16) {
+    if k >= params.codes {
+        return;
+    }
+    cost[c * params.codes + k] = sum;
+    let o = 4u * (c * params.codes + k);
+    grad_part[o] = g.a;
+    grad_part[o + 1u] = g.b;
+    grad_part[o + 2u] = g.c;
+    grad_part[o + 3u] = g.d;
+}
+
+@compute @workgroup_size(64, 1, 1)
 fn associate(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let c = wid.x;
     let start = chunks[3u * c + 1u];
     let len = chunks[3u * c + 2u] - start;
-    let norm = max_code_norm(li);
-    if li < len {
-        let p = pixels[start + li];
-        let f = feature(p);
-        let r = log_sum_exp(f, norm, false);
-        lse[p] = r.value;
-        argmax[p] = r.best;
-        chunk_feat[li] = f;
-        chunk_lse[li] = r.value;
-        chunk_keep[li] = keep[p];
+    for (var j = li; j < len; j += ASSOC_WG) {
+        chunk_feat[j] = feature(pixels[start + j]);
+        chunk_lse[j] = lse[start + j];
+        chunk_keep[j] = keep[start + j];
     }
     workgroupBarrier();
-    for (var k = li; k < params.codes; k += CHUNK) {
-        let ck = code(k);
-        var sum = 0.0;
-        var g = zero16();
+    let last = params.codes - 1u;
+    for (var k = CODES_PER_THREAD * li; k < params.codes; k += CODES_PER_THREAD * ASSOC_WG) {
+        let c0 = code(k);
+        let c1 = code(min(k + 1u, last));
+        let c2 = code(min(k + 2u, last));
+        let c3 = code(min(k + 3u, last));
+        var sum = vec4<f32>(0.0);
+        var g0 = zero16();
+        var g1 = zero16();
+        var g2 = zero16();
+        var g3 = zero16();
         for (var i = 0u; i < len; i++) {
             let f = chunk_feat[i];
-            let prob = exp(dot16(f, ck) - chunk_lse[i]);
+            let prob = exp(vec4<f32>(dot16(f, c0), dot16(f, c1), dot16(f, c2), dot16(f, c3)) - chunk_lse[i]);
             sum += prob;
-            if chunk_keep[i] != 0u {
-                g = add16(g, scale16(f, prob));
-            }
+            // keep is 0 or 1: a multiply, not a branch (CPU drivers run if-bodies regardless).
+            let kept_prob = prob * f32(chunk_keep[i]);
+            g0 = add16(g0, scale16(f, kept_prob.x));
+            g1 = add16(g1, scale16(f, kept_prob.y));
+            g2 = add16(g2, scale16(f, kept_prob.z));
+            g3 = add16(g3, scale16(f, kept_prob.w));
         }
-        cost[c * params.codes + k] = sum;
-        let o = 4u * (c * params.codes + k);
-        grad_part[o] = g.a;
-        grad_part[o + 1u] = g.b;
-        grad_part[o + 2u] = g.c;
-        grad_part[o + 3u] = g.d;
+        store_association(c, k, sum.x, g0);
+        store_association(c, k + 1u, sum.y, g1);
+        store_association(c, k + 2u, sum.z, g2);
+        store_association(c, k + 3u, sum.w, g3);
     }
 }
 
@@ -242,8 +294,9 @@ fn label_terms(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
     var dir = zero16();
     var s = vec4<f32>(0.0);
     if li < len {
-        let p = pixels[start + li];
-        if keep[p] != 0u {
+        let i = start + li;
+        let p = pixels[i];
+        if keep[i] != 0u {
             let f = feature(p);
             let cl = code(label);
             let inv_norm = 1.0 / (sqrt(dot16(f, f)) + 1e-6);
@@ -258,7 +311,7 @@ fn label_terms(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
                 dir = scale16(diff, 1.0 / max(dist, 1e-12));
             }
             fsum = f;
-            s = vec4<f32>(lse[p] - dot16(f, cl), dist, f32(argmax[p] != label), 0.0);
+            s = vec4<f32>(lse[i] - dot16(f, cl), dist, f32(argmax[i] != label), 0.0);
         }
     }
     chunk_feat[li] = fsum;
@@ -329,7 +382,7 @@ fn feature_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
         return;
     }
     let p = pixels[i];
-    if keep[p] == 0u {
+    if keep[i] == 0u {
         return;
     }
     let label = labels[pixel_mask(i)];
@@ -351,7 +404,7 @@ fn feature_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     // Sparsity: (Σ_k P_k c_k − c_label) · scale. Concentration: −dir / |F| (the norm held
     // constant, as in the contrastive loss).
     var expected = zero16();
-    let l = lse[p];
+    let l = lse[i];
     for (var k = 0u; k < params.codes; k++) {
         let ck = code(k);
         expected = add16(expected, scale16(ck, exp(dot16(f, ck) - l)));

@@ -6,12 +6,15 @@
 // Entry points, in order:
 //  normalize:      reads features[pixels·C] at sample_pixels; writes fhat[S·16] = F/(|F|+1e-6).
 //  centroids:      one workgroup per cluster: centroids[K·16] = mean fhat over draws, phi[K].
-//  logits:         one thread per sample: sample_sum[S] = Σ_k exp(fhat·u_k/φ_k),
+//  logits:         four samples a thread: sample_sum[S] = Σ_k exp(fhat·u_k/φ_k),
 //                  sample_grad[S·16] = d loss / d fhat through the logits, partials[wg] = Σ loss.
-//  centroid_grad:  one workgroup per cluster: centroid_grad[K·16] = d loss / d u_k.
+//  centroid_grad:  one workgroup per four clusters: centroid_grad[K·16] = d loss / d u_k.
 //  scatter:        one thread per sample: adds loss_weight · d loss / d F (norm held constant)
 //                  plus the norm regulariser's gradient into v_extra[pixels·C] (each pixel once).
-// Layout: 256 threads per workgroup; per-sample kernels use 2-D folded dispatch.
+// Layout: 256 threads per workgroup, but 64 in `logits` (a workgroup still covers 256 samples);
+// per-sample kernels use 2-D folded dispatch. Blocking four samples (or clusters) a thread lets
+// each centroid (or sample) read from memory serve four dot products: CPU drivers turn even
+// uniform loads into gathers, so loads bound a one-pair-per-load loop.
 
 struct ContrastParams {
     num_samples: u32,
@@ -88,10 +91,11 @@ fn reduce16(li: u32, v: array<vec4<f32>, 4>) -> array<vec4<f32>, 4> {
     return total;
 }
 
-fn reduce1(li: u32, v: f32) -> f32 {
+// Sums v over a workgroup of `wg` threads (a power of two ≤ 256); every thread gets the total.
+fn reduce1(li: u32, wg: u32, v: f32) -> f32 {
     red_scalar[li] = v;
     workgroupBarrier();
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
+    for (var stride = wg / 2u; stride > 0u; stride >>= 1u) {
         if li < stride {
             red_scalar[li] += red_scalar[li + stride];
         }
@@ -147,7 +151,7 @@ fn centroids_and_temperatures(@builtin(workgroup_id) wid: vec3<u32>, @builtin(lo
         }
         spread += f32(sample_count[s]) * sqrt(d2);
     }
-    let spread_total = reduce1(li, spread);
+    let spread_total = reduce1(li, 256u, spread);
     if li == 0u {
         for (var j = 0u; j < 4u; j++) {
             for (var c = 0u; c < 4u; c++) {
@@ -158,82 +162,131 @@ fn centroids_and_temperatures(@builtin(workgroup_id) wid: vec3<u32>, @builtin(lo
     }
 }
 
-@compute @workgroup_size(256, 1, 1)
+fn fhat16(s: u32) -> V16 {
+    let b = s * D;
+    return V16(load4(b, 0u), load4(b, 1u), load4(b, 2u), load4(b, 3u));
+}
+
+fn centroid16(k: u32) -> V16 {
+    return V16(centroid4(k, 0u), centroid4(k, 1u), centroid4(k, 2u), centroid4(k, 3u));
+}
+
+fn store_sample_grad(s: u32, g: V16) {
+    let b = s * D;
+    for (var c = 0u; c < 4u; c++) {
+        sample_grad[b + c] = g.a[c];
+        sample_grad[b + 4u + c] = g.b[c];
+        sample_grad[b + 8u + c] = g.c[c];
+        sample_grad[b + 12u + c] = g.d[c];
+    }
+}
+
+// Sample s's loss (its draws counted) and gradient w.r.t. fhat, from its Σ_k exp and Σ_k
+// exp·u_k/φ_k; stored when s is a real sample, else 0.
+fn finish_sample(s: u32, f: V16, sum: f32, weighted: V16) -> f32 {
+    if s >= params.num_samples {
+        return 0.0;
+    }
+    let own = sample_cluster[s];
+    let u = centroid16(own);
+    let inv_phi = 1.0 / phi[own];
+    let denom = sum + 1e-6;
+    sample_sum[s] = sum;
+    let inv_k = 1.0 / f32(params.num_clusters);
+    store_sample_grad(s, scale16(sub16(scale16(weighted, 1.0 / denom), scale16(u, inv_phi)), inv_k));
+    return f32(sample_count[s]) * (-dot16(f, u) * inv_phi + log(denom));
+}
+
+@compute @workgroup_size(64, 1, 1)
 fn logits(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
           @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
-    let s = sample_id(gid, nwg);
-    var loss = 0.0;
-    if s < params.num_samples {
-        var f: array<vec4<f32>, 4>;
-        for (var j = 0u; j < 4u; j++) {
-            f[j] = load4(s * D, j);
-        }
-        let own = sample_cluster[s];
-        var sum = 0.0;
-        var weighted: array<vec4<f32>, 4>;
-        for (var k = 0u; k < params.num_clusters; k++) {
-            var dotp = 0.0;
-            for (var j = 0u; j < 4u; j++) {
-                dotp += dot(f[j], centroid4(k, j));
-            }
-            let e = exp(dotp / phi[k]);
-            sum += e;
-            for (var j = 0u; j < 4u; j++) {
-                weighted[j] += (e / phi[k]) * centroid4(k, j);
-            }
-        }
-        var own_dot = 0.0;
-        for (var j = 0u; j < 4u; j++) {
-            own_dot += dot(f[j], centroid4(own, j));
-        }
-        let denom = sum + 1e-6;
-        loss = f32(sample_count[s]) * (-own_dot / phi[own] + log(denom));
-        sample_sum[s] = sum;
-        let inv_k = 1.0 / f32(params.num_clusters);
-        for (var j = 0u; j < 4u; j++) {
-            let g = inv_k * (weighted[j] / denom - centroid4(own, j) / phi[own]);
-            for (var c = 0u; c < 4u; c++) {
-                sample_grad[s * D + 4u * j + c] = g[c];
-            }
-        }
+    let first = 4u * (gid.x + gid.y * nwg.x * 64u);
+    let last = params.num_samples - 1u;
+    let f0 = fhat16(min(first, last));
+    let f1 = fhat16(min(first + 1u, last));
+    let f2 = fhat16(min(first + 2u, last));
+    let f3 = fhat16(min(first + 3u, last));
+    var sum = vec4<f32>(0.0);
+    var w0 = zero16();
+    var w1 = zero16();
+    var w2 = zero16();
+    var w3 = zero16();
+    for (var k = 0u; k < params.num_clusters; k++) {
+        let u = centroid16(k);
+        let inv_phi = 1.0 / phi[k];
+        let e = exp(vec4<f32>(dot16(f0, u), dot16(f1, u), dot16(f2, u), dot16(f3, u)) * inv_phi);
+        sum += e;
+        let ew = e * inv_phi;
+        w0 = fma16(w0, ew.x, u);
+        w1 = fma16(w1, ew.y, u);
+        w2 = fma16(w2, ew.z, u);
+        w3 = fma16(w3, ew.w, u);
     }
-    let total = reduce1(li, loss);
+    var loss = finish_sample(first, f0, sum.x, w0);
+    loss += finish_sample(first + 1u, f1, sum.y, w1);
+    loss += finish_sample(first + 2u, f2, sum.z, w2);
+    loss += finish_sample(first + 3u, f3, sum.w, w3);
+    let total = reduce1(li, 64u, loss);
     if li == 0u {
         partials[wid.x + wid.y * nwg.x] = total / f32(params.num_clusters);
     }
 }
 
+fn store_centroid_grad(k: u32, g: V16) {
+    if k >= params.num_clusters {
+        return;
+    }
+    let b = k * D;
+    for (var c = 0u; c < 4u; c++) {
+        centroid_grad[b + c] = g.a[c];
+        centroid_grad[b + 4u + c] = g.b[c];
+        centroid_grad[b + 8u + c] = g.c[c];
+        centroid_grad[b + 12u + c] = g.d[c];
+    }
+}
+
+fn as_array(v: V16) -> array<vec4<f32>, 4> {
+    return array<vec4<f32>, 4>(v.a, v.b, v.c, v.d);
+}
+
+fn as_v16(v: array<vec4<f32>, 4>) -> V16 {
+    return V16(v[0], v[1], v[2], v[3]);
+}
+
 @compute @workgroup_size(256, 1, 1)
 fn centroid_grad_kernel(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let k = wid.x;
-    var u: array<vec4<f32>, 4>;
-    for (var j = 0u; j < 4u; j++) {
-        u[j] = centroid4(k, j);
-    }
-    let inv_phi = 1.0 / phi[k];
-    var acc: array<vec4<f32>, 4>;
+    let k0 = 4u * wid.x;
+    let ks = vec4<u32>(k0, k0 + 1u, k0 + 2u, k0 + 3u);
+    let kc = min(ks, vec4<u32>(params.num_clusters - 1u));
+    let u0 = centroid16(kc.x);
+    let u1 = centroid16(kc.y);
+    let u2 = centroid16(kc.z);
+    let u3 = centroid16(kc.w);
+    let inv_phi = 1.0 / vec4<f32>(phi[kc.x], phi[kc.y], phi[kc.z], phi[kc.w]);
+    var a0 = zero16();
+    var a1 = zero16();
+    var a2 = zero16();
+    var a3 = zero16();
     for (var s = li; s < params.num_samples; s += 256u) {
-        let f0 = load4(s * D, 0u);
-        let f1 = load4(s * D, 1u);
-        let f2 = load4(s * D, 2u);
-        let f3 = load4(s * D, 3u);
-        let dotp = dot(f0, u[0]) + dot(f1, u[1]) + dot(f2, u[2]) + dot(f3, u[3]);
-        var w = exp(dotp * inv_phi) / (sample_sum[s] + 1e-6);
-        w -= select(0.0, 1.0, sample_cluster[s] == k);
-        w *= f32(sample_count[s]);
-        acc[0] += w * f0;
-        acc[1] += w * f1;
-        acc[2] += w * f2;
-        acc[3] += w * f3;
+        let f = fhat16(s);
+        let z = vec4<f32>(dot16(f, u0), dot16(f, u1), dot16(f, u2), dot16(f, u3)) * inv_phi;
+        let own = select(vec4<f32>(0.0), vec4<f32>(1.0), vec4<u32>(sample_cluster[s]) == ks);
+        let w = (exp(z) / (sample_sum[s] + 1e-6) - own) * f32(sample_count[s]);
+        a0 = fma16(a0, w.x, f);
+        a1 = fma16(a1, w.y, f);
+        a2 = fma16(a2, w.z, f);
+        a3 = fma16(a3, w.w, f);
     }
-    let total = reduce16(li, acc);
+    let scale = inv_phi / f32(params.num_clusters);
+    let t0 = as_v16(reduce16(li, as_array(a0)));
+    let t1 = as_v16(reduce16(li, as_array(a1)));
+    let t2 = as_v16(reduce16(li, as_array(a2)));
+    let t3 = as_v16(reduce16(li, as_array(a3)));
     if li == 0u {
-        let scale = inv_phi / f32(params.num_clusters);
-        for (var j = 0u; j < 4u; j++) {
-            for (var c = 0u; c < 4u; c++) {
-                centroid_grad[k * D + 4u * j + c] = scale * total[j][c];
-            }
-        }
+        store_centroid_grad(ks.x, scale16(t0, scale.x));
+        store_centroid_grad(ks.y, scale16(t1, scale.y));
+        store_centroid_grad(ks.z, scale16(t2, scale.z));
+        store_centroid_grad(ks.w, scale16(t3, scale.w));
     }
 }
 

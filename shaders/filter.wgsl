@@ -8,9 +8,11 @@
 //                  (mask_chunks[m]..mask_chunks[m+1]).
 //  chunk_spread:   one workgroup per chunk: spread[c] = Σ |f̂ − u_mask|.
 //  mask_temps:     one thread per mask: temps[m] = clip(0.1·φ_m, 0.1, 1), φ as in Eq. 1.
-//  weights:        one thread per pixel (in grouped order): w[pixel] = W, keep[pixel] = W ≤ τ,
+//  weights:        four grouped pixels a thread, i (image pixel p = pixels[i]): w[p] = W (image
+//                  order, for the uncertainty map), keep[i] = W ≤ τ (grouped order, as codebook.wgsl),
 //                  kept[0] += number kept (atomic).
-// Layout: 256 threads per workgroup; per-item kernels use 2-D folded dispatch.
+// Layout: 256 threads per workgroup (64 in `weights`, a workgroup still covering 256 pixels);
+// per-item kernels use 2-D folded dispatch.
 
 struct FilterParams {
     count: u32,
@@ -157,37 +159,55 @@ fn mask_temps(@builtin(global_invocation_id) gid: vec3<u32>) {
     temps[m] = clamp(0.1 * phi, 0.1, 1.0);
 }
 
-@compute @workgroup_size(256, 1, 1)
-fn weights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = gid.x + gid.y * nwg.x * 256u;
+fn fhat16(p: u32) -> V16 {
+    let f = fhat(p);
+    return V16(f[0], f[1], f[2], f[3]);
+}
+
+fn centroid16(m: u32) -> V16 {
+    let u = centroid(m);
+    return V16(u[0], u[1], u[2], u[3]);
+}
+
+// Pixel i's W stored (w at its image index, keep at i); returns 1 if kept. i past the end: 0.
+fn store_weight(i: u32, w: f32) -> u32 {
     if i >= params.count {
+        return 0u;
+    }
+    w_out[pixels[i]] = w;
+    let k = u32(w <= params.tau);
+    keep[i] = k;
+    return k;
+}
+
+// Four grouped pixels a thread (64 threads, 256 pixels a workgroup): each centroid read serves
+// four logits (CPU drivers turn even uniform loads into gathers).
+@compute @workgroup_size(64, 1, 1)
+fn weights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let first = 4u * (gid.x + gid.y * nwg.x * 64u);
+    if first >= params.count {
         return;
     }
-    let p = pixels[i];
-    let own = pixel_mask[i];
-    let f = fhat(p);
-    // Softmax over masks in one pass (running maximum, rescaled sum).
-    var best = -3.0e38;
-    var sum = 0.0;
-    var own_logit = 0.0;
+    let last = params.count - 1u;
+    let ii = min(vec4<u32>(first, first + 1u, first + 2u, first + 3u), vec4<u32>(last));
+    let f0 = fhat16(pixels[ii.x]);
+    let f1 = fhat16(pixels[ii.y]);
+    let f2 = fhat16(pixels[ii.z]);
+    let f3 = fhat16(pixels[ii.w]);
+    let own = vec4<u32>(pixel_mask[ii.x], pixel_mask[ii.y], pixel_mask[ii.z], pixel_mask[ii.w]);
+    // |f̂·u| ≤ 1 (u is a mean of unit vectors) and temperatures are ≥ 0.1, so every logit lies in
+    // [-10, 10]: a fixed shift of 10 can neither overflow nor lose the largest term.
+    var sum = vec4<f32>(0.0);
+    var own_e = vec4<f32>(0.0);
     for (var m = 0u; m < params.masks; m++) {
-        let u = centroid(m);
-        let z = (dot(f[0], u[0]) + dot(f[1], u[1]) + dot(f[2], u[2]) + dot(f[3], u[3])) / temps[m];
-        if z > best {
-            sum = sum * exp(best - z) + 1.0;
-            best = z;
-        } else {
-            sum += exp(z - best);
-        }
-        if m == own {
-            own_logit = z;
-        }
+        let u = centroid16(m);
+        let e = exp(vec4<f32>(dot16(f0, u), dot16(f1, u), dot16(f2, u), dot16(f3, u)) / temps[m] - 10.0);
+        sum += e;
+        own_e += select(vec4<f32>(0.0), e, own == vec4<u32>(m));
     }
-    let w = 1.0 - exp(own_logit - best) / sum;
-    w_out[p] = w;
-    let k = w <= params.tau;
-    keep[p] = u32(k);
-    if k {
-        atomicAdd(&kept[0], 1u);
+    let w = 1.0 - own_e / sum;
+    let k = store_weight(first, w.x) + store_weight(first + 1u, w.y) + store_weight(first + 2u, w.z) + store_weight(first + 3u, w.w);
+    if k > 0u {
+        atomicAdd(&kept[0], k);
     }
 }

@@ -60,17 +60,38 @@ fn new_pixel(xy: vec2<u32>) -> Pixel {
     return q;
 }
 
-// Blends splat j of the batch into pixel q (front to back).
-fn blend(q: ptr<function, Pixel>, j: u32, list_pos: u32) {
+// Splat j of the batch, read from workgroup memory once for all four pixels of a thread (the
+// compiler cannot share the loads between the pixels' guarded blends).
+struct Staged {
+    xyd: vec4<f32>,
+    co: vec4<f32>,
+    rgb_power_min: vec4<f32>,
+    id: u32,
+    feat: array<vec4<f32>, C4_ALLOC>,
+}
+
+fn staged(j: u32) -> Staged {
+    var s: Staged;
+    s.xyd = batch_xy_depth[j];
+    s.co = batch_conic_opacity[j];
+    s.rgb_power_min = batch_rgb[j];
+    s.id = batch_ids[j];
+    for (var c = 0u; c < C4; c++) {
+        s.feat[c] = batch_feat[j * C4 + c];
+    }
+    return s;
+}
+
+// Blends splat s into pixel q (front to back).
+fn blend(q: ptr<function, Pixel>, s: Staged, list_pos: u32) {
     if (*q).done {
         return;
     }
-    let xyd = batch_xy_depth[j];
-    let co = batch_conic_opacity[j];
-    let d = xyd.xy - (*q).centre;
+    let co = s.co;
+    let d = s.xyd.xy - (*q).centre;
     let power = -0.5 * (co.x * d.x * d.x + co.z * d.y * d.y) - co.y * d.x * d.y;
     // power < ln(1/(255·o)) means α < 1/255: skip before paying for exp().
-    if power > 0.0 || power < batch_rgb[j].w {
+    if power > 0.0 || power < s.rgb_power_min.w {
         return;
     }
     let alpha = min(ALPHA_MAX, co.w * exp(power));
@@ -84,14 +105,14 @@ fn blend(q: ptr<function, Pixel>, j: u32, list_pos: u32) {
         return;
     }
     let w = alpha * t;
-    (*q).rgb += w * batch_rgb[j].xyz;
-    (*q).depth += w * xyd.z;
+    (*q).rgb += w * s.rgb_power_min.xyz;
+    (*q).depth += w * s.xyd.z;
     if w > (*q).best_w {
         (*q).best_w = w;
-        (*q).best = batch_ids[j];
+        (*q).best = s.id;
     }
     for (var c = 0u; c < C4; c++) {
-        (*q).feat[c] += w * batch_feat[j * C4 + c];
+        (*q).feat[c] += w * s.feat[c];
     }
     (*q).T = next_T;
     (*q).last = list_pos + 1u;
@@ -168,10 +189,11 @@ fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
                 let j = 32u * w + firstTrailingBit(m);
                 m &= m - 1u;
                 let list_pos = b * BATCH + j;
-                blend(&q0, j, list_pos);
-                blend(&q1, j, list_pos);
-                blend(&q2, j, list_pos);
-                blend(&q3, j, list_pos);
+                let s = staged(j);
+                blend(&q0, s, list_pos);
+                blend(&q1, s, list_pos);
+                blend(&q2, s, list_pos);
+                blend(&q3, s, list_pos);
             }
         }
     }

@@ -124,13 +124,26 @@ fn load_pixel(wg: vec3<u32>, li: u32, row_block: u32) -> Pixel {
     return q;
 }
 
-// Adds the gradients of splat j at pixel q to g and advances q past it.
-fn contribute(q: ptr<function, Pixel>, g: ptr<function, Grad>, j: u32, list_pos: u32, with_feature_geometry: bool) {
-    let co = batch_conic_opacity[j];
-    let d = batch_xy[j] - (*q).centre;
+// Splat j of the batch, read from workgroup memory once for all four pixels of a thread (the
+// compiler cannot share the loads between the pixels' guarded contributions).
+struct Staged {
+    xy: vec2<f32>,
+    co: vec4<f32>,
+    rgb_power_min: vec4<f32>,
+    id: u32,
+}
+
+fn staged(j: u32) -> Staged {
+    return Staged(batch_xy[j], batch_conic_opacity[j], batch_rgb[j], batch_ids[j]);
+}
+
+// Adds the gradients of splat s at pixel q to g and advances q past it.
+fn contribute(q: ptr<function, Pixel>, g: ptr<function, Grad>, s: Staged, list_pos: u32, with_feature_geometry: bool) {
+    let co = s.co;
+    let d = s.xy - (*q).centre;
     let power = -0.5 * (co.x * d.x * d.x + co.z * d.y * d.y) - co.y * d.x * d.y;
     // As in the forward pass, exp() only where α can reach 1/255.
-    if list_pos >= (*q).last || power > 0.0 || power < batch_rgb[j].w {
+    if list_pos >= (*q).last || power > 0.0 || power < s.rgb_power_min.w {
         return;
     }
     let G = exp(power);
@@ -140,7 +153,7 @@ fn contribute(q: ptr<function, Pixel>, g: ptr<function, Grad>, j: u32, list_pos:
         return;
     }
     (*g).any = true;
-    let c_j = batch_rgb[j].xyz;
+    let c_j = s.rgb_power_min.xyz;
     let t = (*q).T;
     let w = alpha * t;
     (*g).rgb += w * (*q).dl_drgb;
@@ -150,9 +163,8 @@ fn contribute(q: ptr<function, Pixel>, g: ptr<function, Grad>, j: u32, list_pos:
         (*g).feat[c] += w * (*q).dl_dfeat[c];
     }
     if with_feature_geometry {
-        let gid = batch_ids[j];
         for (var c = 0u; c < C4; c++) {
-            let f = extra[gid * C4 + c];
+            let f = extra[s.id * C4 + c];
             let behind_f = (*q).final_feat[c] - (*q).front_feat[c] - w * f;
             dl_dalpha += dot((*q).dl_dfeat[c], f * t - behind_f / (1.0 - alpha));
             (*q).front_feat[c] += w * f;
@@ -228,11 +240,12 @@ fn rasterize_backward(
                 m &= m - 1u;
                 let list_pos = b * BATCH + j;
                 var g: Grad;
-                contribute(&q0, &g, j, list_pos, with_feature_geometry);
-                contribute(&q1, &g, j, list_pos, with_feature_geometry);
-                contribute(&q2, &g, j, list_pos, with_feature_geometry);
-                contribute(&q3, &g, j, list_pos, with_feature_geometry);
-                let gid = batch_ids[j];
+                let s = staged(j);
+                contribute(&q0, &g, s, list_pos, with_feature_geometry);
+                contribute(&q1, &g, s, list_pos, with_feature_geometry);
+                contribute(&q2, &g, s, list_pos, with_feature_geometry);
+                contribute(&q3, &g, s, list_pos, with_feature_geometry);
+                let gid = s.id;
 //#if SUBGROUPS
                 if subgroupAny(g.any) {
                     g.xy = subgroupAdd(g.xy);

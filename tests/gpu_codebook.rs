@@ -18,10 +18,11 @@ fn softmax_row(f: &[f64], book: &[f64], codes: usize) -> Vec<f64> {
 /// holds them constant in the feature gradient), None uses the features' own.
 #[allow(clippy::too_many_arguments)]
 fn losses(features: &[f64], norms: Option<&[f64]>, book: &[f64], codes: usize, mask: &[u16], layout: &MaskLayout, labels: &[u32], w: &CodebookLossWeights, l1: bool) -> f64 {
-    let n = mask.len() as f64;
+    let n = layout.pixels.len() as f64;
     let mut total = 0.0;
-    for (p, &id) in mask.iter().enumerate() {
-        let m = layout.ids.iter().position(|&i| i == id).unwrap();
+    for &p in &layout.pixels {
+        let p = p as usize;
+        let m = layout.ids.iter().position(|&i| i == mask[p]).unwrap();
         let label = labels[m] as usize;
         let f = &features[p * D..(p + 1) * D];
         let prob = softmax_row(f, book, codes);
@@ -37,7 +38,14 @@ fn losses(features: &[f64], norms: Option<&[f64]>, book: &[f64], codes: usize, m
 #[test]
 fn association_and_codebook_gradients_match_reference() {
     let Some(ctx) = common::gpu::context() else { return };
-    let (pixels, codes) = (300usize, 8usize);
+    // Every pixel, 8 codes; then 13 codes (the kernels' blocks of four codes end part-full) with
+    // mask 0 left out (the grouped pixels are then fewer than the image's).
+    check_codebook(ctx, 8, None);
+    check_codebook(ctx, 13, Some(0));
+}
+
+fn check_codebook(ctx: &unilift::gpu::GpuContext, codes: usize, skip_id: Option<u16>) {
+    let pixels = 300usize;
     let mut rng = rand::rngs::SmallRng::seed_from_u64(4);
     let mask: Vec<u16> = (0..pixels).map(|p| [3u16, 0, 9][(p * 7 / pixels).min(2)]).collect();
     let features: Vec<f64> = (0..pixels * D).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -45,7 +53,7 @@ fn association_and_codebook_gradients_match_reference() {
     let to32 = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let feature_buf = unilift::gpu::kernel::storage_from(ctx, "features", &to32(&features));
     let codebook = Codebook::from_values(ctx, &to32(&book));
-    let layout = MaskLayout::from_mask(&mask);
+    let layout = MaskLayout::sampled(&mask, 0, skip_id, &mut rng);
     let kernels = CodebookKernels::new(ctx);
 
     // GPU association of a feature set with the codebook, and its f64 reference.
@@ -57,8 +65,9 @@ fn association_and_codebook_gradients_match_reference() {
         let bytes = read_buffers(ctx, encoder, &[(&assoc.chunk_sums, (layout.num_chunks() * codes * 4) as u64)]).unwrap();
         let gpu = layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), codes);
         let mut cpu = vec![0.0; layout.ids.len() * codes];
-        for (p, &id) in mask.iter().enumerate() {
-            let m = layout.ids.iter().position(|&i| i == id).unwrap();
+        for &p in &layout.pixels {
+            let p = p as usize;
+            let m = layout.ids.iter().position(|&i| i == mask[p]).unwrap();
             for (k, v) in softmax_row(&f[p * D..(p + 1) * D], &book, codes).into_iter().enumerate() {
                 cpu[m * codes + k] += v;
             }
@@ -200,8 +209,10 @@ fn noisy_label_filter_matches_reference() {
         if w <= 0.8 {
             expected_kept += 1;
         }
+        // keep is in grouped order: entry i is image pixel layout.pixels[i].
+        let i = layout.pixels.iter().position(|&q| q as usize == p).unwrap();
         if (w - 0.8).abs() > 1e-4 {
-            assert_eq!(keep[p], (w <= 0.8) as u32, "pixel {p}");
+            assert_eq!(keep[i], (w <= 0.8) as u32, "pixel {p}");
         }
     }
     assert!((kept[0] as i64 - expected_kept as i64).abs() <= 2, "kept {} vs {expected_kept}", kept[0]);

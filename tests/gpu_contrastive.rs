@@ -76,17 +76,27 @@ fn norm_regulariser(f: &[f64], channels: usize, offset: usize, set: &SampleSet) 
 #[test]
 fn contrastive_loss_and_gradient_match_reference() {
     let Some(ctx) = common::gpu::context() else { return };
-    let (w, h, channels, offset) = (16usize, 12usize, 32usize, 16usize);
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
     // Four mask regions (quadrants) plus a sliver too small to form a cluster.
-    let mask: Vec<u16> = (0..w * h)
+    let (w, h) = (16usize, 12usize);
+    let quadrants: Vec<u16> = (0..w * h)
         .map(|i| {
             let (x, y) = (i % w, i / w);
             if x == 0 && y < 2 { 77 } else { (2 * (y >= h / 2) as u16 + (x >= w / 2) as u16) * 5 }
         })
         .collect();
-    let set = SampleSet::draw(&mask, 1200, &mut rng);
-    assert_eq!(set.ids, vec![0, 5, 10, 15], "the sliver must be dropped");
+    check_contrastive(ctx, w, h, &quadrants, &[0, 5, 10, 15]);
+    // Six stripes on an odd-sized image: the kernels' blocks of four clusters and four samples
+    // end part-full.
+    let (w, h) = (15usize, 13usize);
+    let stripes: Vec<u16> = (0..w * h).map(|i| ((i % w) * 6 / w) as u16 + 1).collect();
+    check_contrastive(ctx, w, h, &stripes, &[1, 2, 3, 4, 5, 6]);
+}
+
+fn check_contrastive(ctx: &unilift::gpu::GpuContext, w: usize, h: usize, mask: &[u16], expected_ids: &[u16]) {
+    let (channels, offset) = (32usize, 16usize);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
+    let set = SampleSet::draw(mask, 1200, &mut rng);
+    assert_eq!(set.ids, expected_ids, "clusters (a sliver under 21 draws is dropped)");
     let features: Vec<f64> = (0..w * h * channels).map(|_| rng.random_range(-1.0..1.0)).collect();
     let (loss_weight, norm_weight) = (0.7f64, 0.3f64);
 

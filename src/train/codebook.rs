@@ -214,7 +214,7 @@ pub struct Association {
 
 pub struct CodebookKernels {
     ctx: GpuContext,
-    kernels: [Arc<Kernel>; 5],
+    kernels: [Arc<Kernel>; 6],
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -233,9 +233,9 @@ pub const LOSS_PARTS: usize = 4;
 impl CodebookKernels {
     pub fn new(ctx: &GpuContext) -> CodebookKernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
-        let src = include_str!("../../shaders/codebook.wgsl");
+        let src = super::with_vec16(include_str!("../../shaders/codebook.wgsl"));
         let b = [U, R, R, R, R, R, R, W, W, W, W, W, W, R, W, W, W];
-        let kernels = ["code_lse", "associate", "label_terms", "grad_reduce", "feature_grad"].map(|e| Kernel::get(ctx, "codebook", src, e, &b));
+        let kernels = ["code_lse", "associate", "label_terms", "grad_reduce", "feature_grad", "pixel_lse"].map(|e| Kernel::get(ctx, "codebook", &src, e, &b));
         CodebookKernels { ctx: ctx.clone(), kernels }
     }
 
@@ -322,6 +322,8 @@ impl CodebookKernels {
         let r = self.dummy();
         let w: [wgpu::Buffer; 5] = std::array::from_fn(|_| self.dummy());
         let b = view_bindings(&params, features, codebook, assoc, [&r, &w[0], &w[1], &w[2], &w[3], &w[4]]);
+        // A workgroup of the per-pixel pass covers 256 pixels (64 threads, four each).
+        self.kernels[5].dispatch(ctx, encoder, &b, groups_1d(assoc.count as u32));
         self.kernels[1].dispatch(ctx, encoder, &b, [assoc.num_chunks as u32, 1, 1]);
     }
 

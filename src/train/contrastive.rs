@@ -147,7 +147,7 @@ impl ContrastiveLoss {
     pub fn new(ctx: &GpuContext) -> ContrastiveLoss {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         let flags: &[&str] = if ctx.caps.float_atomics { &["FLOAT_ATOMICS"] } else { &[] };
-        let src = preprocess(include_str!("../../shaders/contrastive.wgsl"), flags, &[]);
+        let src = preprocess(&super::with_vec16(include_str!("../../shaders/contrastive.wgsl")), flags, &[]);
         let key = format!("contrastive_{}", flags.join("_"));
         let b = [U, R, R, R, R, W, W, W, W, W, W, W, W, R, R];
         let kernels = ["normalize", "centroids_and_temperatures", "logits", "centroid_grad_kernel", "scatter"]
@@ -206,7 +206,7 @@ impl ContrastiveLoss {
         self.kernels[0].dispatch(ctx, encoder, &b, g);
         self.kernels[1].dispatch(ctx, encoder, &b, [k as u32, 1, 1]);
         self.kernels[2].dispatch(ctx, encoder, &b, g);
-        self.kernels[3].dispatch(ctx, encoder, &b, [k as u32, 1, 1]);
+        self.kernels[3].dispatch(ctx, encoder, &b, [k.div_ceil(4) as u32, 1, 1]);
         self.kernels[4].dispatch(ctx, encoder, &b, g);
         Some(ContrastivePartials { buffer: partials, len })
     }

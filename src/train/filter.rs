@@ -28,9 +28,9 @@ pub struct NoisyLabelFilter {
 impl NoisyLabelFilter {
     pub fn new(ctx: &GpuContext) -> NoisyLabelFilter {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
-        let src = include_str!("../../shaders/filter.wgsl");
+        let src = super::with_vec16(include_str!("../../shaders/filter.wgsl"));
         let b = [U, R, R, R, R, R, W, W, W, W, W, W, W];
-        let kernels = ["chunk_sums", "mask_centroids", "chunk_spread", "mask_temps", "weights"].map(|e| Kernel::get(ctx, "filter", src, e, &b));
+        let kernels = ["chunk_sums", "mask_centroids", "chunk_spread", "mask_temps", "weights"].map(|e| Kernel::get(ctx, "filter", &src, e, &b));
         NoisyLabelFilter { ctx: ctx.clone(), kernels }
     }
 
@@ -57,7 +57,10 @@ impl NoisyLabelFilter {
         let centroids = storage_buffer(ctx, "filter centroids", (masks * 16 * 4) as u64);
         let spread = storage_buffer(ctx, "filter spread", (chunks * 4) as u64);
         let temps = storage_buffer(ctx, "filter temperatures", (masks * 4) as u64);
-        let w = storage_buffer(ctx, "uncertainty", (count * 4) as u64);
+        // Image order: a layout that leaves pixels out (sampled, or mask 0 ignored) still writes
+        // at their image index.
+        let image_pixels = layout.pixels.iter().max().map_or(1, |&p| p as usize + 1);
+        let w = storage_buffer(ctx, "uncertainty", (image_pixels * 4) as u64);
         encoder.clear_buffer(&assoc.kept, 0, None);
         let b = [&params, features, &assoc.layout_pixels, &assoc.layout_chunks, &mask_chunks, &pixel_mask, &part, &centroids, &spread, &temps, &w, &assoc.keep, &assoc.kept];
         self.kernels[0].dispatch(ctx, encoder, &b, [chunks as u32, 1, 1]);
