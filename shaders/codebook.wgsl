@@ -5,7 +5,7 @@
 // grouped order: index i stands for image pixel pixels[i]. keep[i] is the noisy-label filter's
 // verdict and kept[0] the number kept (the losses are means over kept pixels).
 // Entry points, in order within a step:
-//  code_lse:     four items a thread: lse[n] = log Σ_k exp(F·c_k), argmax[n] = best code
+//  code_lse:     eight items a thread: lse[n] = log Σ_k exp(F·c_k), argmax[n] = best code
 //                (per-Gaussian ids and any lone argmax). Here the codebook carries one flag per
 //                code after its values (1 = left out of the argmax: a code training never used).
 //  pixel_lse:    the same for the grouped pixels (lse[i], argmax[i]), before `associate`.
@@ -24,8 +24,8 @@
 //  grad_reduce:  one thread per codebook scalar: grad[k·16 + d] from grad_part and chunk_terms.
 //                The sparsity term is skipped when no kept pixel's argmax differs from its
 //                label (released rule).
-// Layout: code_lse, pixel_lse and associate run 64 threads per workgroup (a workgroup of the
-// per-item passes covers 256 items), the others 256; per-item kernels use 2-D folded dispatch.
+// Layout: code_lse and pixel_lse run 32 threads per workgroup (eight items each: a workgroup
+// covers 256 items), associate 64, the others 256; per-item kernels use 2-D folded dispatch.
 // 16-d vectors are V16 (vec16.wgsl, prepended).
 
 struct CodebookParams {
@@ -107,13 +107,11 @@ fn excluded(k: u32) -> bool {
     return codebook[4u * params.codes + k / 4u][k % 4u] > 0.5;
 }
 
-
-
 // Items (pixels or Gaussians) per thread in the per-item passes, and their workgroup size: each
 // code read from memory serves ITEMS logits (CPU drivers turn even uniform loads into gathers,
 // so the loads, not the arithmetic, bound a one-item-per-thread loop).
-const ITEMS: u32 = 4u;
-const ITEM_WG: u32 = 64u;
+const ITEMS: u32 = 8u;
+const ITEM_WG: u32 = 32u;
 // Codes per thread in `associate` (64 threads cover 256 codes per round): each pixel feature read
 // from workgroup memory serves CODES_PER_THREAD logits.
 const CODES_PER_THREAD: u32 = 4u;
@@ -124,52 +122,82 @@ struct Items {
     f1: V16,
     f2: V16,
     f3: V16,
+    f4: V16,
+    f5: V16,
+    f6: V16,
+    f7: V16,
 }
 
-struct Lse4 {
-    value: vec4<f32>,
-    best: vec4<u32>,
+struct Lse8 {
+    value: array<vec4<f32>, 2>,
+    best: array<vec4<u32>, 2>,
 }
 
-fn logits4(x: Items, c: V16) -> vec4<f32> {
+fn logits_lo(x: Items, c: V16) -> vec4<f32> {
     return vec4<f32>(dot16(x.f0, c), dot16(x.f1, c), dot16(x.f2, c), dot16(x.f3, c));
 }
 
-// (log Σ_k exp(F·c_k), argmax) of four items. Fast path: one exp per code, shifted by the
-// Cauchy–Schwarz bound |F|·max_k |c_k| ≥ every logit (never overflows). Where that bound is so
-// loose that the sum underflows, a second pass with a running maximum (rescaled sum) gives the
-// exact value. With `skip_excluded`, flagged codes take no part in the argmax.
-fn log_sum_exp4(x: Items, max_code_norm: f32, skip_excluded: bool) -> Lse4 {
-    let norms = vec4<f32>(dot16(x.f0, x.f0), dot16(x.f1, x.f1), dot16(x.f2, x.f2), dot16(x.f3, x.f3));
-    let bound = sqrt(norms) * max_code_norm;
-    var best = vec4<f32>(-3.0e38);
-    var best_k = vec4<u32>(0u);
-    var sum = vec4<f32>(0.0);
-    for (var k = 0u; k < params.codes; k++) {
-        let z = logits4(x, code(k));
-        sum += exp(z - bound);
-        let eligible = !(skip_excluded && excluded(k));
-        let better = (z > best) & vec4<bool>(eligible);
-        best = select(best, z, better);
-        best_k = select(best_k, vec4<u32>(k), better);
-    }
-    if all(sum > vec4<f32>(1e-30)) {
-        return Lse4(bound + log(sum), best_k);
-    }
-    var top = vec4<f32>(-3.0e38);
-    var rescaled = vec4<f32>(0.0);
-    for (var k = 0u; k < params.codes; k++) {
-        let z = logits4(x, code(k));
-        let next = max(top, z);
-        rescaled = rescaled * exp(top - next) + exp(z - next);
-        top = next;
-    }
-    let exact = top + log(rescaled);
-    return Lse4(select(exact, bound + log(sum), sum > vec4<f32>(1e-30)), best_k);
+fn logits_hi(x: Items, c: V16) -> vec4<f32> {
+    return vec4<f32>(dot16(x.f4, c), dot16(x.f5, c), dot16(x.f6, c), dot16(x.f7, c));
 }
 
-// The ITEMS items of thread t: feature rows n (code_lse) or grouped pixels pixels[n] (pixel_lse),
-// clamped to the last item (its results are not stored).
+// (log Σ_k exp(F·c_k), argmax) of eight items (two vec4 of four). Fast path: one exp per code,
+// shifted by the Cauchy–Schwarz bound |F|·max_k |c_k| ≥ every logit (never overflows). Where that
+// bound is so loose that the sum underflows, a second pass with a running maximum (rescaled sum)
+// gives the exact value. With `skip_excluded`, flagged codes take no part in the argmax.
+fn log_sum_exp8(x: Items, max_code_norm: f32, skip_excluded: bool) -> Lse8 {
+    let bound_lo = sqrt(vec4<f32>(dot16(x.f0, x.f0), dot16(x.f1, x.f1), dot16(x.f2, x.f2), dot16(x.f3, x.f3))) * max_code_norm;
+    let bound_hi = sqrt(vec4<f32>(dot16(x.f4, x.f4), dot16(x.f5, x.f5), dot16(x.f6, x.f6), dot16(x.f7, x.f7))) * max_code_norm;
+    var best_lo = vec4<f32>(-3.0e38);
+    var best_hi = vec4<f32>(-3.0e38);
+    var k_lo = vec4<u32>(0u);
+    var k_hi = vec4<u32>(0u);
+    var sum_lo = vec4<f32>(0.0);
+    var sum_hi = vec4<f32>(0.0);
+    for (var k = 0u; k < params.codes; k++) {
+        let c = code(k);
+        let z_lo = logits_lo(x, c);
+        let z_hi = logits_hi(x, c);
+        sum_lo += exp(z_lo - bound_lo);
+        sum_hi += exp(z_hi - bound_hi);
+        let eligible = vec4<bool>(!(skip_excluded && excluded(k)));
+        let b_lo = (z_lo > best_lo) & eligible;
+        let b_hi = (z_hi > best_hi) & eligible;
+        best_lo = select(best_lo, z_lo, b_lo);
+        best_hi = select(best_hi, z_hi, b_hi);
+        k_lo = select(k_lo, vec4<u32>(k), b_lo);
+        k_hi = select(k_hi, vec4<u32>(k), b_hi);
+    }
+    var r: Lse8;
+    r.value[0] = bound_lo + log(sum_lo);
+    r.value[1] = bound_hi + log(sum_hi);
+    r.best[0] = k_lo;
+    r.best[1] = k_hi;
+    if all(sum_lo > vec4<f32>(1e-30)) && all(sum_hi > vec4<f32>(1e-30)) {
+        return r;
+    }
+    var top_lo = vec4<f32>(-3.0e38);
+    var top_hi = vec4<f32>(-3.0e38);
+    var res_lo = vec4<f32>(0.0);
+    var res_hi = vec4<f32>(0.0);
+    for (var k = 0u; k < params.codes; k++) {
+        let c = code(k);
+        let z_lo = logits_lo(x, c);
+        let z_hi = logits_hi(x, c);
+        let n_lo = max(top_lo, z_lo);
+        let n_hi = max(top_hi, z_hi);
+        res_lo = res_lo * exp(top_lo - n_lo) + exp(z_lo - n_lo);
+        res_hi = res_hi * exp(top_hi - n_hi) + exp(z_hi - n_hi);
+        top_lo = n_lo;
+        top_hi = n_hi;
+    }
+    r.value[0] = select(top_lo + log(res_lo), r.value[0], sum_lo > vec4<f32>(1e-30));
+    r.value[1] = select(top_hi + log(res_hi), r.value[1], sum_hi > vec4<f32>(1e-30));
+    return r;
+}
+
+// The row of item n: feature row n (code_lse) or grouped pixel pixels[n] (pixel_lse), clamped to
+// the last item (a clamped item's results are not stored).
 fn item_row(n: u32, grouped: bool) -> u32 {
     let m = min(n, params.count - 1u);
     if grouped {
@@ -179,37 +207,37 @@ fn item_row(n: u32, grouped: bool) -> u32 {
 }
 
 fn items(first: u32, grouped: bool) -> Items {
-    return Items(feature(item_row(first, grouped)), feature(item_row(first + 1u, grouped)), feature(item_row(first + 2u, grouped)), feature(item_row(first + 3u, grouped)));
+    return Items(feature(item_row(first, grouped)), feature(item_row(first + 1u, grouped)), feature(item_row(first + 2u, grouped)), feature(item_row(first + 3u, grouped)),
+                 feature(item_row(first + 4u, grouped)), feature(item_row(first + 5u, grouped)), feature(item_row(first + 6u, grouped)), feature(item_row(first + 7u, grouped)));
 }
 
-fn store_lse(first: u32, r: Lse4) {
+fn store_lse(first: u32, r: Lse8) {
     for (var j = 0u; j < ITEMS; j++) {
         if first + j < params.count {
-            lse[first + j] = r.value[j];
-            argmax[first + j] = r.best[j];
+            lse[first + j] = r.value[j / 4u][j % 4u];
+            argmax[first + j] = r.best[j / 4u][j % 4u];
         }
     }
 }
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(32, 1, 1)
 fn code_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
     let norm = max_code_norm(li, ITEM_WG);
     if first >= params.count {
         return;
     }
-    store_lse(first, log_sum_exp4(items(first, false), norm, true));
+    store_lse(first, log_sum_exp8(items(first, false), norm, true));
 }
 
-// lse[i], argmax[i] of the grouped pixels (i indexes `pixels`, like keep).
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(32, 1, 1)
 fn pixel_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
     let norm = max_code_norm(li, ITEM_WG);
     if first >= params.count {
         return;
     }
-    store_lse(first, log_sum_exp4(items(first, true), norm, false));
+    store_lse(first, log_sum_exp8(items(first, true), norm, false));
 }
 
 fn store_association(c: u32, k: u32, sum: f32, g: V16) {

@@ -42,6 +42,7 @@ const D: u32 = 16u;
 @group(0) @binding(12) var<storage, read_write> kept: array<atomic<u32>>;
 
 var<workgroup> red: array<array<vec4<f32>, 4>, 256>;
+var<workgroup> red_scalar: array<f32, 256>;
 
 fn fhat(p: u32) -> array<vec4<f32>, 4> {
     let b = p * params.channels + params.offset;
@@ -127,7 +128,7 @@ fn chunk_spread(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation
     let c = wid.x;
     let start = chunks[3u * c + 1u];
     let end = chunks[3u * c + 2u];
-    var v: array<vec4<f32>, 4>;
+    var dist = 0.0;
     if start + li < end {
         let f = fhat(pixels[start + li]);
         let u = centroid(chunks[3u * c]);
@@ -136,11 +137,18 @@ fn chunk_spread(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation
             let d = f[j] - u[j];
             d2 += dot(d, d);
         }
-        v[0].x = sqrt(d2);
+        dist = sqrt(d2);
     }
-    let total = reduce16(li, v);
+    red_scalar[li] = dist;
+    workgroupBarrier();
+    for (var stride = 128u; stride > 0u; stride >>= 1u) {
+        if li < stride {
+            red_scalar[li] += red_scalar[li + stride];
+        }
+        workgroupBarrier();
+    }
     if li == 0u {
-        spread[c] = total[0].x;
+        spread[c] = red_scalar[0];
     }
 }
 
