@@ -25,6 +25,19 @@ pub struct GpuCaps {
     pub timestamps: bool,
 }
 
+impl GpuCaps {
+    /// What the kernels may use on a device created with `features`. `UNILIFT_NO_FLOAT_ATOMICS`
+    /// and `UNILIFT_NO_SUBGROUPS` hide those features (to test the portable variants).
+    pub fn new(features: wgpu::Features) -> GpuCaps {
+        let unset = |name: &str| std::env::var_os(name).is_none();
+        GpuCaps {
+            float_atomics: features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC) && unset("UNILIFT_NO_FLOAT_ATOMICS"),
+            subgroups: features.contains(wgpu::Features::SUBGROUP) && unset("UNILIFT_NO_SUBGROUPS"),
+            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+        }
+    }
+}
+
 #[derive(Clone)]
 pub struct GpuContext {
     pub device: wgpu::Device,
@@ -107,13 +120,7 @@ impl GpuContext {
             | wgpu::Features::TIMESTAMP_QUERY
             | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
         let required_features = available & wanted_features;
-        let caps = GpuCaps {
-            float_atomics: required_features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC)
-                && std::env::var_os("UNILIFT_NO_FLOAT_ATOMICS").is_none(),
-            subgroups: required_features.contains(wgpu::Features::SUBGROUP)
-                && std::env::var_os("UNILIFT_NO_SUBGROUPS").is_none(),
-            timestamps: required_features.contains(wgpu::Features::TIMESTAMP_QUERY),
-        };
+        let caps = GpuCaps::new(required_features);
         let limits = adapter.limits();
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
@@ -145,11 +152,7 @@ impl GpuContext {
                 describe(&info)
             )));
         }
-        let caps = GpuCaps {
-            float_atomics: features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC) && std::env::var_os("UNILIFT_NO_FLOAT_ATOMICS").is_none(),
-            subgroups: features.contains(wgpu::Features::SUBGROUP) && std::env::var_os("UNILIFT_NO_SUBGROUPS").is_none(),
-            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
-        };
+        let caps = GpuCaps::new(features);
         let limits = device.limits();
         Ok(GpuContext { device, queue, info, caps, limits, kernel_cache: Default::default() })
     }

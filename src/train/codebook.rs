@@ -322,7 +322,7 @@ impl CodebookKernels {
         let r = self.dummy();
         let w: [wgpu::Buffer; 5] = std::array::from_fn(|_| self.dummy());
         let b = view_bindings(&params, features, codebook, assoc, [&r, &w[0], &w[1], &w[2], &w[3], &w[4]]);
-        // A workgroup of the per-pixel pass covers 256 pixels (64 threads, four each).
+        // A workgroup of the per-pixel pass covers 256 pixels (32 threads, eight each).
         self.kernels[5].dispatch(ctx, encoder, &b, groups_1d(assoc.count as u32));
         self.kernels[1].dispatch(ctx, encoder, &b, [assoc.num_chunks as u32, 1, 1]);
     }
