@@ -220,24 +220,27 @@ fn store_lse(first: u32, r: Lse8) {
     }
 }
 
-@compute @workgroup_size(32, 1, 1)
-fn code_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+// The per-item pass: feature rows with excluded codes left out of the argmax (code_lse), or the
+// grouped pixels over every code (pixel_lse). Call from the entry point (max_code_norm has
+// barriers).
+fn lse_pass(gid: vec3<u32>, nwg: vec3<u32>, li: u32, grouped: bool) {
     let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
     let norm = max_code_norm(li, ITEM_WG);
     if first >= params.count {
         return;
     }
-    store_lse(first, log_sum_exp8(items(first, false), norm, true));
+    store_lse(first, log_sum_exp8(items(first, grouped), norm, !grouped));
 }
 
 @compute @workgroup_size(32, 1, 1)
+fn code_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    lse_pass(gid, nwg, li, false);
+}
+
+// lse[i], argmax[i] of the grouped pixels (i indexes `pixels`, like keep).
+@compute @workgroup_size(32, 1, 1)
 fn pixel_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
-    let norm = max_code_norm(li, ITEM_WG);
-    if first >= params.count {
-        return;
-    }
-    store_lse(first, log_sum_exp8(items(first, true), norm, false));
+    lse_pass(gid, nwg, li, true);
 }
 
 fn store_association(c: u32, k: u32, sum: f32, g: V16) {
