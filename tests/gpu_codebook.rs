@@ -40,11 +40,14 @@ fn association_and_codebook_gradients_match_reference() {
     let Some(ctx) = common::gpu::context() else { return };
     // Every pixel, 8 codes; then 13 codes (the kernels' blocks of four codes end part-full) with
     // mask 0 left out (the grouped pixels are then fewer than the image's).
-    check_codebook(ctx, 8, None);
-    check_codebook(ctx, 13, Some(0));
+    check_codebook(ctx, 8, None, true);
+    check_codebook(ctx, 13, Some(0), true);
+    // More codes than one round of the association's threads (256 codes a round, the last part-full);
+    // the association only (finite differences over 300 × 16 codebook values would be slow).
+    check_codebook(ctx, 301, None, false);
 }
 
-fn check_codebook(ctx: &unilift::gpu::GpuContext, codes: usize, skip_id: Option<u16>) {
+fn check_codebook(ctx: &unilift::gpu::GpuContext, codes: usize, skip_id: Option<u16>, gradients: bool) {
     let pixels = 300usize;
     let mut rng = rand::rngs::SmallRng::seed_from_u64(4);
     let mask: Vec<u16> = (0..pixels).map(|p| [3u16, 0, 9][(p * 7 / pixels).min(2)]).collect();
@@ -84,6 +87,9 @@ fn check_codebook(ctx: &unilift::gpu::GpuContext, codes: usize, skip_id: Option<
     let err = common::max_abs_diff(&gpu_big, &cpu_big);
     assert!(err < 1e-2 && gpu_big.iter().all(|v| v.is_finite()), "association with large features differs by {err}");
 
+    if !gradients {
+        return;
+    }
     let labels = assign_codes(&gpu_assoc, &layout.areas, codes, true);
     for l1 in [false, true] {
         let weights = CodebookLossWeights { sparsity: 0.3, concentration: 0.7, l1_concentration: l1, skip_agreeing: true };
