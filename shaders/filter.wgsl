@@ -41,41 +41,41 @@ const D: u32 = 16u;
 @group(0) @binding(11) var<storage, read_write> keep: array<u32>;
 @group(0) @binding(12) var<storage, read_write> kept: array<atomic<u32>>;
 
-var<workgroup> red: array<array<vec4<f32>, 4>, 256>;
+var<workgroup> red: array<V16, 256>;
 var<workgroup> red_scalar: array<f32, 256>;
 
-fn fhat(p: u32) -> array<vec4<f32>, 4> {
-    let b = p * params.channels + params.offset;
-    var f: array<vec4<f32>, 4>;
-    var n2 = 0.0;
-    for (var j = 0u; j < 4u; j++) {
-        f[j] = vec4<f32>(features[b + 4u * j], features[b + 4u * j + 1u], features[b + 4u * j + 2u], features[b + 4u * j + 3u]);
-        n2 += dot(f[j], f[j]);
-    }
-    let inv = 1.0 / (sqrt(n2) + 1e-6);
-    for (var j = 0u; j < 4u; j++) {
-        f[j] *= inv;
-    }
-    return f;
+fn load16(b: u32) -> V16 {
+    return V16(
+        vec4<f32>(features[b], features[b + 1u], features[b + 2u], features[b + 3u]),
+        vec4<f32>(features[b + 4u], features[b + 5u], features[b + 6u], features[b + 7u]),
+        vec4<f32>(features[b + 8u], features[b + 9u], features[b + 10u], features[b + 11u]),
+        vec4<f32>(features[b + 12u], features[b + 13u], features[b + 14u], features[b + 15u]),
+    );
 }
 
-fn centroid(m: u32) -> array<vec4<f32>, 4> {
-    var u: array<vec4<f32>, 4>;
-    for (var j = 0u; j < 4u; j++) {
-        let b = m * D + 4u * j;
-        u[j] = vec4<f32>(centroids[b], centroids[b + 1u], centroids[b + 2u], centroids[b + 3u]);
-    }
-    return u;
+// Image pixel p's feature, normalised.
+fn fhat(p: u32) -> V16 {
+    let f = load16(p * params.channels + params.offset);
+    return scale16(f, 1.0 / (sqrt(dot16(f, f)) + 1e-6));
 }
 
-fn reduce16(li: u32, v: array<vec4<f32>, 4>) -> array<vec4<f32>, 4> {
+fn centroid(m: u32) -> V16 {
+    let b = m * D;
+    return V16(
+        vec4<f32>(centroids[b], centroids[b + 1u], centroids[b + 2u], centroids[b + 3u]),
+        vec4<f32>(centroids[b + 4u], centroids[b + 5u], centroids[b + 6u], centroids[b + 7u]),
+        vec4<f32>(centroids[b + 8u], centroids[b + 9u], centroids[b + 10u], centroids[b + 11u]),
+        vec4<f32>(centroids[b + 12u], centroids[b + 13u], centroids[b + 14u], centroids[b + 15u]),
+    );
+}
+
+// Sums v over the 256-thread workgroup (call from uniform control flow).
+fn reduce16(li: u32, v: V16) -> V16 {
     red[li] = v;
     workgroupBarrier();
     for (var stride = 128u; stride > 0u; stride >>= 1u) {
         if li < stride {
-            for (var k = 0u; k < 4u; k++) {
-                red[li][k] += red[li + stride][k];
-            }
+            red[li] = add16(red[li], red[li + stride]);
         }
         workgroupBarrier();
     }
@@ -87,16 +87,17 @@ fn chunk_sums(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     let c = wid.x;
     let start = chunks[3u * c + 1u];
     let end = chunks[3u * c + 2u];
-    var v: array<vec4<f32>, 4>;
+    var v = zero16();
     if start + li < end {
         v = fhat(pixels[start + li]);
     }
     let total = reduce16(li, v);
     if li == 0u {
-        for (var j = 0u; j < 4u; j++) {
-            for (var d = 0u; d < 4u; d++) {
-                part[c * D + 4u * j + d] = total[j][d];
-            }
+        for (var d = 0u; d < 4u; d++) {
+            part[c * D + d] = total.a[d];
+            part[c * D + 4u + d] = total.b[d];
+            part[c * D + 8u + d] = total.c[d];
+            part[c * D + 12u + d] = total.d[d];
         }
     }
 }
@@ -130,14 +131,8 @@ fn chunk_spread(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation
     let end = chunks[3u * c + 2u];
     var dist = 0.0;
     if start + li < end {
-        let f = fhat(pixels[start + li]);
-        let u = centroid(chunks[3u * c]);
-        var d2 = 0.0;
-        for (var j = 0u; j < 4u; j++) {
-            let d = f[j] - u[j];
-            d2 += dot(d, d);
-        }
-        dist = sqrt(d2);
+        let d = sub16(fhat(pixels[start + li]), centroid(chunks[3u * c]));
+        dist = sqrt(dot16(d, d));
     }
     red_scalar[li] = dist;
     workgroupBarrier();
@@ -167,16 +162,6 @@ fn mask_temps(@builtin(global_invocation_id) gid: vec3<u32>) {
     temps[m] = clamp(0.1 * phi, 0.1, 1.0);
 }
 
-fn fhat16(p: u32) -> V16 {
-    let f = fhat(p);
-    return V16(f[0], f[1], f[2], f[3]);
-}
-
-fn centroid16(m: u32) -> V16 {
-    let u = centroid(m);
-    return V16(u[0], u[1], u[2], u[3]);
-}
-
 // Pixel i's W stored (w at its image index, keep at i); returns 1 if kept. i past the end: 0.
 fn store_weight(i: u32, w: f32) -> u32 {
     if i >= params.count {
@@ -198,17 +183,17 @@ fn weights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     }
     let last = params.count - 1u;
     let ii = min(vec4<u32>(first, first + 1u, first + 2u, first + 3u), vec4<u32>(last));
-    let f0 = fhat16(pixels[ii.x]);
-    let f1 = fhat16(pixels[ii.y]);
-    let f2 = fhat16(pixels[ii.z]);
-    let f3 = fhat16(pixels[ii.w]);
+    let f0 = fhat(pixels[ii.x]);
+    let f1 = fhat(pixels[ii.y]);
+    let f2 = fhat(pixels[ii.z]);
+    let f3 = fhat(pixels[ii.w]);
     let own = vec4<u32>(pixel_mask[ii.x], pixel_mask[ii.y], pixel_mask[ii.z], pixel_mask[ii.w]);
     // |f̂·u| ≤ 1 (u is a mean of unit vectors) and temperatures are ≥ 0.1, so every logit lies in
     // [-10, 10]: a fixed shift of 10 can neither overflow nor lose the largest term.
     var sum = vec4<f32>(0.0);
     var own_e = vec4<f32>(0.0);
     for (var m = 0u; m < params.masks; m++) {
-        let u = centroid16(m);
+        let u = centroid(m);
         let e = exp(vec4<f32>(dot16(f0, u), dot16(f1, u), dot16(f2, u), dot16(f3, u)) / temps[m] - 10.0);
         sum += e;
         own_e += select(vec4<f32>(0.0), e, own == vec4<u32>(m));
