@@ -58,9 +58,6 @@ fn add_v_extra(i: u32, v: f32) {
 @group(0) @binding(13) var<storage, read> sample_count: array<u32>;
 @group(0) @binding(14) var<storage, read> cluster_draws: array<u32>;
 
-var<workgroup> red: array<array<vec4<f32>, 4>, 256>;
-var<workgroup> red_scalar: array<f32, 256>;
-
 fn sample_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * 256u;
 }
@@ -72,38 +69,6 @@ fn load4(buf_base: u32, k: u32) -> vec4<f32> {
 fn centroid4(c: u32, k: u32) -> vec4<f32> {
     let b = c * D + 4u * k;
     return vec4<f32>(centroids[b], centroids[b + 1u], centroids[b + 2u], centroids[b + 3u]);
-}
-
-// Sums a 16-vector over the workgroup; every thread gets the total.
-fn reduce16(li: u32, v: array<vec4<f32>, 4>) -> array<vec4<f32>, 4> {
-    red[li] = v;
-    workgroupBarrier();
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
-        if li < stride {
-            for (var k = 0u; k < 4u; k++) {
-                red[li][k] += red[li + stride][k];
-            }
-        }
-        workgroupBarrier();
-    }
-    let total = red[0];
-    workgroupBarrier();
-    return total;
-}
-
-// Sums v over a workgroup of `wg` threads (a power of two ≤ 256); every thread gets the total.
-fn reduce1(li: u32, wg: u32, v: f32) -> f32 {
-    red_scalar[li] = v;
-    workgroupBarrier();
-    for (var stride = wg / 2u; stride > 0u; stride >>= 1u) {
-        if li < stride {
-            red_scalar[li] += red_scalar[li + stride];
-        }
-        workgroupBarrier();
-    }
-    let total = red_scalar[0];
-    workgroupBarrier();
-    return total;
 }
 
 @compute @workgroup_size(256, 1, 1)
@@ -129,34 +94,24 @@ fn centroids_and_temperatures(@builtin(workgroup_id) wid: vec3<u32>, @builtin(lo
     let k = wid.x;
     let lo = cluster_offsets[k];
     let hi = cluster_offsets[k + 1u];
-    var acc: array<vec4<f32>, 4>;
+    var acc = zero16();
     for (var s = lo + li; s < hi; s += 256u) {
-        let w = f32(sample_count[s]);
-        for (var j = 0u; j < 4u; j++) {
-            acc[j] += w * load4(s * D, j);
-        }
+        acc = fma16(acc, f32(sample_count[s]), fhat16(s));
     }
-    let total = reduce16(li, acc);
     let n = f32(cluster_draws[k]);
-    var u: array<vec4<f32>, 4>;
-    for (var j = 0u; j < 4u; j++) {
-        u[j] = total[j] / n;
-    }
+    let u = scale16(sum16(li, 256u, acc), 1.0 / n);
     var spread = 0.0;
     for (var s = lo + li; s < hi; s += 256u) {
-        var d2 = 0.0;
-        for (var j = 0u; j < 4u; j++) {
-            let d = load4(s * D, j) - u[j];
-            d2 += dot(d, d);
-        }
-        spread += f32(sample_count[s]) * sqrt(d2);
+        let d = sub16(fhat16(s), u);
+        spread += f32(sample_count[s]) * sqrt(dot16(d, d));
     }
-    let spread_total = reduce1(li, 256u, spread);
+    let spread_total = sum1(li, 256u, spread);
     if li == 0u {
         for (var j = 0u; j < 4u; j++) {
-            for (var c = 0u; c < 4u; c++) {
-                centroids[k * D + 4u * j + c] = u[j][c];
-            }
+            centroids[k * D + j] = u.a[j];
+            centroids[k * D + 4u + j] = u.b[j];
+            centroids[k * D + 8u + j] = u.c[j];
+            centroids[k * D + 12u + j] = u.d[j];
         }
         phi[k] = clamp(10.0 * spread_total / (n * log(n + 10.0)), 0.5, 1.0);
     }
@@ -226,7 +181,7 @@ fn logits(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     loss += finish_sample(first + 1u, f1, sum.y, w1);
     loss += finish_sample(first + 2u, f2, sum.z, w2);
     loss += finish_sample(first + 3u, f3, sum.w, w3);
-    let total = reduce1(li, 64u, loss);
+    let total = sum1(li, 64u, loss);
     if li == 0u {
         partials[wid.x + wid.y * nwg.x] = total / f32(params.num_clusters);
     }
@@ -243,14 +198,6 @@ fn store_centroid_grad(k: u32, g: V16) {
         centroid_grad[b + 8u + c] = g.c[c];
         centroid_grad[b + 12u + c] = g.d[c];
     }
-}
-
-fn as_array(v: V16) -> array<vec4<f32>, 4> {
-    return array<vec4<f32>, 4>(v.a, v.b, v.c, v.d);
-}
-
-fn as_v16(v: array<vec4<f32>, 4>) -> V16 {
-    return V16(v[0], v[1], v[2], v[3]);
 }
 
 @compute @workgroup_size(256, 1, 1)
@@ -278,10 +225,10 @@ fn centroid_grad_kernel(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_in
         a3 = fma16(a3, w.w, f);
     }
     let scale = inv_phi / f32(params.num_clusters);
-    let t0 = as_v16(reduce16(li, as_array(a0)));
-    let t1 = as_v16(reduce16(li, as_array(a1)));
-    let t2 = as_v16(reduce16(li, as_array(a2)));
-    let t3 = as_v16(reduce16(li, as_array(a3)));
+    let t0 = sum16(li, 256u, a0);
+    let t1 = sum16(li, 256u, a1);
+    let t2 = sum16(li, 256u, a2);
+    let t3 = sum16(li, 256u, a3);
     if li == 0u {
         store_centroid_grad(ks.x, scale16(t0, scale.x));
         store_centroid_grad(ks.y, scale16(t1, scale.y));

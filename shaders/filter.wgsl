@@ -41,8 +41,6 @@ const D: u32 = 16u;
 @group(0) @binding(11) var<storage, read_write> keep: array<u32>;
 @group(0) @binding(12) var<storage, read_write> kept: array<atomic<u32>>;
 
-var<workgroup> red: array<V16, 256>;
-var<workgroup> red_scalar: array<f32, 256>;
 
 fn load16(b: u32) -> V16 {
     return V16(
@@ -69,19 +67,6 @@ fn centroid(m: u32) -> V16 {
     );
 }
 
-// Sums v over the 256-thread workgroup (call from uniform control flow).
-fn reduce16(li: u32, v: V16) -> V16 {
-    red[li] = v;
-    workgroupBarrier();
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
-        if li < stride {
-            red[li] = add16(red[li], red[li + stride]);
-        }
-        workgroupBarrier();
-    }
-    return red[0];
-}
-
 @compute @workgroup_size(256, 1, 1)
 fn chunk_sums(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
     let c = wid.x;
@@ -91,7 +76,7 @@ fn chunk_sums(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     if start + li < end {
         v = fhat(pixels[start + li]);
     }
-    let total = reduce16(li, v);
+    let total = sum16(li, 256u, v);
     if li == 0u {
         for (var d = 0u; d < 4u; d++) {
             part[c * D + d] = total.a[d];
@@ -134,16 +119,9 @@ fn chunk_spread(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation
         let d = sub16(fhat(pixels[start + li]), centroid(chunks[3u * c]));
         dist = sqrt(dot16(d, d));
     }
-    red_scalar[li] = dist;
-    workgroupBarrier();
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
-        if li < stride {
-            red_scalar[li] += red_scalar[li + stride];
-        }
-        workgroupBarrier();
-    }
+    let total = sum1(li, 256u, dist);
     if li == 0u {
-        spread[c] = red_scalar[0];
+        spread[c] = total;
     }
 }
 

@@ -1,6 +1,7 @@
 // 16-d vectors (one instance-feature level) as four named vec4, with the few operations the
-// segmentation kernels need. Prepended to codebook.wgsl, contrastive.wgsl and filter.wgsl.
-// Reads and writes nothing; no entry points.
+// segmentation kernels need, and workgroup sums of them. Prepended to codebook.wgsl,
+// contrastive.wgsl and filter.wgsl.
+// Reads and writes only its own workgroup arrays (sum16, sum1); no entry points.
 // Why a struct and not array<f32, 16>: CPU drivers (lavapipe) turn loop-indexed private arrays
 // into per-lane memory gathers; named fields stay in registers.
 
@@ -34,4 +35,38 @@ fn zero16() -> V16 {
 // x + s·y
 fn fma16(x: V16, s: f32, y: V16) -> V16 {
     return V16(x.a + s * y.a, x.b + s * y.b, x.c + s * y.c, x.d + s * y.d);
+}
+
+var<workgroup> sum16_scratch: array<V16, 256>;
+var<workgroup> sum1_scratch: array<f32, 256>;
+
+// Sums v over a workgroup of `wg` threads (a power of two ≤ 256); every thread gets the total.
+// Call from uniform control flow; back-to-back calls are safe (a barrier ends each).
+fn sum16(li: u32, wg: u32, v: V16) -> V16 {
+    sum16_scratch[li] = v;
+    workgroupBarrier();
+    for (var stride = wg / 2u; stride > 0u; stride >>= 1u) {
+        if li < stride {
+            sum16_scratch[li] = add16(sum16_scratch[li], sum16_scratch[li + stride]);
+        }
+        workgroupBarrier();
+    }
+    let total = sum16_scratch[0];
+    workgroupBarrier();
+    return total;
+}
+
+// The same for one float.
+fn sum1(li: u32, wg: u32, v: f32) -> f32 {
+    sum1_scratch[li] = v;
+    workgroupBarrier();
+    for (var stride = wg / 2u; stride > 0u; stride >>= 1u) {
+        if li < stride {
+            sum1_scratch[li] += sum1_scratch[li + stride];
+        }
+        workgroupBarrier();
+    }
+    let total = sum1_scratch[0];
+    workgroupBarrier();
+    return total;
 }
