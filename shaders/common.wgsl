@@ -23,7 +23,8 @@ struct RenderUniforms {
     image: vec4<u32>,
     // Background colour (rgb).
     background: vec4<f32>,
-    // num_gaussians, active SH degree, feature gradients reach geometry (0/1), unused.
+    // num_gaussians, active SH degree, feature gradients reach geometry (0/1), first tile of the
+    // forward blend (x | y << 16; 0 = the whole grid).
     counts: vec4<u32>,
 }
 

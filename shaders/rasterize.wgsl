@@ -6,6 +6,8 @@
 //         (position in the tile's list just past the last contributor, for the backward pass),
 //         out_dominant[pixels] (the Gaussian with the largest blending weight α·T, or 0xffffffff:
 //         the viewer tints a selection per pixel from it without rendering again).
+//         uniforms.counts.w offsets the tile grid (one tile re-blended with the extra channels
+//         for a viewer pick).
 // Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels of a column of an
 //         8x4 block (tile_layout.wgsl), kept in separate variables (CPU drivers turn
 //         loop-indexed private arrays into gathers). Gaussians are staged through workgroup
@@ -137,7 +139,9 @@ fn store_pixel(q: Pixel, xy: vec2<u32>) {
 }
 
 @compute @workgroup_size(64, 1, 1)
-fn rasterize(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+fn rasterize(@builtin(workgroup_id) wg_in: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    // counts.w: the first tile (x | y << 16); 0 for whole frames, a tile for one-tile re-blends.
+    let wg = wg_in + vec3<u32>(u.counts.w & 0xffffu, u.counts.w >> 16u, 0u);
     let tile = wg.y * u.image.z + wg.x;
     let start = ranges[2u * tile];
     let end = ranges[2u * tile + 1u];

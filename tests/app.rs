@@ -187,6 +187,16 @@ fn pause_resume_and_stop_through_the_channel() {
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > paused_at)));
     assert!(h.app.session.as_ref().unwrap().editor.is_none(), "no editing while training runs");
 
+    // Yielding to the viewer: still running, but no steps until it ends.
+    h.app.send(Command::YieldToViewer(true));
+    h.run_until(Duration::from_millis(300), TICK, |_| false);
+    let yielded_at = h.app.session.as_ref().unwrap().iteration();
+    h.run_until(Duration::from_millis(500), TICK, |_| false);
+    assert_eq!(h.app.session.as_ref().unwrap().iteration(), yielded_at);
+    assert_eq!(state(&h), Some(RunState::Running));
+    h.app.send(Command::YieldToViewer(false));
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > yielded_at)));
+
     // A click while training runs pauses it, and the click is answered on the paused model.
     h.settle(TIMEOUT);
     let info = h.app.viewport_info().unwrap();
@@ -203,6 +213,42 @@ fn pause_resume_and_stop_through_the_channel() {
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Running && s.editor.is_none())));
     h.app.send(Command::Stop);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Stopped)));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn resume_trains_on_the_edited_model() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("resume-edits");
+    let scene = tiny_scene(&dir);
+    let mut o = AppOptions { autostart: false, ..options(100_000) };
+    // No densification: the Gaussian count only changes by the edit.
+    o.config.densify_until = 0;
+    let mut h = Harness::new(gpu, 640, 480, o);
+    let source = h.app.scene_source(scene);
+    h.app.open(source);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Ready)));
+    h.app.send(Command::Start);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() >= 3)));
+    h.app.send(Command::Pause);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.editor.is_some())));
+    let before = h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap().params.count;
+    // Delete the first tenth of the Gaussians.
+    let session = h.app.session.as_mut().unwrap();
+    session.editor.as_mut().unwrap().set_selection(unilift::edit::selection::Selection::range(0, before / 10));
+    let status = session.edit(unilift::app::window::EditAction::Delete).unwrap_or_default();
+    assert!(!status.starts_with("cannot"), "{status}");
+    let edited = before - before / 10;
+    assert_eq!(session.editor.as_ref().unwrap().cloud().len(), edited);
+    let paused_at = session.iteration();
+    h.app.send(Command::Resume);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Running && s.iteration() > paused_at + 2)));
+    // Training went on from the edited model: its snapshots have the edited count.
+    h.app.send(Command::Pause);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.snapshot.as_ref().is_some_and(|p| p.iteration > paused_at))));
+    let snapshot = h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap();
+    assert_eq!(snapshot.params.count, edited, "training resumed from the model before the edit");
+    assert!(snapshot.params.groups.iter().all(|g| g.iter().all(|v| v.is_finite())));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -165,3 +165,46 @@ fn feature_gradients_match_the_reference_on_a_stress_scene() {
     assert!(want.iter().any(|v| v.abs() > 1e-3), "the directional derivatives are all ~0: degenerate scene");
     assert!(err <= 2e-3, "feature gradients differ from the reference by {err:.3e}\n gpu {got:?}\n ref {want:?}");
 }
+
+/// The viewer's colour frames skip the extra channels; a pick re-blends one tile with them.
+#[test]
+fn colour_frames_and_one_tile_reblend_match_the_full_forward() {
+    use unilift::render::{GpuGaussians, Rasterizer};
+    let Some(ctx) = common::gpu::context() else { return };
+    let c = 16;
+    let scene = random_scene(23, 400, 3, c, SceneKind::Stress);
+    let full_settings = common::gpu::settings(scene.active_sh_degree, scene.background, false);
+    let full = common::gpu::render(ctx, &scene.cloud, &scene.camera, &full_settings);
+    let model = GpuGaussians::upload(ctx, &scene.cloud).unwrap();
+    let mut r = Rasterizer::new(ctx, c);
+    let colour = unilift::render::RenderSettings { blend_extra: false, ..full_settings };
+    r.forward(&model, &scene.camera, &colour).unwrap();
+    assert!(!r.extra_blended());
+    let frame = r.read_frame().unwrap();
+    assert!(frame.extra.is_empty(), "a colour frame reads no extra channels");
+    for (name, a, b) in [("rgb", &frame.rgb, &full.rgb), ("alpha", &frame.alpha, &full.alpha), ("depth", &frame.depth, &full.depth)] {
+        let worst = a.iter().zip(b.iter()).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-6, "{name} of the colour frame differs by {worst}");
+    }
+    assert_eq!(frame.dominant, full.dominant);
+    // A pixel inside the second tile row and column: only its 16x16 tile gets the channels.
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let (x, y) = (21u32.min(frame.width - 1), 19u32.min(frame.height - 1));
+    r.blend_extra_at(&model, x, y);
+    let extra = unilift::gpu::kernel::read_f32(ctx, &r.outputs().extra, w * h * c).unwrap();
+    let tile = (x as usize / 16, y as usize / 16);
+    let mut compared = 0;
+    for py in tile.1 * 16..((tile.1 + 1) * 16).min(h) {
+        for px in tile.0 * 16..((tile.0 + 1) * 16).min(w) {
+            for k in 0..c {
+                let i = (py * w + px) * c + k;
+                assert!((extra[i] - full.extra[i]).abs() <= 1e-5, "pixel ({px}, {py}) channel {k}: {} vs {}", extra[i], full.extra[i]);
+                compared += (full.extra[i] != 0.0) as usize;
+            }
+        }
+    }
+    assert!(compared > 0, "the tile shows no features: pick another pixel");
+    // Every other tile was left alone (its channels were never written since the buffers were made).
+    let outside = (0..w * h).filter(|&p| (p % w / 16, p / w / 16) != tile).any(|p| (0..c).any(|k| extra[p * c + k] != 0.0 && extra[p * c + k] == full.extra[p * c + k]));
+    assert!(!outside, "a colour frame plus one re-blended tile wrote features outside that tile");
+}

@@ -11,6 +11,7 @@
 pub mod click_bench;
 pub mod editor;
 pub mod gizmo;
+pub mod navigation_bench;
 pub mod offscreen;
 mod panels;
 pub mod recent;

@@ -329,7 +329,8 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                     ui.label(v);
                     ui.end_row();
                 };
-                row(ui, "it/s", format!("{:.2}", stats.iterations_per_second));
+                let rate = if session.yielding { "waiting while the camera moves".to_string() } else { format!("{:.2}", stats.iterations_per_second) };
+                row(ui, "it/s", rate);
                 let gaussians = session.snapshot.as_ref().map(|s| s.params.count).unwrap_or(0).max(stats.num_gaussians);
                 row(ui, "Gaussians", gaussians.to_string());
                 row(ui, "loss", format!("{:.4}", stats.loss));
@@ -353,7 +354,7 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                         actions.push(Action::Command(Command::Pause));
                     }
                 } else if ui
-                    .add_enabled(state == RunState::Paused, egui::Button::new(if session.has_unsaved_edits() { "Resume (drops the edits)" } else { "Resume" }))
+                    .add_enabled(state == RunState::Paused, egui::Button::new(if session.editor.as_ref().is_some_and(|e| e.can_undo()) { "Resume with the edits" } else { "Resume" }))
                     .clicked()
                 {
                     actions.push(Action::Command(Command::Resume));
@@ -428,6 +429,9 @@ fn camera_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOp
                 }
             });
         });
+        ui.checkbox(&mut options.yield_training, "smooth navigation").on_hover_text(
+            "while the camera moves, training waits if this GPU cannot render a frame and take a training step within 100 ms",
+        );
         if ui.button("Reset view").clicked() {
             session.reset_view();
         }

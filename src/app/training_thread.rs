@@ -56,6 +56,11 @@ pub enum Command {
     /// Writes the current model as a PLY file.
     Export(PathBuf),
     SetIterations(u32),
+    /// Training goes on from this model (the viewer's edits, sent before `Resume`).
+    ReplaceModel(Arc<FlatParams>),
+    /// While true, a running session takes no steps (it stays `Running`): the viewer asks for
+    /// this while the camera moves on a GPU too slow for a frame and a step in 100 ms.
+    YieldToViewer(bool),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -92,6 +97,8 @@ pub struct Stats {
     pub psnr: f64,
     pub num_gaussians: usize,
     pub iterations_per_second: f64,
+    /// Wall time of this step, in ms.
+    pub step_ms: f64,
 }
 
 #[derive(Clone, Debug)]
@@ -275,6 +282,8 @@ struct Worker {
     eval_every: u32,
     last_snapshot: Instant,
     rate: RateMeter,
+    /// `Command::YieldToViewer`.
+    yielding: bool,
 }
 
 /// Loads the source, reports what it found, and sends the first snapshot.
@@ -311,7 +320,7 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
         }
     };
     out.send(Message::Loaded(Arc::new(loaded)));
-    let mut worker = Worker { gpu: gpu.clone(), job, state: RunState::Ready, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default() };
+    let mut worker = Worker { gpu: gpu.clone(), job, state: RunState::Ready, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false };
     if matches!(worker.job, Job::View { .. }) {
         worker.state = RunState::ViewOnly;
     }
@@ -345,8 +354,8 @@ fn run_scene_views(model: &Path) -> (Vec<ImageView>, Vec<ImageView>, Vec<String>
 impl Worker {
     fn run(&mut self, commands: &Receiver<Command>, out: &Outbox) {
         loop {
-            // Block while idle; between steps only look.
-            let command = if self.state == RunState::Running {
+            // Block while idle or yielding; between steps only look.
+            let command = if self.state == RunState::Running && !self.yielding {
                 match commands.try_recv() {
                     Ok(c) => Some(c),
                     Err(TryRecvError::Empty) => None,
@@ -392,6 +401,21 @@ impl Worker {
             Command::Stop if trains && matches!(self.state, RunState::Ready | RunState::Running | RunState::Paused) => {
                 self.set_state(RunState::Stopped, out);
                 self.snapshot(out)?;
+            }
+            Command::ReplaceModel(params) => {
+                let Job::Train { trainer, .. } = &mut self.job else {
+                    bail!("this model is not being trained: nothing to continue from the edits");
+                };
+                trainer.replace_params(&params)?;
+                // The viewer sees the model it will now watch train.
+                self.snapshot(out)?;
+            }
+            Command::YieldToViewer(on) => {
+                if self.yielding && !on {
+                    // The pause is not training speed.
+                    self.rate.restart();
+                }
+                self.yielding = on;
             }
             Command::SetIterations(n) => {
                 if let Job::Train { trainer, config, .. } = &mut self.job {
@@ -442,7 +466,9 @@ impl Worker {
             out.send(Message::Finished { iteration });
             return Ok(());
         }
+        let started = Instant::now();
         let stats = trainer.step()?;
+        let step_ms = started.elapsed().as_secs_f64() * 1e3;
         let rate = self.rate.tick(stats.step);
         out.send(Message::Stats(Stats {
             iteration: stats.step,
@@ -450,6 +476,7 @@ impl Worker {
             psnr: stats.loss.psnr(),
             num_gaussians: stats.num_gaussians,
             iterations_per_second: rate,
+            step_ms,
         }));
         let eval_due = self.eval_every > 0 && !test.is_empty() && stats.step % self.eval_every == 0;
         if eval_due {
@@ -525,6 +552,11 @@ struct RateMeter {
 }
 
 impl RateMeter {
+    /// Starts a new window at the next tick, keeping the last rate until then.
+    fn restart(&mut self) {
+        self.window_start = None;
+    }
+
     fn tick(&mut self, step: u32) -> f64 {
         let now = Instant::now();
         match self.window_start {

@@ -333,8 +333,8 @@ impl Worker {
             let (new_model, new_overlay, new_request, new_selection, picks) = new_model;
             // Picks first: they refer to the frame on screen, which the next render replaces.
             for (ticket, x, y) in picks {
-                let picked = match (rasterizer.as_ref(), rendered_size) {
-                    (Some(r), Some(size)) => self.pick(r, size, ticket, x, y),
+                let picked = match (rasterizer.as_mut(), rendered_size, model.as_ref()) {
+                    (Some(r), Some(size), Some((_, m))) => self.pick(r, m, size, ticket, x, y),
                     _ => Ok(Picked { ticket, features: Vec::new(), alpha: 0.0 }),
                 };
                 match picked {
@@ -447,10 +447,14 @@ impl Worker {
         (self.repaint)();
     }
 
-    /// Copies one pixel's extra channels and transmittance out of the last frame's outputs.
-    fn pick(&self, r: &Rasterizer, (w, h): (u32, u32), ticket: u64, x: u32, y: u32) -> Result<Picked, GpuError> {
+    /// Copies one pixel's extra channels and transmittance out of the last frame's outputs
+    /// (a colour frame has no extra channels: its tile is blended again with them first).
+    fn pick(&self, r: &mut Rasterizer, model: &GpuGaussians, (w, h): (u32, u32), ticket: u64, x: u32, y: u32) -> Result<Picked, GpuError> {
         if x >= w || y >= h {
             return Ok(Picked { ticket, features: Vec::new(), alpha: 0.0 });
+        }
+        if model.extra_channels == r.extra_channels() {
+            r.blend_extra_at(model, x, y);
         }
         let pixel = (y * w + x) as u64;
         let channels = r.extra_channels() as u64;
@@ -693,7 +697,7 @@ impl FeatureState {
     /// Uploads what `req.mode` needs and returns the mode to present (colour, with a note,
     /// when the model or view lacks what the feature mode needs).
     fn prepare(&mut self, gpu: &GpuContext, r: &Rasterizer, params: Option<&FlatParams>, req: &RenderRequest, note: &mut Option<String>) -> Result<Mode, GpuError> {
-        if !matches!(req.mode, Mode::Ids | Mode::Pca | Mode::Uncertainty) {
+        if !req.mode.needs_features() {
             return Ok(req.mode);
         }
         let channels = r.extra_channels();

@@ -34,6 +34,8 @@ pub struct AppOptions {
     /// Longer side of the viewport render in free-camera mode, in pixels.
     pub max_side: u32,
     pub mode: Mode,
+    /// Training waits while the camera moves if the GPU cannot do a frame and a step in 100 ms.
+    pub yield_training: bool,
 }
 
 impl Default for AppOptions {
@@ -41,15 +43,20 @@ impl Default for AppOptions {
         // The codebook terms on 16k sampled pixels per view instead of all: the viewer trains
         // interactively on slow (CPU) GPUs; `unilift train` keeps the released default (all).
         let config = TrainConfig { codebook_pixels: APP_CODEBOOK_PIXELS, ..TrainConfig::default() };
-        AppOptions { load: LoadOptions::default(), config, autostart: true, eval_every: 200, max_side: 512, mode: Mode::Rgb }
+        AppOptions { load: LoadOptions::default(), config, autostart: true, eval_every: 200, max_side: 512, mode: Mode::Rgb, yield_training: true }
     }
 }
 
 /// `TrainConfig::codebook_pixels` of scenes the viewer trains.
 pub const APP_CODEBOOK_PIXELS: usize = 16384;
 
-/// How long after the last camera motion the viewport renders at half resolution.
+/// How long after the last camera motion counts as moving (interactive frames).
 const INTERACTIVE_SECONDS: f64 = 0.3;
+
+/// A frame time that still feels interactive (10 fps). While the camera moves: training waits
+/// if a frame plus a step would not fit in it, and the view renders at half resolution if a
+/// full-resolution frame alone does not.
+const INTERACTIVE_FRAME_MS: f64 = 100.0;
 
 /// Longest delay between a training message and the UI frame that shows it.
 const TRAINING_REPAINT: Duration = Duration::from_millis(250);
@@ -142,6 +149,10 @@ pub struct Session {
     pub target_iterations: u32,
     /// egui time of the last camera motion (interactive resolution).
     last_motion: Option<f64>,
+    /// Smoothed time of a full-resolution free-camera frame, and its size.
+    full_frame: Option<((u32, u32), f64)>,
+    /// Training was asked to wait for the viewport (`Command::YieldToViewer`).
+    pub yielding: bool,
     gt_textures: HashMap<ViewRef, egui::TextureHandle>,
     /// Selection and edits; exists whenever training is not running (see `pump`).
     pub editor: Option<Editor>,
@@ -164,6 +175,12 @@ pub struct Session {
 
 impl Session {
     pub fn send(&self, command: Command) {
+        // Training resumes from the edited model: the edits go first.
+        if command == Command::Resume && self.source.trains() {
+            if let Some(editor) = self.editor.as_ref().filter(|e| e.can_undo()) {
+                self.training.send(Command::ReplaceModel(editor.flat()));
+            }
+        }
         self.training.send(command);
     }
 
@@ -459,6 +476,8 @@ impl ViewerApp {
             unsaved: false,
             target_iterations,
             last_motion: None,
+            full_frame: None,
+            yielding: false,
             gt_textures: HashMap::new(),
             editor: None,
             level: MaskLevel::Object,
@@ -603,7 +622,7 @@ impl ViewerApp {
                     session.state = state;
                     session.viewport.share_gpu(state == RunState::Running);
                     if state == RunState::Running && session.editor.take().is_some() {
-                        // Training goes on from its own model: edits made while paused are gone.
+                        // Training goes on from the snapshot the edits (if any) were sent as.
                         session.shown = None;
                         if let Some(s) = &session.snapshot {
                             session.viewport.set_model(s.params.clone());
@@ -717,7 +736,7 @@ impl ViewerApp {
             ui.centered_and_justified(|ui| ui.label(text));
             return;
         };
-        let settings = RenderSettings { background: snapshot.background, sh_degree: snapshot.sh_degree, feature_geometry: false };
+        let settings = RenderSettings { background: snapshot.background, sh_degree: snapshot.sh_degree, feature_geometry: false, blend_extra: mode.needs_features() };
         let avail = ui.available_rect_before_wrap();
         let response = ui.allocate_rect(avail, egui::Sense::click_and_drag());
         let now = ui.input(|i| i.time);
@@ -754,6 +773,7 @@ impl ViewerApp {
             ctx.request_repaint_after(Duration::from_secs_f64(INTERACTIVE_SECONDS + 0.02));
         }
 
+        let moving = session.last_motion.is_some_and(|t| now - t < INTERACTIVE_SECONDS);
         // With a snapped camera: the render at the photo's resolution, the photo beside it.
         let snapped = session.snapped.and_then(|r| session.view(r).map(|v| (r, v.camera.clone())));
         let (camera, render_rect, gt_rect) = match &snapped {
@@ -763,9 +783,11 @@ impl ViewerApp {
                 (cam.clone(), fit(half, aspect), Some(fit(half.translate(egui::vec2(half.width(), 0.0)), aspect)))
             }
             None => {
-                // Half resolution while the camera moves: frames come about twice as often.
-                let moving = session.last_motion.is_some_and(|t| now - t < INTERACTIVE_SECONDS);
-                let (w, h) = free_size(if moving { (max_side / 2).max(64) } else { max_side });
+                // Half resolution while the camera moves, if full-resolution frames are too
+                // slow for that: then they come about three times as often.
+                let full = free_size(max_side);
+                let slow = session.full_frame.is_some_and(|(size, ms)| size == full && ms > INTERACTIVE_FRAME_MS);
+                let (w, h) = if moving && slow { free_size((max_side / 2).max(64)) } else { full };
                 let Some(cam) = session.camera.as_ref().map(|c| c.camera(w, h)) else { return };
                 (cam, avail, None)
             }
@@ -775,6 +797,17 @@ impl ViewerApp {
         session.viewport.request(RenderRequest { camera, mode, settings, features, mask });
 
         let info = session.viewport.info();
+        if snapped.is_none() && info.frames > 0 && (info.width, info.height) == free_size(max_side) {
+            session.full_frame = Some(((info.width, info.height), info.frame_ms));
+        }
+        // Frames first while the camera moves, on a GPU too slow for a frame and a step at 10 fps.
+        let step_ms = session.stats.map_or(0.0, |s| s.step_ms);
+        let frame_ms = session.full_frame.map_or(info.frame_ms, |f| f.1);
+        let yield_now = moving && self.options.yield_training && session.state == RunState::Running && frame_ms + step_ms > INTERACTIVE_FRAME_MS;
+        if yield_now != session.yielding {
+            session.yielding = yield_now;
+            session.send(Command::YieldToViewer(yield_now));
+        }
         let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
         if info.frames > 0 {
             let rect = fit(render_rect, info.width as f32 / info.height.max(1) as f32);

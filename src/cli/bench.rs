@@ -47,6 +47,18 @@ pub struct BenchArgs {
     pub click_gaussians: usize,
     #[arg(long, default_value_t = 512)]
     pub click_size: u32,
+    /// Only time the viewport while training runs (needs the `gui` feature): the app trains the
+    /// demo scene from `--navigate-gaussians` points while the mouse orbits the camera at max
+    /// side `--navigate-size`; with training yielding to the viewport and without.
+    #[arg(long)]
+    pub navigate: bool,
+    #[arg(long, default_value_t = 100_000)]
+    pub navigate_gaussians: usize,
+    #[arg(long, default_value_t = 512)]
+    pub navigate_size: u32,
+    /// Seconds with the camera still, then as many orbiting.
+    #[arg(long, default_value_t = 10.0)]
+    pub navigate_seconds: f64,
 }
 
 /// A camera at distance 4 looking at the origin down +z.
@@ -144,6 +156,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     if args.click {
         return click(&ctx, args);
     }
+    if args.navigate {
+        return navigate(&ctx, args);
+    }
     println!("| Gaussians | image | C | intersections | forward ms | forward+backward ms |");
     println!("|---:|---:|---:|---:|---:|---:|");
     for &n in &args.gaussians {
@@ -191,6 +206,45 @@ fn click(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
         t.gaussians, t.width, t.height, t.pick_ms, t.frame_ms, t.total_ms, t.exact_ms, t.render_ms
     );
     Ok(())
+}
+
+#[cfg(feature = "gui")]
+fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
+    let mut rows = Vec::new();
+    use crate::app::navigation_bench::{time_navigation, Training};
+    for training in [Training::Yields, Training::Competes, Training::Paused] {
+        rows.push((training, time_navigation(ctx, args.navigate_gaussians, args.navigate_size, args.navigate_seconds, training)?));
+    }
+    println!("| viewport while training (demo scene, 16 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (training, t) in rows {
+        println!(
+            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {} of {} | {:.2} | {:.0} | {:.0} |",
+            match training {
+                Training::Yields => "training waits while the camera moves (default)",
+                Training::Competes => "training never waits",
+                Training::Paused => "training paused",
+            },
+            t.gaussians,
+            t.width,
+            t.height,
+            t.idle_its,
+            t.fps,
+            t.median_interval_ms,
+            t.p90_interval_ms,
+            t.reduced_frames,
+            t.frames,
+            t.orbit_its,
+            t.render_ms,
+            t.paint_ms
+        );
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "gui"))]
+fn navigate(_: &GpuContext, _: &BenchArgs) -> anyhow::Result<()> {
+    anyhow::bail!("--navigate times the viewer: build with the `gui` feature")
 }
 
 #[cfg(not(feature = "gui"))]

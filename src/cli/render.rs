@@ -35,6 +35,13 @@ pub enum Mode {
     Uncertainty,
 }
 
+impl Mode {
+    /// Whether the mode reads the rendered extra channels (instance features).
+    pub fn needs_features(self) -> bool {
+        matches!(self, Mode::Ids | Mode::Pca | Mode::Uncertainty)
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum LevelArg {
     Object,
@@ -147,10 +154,15 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     let ctx = super::gpu(args.adapter.as_deref())?;
     let model = GpuGaussians::upload(&ctx, &cloud)?;
     let mut rasterizer = Rasterizer::new(&ctx, cloud.extra_channels);
-    let settings = RenderSettings { background: [args.background[0], args.background[1], args.background[2]], sh_degree: cloud.sh_degree, feature_geometry: false };
+    let settings = RenderSettings {
+        background: [args.background[0], args.background[1], args.background[2]],
+        sh_degree: cloud.sh_degree,
+        feature_geometry: false,
+        blend_extra: args.mode.needs_features(),
+    };
     let bar = indicatif::ProgressBar::new(views.len() as u64);
     let features = match args.mode {
-        Mode::Ids | Mode::Pca | Mode::Uncertainty => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level(), args.min_usage)?),
+        m if m.needs_features() => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level(), args.min_usage)?),
         _ => None,
     };
     for view in views {

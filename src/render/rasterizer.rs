@@ -55,11 +55,15 @@ pub struct RenderSettings {
     pub sh_degree: u32,
     /// Whether gradients of the extra channels reach opacity and geometry (backward only).
     pub feature_geometry: bool,
+    /// Blend the extra channels (off: colour, depth, transmittance and the dominant Gaussian
+    /// only, about half the blending work; the extra image is then stale). The viewer turns it
+    /// off for colour frames and re-blends one tile when it needs a pixel's features.
+    pub blend_extra: bool,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { background: [0.0; 3], sh_degree: 3, feature_geometry: false }
+        RenderSettings { background: [0.0; 3], sh_degree: 3, feature_geometry: false, blend_extra: true }
     }
 }
 
@@ -163,6 +167,8 @@ struct Kernels {
     clear_ranges: Arc<Kernel>,
     tile_ranges: Arc<Kernel>,
     rasterize: Arc<Kernel>,
+    /// The forward blend without extra channels (`RenderSettings::blend_extra` off).
+    rasterize_colour: Arc<Kernel>,
     rasterize_backward: Arc<Kernel>,
     /// The variant where feature gradients also reach opacity and the 2-D geometry.
     rasterize_backward_geometry: Arc<Kernel>,
@@ -203,7 +209,11 @@ impl Kernels {
             flags.push("SUBGROUPS");
         }
         let raster_flags: Vec<&str> = flags.iter().copied().filter(|f| *f == "SUBGROUPS").collect();
-        let raster_src = preprocess(&with_tile_layout(include_str!("../../shaders/rasterize.wgsl")), &raster_flags, &values);
+        let raster_template = with_tile_layout(include_str!("../../shaders/rasterize.wgsl"));
+        let raster_src = preprocess(&raster_template, &raster_flags, &values);
+        let colour_values = [("C", "0".to_string()), ("C_ALLOC", "1".to_string()), ("C4", "0".to_string()), ("C4_ALLOC", "1".to_string())];
+        let colour_src = preprocess(&raster_template, &raster_flags, &colour_values);
+        let raster_bindings = [U, R, R, R, R, W, W, W, W, W, W];
         let bwd_template = with_tile_layout(include_str!("../../shaders/rasterize_backward.wgsl"));
         let bwd_src = preprocess(&bwd_template, &flags, &values);
         let geometry_flags: Vec<&str> = flags.iter().copied().chain(["FEATURE_GEOMETRY"]).collect();
@@ -217,7 +227,8 @@ impl Kernels {
             emit: Kernel::get(ctx, "tiles", &tiles_src, "emit", &tiles_bindings),
             clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
             tile_ranges: Kernel::get(ctx, "tiles", &tiles_src, "tile_ranges", &tiles_bindings),
-            rasterize: Kernel::get(ctx, &format!("rasterize_c{c}_{}", raster_flags.join("_")), &raster_src, "rasterize", &[U, R, R, R, R, W, W, W, W, W, W]),
+            rasterize: Kernel::get(ctx, &format!("rasterize_c{c}_{}", raster_flags.join("_")), &raster_src, "rasterize", &raster_bindings),
+            rasterize_colour: Kernel::get(ctx, &format!("rasterize_c0_{}", raster_flags.join("_")), &colour_src, "rasterize", &raster_bindings),
             rasterize_backward: Kernel::get(ctx, &format!("rasterize_backward_c{c}_{}", flags.join("_")), &bwd_src, "rasterize_backward", &bwd_bindings),
             rasterize_backward_geometry: Kernel::get(
                 ctx,
@@ -266,6 +277,8 @@ pub struct Rasterizer {
     last: FrameStats,
     /// `RenderSettings::feature_geometry` of the last forward (picks the backward variant).
     last_feature_geometry: bool,
+    /// Whether the last forward blended the extra channels.
+    last_blend_extra: bool,
 }
 
 impl Rasterizer {
@@ -300,6 +313,7 @@ impl Rasterizer {
             out_dominant: Scratch::new(ctx, "dominant Gaussian image"),
             last: FrameStats::default(),
             last_feature_geometry: false,
+            last_blend_extra: false,
         }
     }
 
@@ -350,7 +364,6 @@ impl Rasterizer {
         let mut bin = BinParams { num_gaussians: n as u32, num_intersections: 0, tiles_x, tiles_y };
         ctx.queue.write_buffer(&self.bin_params, 0, bytemuck::bytes_of(&bin));
 
-        let p = |g: ParamGroup| model.buffer(g);
         let mut timer = StageTimer::from_env();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         timer.mark(&ctx, &mut encoder, "start");
@@ -410,15 +423,28 @@ impl Rasterizer {
         timer.mark(&ctx, &mut encoder, "tile sort");
         self.kernels.clear_ranges.dispatch_1d(&ctx, &mut encoder, &b, 2 * tiles as u32);
         self.kernels.tile_ranges.dispatch_1d(&ctx, &mut encoder, &b, m);
-        self.kernels.rasterize.dispatch(
-            &ctx,
-            &mut encoder,
+        let blend_extra = settings.blend_extra && c > 0;
+        self.blend(&mut encoder, model, blend_extra, [tiles_x, tiles_y, 1]);
+        timer.mark(&ctx, &mut encoder, "ranges+rasterize");
+        timer.report();
+        ctx.queue.submit([encoder.finish()]);
+        self.last = FrameStats { width: cam.width, height: cam.height, num_gaussians: n as u32, num_intersections: m };
+        self.last_feature_geometry = settings.feature_geometry;
+        self.last_blend_extra = blend_extra;
+        Ok(self.last)
+    }
+
+    fn blend(&self, encoder: &mut wgpu::CommandEncoder, model: &GpuGaussians, extra: bool, groups: [u32; 3]) {
+        let kernel = if extra { &self.kernels.rasterize } else { &self.kernels.rasterize_colour };
+        kernel.dispatch(
+            &self.ctx,
+            encoder,
             &[
                 &self.uniforms,
                 &self.splats.buffer,
                 &self.isect_ids.buffer,
                 &self.ranges.buffer,
-                p(ParamGroup::Extra),
+                model.buffer(ParamGroup::Extra),
                 &self.out_rgb.buffer,
                 &self.out_extra.buffer,
                 &self.out_depth.buffer,
@@ -426,14 +452,33 @@ impl Rasterizer {
                 &self.out_count.buffer,
                 &self.out_dominant.buffer,
             ],
-            [tiles_x, tiles_y, 1],
+            groups,
         );
-        timer.mark(&ctx, &mut encoder, "ranges+rasterize");
-        timer.report();
-        ctx.queue.submit([encoder.finish()]);
-        self.last = FrameStats { width: cam.width, height: cam.height, num_gaussians: n as u32, num_intersections: m };
-        self.last_feature_geometry = settings.feature_geometry;
-        Ok(self.last)
+    }
+
+    /// Whether the extra image of the last forward is current everywhere.
+    pub fn extra_blended(&self) -> bool {
+        self.last_blend_extra || self.extra_channels == 0
+    }
+
+    /// After a forward without extra channels: blends the tile holding pixel (x, y) again with
+    /// them (the same model and camera, the last frame's sorted lists), so that pixel's extra
+    /// channels can be read. Submits one workgroup's work.
+    pub fn blend_extra_at(&mut self, model: &GpuGaussians, x: u32, y: u32) {
+        let FrameStats { width, height, .. } = self.last;
+        if self.extra_blended() || x >= width || y >= height {
+            return;
+        }
+        assert_eq!(model.extra_channels, self.extra_channels, "rasterizer built for another channel count");
+        // The uniforms still hold the last frame's camera: only the first-tile field changes.
+        let origin = (x / TILE) | ((y / TILE) << 16);
+        let counts_offset = std::mem::offset_of!(RenderUniforms, counts) as u64;
+        let write_origin = |origin: u32| self.ctx.queue.write_buffer(&self.uniforms, counts_offset + 12, bytemuck::bytes_of(&origin));
+        write_origin(origin);
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
+        self.blend(&mut encoder, model, true, [1, 1, 1]);
+        self.ctx.queue.submit([encoder.finish()]);
+        write_origin(0);
     }
 
     /// Records the backward pass of the last `forward` into `encoder`: `v_rgb` (3 · pixels) and
@@ -447,6 +492,7 @@ impl Rasterizer {
         v_rgb: &wgpu::Buffer,
         v_extra: &wgpu::Buffer,
     ) {
+        assert!(self.extra_blended(), "backward after a forward that did not blend the extra channels");
         let ctx = &self.ctx;
         let p = |g: ParamGroup| model.buffer(g);
         let tiles = [self.last.width.div_ceil(TILE), self.last.height.div_ceil(TILE), 1];
@@ -499,7 +545,8 @@ impl Rasterizer {
     /// Reads the last frame's images back: (rgb, extra, depth, alpha).
     pub fn read_frame(&self) -> Result<FrameImages, GpuError> {
         let pixels = self.last.width as u64 * self.last.height as u64;
-        let c = self.extra_channels as u64;
+        // A frame without extra channels reads none (the extra image is stale).
+        let c = if self.last_blend_extra { self.extra_channels as u64 } else { 0 };
         let encoder = self.ctx.device.create_command_encoder(&Default::default());
         let bytes = read_buffers(
             &self.ctx,

@@ -193,6 +193,7 @@ impl Trainer {
             background: self.config.background,
             sh_degree: self.config.active_sh_degree(self.step),
             feature_geometry: self.config.feature_geometry,
+            blend_extra: true,
         }
     }
 
@@ -336,6 +337,22 @@ impl Trainer {
         self.adam_state.v = GpuGaussians::upload_groups(&self.ctx, v, "adam v");
         self.grads = GpuGradients::new(&self.ctx, params.count, params.extra_channels);
         Ok(())
+    }
+
+    /// Goes on training from `params` (an edited model: Gaussians deleted, pasted or moved) at
+    /// the same step. Adam's moments start again from zero, as for a fresh model.
+    pub fn replace_params(&mut self, params: &FlatParams) -> Result<(), TrainError> {
+        if params.extra_channels != self.model.extra_channels {
+            return Err(TrainError::Input(format!(
+                "the edited model has {} extra channels, the run {}",
+                params.extra_channels, self.model.extra_channels
+            )));
+        }
+        if let Some((i, _)) = params.groups.iter().enumerate().find(|(_, g)| g.iter().any(|v| !v.is_finite())) {
+            return Err(TrainError::Input(format!("the edited model has a non-finite value in parameter group {i}")));
+        }
+        let zeros = FlatParams::zeros(params.count, params.extra_channels);
+        self.replace_model(params, &zeros, &zeros)
     }
 
     /// The current model (SH stored at the configured degree).
