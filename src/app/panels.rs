@@ -193,7 +193,7 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                     }
                 }
             });
-            ui.label("gizmo (about the selection's centre; drag the x / y / z handles in the viewport)");
+            ui.label("gizmo (about the selection's centre; in the viewport drag the x / y / z arrows to move, the rings to rotate, the outer circle to scale)");
             egui::Grid::new("gizmo").num_columns(4).show(ui, |ui| {
                 ui.label("move");
                 for v in editor.gizmo.translation.iter_mut() {

@@ -170,7 +170,7 @@ pub struct Session {
     pub side_tab: SideTab,
     /// The on-canvas gizmo as last drawn, and the handle being dragged.
     pub gizmo_view: Option<super::gizmo::GizmoView>,
-    gizmo_drag: Option<usize>,
+    gizmo_drag: Option<super::gizmo::Handle>,
 }
 
 impl Session {
@@ -759,10 +759,11 @@ impl ViewerApp {
             let origin = ui.input(|i| i.pointer.press_origin());
             session.gizmo_drag = session.gizmo_view.as_ref().zip(origin).and_then(|(v, p)| super::gizmo::hit(v, p));
         }
-        if let Some(axis) = session.gizmo_drag {
+        if let Some(handle) = session.gizmo_drag {
             let delta = response.drag_delta();
-            if let (Some(view), Some(editor)) = (session.gizmo_view.as_ref(), session.editor.as_mut()) {
-                editor.gizmo.translation[axis] += super::gizmo::drag_amount(view, axis, delta);
+            let to = response.interact_pointer_pos();
+            if let (Some(view), Some(editor), Some(to)) = (session.gizmo_view.as_ref(), session.editor.as_mut(), to) {
+                super::gizmo::drag(view, handle, &mut editor.gizmo, to - delta, to);
             }
             if !response.dragged() {
                 session.gizmo_drag = None;
@@ -1037,14 +1038,25 @@ impl ViewerApp {
 /// The render pixel under a point of the image drawn in `rect`.
 /// The selection's moved box (orange) and the x / y / z handles (red / green / blue; the one being
 /// dragged brighter).
-fn draw_gizmo(painter: &egui::Painter, view: &super::gizmo::GizmoView, dragging: Option<usize>) {
+fn draw_gizmo(painter: &egui::Painter, view: &super::gizmo::GizmoView, dragging: Option<super::gizmo::Handle>) {
+    use super::gizmo::Handle;
     let outline = egui::Stroke::new(1.0, egui::Color32::from_rgb(255, 140, 20));
     for &(a, b) in &view.box_edges {
         painter.line_segment([a, b], outline);
     }
+    let scale_width = if dragging == Some(Handle::Scale) { 2.5 } else { 1.0 };
+    painter.circle_stroke(view.origin, view.scale_radius, egui::Stroke::new(scale_width, egui::Color32::from_gray(220)));
     let colours = [egui::Color32::from_rgb(230, 60, 60), egui::Color32::from_rgb(60, 200, 60), egui::Color32::from_rgb(70, 110, 255)];
+    for (axis, ring) in view.rings.iter().enumerate() {
+        if view.ring_turn[axis] != 0.0 && ring.len() > 2 {
+            let width = if dragging == Some(Handle::Rotate(axis)) { 3.0 } else { 1.2 };
+            let mut closed = ring.clone();
+            closed.push(ring[0]);
+            painter.add(egui::Shape::line(closed, egui::Stroke::new(width, colours[axis])));
+        }
+    }
     for (axis, tip) in view.tips.iter().enumerate() {
-        let width = if dragging == Some(axis) { 4.0 } else { 2.5 };
+        let width = if dragging == Some(Handle::Move(axis)) { 4.0 } else { 2.5 };
         painter.line_segment([view.origin, *tip], egui::Stroke::new(width, colours[axis]));
         painter.circle_filled(*tip, 4.0, colours[axis]);
     }
