@@ -139,7 +139,19 @@ fn store_pixel(q: Pixel, xy: vec2<u32>) {
 }
 
 @compute @workgroup_size(64, 1, 1)
-fn rasterize(@builtin(workgroup_id) wg_in: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+fn rasterize(
+    @builtin(workgroup_id) wg_in: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+    @builtin(subgroup_size) sg_size: u32,
+//#endif
+) {
+//#if SUBGROUPS
+    let lanes = vec2<u32>(lane, sg_size);
+//#else
+    let lanes = vec2<u32>(0u, 1u);
+//#endif
     // counts.w: the first tile (x | y << 16); 0 for whole frames, a tile for one-tile re-blends.
     let wg = wg_in + vec3<u32>(u.counts.w & 0xffffu, u.counts.w >> 16u, 0u);
     let tile = wg.y * u.image.z + wg.x;
@@ -182,7 +194,7 @@ fn rasterize(@builtin(workgroup_id) wg_in: vec3<u32>, @builtin(local_invocation_
         let all_done = q0.done && q1.done && q2.done && q3.done;
         let lo = select(q0.centre, vec2<f32>(1e30), all_done);
         let hi = select(q3.centre, vec2<f32>(-1e30), all_done);
-        let mask = batch_mask(count, lo, hi);
+        let mask = batch_mask(count, lo, hi, lanes);
         // Front to back over the set bits (lowest first).
         for (var w = 0u; w < 2u; w++) {
             var m = mask[w];

@@ -229,7 +229,11 @@ fn rasterize_backward(
         let finished = max(max(q0.last, q1.last), max(q2.last, q3.last)) <= b * BATCH;
         let lo = select(q0.centre, vec2<f32>(1e30), finished);
         let hi = select(q3.centre, vec2<f32>(-1e30), finished);
-        let mask = batch_mask(count, lo, hi);
+//#if SUBGROUPS
+        let mask = batch_mask(count, lo, hi, vec2<u32>(lane, sg_size));
+//#else
+        let mask = batch_mask(count, lo, hi, vec2<u32>(0u, 1u));
+//#endif
         for (var w = 0u; w < 2u; w++) {
             var m = mask[w];
             loop {

@@ -29,15 +29,20 @@ fn splat_bbox(xy: vec2<f32>, conic_opacity: vec4<f32>, power_min: f32) -> vec4<f
     return vec4<f32>(xy - ext, xy + ext);
 }
 
-// Bits j < count of the batch: with subgroups, those whose box overlaps the box [lo, hi] of some
-// lane of the subgroup (lo > hi: a lane with nothing left to do); without, all of them. The
-// result is the same on every lane of a subgroup, so loops over it keep subgroup ops legal.
-fn batch_mask(count: u32, lo: vec2<f32>, hi: vec2<f32>) -> vec2<u32> {
+// Bits j < count of the batch: with subgroups, those whose box overlaps the box spanned by the
+// boxes [lo, hi] of the subgroup's lanes (lo > hi: a lane with nothing left to do), a
+// conservative superset that the per-pixel test makes exact; without, all of them. Each lane
+// tests every `lanes.y`-th entry from its own `lanes.x` (subgroup invocation id, subgroup size),
+// so the batch's boxes are read once per subgroup, not once per lane. The result is the same on
+// every lane of a subgroup, so loops over it keep subgroup ops legal.
+fn batch_mask(count: u32, lo: vec2<f32>, hi: vec2<f32>, lanes: vec2<u32>) -> vec2<u32> {
 //#if SUBGROUPS
+    let block_lo = subgroupMin(lo);
+    let block_hi = subgroupMax(hi);
     var m = vec2<u32>(0u);
-    for (var j = 0u; j < count; j++) {
+    for (var j = lanes.x; j < count; j += lanes.y) {
         let bb = batch_bbox[j];
-        let hit = bb.x <= hi.x && bb.z >= lo.x && bb.y <= hi.y && bb.w >= lo.y;
+        let hit = bb.x <= block_hi.x && bb.z >= block_lo.x && bb.y <= block_hi.y && bb.w >= block_lo.y;
         let bit = select(0u, 1u << (j & 31u), hit);
         m |= select(vec2<u32>(bit, 0u), vec2<u32>(0u, bit), j >= 32u);
     }
