@@ -1,7 +1,7 @@
 // Projection of every Gaussian into the current camera (EWA splatting, 3DGS conventions).
 // Reads:  uniforms, means[3N], log_scales[3N], quats[4N], opacity_logits[N], sh_dc[3N], sh_rest[45N].
-// Writes: splats[N] (pixel mean, depth, radius, conic, opacity, colour), depth_keys[N] (f32 depth
-//         bits, 0xffffffff when culled), depth_vals[N] (= index), tiles_touched[N], rects[N]
+// Writes: splats[N] (pixel mean, depth, radius, conic, opacity, colour), depth_keys[N] (20-bit
+//         depth key, 0xffffffff when culled), depth_vals[N] (= index), tiles_touched[N], rects[N]
 //         (tiles [x0, y0, x1, y1) the splat is binned into).
 // The rect is 3DGS's 3σ square intersected with the bounding box of the ellipse where α ≥ 1/255:
 // tiles outside it receive nothing in either case, so the output is the same with fewer pairs.
@@ -101,7 +101,10 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     rgb = max(rgb + 0.5, vec3<f32>(0.0));
 
     splats[i] = Splat2D(vec4<f32>(xy, t.z, radius), vec4<f32>(conic, opacity), vec4<f32>(rgb, -0.5 * tau));
-    depth_keys[i] = bitcast<u32>(t.z);
+    // Positive floats order like their bits: the sort key is the bits above NEAR's, less the 8
+    // lowest (relative depth resolution 2^-15), in DEPTH_KEY_BITS = 20 bits (the radix sort then
+    // needs 5 passes, not 8; depths up to ~4e7 fit).
+    depth_keys[i] = min((bitcast<u32>(t.z) - bitcast<u32>(NEAR)) >> 8u, 0xfffffu);
     depth_vals[i] = i;
     tiles_touched[i] = touched;
     rects[i] = rect;

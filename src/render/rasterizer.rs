@@ -12,6 +12,9 @@ use crate::scene::Camera;
 
 pub const TILE: u32 = 16;
 
+/// Bits of the depth sort key written by shaders/project.wgsl.
+const DEPTH_KEY_BITS: u32 = 20;
+
 /// Mirrors `RenderUniforms` in shaders/common.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
@@ -387,7 +390,7 @@ impl Rasterizer {
             n as u32,
         );
         timer.mark(&ctx, &mut encoder, "project");
-        self.depth_sort.sort(&ctx, &mut encoder, &self.depth_keys.buffer, &self.depth_vals.buffer, n as u32, 32)?;
+        self.depth_sort.sort(&ctx, &mut encoder, &self.depth_keys.buffer, &self.depth_vals.buffer, n as u32, DEPTH_KEY_BITS)?;
         timer.mark(&ctx, &mut encoder, "depth sort");
         let tiles_bind = |counts: &wgpu::Buffer, s: &Self| {
             [
