@@ -165,12 +165,23 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn pause_resume_and_stop_through_the_channel() {
-    let Some(gpu) = common::gpu::context() else { return };
-    let dir = temp_dir("pause");
-    let scene = tiny_scene(&dir);
-    let mut h = Harness::new(gpu, 640, 480, AppOptions { autostart: false, ..options(100_000) });
+/// The iteration count once it holds still for 0.5 s (a step in flight may still finish), or
+/// None if it keeps moving for 30 s.
+fn iterations_stop(h: &mut Harness) -> Option<u32> {
+    let mut last = h.app.session.as_ref()?.iteration();
+    for _ in 0..60 {
+        h.run_until(Duration::from_millis(500), TICK, |_| false);
+        let now = h.app.session.as_ref()?.iteration();
+        if now == last {
+            return Some(now);
+        }
+        last = now;
+    }
+    None
+}
+
+/// Opens `scene` (not started), starts it through the channel, and pauses after a few steps.
+fn start_then_pause(h: &mut Harness, scene: PathBuf) {
     let source = h.app.scene_source(scene);
     h.app.open(source);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Ready)));
@@ -178,21 +189,24 @@ fn pause_resume_and_stop_through_the_channel() {
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() >= 3)));
     h.app.send(Command::Pause);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused)));
-    // Paused: no more steps (after the messages in flight).
-    h.run_until(Duration::from_millis(300), TICK, |_| false);
-    let paused_at = h.app.session.as_ref().unwrap().iteration();
-    h.run_until(Duration::from_millis(500), TICK, |_| false);
-    assert_eq!(h.app.session.as_ref().unwrap().iteration(), paused_at);
+}
+
+#[test]
+fn pause_resume_and_stop_through_the_channel() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("pause");
+    let scene = tiny_scene(&dir);
+    let mut h = Harness::new(gpu, 640, 480, AppOptions { autostart: false, ..options(100_000) });
+    start_then_pause(&mut h, scene);
+    // Paused: no more steps (after the one in flight).
+    let paused_at = iterations_stop(&mut h).expect("training goes on while paused");
     h.app.send(Command::Resume);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > paused_at)));
     assert!(h.app.session.as_ref().unwrap().editor.is_none(), "no editing while training runs");
 
     // Yielding to the viewer: still running, but no steps until it ends.
     h.app.send(Command::YieldToViewer(true));
-    h.run_until(Duration::from_millis(300), TICK, |_| false);
-    let yielded_at = h.app.session.as_ref().unwrap().iteration();
-    h.run_until(Duration::from_millis(500), TICK, |_| false);
-    assert_eq!(h.app.session.as_ref().unwrap().iteration(), yielded_at);
+    let yielded_at = iterations_stop(&mut h).expect("training goes on while yielding");
     assert_eq!(state(&h), Some(RunState::Running));
     h.app.send(Command::YieldToViewer(false));
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > yielded_at)));
@@ -225,13 +239,8 @@ fn resume_trains_on_the_edited_model() {
     // No densification: the Gaussian count only changes by the edit.
     o.config.densify_until = 0;
     let mut h = Harness::new(gpu, 640, 480, o);
-    let source = h.app.scene_source(scene);
-    h.app.open(source);
-    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Ready)));
-    h.app.send(Command::Start);
-    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() >= 3)));
-    h.app.send(Command::Pause);
-    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.editor.is_some())));
+    start_then_pause(&mut h, scene);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.editor.is_some())));
     let before = h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap().params.count;
     // Delete the first tenth of the Gaussians.
     let session = h.app.session.as_mut().unwrap();

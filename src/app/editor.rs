@@ -156,6 +156,12 @@ impl Editor {
         !self.undo.is_empty()
     }
 
+    /// Whether the cloud differs from the one the editor started from (edits applied and not
+    /// undone; selection changes do not count).
+    pub fn has_edits(&self) -> bool {
+        !self.history.applied().is_empty()
+    }
+
     pub fn can_redo(&self) -> bool {
         !self.redo.is_empty()
     }

@@ -1,7 +1,8 @@
 //! `unilift bench --navigate`: viewport frame rate while training runs. The real app, driven
-//! offscreen, trains the demo scene (with its masks: 16 feature channels) from an initial cloud
-//! of a fixed size (no densification, so the count stays put) while the mouse orbits the camera;
-//! every UI frame that receives a new viewport frame is painted, as a window would.
+//! offscreen, trains the demo scene (with its three mask levels: 48 feature channels) from an
+//! initial cloud of a fixed size (no densification, so the count stays put) while the mouse
+//! orbits the camera; every UI frame that receives a new viewport frame is painted, as a window
+//! would.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};

@@ -354,7 +354,7 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                         actions.push(Action::Command(Command::Pause));
                     }
                 } else if ui
-                    .add_enabled(state == RunState::Paused, egui::Button::new(if session.editor.as_ref().is_some_and(|e| e.can_undo()) { "Resume with the edits" } else { "Resume" }))
+                    .add_enabled(state == RunState::Paused, egui::Button::new(if session.editor.as_ref().is_some_and(|e| e.has_edits()) { "Resume with the edits" } else { "Resume" }))
                     .clicked()
                 {
                     actions.push(Action::Command(Command::Resume));

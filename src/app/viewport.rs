@@ -82,6 +82,8 @@ pub struct FrameInfo {
     pub tint_presents: u64,
     /// Smoothed time per frame (forward + present, GPU finished).
     pub frame_ms: f64,
+    /// Time of the frame now in the texture alone.
+    pub last_frame_ms: f64,
     pub frames: u64,
     pub error: Option<String>,
     /// Why the requested mode shows something else (e.g. uncertainty without a mask).
@@ -422,6 +424,7 @@ impl Worker {
                     let ms = started.elapsed().as_secs_f64() * 1e3;
                     let mut info = lock(&self.shared.info);
                     info.frame_ms = if info.frames == 0 { ms } else { 0.8 * info.frame_ms + 0.2 * ms };
+                    info.last_frame_ms = ms;
                     info.frames += 1;
                     info.request = *request_gen;
                     info.model = *model_gen;

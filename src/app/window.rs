@@ -149,8 +149,9 @@ pub struct Session {
     pub target_iterations: u32,
     /// egui time of the last camera motion (interactive resolution).
     last_motion: Option<f64>,
-    /// Smoothed time of a full-resolution free-camera frame, and its size.
-    full_frame: Option<((u32, u32), f64)>,
+    /// Smoothed time of a full-resolution free-camera frame, its size, and the viewport's frame
+    /// count when it was last updated.
+    full_frame: Option<((u32, u32), f64, u64)>,
     /// Training was asked to wait for the viewport (`Command::YieldToViewer`).
     pub yielding: bool,
     gt_textures: HashMap<ViewRef, egui::TextureHandle>,
@@ -177,7 +178,7 @@ impl Session {
     pub fn send(&self, command: Command) {
         // Training resumes from the edited model: the edits go first.
         if command == Command::Resume && self.source.trains() {
-            if let Some(editor) = self.editor.as_ref().filter(|e| e.can_undo()) {
+            if let Some(editor) = self.editor.as_ref().filter(|e| e.has_edits()) {
                 self.training.send(Command::ReplaceModel(editor.flat()));
             }
         }
@@ -787,7 +788,7 @@ impl ViewerApp {
                 // Half resolution while the camera moves, if full-resolution frames are too
                 // slow for that: then they come about three times as often.
                 let full = free_size(max_side);
-                let slow = session.full_frame.is_some_and(|(size, ms)| size == full && ms > INTERACTIVE_FRAME_MS);
+                let slow = session.full_frame.is_some_and(|(size, ms, _)| size == full && ms > INTERACTIVE_FRAME_MS);
                 let (w, h) = if moving && slow { free_size((max_side / 2).max(64)) } else { full };
                 let Some(cam) = session.camera.as_ref().map(|c| c.camera(w, h)) else { return };
                 (cam, avail, None)
@@ -798,8 +799,13 @@ impl ViewerApp {
         session.viewport.request(RenderRequest { camera, mode, settings, features, mask });
 
         let info = session.viewport.info();
-        if snapped.is_none() && info.frames > 0 && (info.width, info.height) == free_size(max_side) {
-            session.full_frame = Some(((info.width, info.height), info.frame_ms));
+        let size = (info.width, info.height);
+        if snapped.is_none() && info.frames > 0 && size == free_size(max_side) {
+            session.full_frame = match session.full_frame {
+                Some((s, ms, frames)) if s == size && frames != info.frames => Some((size, 0.7 * ms + 0.3 * info.last_frame_ms, info.frames)),
+                Some(same) if same.0 == size => Some(same),
+                _ => Some((size, info.last_frame_ms, info.frames)),
+            };
         }
         // Frames first while the camera moves, on a GPU too slow for a frame and a step at 10 fps.
         let step_ms = session.stats.map_or(0.0, |s| s.step_ms);

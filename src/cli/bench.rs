@@ -215,7 +215,7 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     for training in [Training::Yields, Training::Competes, Training::Paused] {
         rows.push((training, time_navigation(ctx, args.navigate_gaussians, args.navigate_size, args.navigate_seconds, training)?));
     }
-    println!("| viewport while training (demo scene, 16 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms |");
+    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms |");
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (training, t) in rows {
         println!(
