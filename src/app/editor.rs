@@ -273,8 +273,10 @@ impl Editor {
         Ok(label)
     }
 
-    /// The selection's centroid and the box of its Gaussians' centres (the on-canvas gizmo).
-    /// Cached until the selection or the cloud changes.
+    /// The selection's centroid and the box of its Gaussians' centres (the on-canvas gizmo): per
+    /// axis from the 1st to the 99th percentile, so a few stray Gaussians of an object (a
+    /// segmentation always has some) do not stretch the outline across the view. Cached until
+    /// the selection or the cloud changes.
     pub fn selection_box(&mut self) -> Option<(Vec3, Vec3, Vec3)> {
         let key = (self.cloud_generation, self.display_generation);
         if let Some((k, b)) = self.box_cache {
@@ -285,11 +287,16 @@ impl Editor {
         let cloud = self.history.current();
         let pivot = ops::centroid(cloud, &self.selection).ok().flatten();
         let b = pivot.map(|pivot| {
-            let (lo, hi) = self.selection.indices().iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &g| {
-                let p = Vec3::from(cloud.means[g]);
-                (lo.min(p), hi.max(p))
-            });
-            (pivot, lo, hi)
+            let range = |axis: usize| {
+                let mut v: Vec<f32> = self.selection.indices().iter().map(|&g| cloud.means[g][axis]).collect();
+                let cut = v.len() / 100;
+                let hi_at = v.len() - 1 - cut;
+                let hi = *v.select_nth_unstable_by(hi_at, f32::total_cmp).1;
+                let lo = *v.select_nth_unstable_by(cut, f32::total_cmp).1;
+                (lo, hi)
+            };
+            let [x, y, z] = [range(0), range(1), range(2)];
+            (pivot, Vec3::new(x.0, y.0, z.0), Vec3::new(x.1, y.1, z.1))
         });
         self.box_cache = Some((key, b));
         b
@@ -530,6 +537,28 @@ mod tests {
         assert_eq!(e.selection.len(), 10);
         e.click(&pick(0, 0.1), ClickMode::Replace);
         assert!(e.selection.is_empty());
+    }
+
+    #[test]
+    fn the_gizmo_box_ignores_a_few_stray_gaussians() {
+        // Object 0 is a tile in [0, 1]² (300 Gaussians); one of them strays far away.
+        let (mut cloud, codebook) = crate::app::synthetic::segmented_tiles(1, 300);
+        cloud.means[7] = [100.0, -50.0, 0.5];
+        let ids = crate::edit::instance_ids(&cloud, MaskLevel::Object).unwrap();
+        let snapshot = Snapshot {
+            iteration: 0,
+            params: Arc::new(FlatParams::from_cloud(&cloud)),
+            sh_degree: 0,
+            background: [0.0; 3],
+            segmentation: Some(Arc::new(SegmentationSnapshot { levels: vec![MaskLevel::Object], codebooks: vec![crate::segment::InferenceCodebook::new(codebook)], ids: vec![ids] })),
+        };
+        let mut e = Editor::new(&snapshot);
+        e.select_all();
+        let (pivot, lo, hi) = e.selection_box().unwrap();
+        assert!(lo.x >= 0.0 && hi.x <= 1.0 && lo.y >= 0.0 && hi.y <= 1.0, "{lo} {hi}");
+        assert!(hi.x - lo.x > 0.9 && hi.y - lo.y > 0.9, "the box still spans the tile: {lo} {hi}");
+        // The pivot is still the centroid of every selected Gaussian.
+        assert!(pivot.x > 0.6, "{pivot}");
     }
 
     #[test]
