@@ -501,10 +501,14 @@ mod tests {
 
     fn editor() -> Editor {
         let (cloud, codebook) = crate::app::synthetic::segmented_tiles(3, 10);
-        let ids = crate::edit::instance_ids(&cloud, MaskLevel::Object).unwrap();
+        editor_of(&cloud, codebook)
+    }
+
+    fn editor_of(cloud: &GaussianCloud, codebook: Vec<f32>) -> Editor {
+        let ids = crate::edit::instance_ids(cloud, MaskLevel::Object).unwrap();
         let snapshot = Snapshot {
             iteration: 0,
-            params: Arc::new(FlatParams::from_cloud(&cloud)),
+            params: Arc::new(FlatParams::from_cloud(cloud)),
             sh_degree: 0,
             background: [0.0; 3],
             segmentation: Some(Arc::new(SegmentationSnapshot { levels: vec![MaskLevel::Object], codebooks: vec![crate::segment::InferenceCodebook::new(codebook)], ids: vec![ids] })),
@@ -544,15 +548,7 @@ mod tests {
         // Object 0 is a tile in [0, 1]² (300 Gaussians); one of them strays far away.
         let (mut cloud, codebook) = crate::app::synthetic::segmented_tiles(1, 300);
         cloud.means[7] = [100.0, -50.0, 0.5];
-        let ids = crate::edit::instance_ids(&cloud, MaskLevel::Object).unwrap();
-        let snapshot = Snapshot {
-            iteration: 0,
-            params: Arc::new(FlatParams::from_cloud(&cloud)),
-            sh_degree: 0,
-            background: [0.0; 3],
-            segmentation: Some(Arc::new(SegmentationSnapshot { levels: vec![MaskLevel::Object], codebooks: vec![crate::segment::InferenceCodebook::new(codebook)], ids: vec![ids] })),
-        };
-        let mut e = Editor::new(&snapshot);
+        let mut e = editor_of(&cloud, codebook);
         e.select_all();
         let (pivot, lo, hi) = e.selection_box().unwrap();
         assert!(lo.x >= 0.0 && hi.x <= 1.0 && lo.y >= 0.0 && hi.y <= 1.0, "{lo} {hi}");
