@@ -41,7 +41,6 @@ const D: u32 = 16u;
 @group(0) @binding(11) var<storage, read_write> keep: array<u32>;
 @group(0) @binding(12) var<storage, read_write> kept: array<atomic<u32>>;
 
-
 fn load16(b: u32) -> V16 {
     return V16(
         vec4<f32>(features[b], features[b + 1u], features[b + 2u], features[b + 3u]),

@@ -10,6 +10,7 @@ use eframe::egui;
 use super::offscreen::Harness;
 use super::training_thread::Source;
 use super::window::AppOptions;
+use crate::cli::bench::median;
 use crate::gpu::GpuContext;
 
 pub struct ClickTiming {
@@ -25,11 +26,6 @@ pub struct ClickTiming {
     /// Median click ⇒ the exact frame (rendered with the tinted overlay).
     pub exact_ms: f64,
     pub reps: usize,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 pub fn time_clicks(ctx: &GpuContext, gaussians: usize, side: u32, reps: usize) -> anyhow::Result<ClickTiming> {

@@ -201,7 +201,7 @@ mod tests {
         assert_eq!(v.box_edges.len(), 12);
         assert_eq!(hit(&v, pos2(250.0, 123.0)), Some(Handle::Move(0)));
         assert_eq!(hit(&v, pos2(212.0, 160.0)), Some(Handle::Move(1)));
-        assert_eq!(hit(&v, pos2(400.0, 300.0)), None);
+        assert_eq!(hit(&v, pos2(300.0, 300.0)), None);
         // Half a handle to the right: 0.75 world units along x; the perpendicular part is ignored.
         let dx = drag_amount(&v, 0, eframe::egui::vec2(30.0, 17.0));
         assert!((dx - 0.75).abs() < 1e-5, "{dx}");

@@ -13,6 +13,7 @@ use eframe::egui;
 use super::offscreen::Harness;
 use super::training_thread::{RunState, Source};
 use super::window::AppOptions;
+use crate::cli::bench::percentile;
 use crate::gpu::GpuContext;
 
 pub struct NavigationTiming {
@@ -92,14 +93,6 @@ fn link(from: &Path, to: &Path) -> anyhow::Result<()> {
         std::fs::copy(from, to)?;
     }
     Ok(())
-}
-
-fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// How training runs while the bench orbits.

@@ -108,9 +108,18 @@ fn wait(ctx: &GpuContext) {
     let _ = ctx.device.poll(wgpu::PollType::wait_indefinitely());
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The `q`-quantile (0..=1) of timings, the nearest sample; NaN for none.
+pub fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
-    v[v.len() / 2]
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The middle sample (the upper one of an even count).
+pub fn median(v: Vec<f64>) -> f64 {
+    percentile(v, 0.5)
 }
 
 /// (forward ms, forward + backward ms, intersections) for one case.

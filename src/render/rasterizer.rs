@@ -191,19 +191,23 @@ fn with_tile_layout(src: &str) -> String {
     format!("{COMMON}\n{TILE_LAYOUT}\n{src}")
 }
 
+/// The rasterizers' channel-count template values for `extra_channels` channels.
+fn channel_values(extra_channels: usize) -> [(&'static str, String); 4] {
+    [
+        ("C", extra_channels.to_string()),
+        ("C_ALLOC", extra_channels.max(1).to_string()),
+        ("C4", (extra_channels / 4).to_string()),
+        ("C4_ALLOC", (extra_channels / 4).max(1).to_string()),
+    ]
+}
+
 impl Kernels {
     fn new(ctx: &GpuContext, extra_channels: usize) -> Kernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         let project_src = with_common(include_str!("../../shaders/project.wgsl"));
         let tiles_src = with_common(include_str!("../../shaders/tiles.wgsl"));
         let c = extra_channels.to_string();
-        let c_alloc = extra_channels.max(1).to_string();
-        let values = [
-            ("C", c.clone()),
-            ("C_ALLOC", c_alloc),
-            ("C4", (extra_channels / 4).to_string()),
-            ("C4_ALLOC", (extra_channels / 4).max(1).to_string()),
-        ];
+        let values = channel_values(extra_channels);
         let mut flags = Vec::new();
         if ctx.caps.float_atomics {
             flags.push("FLOAT_ATOMICS");
@@ -214,8 +218,7 @@ impl Kernels {
         let raster_flags: Vec<&str> = flags.iter().copied().filter(|f| *f == "SUBGROUPS").collect();
         let raster_template = with_tile_layout(include_str!("../../shaders/rasterize.wgsl"));
         let raster_src = preprocess(&raster_template, &raster_flags, &values);
-        let colour_values = [("C", "0".to_string()), ("C_ALLOC", "1".to_string()), ("C4", "0".to_string()), ("C4_ALLOC", "1".to_string())];
-        let colour_src = preprocess(&raster_template, &raster_flags, &colour_values);
+        let colour_src = preprocess(&raster_template, &raster_flags, &channel_values(0));
         let raster_bindings = [U, R, R, R, R, W, W, W, W, W, W];
         let bwd_template = with_tile_layout(include_str!("../../shaders/rasterize_backward.wgsl"));
         let bwd_src = preprocess(&bwd_template, &flags, &values);
