@@ -248,7 +248,11 @@ fn resume_trains_on_the_edited_model() {
     let status = session.edit(unilift::app::window::EditAction::Delete).unwrap_or_default();
     assert!(!status.starts_with("cannot"), "{status}");
     let edited = before - before / 10;
-    assert_eq!(session.editor.as_ref().unwrap().cloud().len(), edited);
+    let editor = session.editor.as_mut().unwrap();
+    assert_eq!(editor.cloud().len(), edited);
+    // Object names and visibility the user set survive the resume too.
+    editor.names.insert((editor.level, 3), "lamp".into());
+    editor.set_hidden(5, true);
     let paused_at = session.iteration();
     h.app.send(Command::Resume);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Running && s.iteration() > paused_at + 2)));
@@ -258,6 +262,10 @@ fn resume_trains_on_the_edited_model() {
     let snapshot = h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap();
     assert_eq!(snapshot.params.count, edited, "training resumed from the model before the edit");
     assert!(snapshot.params.groups.iter().all(|g| g.iter().all(|v| v.is_finite())));
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.editor.is_some())));
+    let editor = h.app.session.as_ref().unwrap().editor.as_ref().unwrap();
+    assert_eq!(editor.name(3), "lamp", "the object's name was lost on resume");
+    assert!(editor.is_hidden(5) && !editor.is_hidden(3));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

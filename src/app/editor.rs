@@ -76,6 +76,14 @@ pub struct ObjectRow {
     pub hidden: bool,
 }
 
+/// Names and visibility the user gave objects, by (level, code id). Codes keep their meaning while
+/// training goes on, so these outlive the editor: a new snapshot's editor takes them over.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ObjectLabels {
+    pub names: HashMap<(MaskLevel, u32), String>,
+    pub hidden: HashSet<(MaskLevel, u32)>,
+}
+
 pub struct Editor {
     history: EditHistory,
     pub selection: Selection,
@@ -442,6 +450,19 @@ impl Editor {
             }
         }
         counts.into_iter().map(|(id, (count, selected))| ObjectRow { id, count, selected, hidden: hidden.contains(&id) }).collect()
+    }
+
+    /// The names and visibility, for the next editor (see [`ObjectLabels`]).
+    pub fn labels(&self) -> ObjectLabels {
+        ObjectLabels { names: self.names.clone(), hidden: self.hidden.clone() }
+    }
+
+    pub fn set_labels(&mut self, labels: ObjectLabels) {
+        if labels.hidden != self.hidden {
+            self.display_generation += 1;
+        }
+        self.names = labels.names;
+        self.hidden = labels.hidden;
     }
 
     pub fn name(&self, id: u32) -> String {

@@ -19,6 +19,9 @@ const RING_RADIUS: f32 = 0.8;
 /// Screen radius of the scale circle, in handle lengths.
 pub const SCALE_RADIUS: f32 = 1.3;
 const RING_SEGMENTS: usize = 48;
+/// Box edges are cut where they cross this camera depth (the rasterizer's near plane): a corner
+/// just in front of the camera would otherwise project far off screen and draw a line across it.
+const NEAR: f32 = 0.01;
 
 /// What a press grabbed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,8 +43,8 @@ pub struct GizmoView {
     pub tips: [Pos2; 3],
     /// World length of a handle (so a drag along it converts to world units).
     pub handle_world: f32,
-    /// The 12 edges of the selection's box after the gizmo transform (edges behind the camera
-    /// are left out).
+    /// The 12 edges of the selection's box after the gizmo transform, cut at the near plane
+    /// (edges wholly behind it are left out).
     pub box_edges: Vec<(Pos2, Pos2)>,
     /// Each rotation ring as a closed screen polyline, in the direction of a positive rotation
     /// about its axis (empty when part of it is behind the camera).
@@ -71,14 +74,15 @@ pub fn layout(camera: &Camera, rect: Rect, size: (u32, u32), pivot: Vec3, lo: Ve
     let tips = [tip(Vec3::X), tip(Vec3::Y), tip(Vec3::Z)];
     let transform = gizmo.transform(pivot);
     let corner = |i: usize| Vec3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z });
-    let screen: Vec<Option<Pos2>> = (0..8).map(|i| camera.project(transform.apply_point(corner(i))).map(|p| to_screen(rect, size, p))).collect();
+    let corners: Vec<Vec3> = (0..8).map(|i| camera.world_to_camera(transform.apply_point(corner(i)))).collect();
+    let pixel = |c: Vec3| to_screen(rect, size, glam::Vec2::new(camera.fx * c.x / c.z + camera.cx, camera.fy * c.y / c.z + camera.cy));
     let mut box_edges = Vec::new();
     for a in 0..8usize {
         for bit in [1, 2, 4] {
             let b = a | bit;
             if b != a {
-                if let (Some(p), Some(q)) = (screen[a], screen[b]) {
-                    box_edges.push((p, q));
+                if let Some((p, q)) = clip_to_near(corners[a], corners[b], NEAR) {
+                    box_edges.push((pixel(p), pixel(q)));
                 }
             }
         }
@@ -108,6 +112,18 @@ pub fn layout(camera: &Camera, rect: Rect, size: (u32, u32), pivot: Vec3, lo: Ve
         }
     });
     Some(GizmoView { origin, tips, handle_world, box_edges, rings, ring_turn, scale_radius: SCALE_RADIUS * HANDLE_POINTS })
+}
+
+/// The part of the camera-space segment `a`–`b` at depth ≥ `near`, if any.
+fn clip_to_near(a: Vec3, b: Vec3, near: f32) -> Option<(Vec3, Vec3)> {
+    match (a.z >= near, b.z >= near) {
+        (true, true) => Some((a, b)),
+        (false, false) => None,
+        (a_in, _) => {
+            let cut = a.lerp(b, (near - a.z) / (b.z - a.z));
+            Some(if a_in { (a, cut) } else { (cut, b) })
+        }
+    }
 }
 
 fn cross(a: Vec2, b: Vec2) -> f32 {
@@ -246,6 +262,22 @@ mod tests {
         assert!((g.scale - 2.0).abs() < 1e-5, "{}", g.scale);
         // Translation untouched by either.
         assert_eq!(g.translation, [0.0; 3]);
+    }
+
+    #[test]
+    fn box_edges_through_the_camera_plane_are_cut_at_the_near_plane() {
+        let rect = Rect::from_min_size(pos2(0.0, 0.0), eframe::egui::vec2(200.0, 100.0));
+        let pivot = Vec3::new(0.0, 0.0, 2.0);
+        // The box reaches behind the camera: its four z = -1 edges are dropped, the four edges
+        // along z are cut where they cross the near plane, the four z = 3 edges stay whole.
+        let v = layout(&camera(), rect, (200, 100), pivot, Vec3::new(-0.5, -0.5, -1.0), Vec3::new(0.5, 0.5, 3.0), &Gizmo::default()).unwrap();
+        assert_eq!(v.box_edges.len(), 8);
+        assert!(v.box_edges.iter().all(|(a, b)| a.x.is_finite() && a.y.is_finite() && b.x.is_finite() && b.y.is_finite()));
+        // A cut end lies on the near plane: x = 0.5 at depth NEAR.
+        let far_x = v.box_edges.iter().flat_map(|(a, b)| [a.x, b.x]).fold(0.0f32, |m, x| m.max(x));
+        assert!((far_x - (100.0 + 100.0 * 0.5 / NEAR)).abs() < 1.0, "{far_x}");
+        assert_eq!(clip_to_near(Vec3::new(0.0, 0.0, -1.0), Vec3::new(0.0, 0.0, 1.0), 0.5), Some((Vec3::new(0.0, 0.0, 0.5), Vec3::new(0.0, 0.0, 1.0))));
+        assert_eq!(clip_to_near(Vec3::new(0.0, 0.0, -1.0), Vec3::new(1.0, 0.0, 0.0), 0.5), None);
     }
 
     fn v_scale(g: &Gizmo) -> GizmoView {

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use eframe::egui;
 
-use super::editor::{ClickMode, Editor};
+use super::editor::{ClickMode, Editor, ObjectLabels};
 use super::panels;
 use super::recent::RecentFiles;
 use super::training_thread::{Command, Loaded, Message, RunState, Snapshot, Source, Stats, TrainingHandle};
@@ -157,6 +157,8 @@ pub struct Session {
     gt_textures: HashMap<ViewRef, egui::TextureHandle>,
     /// Selection and edits; exists whenever training is not running (see `pump`).
     pub editor: Option<Editor>,
+    /// Object names and visibility of the last editor, for the next one.
+    labels: ObjectLabels,
     /// Level of the feature views and of clicks.
     pub level: MaskLevel,
     /// Clicks sent to the render thread (ticket, mode) and answers waiting for an editor.
@@ -235,6 +237,17 @@ impl Session {
         view.masks.iter().find(|(l, _)| *l == self.level).map(|(_, p)| p.clone())
     }
 
+    /// Ends the editor (keeping its object labels); whether there was one.
+    fn drop_editor(&mut self) -> bool {
+        match self.editor.take() {
+            Some(editor) => {
+                self.labels = editor.labels();
+                true
+            }
+            None => false,
+        }
+    }
+
     /// Whenever training is not running, the latest snapshot is editable.
     fn ensure_editor(&mut self) {
         if self.editor.is_some() || matches!(self.state, RunState::Running | RunState::Loading | RunState::Failed) {
@@ -247,6 +260,7 @@ impl Session {
         }
         let mut editor = Editor::new(snapshot);
         editor.set_level(self.level);
+        editor.set_labels(self.labels.clone());
         self.editor = Some(editor);
         self.editor_serial += 1;
         self.shown = None;
@@ -481,6 +495,7 @@ impl ViewerApp {
             yielding: false,
             gt_textures: HashMap::new(),
             editor: None,
+            labels: ObjectLabels::default(),
             level: MaskLevel::Object,
             pending_picks: Vec::new(),
             waiting_picks: Vec::new(),
@@ -622,7 +637,7 @@ impl ViewerApp {
                 Message::State(state) => {
                     session.state = state;
                     session.viewport.share_gpu(state == RunState::Running);
-                    if state == RunState::Running && session.editor.take().is_some() {
+                    if state == RunState::Running && session.drop_editor() {
                         // Training goes on from the snapshot the edits (if any) were sent as.
                         session.shown = None;
                         if let Some(s) = &session.snapshot {
@@ -649,7 +664,7 @@ impl ViewerApp {
                     // A new model replaces an editor without edits (`ensure_editor` makes a new
                     // one from it); edits are kept over a late snapshot.
                     if !session.has_unsaved_edits() {
-                        session.editor = None;
+                        session.drop_editor();
                         session.viewport.set_model(snapshot.params.clone());
                     }
                     session.snapshot = Some(snapshot);
@@ -832,7 +847,8 @@ impl ViewerApp {
                 }
             }
             if let Some(view) = &session.gizmo_view {
-                draw_gizmo(ui.painter(), view, session.gizmo_drag);
+                // Clipped to the image: box edges that run off it stop at its border.
+                draw_gizmo(&ui.painter().with_clip_rect(rect), view, session.gizmo_drag);
             }
             // A click (not a drag) picks the object under the cursor.
             if response.clicked() {
@@ -1041,7 +1057,6 @@ impl ViewerApp {
     }
 }
 
-/// The render pixel under a point of the image drawn in `rect`.
 /// The selection's moved box (orange) and the x / y / z handles (red / green / blue; the one being
 /// dragged brighter).
 fn draw_gizmo(painter: &egui::Painter, view: &super::gizmo::GizmoView, dragging: Option<super::gizmo::Handle>) {
