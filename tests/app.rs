@@ -499,6 +499,9 @@ fn edits_undo_and_export_through_the_editor() {
     assert!(h.app.session.as_ref().unwrap().has_unsaved_work());
     assert!(h.request_close(), "closing with unsaved edits asks first");
     h.app.confirm = None;
+    // A name typed in the object list is saved beside the exported model.
+    let editor = h.app.session.as_mut().unwrap().editor.as_mut().unwrap();
+    editor.names.insert((editor.level, 2), "blue cube".into());
     let edited = dir.join("edited.ply");
     let clean = dir.join("clean.ply");
     let part = dir.join("selection.ply");
@@ -527,6 +530,8 @@ fn edits_undo_and_export_through_the_editor() {
     h.app.session.as_mut().unwrap().editor.as_mut().unwrap().mark_saved();
     open_model(&mut h, dir.join("edited.ply"));
     assert_eq!(editor_len(&h), n - 216);
+    assert_eq!(h.app.session.as_ref().unwrap().editor.as_ref().unwrap().name(2), "blue cube", "the name came back with the model");
+    assert!(!unilift::edit::names::names_path(&clean).exists(), "a clean export carries no names");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

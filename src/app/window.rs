@@ -237,6 +237,11 @@ impl Session {
         view.masks.iter().find(|(l, _)| *l == self.level).map(|(_, p)| p.clone())
     }
 
+    /// The object names typed so far (the editor's, or the last editor's).
+    pub fn object_names(&self) -> crate::edit::names::ObjectNames {
+        self.editor.as_ref().map_or_else(|| self.labels.names.clone(), |e| e.names.clone())
+    }
+
     /// Ends the editor (keeping its object labels); whether there was one.
     fn drop_editor(&mut self) -> bool {
         match self.editor.take() {
@@ -473,6 +478,13 @@ impl ViewerApp {
             Source::Model { .. } => 0,
         };
         self.status = (format!("opening {}", source.path().display()), false);
+        let names = match &source {
+            Source::Model { path } => crate::edit::names::read_names(path).unwrap_or_else(|e| {
+                self.status = (format!("object names not loaded: {e}"), true);
+                Default::default()
+            }),
+            Source::Scene { .. } => Default::default(),
+        };
         self.session = Some(Session {
             source,
             training,
@@ -495,7 +507,7 @@ impl ViewerApp {
             yielding: false,
             gt_textures: HashMap::new(),
             editor: None,
-            labels: ObjectLabels::default(),
+            labels: ObjectLabels { names, hidden: Default::default() },
             level: MaskLevel::Object,
             pending_picks: Vec::new(),
             waiting_picks: Vec::new(),
@@ -546,6 +558,8 @@ impl ViewerApp {
             }
             return;
         };
+        // The names go with the scene or selection; a clean PLY stays a plain 3DGS file.
+        let names = (kind != ExportKind::Clean).then(|| editor.names.clone());
         let cloud = match kind {
             ExportKind::Scene => editor.cloud().clone(),
             ExportKind::Selection if editor.selection.is_empty() => {
@@ -559,7 +573,9 @@ impl ViewerApp {
         let ctx = self.egui_ctx.clone();
         let target = path.clone();
         let write = move || {
-            let _ = tx.send(ply::write_ply(&target, &cloud).map(|_| target.clone()).map_err(|e| format!("{}: {e}", target.display())));
+            let written = ply::write_ply(&target, &cloud).map_err(|e| format!("{}: {e}", target.display()));
+            let written = written.and_then(|_| names.map_or(Ok(()), |n| crate::edit::names::write_names(&target, &n)));
+            let _ = tx.send(written.map(|_| target.clone()));
             ctx.request_repaint();
         };
         match std::thread::Builder::new().name("unilift-export".into()).spawn(write) {
@@ -675,6 +691,9 @@ impl ViewerApp {
                 }
                 Message::Saved(path) => {
                     session.unsaved = false;
+                    if let Err(e) = crate::edit::names::write_names(&path, &session.object_names()) {
+                        errors.push((format!("could not save the object names: {e}"), true));
+                    }
                     if let Some(e) = session.editor.as_mut().filter(|e| e.cloud_generation == 0) {
                         // The training thread wrote the unedited model: that is the editor's base.
                         e.mark_saved();

@@ -8,8 +8,10 @@
 //! - [`sh_rotation`]: rotation of SH bands 1..3 in the renderer's basis.
 //! - [`history`]: [`EditHistory`], undo/redo over a base cloud.
 //! - [`raycast`]: rays against the Gaussians as ellipsoids ([`GaussianBvh`]), "place on surface".
+//! - [`names`]: object names saved beside a model (`X.names.json`).
 
 pub mod history;
+pub mod names;
 pub mod ops;
 pub mod raycast;
 pub mod selection;
