@@ -184,6 +184,15 @@ fn run_folder_input_and_reimport_of_an_export() {
     let t = ok(&unilift(&["export", &s(&first), "--ids", "7", "--out", &s(&second)]));
     assert!(t.contains("3 of 5 Gaussians"), "{t}");
     assert_eq!(read_ply(&second).unwrap().len(), 3);
+    // Object names saved with a model go with its exports, but not into a clean one.
+    let names: unilift::edit::names::ObjectNames = [((MaskLevel::Object, 7), "chair".to_string())].into();
+    unilift::edit::names::write_names(&run, &names).unwrap();
+    let named = dir.join("named.ply");
+    ok(&unilift(&["export", &s(&run), "--ids", "7", "--out", &s(&named)]));
+    assert_eq!(unilift::edit::names::read_names(&named).unwrap(), names);
+    let plain = dir.join("plain.ply");
+    ok(&unilift(&["export", &s(&run), "--clean", "--out", &s(&plain)]));
+    assert!(!unilift::edit::names::names_path(&plain).exists());
     // Overwriting the input in place is safe (read fully, written atomically).
     ok(&unilift(&["export", &s(&first), "--ids", "5", "--out", &s(&first)]));
     assert_eq!(read_ply(&first).unwrap().len(), 2);

@@ -127,6 +127,15 @@ fn write(path: &Path, cloud: &GaussianCloud) -> anyhow::Result<()> {
     Ok(ply::write_ply(path, cloud)?)
 }
 
+/// Object names saved with the input model go with its edited copy (`X.names.json`).
+fn carry_names(from: &Path, to: &Path) -> anyhow::Result<()> {
+    let names = crate::edit::names::read_names(from).map_err(anyhow::Error::msg)?;
+    if names.is_empty() {
+        return Ok(());
+    }
+    crate::edit::names::write_names(to, &names).map_err(anyhow::Error::msg)
+}
+
 pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     let path = model_path(&args.model);
     let cloud = load_model(&args.model)?;
@@ -137,6 +146,9 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
         out = ops::strip_extensions(&out);
     }
     write(&args.out, &out)?;
+    if !args.clean {
+        carry_names(&args.model, &args.out)?;
+    }
     if !args.ids.is_empty() {
         println!(
             "{}: {} of {} Gaussians have {}-level id {}",
@@ -196,6 +208,7 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
     }
     let scene = history.current();
     write(&args.out, scene)?;
+    carry_names(&args.model, &args.out)?;
     println!(
         "{}: pasted a copy of the {} Gaussians with {}-level id {}; {} → {} Gaussians; wrote {}",
         path.display(),
