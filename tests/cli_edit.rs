@@ -190,9 +190,9 @@ fn run_folder_input_and_reimport_of_an_export() {
     let named = dir.join("named.ply");
     ok(&unilift(&["export", &s(&run), "--ids", "7", "--out", &s(&named)]));
     assert_eq!(unilift::edit::names::read_names(&named).unwrap(), names);
-    let plain = dir.join("plain.ply");
-    ok(&unilift(&["export", &s(&run), "--clean", "--out", &s(&plain)]));
-    assert!(!unilift::edit::names::names_path(&plain).exists());
+    // A clean export over it leaves no stale names behind.
+    ok(&unilift(&["export", &s(&run), "--clean", "--out", &s(&named)]));
+    assert!(!unilift::edit::names::names_path(&named).exists());
     // Overwriting the input in place is safe (read fully, written atomically).
     ok(&unilift(&["export", &s(&first), "--ids", "5", "--out", &s(&first)]));
     assert_eq!(read_ply(&first).unwrap().len(), 2);

@@ -558,8 +558,9 @@ impl ViewerApp {
             }
             return;
         };
-        // The names go with the scene or selection; a clean PLY stays a plain 3DGS file.
-        let names = (kind != ExportKind::Clean).then(|| editor.names.clone());
+        // The names go with the scene or selection; a clean PLY has no ids to name (writing no
+        // names also removes a stale names file at the target).
+        let names = if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() };
         let cloud = match kind {
             ExportKind::Scene => editor.cloud().clone(),
             ExportKind::Selection if editor.selection.is_empty() => {
@@ -574,7 +575,7 @@ impl ViewerApp {
         let target = path.clone();
         let write = move || {
             let written = ply::write_ply(&target, &cloud).map_err(|e| format!("{}: {e}", target.display()));
-            let written = written.and_then(|_| names.map_or(Ok(()), |n| crate::edit::names::write_names(&target, &n)));
+            let written = written.and_then(|_| crate::edit::names::write_names(&target, &names));
             let _ = tx.send(written.map(|_| target.clone()));
             ctx.request_repaint();
         };

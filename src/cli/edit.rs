@@ -127,12 +127,10 @@ fn write(path: &Path, cloud: &GaussianCloud) -> anyhow::Result<()> {
     Ok(ply::write_ply(path, cloud)?)
 }
 
-/// Object names saved with the input model go with its edited copy (`X.names.json`).
-fn carry_names(from: &Path, to: &Path) -> anyhow::Result<()> {
-    let names = crate::edit::names::read_names(from).map_err(anyhow::Error::msg)?;
-    if names.is_empty() {
-        return Ok(());
-    }
+/// Object names saved with the input model go with its edited copy (`X.names.json`); with
+/// `keep` false (a clean PLY has no ids) none do. Either way a stale names file at `to` goes.
+fn carry_names(from: &Path, to: &Path, keep: bool) -> anyhow::Result<()> {
+    let names = if keep { crate::edit::names::read_names(from).map_err(anyhow::Error::msg)? } else { Default::default() };
     crate::edit::names::write_names(to, &names).map_err(anyhow::Error::msg)
 }
 
@@ -146,9 +144,7 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
         out = ops::strip_extensions(&out);
     }
     write(&args.out, &out)?;
-    if !args.clean {
-        carry_names(&args.model, &args.out)?;
-    }
+    carry_names(&args.model, &args.out, !args.clean)?;
     if !args.ids.is_empty() {
         println!(
             "{}: {} of {} Gaussians have {}-level id {}",
@@ -208,7 +204,7 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
     }
     let scene = history.current();
     write(&args.out, scene)?;
-    carry_names(&args.model, &args.out)?;
+    carry_names(&args.model, &args.out, true)?;
     println!(
         "{}: pasted a copy of the {} Gaussians with {}-level id {}; {} → {} Gaussians; wrote {}",
         path.display(),
