@@ -49,6 +49,10 @@ pub struct BenchSegArgs {
     /// default: the config default, 1e-3; 0 = every code, as released).
     #[arg(long)]
     pub min_usage: Option<f32>,
+    /// Training seeds: every method trains once per seed and its row is the mean, with the
+    /// mIoU of each seed beside it (the seeds after the first train into `<method>-seed<N>`).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub seeds: Vec<u64>,
     /// Working folder (runs, renders, scores).
     #[arg(long, default_value = "bench-seg")]
     pub out: PathBuf,
@@ -73,6 +77,29 @@ pub struct MethodResult {
     pub iterations_per_second: f64,
     /// HDBSCAN min-cluster size picked (contrastive-cluster only).
     pub cluster_min_size: Option<usize>,
+    /// With several seeds: the mIoU of each (the other fields are means).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub miou_per_seed: Vec<f64>,
+}
+
+/// The mean of one method's rows over seeds, with each seed's mIoU.
+fn mean_over_seeds(rows: &[MethodResult]) -> MethodResult {
+    let n = rows.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&MethodResult) -> f64| rows.iter().map(f).sum::<f64>() / n;
+    let mean_opt = |f: &dyn Fn(&MethodResult) -> Option<f64>| rows.iter().map(f).collect::<Option<Vec<f64>>>().map(|v| v.iter().sum::<f64>() / n);
+    MethodResult {
+        method: rows[0].method.clone(),
+        miou: mean(&|r| r.miou),
+        f_score: mean(&|r| r.f_score),
+        pq_scene: mean(&|r| r.pq_scene),
+        lerf_miou: mean_opt(&|r| r.lerf_miou),
+        lerf_mbiou: mean_opt(&|r| r.lerf_mbiou),
+        pred_ids: mean(&|r| r.pred_ids as f64).round() as usize,
+        train_seconds: mean(&|r| r.train_seconds),
+        iterations_per_second: mean(&|r| r.iterations_per_second),
+        cluster_min_size: rows[0].cluster_min_size,
+        miou_per_seed: if rows.len() > 1 { rows.iter().map(|r| r.miou).collect() } else { Vec::new() },
+    }
 }
 
 fn method_name(m: Method) -> String {
@@ -91,6 +118,7 @@ fn scores(method: String, r: &EvalReport, train_seconds: f64, iterations_per_sec
         train_seconds,
         iterations_per_second,
         cluster_min_size: None,
+        miou_per_seed: Vec::new(),
     }
 }
 
@@ -121,7 +149,7 @@ fn path_arg(p: &Path) -> String {
     p.display().to_string()
 }
 
-fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, no_segment: bool) -> anyhow::Result<()> {
+fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, no_segment: bool, seed: u64) -> anyhow::Result<()> {
     std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     let config = run.join("bench-config.json");
     // Object masks only: the tables score object ids. The pixel budget goes through a config file.
@@ -131,6 +159,7 @@ fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, 
         mask_levels: vec![crate::scene::MaskLevel::Object],
         codebook_lr: args.codebook_lr.unwrap_or(defaults.codebook_lr),
         min_code_usage: args.min_usage.unwrap_or(defaults.min_code_usage),
+        seed,
         ..defaults
     };
     super::write_atomic(&config, serde_json::to_string_pretty(&cfg)?.as_bytes())?;
@@ -198,33 +227,38 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         let earlier: Vec<MethodResult> = std::fs::read_to_string(dir.join("results.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
         let mut rows = vec![scores("input masks (per-view ids)".into(), &masks, 0.0, 0.0)];
         rows.extend(ALL_METHODS.iter().map(|&m| method_name(m)).filter(|n| !methods.iter().any(|&m| method_name(m) == *n)).filter_map(|n| earlier.iter().find(|r| r.method == n).cloned()));
+        anyhow::ensure!(!args.seeds.is_empty(), "--seeds needs at least one seed");
         for &method in &methods {
             let name = method_name(method);
-            eprintln!("== {preset}: {name}");
-            let run = dir.join(&name);
-            if args.reuse_runs && run_iterations(&run) == Some(args.iters) {
-                eprintln!("   reusing the finished run in {}", run.display());
-            } else {
-                train(args, &scene, &run, Some(method), false)?;
+            let mut seed_rows = Vec::new();
+            for (k, &seed) in args.seeds.iter().enumerate() {
+                eprintln!("== {preset}: {name}, seed {seed}");
+                let run = dir.join(if k == 0 { name.clone() } else { format!("{name}-seed{seed}") });
+                if args.reuse_runs && run_iterations(&run) == Some(args.iters) && run_seed(&run) == Some(seed) {
+                    eprintln!("   reusing the finished run in {}", run.display());
+                } else {
+                    train(args, &scene, &run, Some(method), false, seed)?;
+                }
+                let (seconds, rate) = run_speed(&run)?;
+                let row = if method == Method::ContrastiveCluster {
+                    let (report, size) = sweep_clusters(args, &scene, &run)?;
+                    MethodResult { cluster_min_size: Some(size), ..scores(name.clone(), &report, seconds, rate) }
+                } else {
+                    let ids = run.join("ids");
+                    render_ids(args, &scene, &run, &ids)?;
+                    scores(name.clone(), &evaluate(&ids, &scene, &EvalOptions::default())?, seconds, rate)
+                };
+                eprintln!("   mIoU {:.3} F {:.3} PQ {:.3} ({:.2} it/s)", row.miou, row.f_score, row.pq_scene, row.iterations_per_second);
+                seed_rows.push(row);
             }
-            let (seconds, rate) = run_speed(&run)?;
-            let row = if method == Method::ContrastiveCluster {
-                let (report, size) = sweep_clusters(args, &scene, &run)?;
-                MethodResult { cluster_min_size: Some(size), ..scores(name, &report, seconds, rate) }
-            } else {
-                let ids = run.join("ids");
-                render_ids(args, &scene, &run, &ids)?;
-                scores(name, &evaluate(&ids, &scene, &EvalOptions::default())?, seconds, rate)
-            };
-            eprintln!("   mIoU {:.3} F {:.3} PQ {:.3} ({:.2} it/s)", row.miou, row.f_score, row.pq_scene, row.iterations_per_second);
-            rows.push(row);
+            rows.push(mean_over_seeds(&seed_rows));
         }
         // The RGB-only reference last, so that it, like the methods, finds the driver's shader
         // cache warm (the first run of a process otherwise pays every pipeline compile).
         let rgb_run = dir.join("rgb-only");
         if !(args.keep_reference || args.reuse_runs) || run_speed(&rgb_run).is_err() {
             eprintln!("== {preset}: RGB-only reference");
-            train(args, &scene, &rgb_run, None, true)?;
+            train(args, &scene, &rgb_run, None, true, args.seeds[0])?;
         }
         let (rgb_seconds, rgb_rate) = run_speed(&rgb_run)?;
         let resolution = run_resolution(&rgb_run).unwrap_or_default();
@@ -233,8 +267,9 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
     }
     let device = crate::gpu::GpuContext::new(args.adapter.as_deref()).map(|c| c.describe()).unwrap_or_default();
     let markdown = format!(
-        "{BEGIN}\n### Segmentation benchmark (`unilift bench-seg`)\n\n{} iterations per method, object masks, codebook pixels per view: {}, codebook lr {}, inference min code usage {}. Device: {device}. Whole bench: {:.0} s.\n\n{}\n{END}\n",
+        "{BEGIN}\n### Segmentation benchmark (`unilift bench-seg`)\n\n{} iterations per method{}, object masks, codebook pixels per view: {}, codebook lr {}, inference min code usage {}. Device: {device}. Whole bench: {:.0} s.\n\n{}\n{END}\n",
         args.iters,
+        if args.seeds.len() > 1 { format!(" and seed (seeds {}; each row is the mean over them)", args.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")) } else { String::new() },
         if args.codebook_pixels == 0 { "all".to_string() } else { args.codebook_pixels.to_string() },
         args.codebook_lr.unwrap_or(crate::train::TrainConfig::default().codebook_lr),
         args.min_usage.unwrap_or(crate::train::TrainConfig::default().min_code_usage),
@@ -255,6 +290,12 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
 /// The iteration count a finished run's metrics.json records.
 fn run_iterations(run: &Path) -> Option<u32> {
     Some(run_metrics(run).ok()?.get("iterations")?.as_u64()? as u32)
+}
+
+/// The seed a run was trained with (its config.json).
+fn run_seed(run: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(run.join("config.json")).ok()?;
+    Some(serde_json::from_str::<crate::train::TrainConfig>(&text).ok()?.seed)
 }
 
 fn run_resolution(run: &Path) -> Option<[u32; 2]> {
@@ -279,9 +320,13 @@ fn percent(v: f64) -> String {
 }
 
 pub fn format_table(preset: &str, rows: &[MethodResult], rgb_seconds: f64, rgb_rate: f64, resolution: [u32; 2]) -> String {
+    let seeds = rows.iter().any(|r| !r.miou_per_seed.is_empty());
     let mut s = format!(
-        "**{preset}** (trained at {}×{}; RGB-only training: {rgb_seconds:.0} s, {rgb_rate:.2} it/s)\n\n| method | mIoU | F-score | PQ^scene | LERF mIoU | LERF mBIoU | ids | train s | it/s | time/it vs RGB |\n|---|---|---|---|---|---|---|---|---|---|\n",
-        resolution[0], resolution[1]
+        "**{preset}** (trained at {}×{}; RGB-only training: {rgb_seconds:.0} s, {rgb_rate:.2} it/s)\n\n| method | mIoU | F-score | PQ^scene | LERF mIoU | LERF mBIoU | ids | train s | it/s | time/it vs RGB |{}\n|---|---|---|---|---|---|---|---|---|---|{}\n",
+        resolution[0],
+        resolution[1],
+        if seeds { " mIoU per seed |" } else { "" },
+        if seeds { "---|" } else { "" }
     );
     for r in rows {
         let opt = |v: Option<f64>| v.map(percent).unwrap_or_else(|| "–".into());
@@ -294,8 +339,15 @@ pub fn format_table(preset: &str, rows: &[MethodResult], rgb_seconds: f64, rgb_r
             Some(m) => format!("{} (min cluster {m})", r.method),
             None => r.method.clone(),
         };
+        let per_seed = if !seeds {
+            String::new()
+        } else if r.miou_per_seed.is_empty() {
+            " – |".into()
+        } else {
+            format!(" {} |", r.miou_per_seed.iter().map(|&m| percent(m)).collect::<Vec<_>>().join(" / "))
+        };
         s += &format!(
-            "| {name} | {} | {} | {} | {} | {} | {} | {secs} | {rate} | {ratio} |\n",
+            "| {name} | {} | {} | {} | {} | {} | {} | {secs} | {rate} | {ratio} |{per_seed}\n",
             percent(r.miou),
             percent(r.f_score),
             percent(r.pq_scene),
@@ -318,6 +370,30 @@ mod tests {
         assert!(appended.starts_with("# Bench\n") && appended.contains("new"));
         let replaced = replace_section(&format!("a\n{BEGIN}\nold\n{END}\nb\n"), &section);
         assert_eq!(replaced, format!("a\n{BEGIN}\nnew\n{END}\nb\n"));
+    }
+
+    #[test]
+    fn seeds_are_averaged_and_listed() {
+        let row = |miou: f64, lerf: Option<f64>| MethodResult {
+            method: "unilift".into(),
+            miou,
+            f_score: 0.5,
+            pq_scene: 0.5,
+            lerf_miou: lerf,
+            lerf_mbiou: lerf,
+            pred_ids: 30,
+            train_seconds: 100.0,
+            iterations_per_second: 4.0,
+            cluster_min_size: None,
+            miou_per_seed: Vec::new(),
+        };
+        let mean = mean_over_seeds(&[row(0.4, Some(0.2)), row(0.5, Some(0.4)), row(0.6, None)]);
+        assert!((mean.miou - 0.5).abs() < 1e-12);
+        assert_eq!(mean.lerf_miou, None, "a seed without LERF prompts leaves the mean undefined");
+        assert_eq!(mean.miou_per_seed, vec![0.4, 0.5, 0.6]);
+        let table = format_table("messy-25", &[mean, row(0.3, None)], 50.0, 8.0, [128, 96]);
+        assert!(table.contains("| mIoU per seed |") && table.contains("| 40.0 / 50.0 / 60.0 |") && table.contains("| – |"), "{table}");
+        assert!(mean_over_seeds(&[row(0.4, None)]).miou_per_seed.is_empty());
     }
 
     #[test]
