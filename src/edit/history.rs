@@ -1,8 +1,11 @@
 //! Undo/redo: the base cloud plus the list of edits applied to it.
 //!
 //! Edits are stored, not snapshots: a scene has millions of Gaussians and a selection is far
-//! smaller than a copy. Undo replays the remaining edits from the base (every edit is a pure
-//! function of the cloud before it, so the replay reproduces the same cloud).
+//! smaller than a copy. Undo replays the remaining edits (every edit is a pure function of the
+//! cloud before it, so the replay reproduces the same cloud) from the latest checkpoint before
+//! the target: a copy of the cloud kept every [`CHECKPOINT_EVERY`] edits, the last
+//! [`MAX_CHECKPOINTS`] of them within [`CHECKPOINT_BYTES`], so undoing recent edits replays a
+//! few edits, not all of them.
 
 use super::ops::{self, RigidTransform};
 use super::{EditError, Selection};
@@ -47,6 +50,19 @@ impl Edit {
     }
 }
 
+/// A checkpoint is kept after every this many applied edits.
+pub const CHECKPOINT_EVERY: usize = 4;
+/// At most this many checkpoints (each a full copy of the cloud) are kept; older ones go.
+pub const MAX_CHECKPOINTS: usize = 3;
+/// ... and no more than this much memory in all (a 3M-Gaussian scene is about 1 GB a copy).
+pub const CHECKPOINT_BYTES: usize = 2 << 30;
+
+/// Memory held by a cloud's arrays.
+fn cloud_bytes(c: &GaussianCloud) -> usize {
+    let f = std::mem::size_of::<f32>();
+    f * (10 * c.len() + c.opacity_logits.len() + c.sh.len() + c.extra.len()) + c.passthrough.iter().map(|p| p.data.len()).sum::<usize>()
+}
+
 #[derive(Clone, Debug)]
 pub struct EditHistory {
     base: GaussianCloud,
@@ -56,11 +72,15 @@ pub struct EditHistory {
     current: GaussianCloud,
     /// `applied` when the scene was last saved (`Some(0)` for a fresh history).
     saved_at: Option<usize>,
+    /// (number of applied edits, the cloud after them), oldest first.
+    checkpoints: Vec<(usize, GaussianCloud)>,
+    /// How many edits the last undo replayed.
+    last_replay: usize,
 }
 
 impl EditHistory {
     pub fn new(base: GaussianCloud) -> EditHistory {
-        EditHistory { current: base.clone(), base, edits: Vec::new(), applied: 0, saved_at: Some(0) }
+        EditHistory { current: base.clone(), base, edits: Vec::new(), applied: 0, saved_at: Some(0), checkpoints: Vec::new(), last_replay: 0 }
     }
 
     pub fn base(&self) -> &GaussianCloud {
@@ -76,6 +96,8 @@ impl EditHistory {
     pub fn apply(&mut self, edit: Edit) -> Result<Selection, EditError> {
         let (cloud, selected) = edit.apply(&self.current)?;
         self.edits.truncate(self.applied);
+        // Checkpoints past this point belong to the dropped redo list.
+        self.checkpoints.retain(|(n, _)| *n <= self.applied);
         if self.saved_at.is_some_and(|s| s > self.applied) {
             // The saved state was in the dropped redo list: it can no longer be reached.
             self.saved_at = None;
@@ -83,7 +105,23 @@ impl EditHistory {
         self.edits.push(edit);
         self.applied += 1;
         self.current = cloud;
+        self.checkpoint();
         Ok(selected)
+    }
+
+    fn checkpoint(&mut self) {
+        if self.applied % CHECKPOINT_EVERY == 0 && !self.checkpoints.iter().any(|(n, _)| *n == self.applied) {
+            self.checkpoints.push((self.applied, self.current.clone()));
+            while self.checkpoints.len() > MAX_CHECKPOINTS || self.checkpoints.iter().map(|(_, c)| cloud_bytes(c)).sum::<usize>() > CHECKPOINT_BYTES {
+                self.checkpoints.remove(0);
+            }
+        }
+    }
+
+    /// How many edits the last undo had to replay (at most `CHECKPOINT_EVERY - 1` within the
+    /// kept checkpoints).
+    pub fn last_replay(&self) -> usize {
+        self.last_replay
     }
 
     pub fn can_undo(&self) -> bool {
@@ -99,8 +137,11 @@ impl EditHistory {
         if !self.can_undo() {
             return Ok(false);
         }
-        self.current = replay(&self.base, &self.edits[..self.applied - 1])?;
-        self.applied -= 1;
+        let target = self.applied - 1;
+        let (from, cloud) = self.checkpoints.iter().rev().find(|(n, _)| *n <= target).map_or((0, &self.base), |(n, c)| (*n, c));
+        self.current = replay(cloud, &self.edits[from..target])?;
+        self.last_replay = target - from;
+        self.applied = target;
         Ok(true)
     }
 
@@ -112,6 +153,7 @@ impl EditHistory {
         let (cloud, _) = self.edits[self.applied].apply(&self.current)?;
         self.current = cloud;
         self.applied += 1;
+        self.checkpoint();
         Ok(true)
     }
 
@@ -190,6 +232,44 @@ mod tests {
         assert!(!h.is_dirty());
         h.undo().unwrap();
         assert!(h.is_dirty());
+    }
+
+    #[test]
+    fn undo_replays_from_the_nearest_checkpoint_and_matches_every_state() {
+        let mut h = EditHistory::new(cloud_with_ids(&[1, 2, 3, 4, 5, 6]));
+        let mut states = vec![h.current().clone()];
+        for k in 0..14 {
+            let edit = match k % 3 {
+                0 => Edit::Paste { selection: Selection::from_indices([k % 5]), transform: RigidTransform::from_translation(Vec3::Z * k as f32) },
+                1 => Edit::Transform { selection: Selection::from_indices([0, 2]), transform: RigidTransform::from_translation(Vec3::X) },
+                _ => Edit::Delete(Selection::from_indices([1])),
+            };
+            h.apply(edit).unwrap();
+            states.push(h.current().clone());
+        }
+        assert_eq!(h.checkpoints.iter().map(|(n, _)| *n).collect::<Vec<_>>(), vec![4, 8, 12], "every 4th edit, the last 3");
+        // Back through all 14: each state reproduced; within the checkpoints a short replay.
+        for k in (0..14).rev() {
+            assert!(h.undo().unwrap());
+            assert_eq!(h.current(), &states[k], "state after {k} edits");
+            if k >= 4 {
+                assert!(h.last_replay() < CHECKPOINT_EVERY, "undo to {k} replayed {} edits", h.last_replay());
+            }
+        }
+        // Redo re-creates checkpoints; a new edit after undoing drops those past it.
+        for k in 1..=9 {
+            assert!(h.redo().unwrap());
+            assert_eq!(h.current(), &states[k]);
+        }
+        h.undo().unwrap();
+        h.undo().unwrap();
+        h.apply(Edit::Delete(Selection::from_indices([0]))).unwrap();
+        assert!(h.checkpoints.iter().all(|(n, _)| *n <= 8), "{:?}", h.checkpoints.iter().map(|(n, _)| *n).collect::<Vec<_>>());
+        let after = h.current().clone();
+        h.undo().unwrap();
+        assert_eq!(h.current(), &states[7]);
+        h.redo().unwrap();
+        assert_eq!(h.current(), &after);
     }
 
     #[test]
