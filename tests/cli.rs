@@ -45,6 +45,11 @@ fn synth_train_resume_render() {
     let m = metrics(&run);
     assert_eq!(m["iterations"], 40);
     assert!(m["test"]["psnr"].as_f64().unwrap() > 10.0, "{m}");
+    // The memory shown held at least the parameters and Adam's two moments (59 floats each per
+    // Gaussian for colour alone).
+    let peak = m["peak_gpu_memory_bytes"].as_u64().unwrap();
+    let floor = 3 * 4 * 59 * m["num_gaussians"].as_u64().unwrap();
+    assert!(peak >= floor && peak < 2 << 30, "peak GPU memory {peak} bytes (parameters and moments alone: {floor})");
     let config: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
     assert_eq!(config["iterations"], 40);
 

@@ -337,6 +337,9 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                 row(ui, "train PSNR", format!("{:.2} dB", stats.psnr));
                 let test = session.last_eval.map(|(i, m)| format!("{:.2} dB (it {i})", m.psnr)).unwrap_or_else(|| "–".into());
                 row(ui, "test PSNR", test);
+                if stats.gpu_memory > 0 {
+                    row(ui, "GPU memory", crate::gpu::context::format_memory(stats.gpu_memory));
+                }
             });
             let levels = session.levels();
             if let (false, super::training_thread::Source::Scene { config, .. }) = (levels.is_empty(), &session.source) {

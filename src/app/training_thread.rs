@@ -99,6 +99,8 @@ pub struct Stats {
     pub iterations_per_second: f64,
     /// Wall time of this step, in ms.
     pub step_ms: f64,
+    /// Device memory in buffers and textures after the step (the viewer's included: one device).
+    pub gpu_memory: u64,
 }
 
 #[derive(Clone, Debug)]
@@ -477,6 +479,7 @@ impl Worker {
             num_gaussians: stats.num_gaussians,
             iterations_per_second: rate,
             step_ms,
+            gpu_memory: self.gpu.memory_in_use(),
         }));
         let eval_due = self.eval_every > 0 && !test.is_empty() && stats.step % self.eval_every == 0;
         if eval_due {

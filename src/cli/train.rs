@@ -9,6 +9,7 @@ use anyhow::{bail, Context};
 use rayon::prelude::*;
 
 use super::{write_atomic, SceneArgs};
+use crate::gpu::context::format_memory;
 use crate::model::{init, ply, GaussianCloud};
 use crate::scene::{self, Scene};
 use crate::train::{Checkpoint, ImageView, TrainConfig, Trainer, ViewMetrics};
@@ -74,6 +75,8 @@ pub struct RunMetrics {
     pub wall_seconds: f64,
     pub iterations_per_second: f64,
     pub num_gaussians: usize,
+    /// Most device memory the run's buffers and textures held at the end of a step.
+    pub peak_gpu_memory_bytes: u64,
     pub adapter: String,
     pub train_views: usize,
     pub test_views: usize,
@@ -226,6 +229,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     bar.set_position(start_step as u64);
     let started = Instant::now();
     let mut last_psnr = 0.0;
+    let mut peak_memory = ctx.memory_in_use();
     while !trainer.is_done() {
         if interrupted.load(Ordering::SeqCst) {
             bar.abandon_with_message("interrupted");
@@ -240,18 +244,24 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             bar.println(format!("iteration {}: non-finite loss or gradient (loss {}); the step was skipped", stats.step, stats.loss.loss));
         }
         last_psnr = 0.9 * last_psnr + 0.1 * stats.loss.psnr();
+        let memory = ctx.memory_in_use();
+        peak_memory = peak_memory.max(memory);
         let done = (stats.step - start_step) as f64;
         let rate = done / started.elapsed().as_secs_f64().max(1e-9);
         bar.set_position(stats.step as u64);
         if stats.step % 10 == 0 || stats.step == config.iterations {
             let seg = stats.segmentation.map(|s| format!(" contrastive {:.1} sparsity {:.3} concentration {:.3}", s.contrastive, s.sparsity, s.concentration)).unwrap_or_default();
             bar.set_message(format!(
-                "loss {:.4} psnr {:.2} gaussians {} {:.2} it/s{seg}",
-                stats.loss.loss, last_psnr, stats.num_gaussians, rate
+                "loss {:.4} psnr {:.2} gaussians {} {:.2} it/s gpu {}{seg}",
+                stats.loss.loss,
+                last_psnr,
+                stats.num_gaussians,
+                rate,
+                format_memory(memory)
             ));
         }
         if args.quiet && stats.step % 100 == 0 {
-            eprintln!("iteration {} loss {:.4} psnr {:.2} gaussians {} {:.2} it/s", stats.step, stats.loss.loss, last_psnr, stats.num_gaussians, rate);
+            eprintln!("iteration {} loss {:.4} psnr {:.2} gaussians {} {:.2} it/s gpu {}", stats.step, stats.loss.loss, last_psnr, stats.num_gaussians, rate, format_memory(memory));
         }
         if args.save_every > 0 && stats.step % args.save_every == 0 {
             save_checkpoint(&out, &trainer.checkpoint()?)?;
@@ -292,6 +302,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         wall_seconds: wall,
         iterations_per_second: iterations_done as f64 / wall.max(1e-9),
         num_gaussians: trainer.num_gaussians(),
+        peak_gpu_memory_bytes: peak_memory,
         adapter: ctx.describe(),
         train_views: scene.train.len(),
         test_views: scene.test.len(),
@@ -306,11 +317,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         None => eprintln!("no test views; training views: PSNR {:.2} dB", train.psnr),
     }
     eprintln!(
-        "{} iterations in {:.1} s ({:.2} it/s), {} Gaussians; wrote {}",
+        "{} iterations in {:.1} s ({:.2} it/s), {} Gaussians, at most {} of GPU memory; wrote {}",
         iterations_done,
         wall,
         metrics.iterations_per_second,
         metrics.num_gaussians,
+        format_memory(peak_memory),
         out.display()
     );
     Ok(())

@@ -59,6 +59,16 @@ fn type_rank(t: wgpu::DeviceType) -> u32 {
     }
 }
 
+/// "412 MiB", "1.3 GiB".
+pub fn format_memory(bytes: u64) -> String {
+    let mib = bytes as f64 / (1024.0 * 1024.0);
+    if mib >= 1024.0 {
+        format!("{:.1} GiB", mib / 1024.0)
+    } else {
+        format!("{mib:.0} MiB")
+    }
+}
+
 pub fn describe(info: &wgpu::AdapterInfo) -> String {
     format!("{} ({:?}, {:?}, driver {} {})", info.name, info.device_type, info.backend, info.driver, info.driver_info)
 }
@@ -159,6 +169,13 @@ impl GpuContext {
 
     pub fn describe(&self) -> String {
         describe(&self.info)
+    }
+
+    /// Device memory held by this device's buffers and textures right now, in bytes (wgpu's
+    /// allocation counters: what was allocated for them, not what the driver reserves besides).
+    pub fn memory_in_use(&self) -> u64 {
+        let hal = self.device.get_internal_counters().hal;
+        (hal.buffer_memory.read() + hal.texture_memory.read()).max(0) as u64
     }
 
     /// Largest storage binding the kernels may use; bindings beyond it silently read garbage on
