@@ -568,3 +568,45 @@ fn feature_views_of_a_segmented_model_are_not_degenerate() {
     assert!(h.app.viewport_info().unwrap().note.is_some_and(|n| n.contains("snap")));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn edits_of_large_clouds_run_in_the_background_and_later_commands_wait_in_order() {
+    use unilift::app::editor::ClickMode;
+    use unilift::app::window::EditAction;
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("background-edit");
+    let (run, cloud) = cube_run(&dir);
+    let n = cloud.len();
+    // Every cloud counts as large here: each rebuilding edit goes to the helper thread.
+    let mut h = Harness::new(gpu, 1000, 600, AppOptions { background_edits_from: 0, ..options(10) });
+    open_model(&mut h, run);
+    h.app.edit_with_status(EditAction::SelectObject(1, ClickMode::Replace));
+    assert_eq!(selected(&h).len(), 216, "selection changes stay on the UI thread");
+    let session = h.app.session.as_mut().unwrap();
+    let started = session.edit(EditAction::Delete).unwrap();
+    assert_eq!(started, "delete…");
+    assert_eq!(session.busy_with(), Some("delete"));
+    assert!(session.editor.is_none() && session.has_unsaved_edits(), "the editor is away and its work counts as unsaved");
+    // Commands meanwhile queue behind it and run in order: undo, then redo.
+    assert!(session.edit(EditAction::Undo).unwrap().starts_with("waiting for the delete"));
+    assert!(session.edit(EditAction::Redo).unwrap().starts_with("waiting for the delete"));
+    // Done when the editor is back with the redo applied (nothing left to redo).
+    let done = |app: &unilift::app::window::ViewerApp| {
+        app.session.as_ref().is_some_and(|s| s.busy_with().is_none() && s.editor.as_ref().is_some_and(|e| e.can_undo() && !e.can_redo()))
+    };
+    assert!(h.run_until(TIMEOUT, TICK, done));
+    let editor = h.app.session.as_ref().unwrap().editor.as_ref().unwrap();
+    assert_eq!(editor.cloud().len(), n - 216, "delete, undo, redo: the object is gone again");
+    assert!(!ids_of(editor.cloud()).contains(&1));
+    // The viewport gets the edited model once the editor is back.
+    h.settle(TIMEOUT);
+    assert_eq!(h.app.viewport_info().unwrap().num_gaussians, n - 216);
+    // Exporting waits for a running edit, so the file has the edited model.
+    let out = dir.join("after-undo.ply");
+    let session = h.app.session.as_mut().unwrap();
+    session.edit(EditAction::Undo);
+    h.app.export(unilift::app::window::ExportKind::Scene, out.clone());
+    assert!(h.run_until(TIMEOUT, TICK, |app| !app.exporting()));
+    assert_eq!(unilift::model::ply::read_ply(&out).unwrap().len(), n);
+    let _ = std::fs::remove_dir_all(&dir);
+}

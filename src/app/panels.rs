@@ -154,7 +154,12 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
             }
             let level = session.level;
             let Some(editor) = session.editor.as_mut() else {
-                if !running {
+                if let Some(label) = session.busy_with() {
+                    ui.horizontal(|ui| {
+                        ui.spinner();
+                        ui.label(format!("{label}…"));
+                    });
+                } else if !running {
                     ui.label("waiting for the model…");
                 }
                 return;

@@ -36,6 +36,9 @@ pub struct AppOptions {
     pub mode: Mode,
     /// Training waits while the camera moves if the GPU cannot do a frame and a step in 100 ms.
     pub yield_training: bool,
+    /// Edits of clouds with at least this many Gaussians run on a helper thread (each copies the
+    /// cloud: about 0.2 s per million Gaussians), so the window keeps drawing meanwhile.
+    pub background_edits_from: usize,
 }
 
 impl Default for AppOptions {
@@ -43,7 +46,16 @@ impl Default for AppOptions {
         // The codebook terms on 16k sampled pixels per view instead of all: the viewer trains
         // interactively on slow (CPU) GPUs; `unilift train` keeps the released default (all).
         let config = TrainConfig { codebook_pixels: APP_CODEBOOK_PIXELS, ..TrainConfig::default() };
-        AppOptions { load: LoadOptions::default(), config, autostart: true, eval_every: 200, max_side: 512, mode: Mode::Rgb, yield_training: true }
+        AppOptions {
+            load: LoadOptions::default(),
+            config,
+            autostart: true,
+            eval_every: 200,
+            max_side: 512,
+            mode: Mode::Rgb,
+            yield_training: true,
+            background_edits_from: 250_000,
+        }
     }
 }
 
@@ -118,6 +130,32 @@ pub enum EditAction {
     SelectObject(u32, ClickMode),
 }
 
+impl EditAction {
+    /// Whether the action builds a new cloud (the costly edits; selection changes are cheap).
+    fn rebuilds_cloud(self) -> bool {
+        matches!(self, EditAction::Undo | EditAction::Redo | EditAction::Delete | EditAction::Isolate | EditAction::Paste | EditAction::Transform | EditAction::PlaceOnSurface)
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            EditAction::Undo => "undo",
+            EditAction::Redo => "redo",
+            EditAction::Delete => "delete",
+            EditAction::Isolate => "isolate",
+            EditAction::Paste => "paste",
+            EditAction::Transform => "move",
+            EditAction::PlaceOnSurface => "placing on the surface",
+            _ => "edit",
+        }
+    }
+}
+
+/// An edit on a helper thread; it sends the editor back with the status line.
+struct BusyEdit {
+    label: String,
+    done: std::sync::mpsc::Receiver<(Editor, String)>,
+}
+
 /// Something the user must confirm before work is lost.
 #[derive(Clone, Debug)]
 pub enum Confirm {
@@ -165,6 +203,11 @@ pub struct Session {
     pending_picks: Vec<(u64, ClickMode)>,
     waiting_picks: Vec<(Picked, ClickMode)>,
     waiting_edits: Vec<EditAction>,
+    /// An edit running on a helper thread: the editor is away until it sends it back.
+    busy: Option<BusyEdit>,
+    background_edits_from: usize,
+    /// Asks for a UI frame (a background edit finished).
+    wake: Arc<dyn Fn() + Send + Sync>,
     /// (editor generation, cloud generation, display generation) the viewport shows.
     shown: Option<(u64, u64, u64)>,
     editor_serial: u64,
@@ -216,7 +259,45 @@ impl Session {
     }
 
     pub fn has_unsaved_edits(&self) -> bool {
-        self.editor.as_ref().is_some_and(Editor::is_dirty)
+        self.busy.is_some() || self.editor.as_ref().is_some_and(Editor::is_dirty)
+    }
+
+    /// What the edit on the helper thread is doing, while it runs.
+    pub fn busy_with(&self) -> Option<&str> {
+        self.busy.as_ref().map(|b| b.label.as_str())
+    }
+
+    /// Takes the editor back from a finished background edit; its status line.
+    fn poll_busy(&mut self) -> Option<String> {
+        let answer = match self.busy.as_ref()?.done.try_recv() {
+            Ok(answer) => Some(answer),
+            Err(std::sync::mpsc::TryRecvError::Empty) => return None,
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => None,
+        };
+        let busy = self.busy.take()?;
+        match answer {
+            Some((editor, line)) => {
+                self.editor = Some(editor);
+                Some(line)
+            }
+            None => {
+                // The edit panicked and took the editor with it: a fresh one from the snapshot.
+                self.shown = None;
+                Some(format!("cannot: the {} failed; the edits since the last save are lost", busy.label))
+            }
+        }
+    }
+
+    /// Waits for a background edit to finish (for commands that need the edited model now).
+    pub fn wait_for_edit(&mut self) -> Option<String> {
+        let busy = self.busy.take()?;
+        match busy.done.recv() {
+            Ok((editor, line)) => {
+                self.editor = Some(editor);
+                Some(line)
+            }
+            Err(_) => Some(format!("cannot: the {} failed", busy.label)),
+        }
     }
 
     /// Levels with features and codebooks (from the latest snapshot).
@@ -255,7 +336,7 @@ impl Session {
 
     /// Whenever training is not running, the latest snapshot is editable.
     fn ensure_editor(&mut self) {
-        if self.editor.is_some() || matches!(self.state, RunState::Running | RunState::Loading | RunState::Failed) {
+        if self.editor.is_some() || self.busy.is_some() || matches!(self.state, RunState::Running | RunState::Loading | RunState::Failed) {
             return;
         }
         let Some(snapshot) = self.snapshot.as_ref() else { return };
@@ -305,9 +386,19 @@ impl Session {
         lines
     }
 
-    /// Runs an editing command; returns a status line (errors start with "cannot").
+    /// Runs an editing command; returns a status line (errors start with "cannot"). Edits that
+    /// rebuild a large cloud run on a helper thread (see `AppOptions::background_edits_from`);
+    /// commands meanwhile wait for them, in order.
     pub fn edit(&mut self, action: EditAction) -> Option<String> {
         let up = self.camera.as_ref().map(|c| c.home.up).unwrap_or(glam::Vec3::Z);
+        if let Some(label) = self.busy_with() {
+            let line = format!("waiting for the {label} to finish");
+            self.waiting_edits.push(action);
+            return Some(line);
+        }
+        if action.rebuilds_cloud() && self.editor.as_ref().is_some_and(|e| e.cloud().len() >= self.background_edits_from) {
+            return Some(self.edit_in_background(action, up));
+        }
         let Some(editor) = self.editor.as_mut() else {
             if self.state == RunState::Running {
                 self.send(Command::Pause);
@@ -316,33 +407,63 @@ impl Session {
             }
             return Some("cannot edit: no model yet".into());
         };
-        let result = match action {
-            EditAction::Undo => editor.undo().map(|t| t.unwrap_or_else(|| "nothing to undo".into())),
-            EditAction::Redo => editor.redo().map(|t| t.unwrap_or_else(|| "nothing to redo".into())),
-            EditAction::Delete => editor.delete(),
-            EditAction::Isolate => editor.isolate(),
-            EditAction::Copy => editor.copy(),
-            EditAction::Paste => editor.paste(),
-            EditAction::Transform => editor.transform_selection(),
-            EditAction::PlaceOnSurface => editor.place_on_surface(up),
-            EditAction::SelectAll => Ok(editor.select_all()).map(|_| format!("{} selected", editor.selection.len())),
-            EditAction::SelectNone => Ok(editor.select_none()).map(|_| "selection cleared".into()),
-            EditAction::Invert => Ok(editor.invert()).map(|_| format!("{} selected", editor.selection.len())),
-            EditAction::GrowSimilar => editor.grow_similar().map(|_| format!("{} selected", editor.selection.len())),
-            EditAction::SelectObject(id, mode) => {
-                let object = editor.select_ids(id);
-                let sel = match mode {
-                    ClickMode::Replace => object,
-                    ClickMode::Add => editor.selection.union(&object),
-                    ClickMode::Remove => editor.selection.subtract(&object),
-                };
-                editor.set_selection(sel);
-                Ok(format!("{} selected", editor.selection.len()))
-            }
-        };
-        Some(result.unwrap_or_else(|e| format!("cannot: {e}")))
+        Some(run_edit(editor, action, up))
     }
 
+    fn edit_in_background(&mut self, action: EditAction, up: glam::Vec3) -> String {
+        let label = action.label().to_string();
+        // The editor goes over a channel, so a thread that cannot start leaves it here.
+        let (give, take) = std::sync::mpsc::channel::<Editor>();
+        let (tx, done) = std::sync::mpsc::channel();
+        let wake = self.wake.clone();
+        let spawned = std::thread::Builder::new().name("unilift-edit".into()).spawn(move || {
+            if let Ok(mut editor) = take.recv() {
+                let line = run_edit(&mut editor, action, up);
+                let _ = tx.send((editor, line));
+                wake();
+            }
+        });
+        if let Err(e) = spawned {
+            let editor = self.editor.as_mut().expect("checked by the caller");
+            return format!("{} (on the UI thread: {e})", run_edit(editor, action, up));
+        }
+        let editor = self.editor.take().expect("checked by the caller");
+        let _ = give.send(editor);
+        self.busy = Some(BusyEdit { label: label.clone(), done });
+        format!("{label}…")
+    }
+}
+
+/// Runs one editing command on the editor; the status line (errors start with "cannot").
+fn run_edit(editor: &mut Editor, action: EditAction, up: glam::Vec3) -> String {
+    let result = match action {
+        EditAction::Undo => editor.undo().map(|t| t.unwrap_or_else(|| "nothing to undo".into())),
+        EditAction::Redo => editor.redo().map(|t| t.unwrap_or_else(|| "nothing to redo".into())),
+        EditAction::Delete => editor.delete(),
+        EditAction::Isolate => editor.isolate(),
+        EditAction::Copy => editor.copy(),
+        EditAction::Paste => editor.paste(),
+        EditAction::Transform => editor.transform_selection(),
+        EditAction::PlaceOnSurface => editor.place_on_surface(up),
+        EditAction::SelectAll => Ok(editor.select_all()).map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::SelectNone => Ok(editor.select_none()).map(|_| "selection cleared".into()),
+        EditAction::Invert => Ok(editor.invert()).map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::GrowSimilar => editor.grow_similar().map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::SelectObject(id, mode) => {
+            let object = editor.select_ids(id);
+            let sel = match mode {
+                ClickMode::Replace => object,
+                ClickMode::Add => editor.selection.union(&object),
+                ClickMode::Remove => editor.selection.subtract(&object),
+            };
+            editor.set_selection(sel);
+            Ok(format!("{} selected", editor.selection.len()))
+        }
+    };
+    result.unwrap_or_else(|e| format!("cannot: {e}"))
+}
+
+impl Session {
     /// Sends the editor's model and overlay to the viewport when they changed.
     fn sync_viewport(&mut self) {
         let Some(editor) = self.editor.as_mut() else { return };
@@ -488,7 +609,7 @@ impl ViewerApp {
         self.session = Some(Session {
             source,
             training,
-            viewport: Viewport::new(&self.gpu, self.renderer.clone(), wake),
+            viewport: Viewport::new(&self.gpu, self.renderer.clone(), wake.clone()),
             loaded: None,
             state: RunState::Loading,
             stats: None,
@@ -512,6 +633,9 @@ impl ViewerApp {
             pending_picks: Vec::new(),
             waiting_picks: Vec::new(),
             waiting_edits: Vec::new(),
+            busy: None,
+            background_edits_from: self.options.background_edits_from,
+            wake: wake.clone(),
             shown: None,
             editor_serial: 0,
             image_rect: None,
@@ -526,8 +650,14 @@ impl ViewerApp {
         Source::Scene { path, options: self.options.load.clone(), config: Box::new(self.options.config.clone()) }
     }
 
-    pub fn send(&self, command: Command) {
-        if let Some(s) = &self.session {
+    pub fn send(&mut self, command: Command) {
+        if let Some(s) = self.session.as_mut() {
+            // Training resumes from the edited model: an edit still running finishes first.
+            if command == Command::Resume {
+                if let Some(line) = s.wait_for_edit() {
+                    self.status = (line, false);
+                }
+            }
             s.send(command);
         }
     }
@@ -551,6 +681,8 @@ impl ViewerApp {
     /// scene export goes through the training thread.
     pub fn export(&mut self, kind: ExportKind, path: PathBuf) {
         let Some(session) = self.session.as_mut() else { return };
+        // The export writes the edited model: an edit still running finishes first.
+        session.wait_for_edit();
         let Some(editor) = session.editor.as_ref() else {
             match kind {
                 ExportKind::Scene => session.send(Command::Export(path)),
@@ -722,7 +854,8 @@ impl ViewerApp {
         self.poll_exports();
         self.shortcuts(ui.ctx());
         if let Some(session) = self.session.as_mut() {
-            let lines = session.resolve_picks();
+            let mut lines: Vec<String> = session.poll_busy().into_iter().collect();
+            lines.extend(session.resolve_picks());
             session.sync_viewport();
             if let Some(last) = lines.into_iter().last() {
                 self.status = (last, false);
