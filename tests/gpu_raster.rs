@@ -166,6 +166,65 @@ fn feature_gradients_match_the_reference_on_a_stress_scene() {
     assert!(err <= 2e-3, "feature gradients differ from the reference by {err:.3e}\n gpu {got:?}\n ref {want:?}");
 }
 
+/// Gaussians on pixel centres, so small and faint that each reaches exactly one pixel: one lane
+/// of a subgroup, where the backward skips the subgroup reduction. Features and SH are linear and
+/// every pixel is far from the 1/255 cutoff, so central differences are exact enough per Gaussian.
+#[test]
+fn gradients_of_one_pixel_gaussians_match_the_reference() {
+    use rand::{Rng, SeedableRng};
+    let Some(ctx) = common::gpu::context() else { return };
+    let channels = 16;
+    let mut scene = random_scene(5, 200, 1, channels, SceneKind::Stress);
+    let cam = scene.camera.clone();
+    for g in 0..scene.cloud.len() {
+        // Only the 0.3 px² low-pass left of the footprint: α = 0.012 on its pixel and 0.0023
+        // one pixel away (below 1/255).
+        let (px, py) = ((3 * g) % 75 + 1, (3 * (g / 25)) % 59 + 1);
+        let depth = 2.0 + (g % 7) as f32 * 0.5;
+        let c = glam::Vec3::new(depth * (px as f32 + 0.5 - cam.cx) / cam.fx, depth * (py as f32 + 0.5 - cam.cy) / cam.fy, depth);
+        scene.cloud.means[g] = (cam.rotation.transpose() * (c - cam.translation)).to_array();
+        scene.cloud.log_scales[g] = [(1e-5f32).ln(); 3];
+        scene.cloud.opacity_logits[g] = (0.012f32 / 0.988).ln();
+    }
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    // Upstream gradients on the colour and features (the backward takes no alpha or depth ones).
+    let mut weights = ImageWeights::random(17, w, h, channels);
+    weights.alpha.fill(0.0);
+    weights.depth.fill(0.0);
+    let settings = common::gpu::settings(scene.active_sh_degree, scene.background, false);
+    let v_rgb: Vec<f32> = weights.rgb.iter().map(|&v| v as f32).collect();
+    let v_extra: Vec<f32> = weights.extra.iter().map(|&v| v as f32).collect();
+    let flat = common::gpu::gradients(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra);
+    let cloud64 = CloudF64::new(&scene.cloud);
+    let sh_floats = sh_coeffs(scene.cloud.sh_degree) * 3;
+    // One random direction per Gaussian, so a Gaussian whose gradient went missing shows. (The
+    // features do not reach opacity, so its reference loss leaves them out.)
+    let mut colour_only = weights.clone();
+    colour_only.extra.fill(0.0);
+    for (group, per, eps, weights) in [(Group::Extra, channels, 1e-2, &weights), (Group::Sh, sh_floats, 1e-3, &weights), (Group::Opacity, 1, 1e-3, &colour_only)] {
+        let gpu = gpu_group(&flat, group, scene.cloud.sh_degree);
+        let base = group.get(&cloud64);
+        let loss = |values: &[f64]| weights.dot(&render_f64(&group.set(&cloud64, values), &scene.camera, scene.active_sh_degree, scene.background));
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(19);
+        let (mut got, mut want) = (Vec::new(), Vec::new());
+        for g in 0..scene.cloud.len() {
+            let mut dir = vec![0.0f64; base.len()];
+            for c in 0..per {
+                dir[g * per + c] = rng.random_range(-1.0..1.0);
+            }
+            let plus: Vec<f64> = base.iter().zip(&dir).map(|(b, d)| b + eps * d).collect();
+            let minus: Vec<f64> = base.iter().zip(&dir).map(|(b, d)| b - eps * d).collect();
+            want.push((loss(&plus) - loss(&minus)) / (2.0 * eps));
+            got.push(gpu.iter().zip(&dir).map(|(g, d)| g * d).sum::<f64>());
+        }
+        let visible = want.iter().filter(|v| v.abs() > 1e-6).count();
+        assert!(visible * 2 > want.len(), "{group:?}: only {visible} of {} Gaussians reach a pixel: degenerate scene", want.len());
+        for (g, (a, b)) in got.iter().zip(&want).enumerate() {
+            assert!((a - b).abs() <= 1e-5 + 2e-3 * b.abs(), "{group:?}, Gaussian {g}: gradient {a:.6e}, reference {b:.6e}");
+        }
+    }
+}
+
 /// The viewer's colour frames skip the extra channels; a pick re-blends one tile with them.
 #[test]
 fn colour_frames_and_one_tile_reblend_match_the_full_forward() {
