@@ -144,7 +144,7 @@ impl EditAction {
             EditAction::Isolate => "isolate",
             EditAction::Paste => "paste",
             EditAction::Transform => "move",
-            EditAction::PlaceOnSurface => "placing on the surface",
+            EditAction::PlaceOnSurface => "place on surface",
             _ => "edit",
         }
     }
@@ -296,7 +296,10 @@ impl Session {
                 self.editor = Some(editor);
                 Some(line)
             }
-            Err(_) => Some(format!("cannot: the {} failed", busy.label)),
+            Err(_) => {
+                self.shown = None;
+                Some(format!("cannot: the {} failed; the edits since the last save are lost", busy.label))
+            }
         }
     }
 
