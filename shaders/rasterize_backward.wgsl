@@ -10,8 +10,7 @@
 //         pixels. A thread sums its pixels' gradients per Gaussian; with subgroups these are
 //         summed across the subgroup too (the 16-channel feature sums by a transposing shuffle
 //         reduction that leaves 2 channels per lane on 8-wide subgroups), so few lanes add them to
-//         global memory. A Gaussian that reaches one lane's pixels only (small splats, edges)
-//         skips the reduction: that lane adds its sums directly.
+//         global memory.
 // Feature gradients reach opacity and the 2-D geometry only in the FEATURE_GEOMETRY variant
 // (a compile-time switch: without it the per-pixel feature state behind them is never kept,
 // which on CPU drivers keeps 16 channels × 4 pixels out of spilled registers).
@@ -252,19 +251,7 @@ fn rasterize_backward(
                 contribute(&q3, &g, s, list_pos, with_feature_geometry);
                 let gid = s.id;
 //#if SUBGROUPS
-                let contributors = subgroupBallot(g.any);
-                let n_contributors = countOneBits(contributors.x) + countOneBits(contributors.y) + countOneBits(contributors.z) + countOneBits(contributors.w);
-                if n_contributors == 1u {
-                    // One lane's pixels alone: its sums are the subgroup's, no reduction needed.
-                    if g.any {
-                        accumulate(gid, g);
-                        for (var c = 0u; c < C4; c++) {
-                            for (var k = 0u; k < 4u; k++) {
-                                add_grad_extra(gid * C + 4u * c + k, g.feat[c][k]);
-                            }
-                        }
-                    }
-                } else if n_contributors > 1u {
+                if subgroupAny(g.any) {
                     g.xy = subgroupAdd(g.xy);
                     g.conic = subgroupAdd(g.conic);
                     g.opacity = subgroupAdd(g.opacity);

@@ -166,8 +166,8 @@ fn feature_gradients_match_the_reference_on_a_stress_scene() {
     assert!(err <= 2e-3, "feature gradients differ from the reference by {err:.3e}\n gpu {got:?}\n ref {want:?}");
 }
 
-/// Gaussians on pixel centres, so small and faint that each reaches exactly one pixel: one lane
-/// of a subgroup, where the backward skips the subgroup reduction. Features and SH are linear and
+/// Gaussians on pixel centres, so small and faint that each reaches exactly one pixel (one lane
+/// of a subgroup: the other lanes add zeros to the reduction). Features and SH are linear and
 /// every pixel is far from the 1/255 cutoff, so central differences are exact enough per Gaussian.
 #[test]
 fn gradients_of_one_pixel_gaussians_match_the_reference() {
