@@ -20,9 +20,7 @@ fn backward_without_float_atomics_or_subgroups_matches_finite_differences() {
     let mut weights = ImageWeights::random_rgb(7, w, h, 16);
     weights.extra = ImageWeights::random(8, w, h, 16).extra;
     let settings = common::gpu::settings(scene.active_sh_degree, scene.background, true);
-    let v_rgb: Vec<f32> = weights.rgb.iter().map(|&v| v as f32).collect();
-    let v_extra: Vec<f32> = weights.extra.iter().map(|&v| v as f32).collect();
-    let gpu = common::gpu::gradients(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra);
+    let gpu = common::gpu::gradients_for(ctx, &scene, &settings, &weights);
     let cloud64 = CloudF64::new(&scene.cloud);
     for (group, param) in [(Group::Means, ParamGroup::Means), (Group::Opacity, ParamGroup::Opacity), (Group::Extra, ParamGroup::Extra)] {
         let fd = group_gradient(&cloud64, group, 1e-4, |c| weights.dot(&render_f64(c, &scene.camera, scene.active_sh_degree, scene.background)));

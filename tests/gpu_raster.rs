@@ -91,9 +91,7 @@ fn check_gradients(seed: u64, channels: usize, feature_geometry: bool) {
     rgb_only.extra.fill(0.0);
 
     let settings = common::gpu::settings(scene.active_sh_degree, scene.background, feature_geometry);
-    let v_rgb: Vec<f32> = with_extra.rgb.iter().map(|&v| v as f32).collect();
-    let v_extra: Vec<f32> = with_extra.extra.iter().map(|&v| v as f32).collect();
-    let gpu = common::gpu::gradients(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra);
+    let gpu = common::gpu::gradients_for(ctx, &scene, &settings, &with_extra);
 
     let cloud64 = CloudF64::new(&scene.cloud);
     let deg = scene.active_sh_degree;
@@ -144,9 +142,7 @@ fn feature_gradients_match_the_reference_on_a_stress_scene() {
     let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
     let weights = ImageWeights::random(41, w, h, channels);
     let settings = common::gpu::settings(scene.active_sh_degree, scene.background, false);
-    let v_rgb: Vec<f32> = weights.rgb.iter().map(|&v| v as f32).collect();
-    let v_extra: Vec<f32> = weights.extra.iter().map(|&v| v as f32).collect();
-    let gpu = gpu_group(&common::gpu::gradients(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra), Group::Extra, scene.cloud.sh_degree);
+    let gpu = gpu_group(&common::gpu::gradients_for(ctx, &scene, &settings, &weights), Group::Extra, scene.cloud.sh_degree);
     let cloud64 = CloudF64::new(&scene.cloud);
     let base = Group::Extra.get(&cloud64);
     let loss = |values: &[f64]| weights.dot(&render_f64(&Group::Extra.set(&cloud64, values), &scene.camera, scene.active_sh_degree, scene.background));
@@ -192,9 +188,7 @@ fn gradients_of_one_pixel_gaussians_match_the_reference() {
     weights.alpha.fill(0.0);
     weights.depth.fill(0.0);
     let settings = common::gpu::settings(scene.active_sh_degree, scene.background, false);
-    let v_rgb: Vec<f32> = weights.rgb.iter().map(|&v| v as f32).collect();
-    let v_extra: Vec<f32> = weights.extra.iter().map(|&v| v as f32).collect();
-    let flat = common::gpu::gradients(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra);
+    let flat = common::gpu::gradients_for(ctx, &scene, &settings, &weights);
     let cloud64 = CloudF64::new(&scene.cloud);
     let sh_floats = sh_coeffs(scene.cloud.sh_degree) * 3;
     // One random direction per Gaussian, so a Gaussian whose gradient went missing shows. (The
