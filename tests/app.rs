@@ -322,6 +322,14 @@ fn cube_run(dir: &Path) -> (PathBuf, unilift::model::GaussianCloud) {
     (run, cloud)
 }
 
+/// The viewer (1400×700) with the cube model of [`cube_run`] open and its editor ready.
+fn open_cubes(gpu: &'static unilift::gpu::GpuContext, dir: &Path, options: AppOptions) -> (Harness, unilift::model::GaussianCloud) {
+    let (run, cloud) = cube_run(dir);
+    let mut h = Harness::new(gpu, 1400, 700, options);
+    open_model(&mut h, run);
+    (h, cloud)
+}
+
 fn ids_of(cloud: &unilift::model::GaussianCloud) -> Vec<u32> {
     unilift::edit::instance_ids(cloud, unilift::scene::MaskLevel::Object).unwrap()
 }
@@ -377,10 +385,8 @@ fn key(h: &mut Harness, key: egui::Key, modifiers: egui::Modifiers) {
 fn clicking_an_object_selects_its_gaussians_shift_adds_ctrl_removes_and_undo_restores() {
     let Some(gpu) = common::gpu::context() else { return };
     let dir = temp_dir("click");
-    let (run, cloud) = cube_run(&dir);
+    let (mut h, cloud) = open_cubes(gpu, &dir, options(10));
     let ids = ids_of(&cloud);
-    let mut h = Harness::new(gpu, 1400, 700, options(10));
-    open_model(&mut h, run);
     // The Edit tab (a click opens it) first, so the viewport keeps its size from here on.
     h.app.session.as_mut().unwrap().side_tab = unilift::app::window::SideTab::Edit;
     h.app.options.mode = Mode::Ids;
@@ -465,10 +471,8 @@ fn edits_undo_and_export_through_the_editor() {
     use unilift::app::window::{EditAction, ExportKind};
     let Some(gpu) = common::gpu::context() else { return };
     let dir = temp_dir("edit");
-    let (run, cloud) = cube_run(&dir);
+    let (mut h, cloud) = open_cubes(gpu, &dir, options(10));
     let n = cloud.len();
-    let mut h = Harness::new(gpu, 1400, 700, options(10));
-    open_model(&mut h, run);
 
     // Copy-paste doubles object 0: the copy keeps its ids.
     h.app.edit_with_status(EditAction::SelectObject(0, ClickMode::Replace));
@@ -539,9 +543,7 @@ fn edits_undo_and_export_through_the_editor() {
 fn feature_views_of_a_segmented_model_are_not_degenerate() {
     let Some(gpu) = common::gpu::context() else { return };
     let dir = temp_dir("modes");
-    let (run, _) = cube_run(&dir);
-    let mut h = Harness::new(gpu, 1400, 700, options(10));
-    open_model(&mut h, run);
+    let (mut h, _) = open_cubes(gpu, &dir, options(10));
     let mut images = Vec::new();
     for mode in [Mode::Rgb, Mode::Depth, Mode::Alpha, Mode::Ids, Mode::Pca] {
         h.app.options.mode = mode;
@@ -575,11 +577,9 @@ fn edits_of_large_clouds_run_in_the_background_and_later_commands_wait_in_order(
     use unilift::app::window::EditAction;
     let Some(gpu) = common::gpu::context() else { return };
     let dir = temp_dir("background-edit");
-    let (run, cloud) = cube_run(&dir);
-    let n = cloud.len();
     // Every cloud counts as large here: each rebuilding edit goes to the helper thread.
-    let mut h = Harness::new(gpu, 1000, 600, AppOptions { background_edits_from: 0, ..options(10) });
-    open_model(&mut h, run);
+    let (mut h, cloud) = open_cubes(gpu, &dir, AppOptions { background_edits_from: 0, ..options(10) });
+    let n = cloud.len();
     h.app.edit_with_status(EditAction::SelectObject(1, ClickMode::Replace));
     assert_eq!(selected(&h).len(), 216, "selection changes stay on the UI thread");
     let session = h.app.session.as_mut().unwrap();

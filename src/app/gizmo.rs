@@ -75,7 +75,7 @@ pub fn layout(camera: &Camera, rect: Rect, size: (u32, u32), pivot: Vec3, lo: Ve
     let transform = gizmo.transform(pivot);
     let corner = |i: usize| Vec3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z });
     let corners: Vec<Vec3> = (0..8).map(|i| camera.world_to_camera(transform.apply_point(corner(i)))).collect();
-    let pixel = |c: Vec3| to_screen(rect, size, glam::Vec2::new(camera.fx * c.x / c.z + camera.cx, camera.fy * c.y / c.z + camera.cy));
+    let pixel = |c: Vec3| to_screen(rect, size, camera.pixel_of(c));
     let mut box_edges = Vec::new();
     for a in 0..8usize {
         for bit in [1, 2, 4] {

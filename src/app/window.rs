@@ -275,15 +275,20 @@ impl Session {
             Err(std::sync::mpsc::TryRecvError::Disconnected) => None,
         };
         let busy = self.busy.take()?;
+        Some(self.finish_edit(&busy.label, answer))
+    }
+
+    /// The editor back from a finished background edit, and its status line. Without an answer
+    /// the edit panicked and took the editor with it: a fresh one comes from the snapshot.
+    fn finish_edit(&mut self, label: &str, answer: Option<(Editor, String)>) -> String {
         match answer {
             Some((editor, line)) => {
                 self.editor = Some(editor);
-                Some(line)
+                line
             }
             None => {
-                // The edit panicked and took the editor with it: a fresh one from the snapshot.
                 self.shown = None;
-                Some(format!("cannot: the {} failed; the edits since the last save are lost", busy.label))
+                format!("cannot: the {label} failed; the edits since the last save are lost")
             }
         }
     }
@@ -291,16 +296,8 @@ impl Session {
     /// Waits for a background edit to finish (for commands that need the edited model now).
     pub fn wait_for_edit(&mut self) -> Option<String> {
         let busy = self.busy.take()?;
-        match busy.done.recv() {
-            Ok((editor, line)) => {
-                self.editor = Some(editor);
-                Some(line)
-            }
-            Err(_) => {
-                self.shown = None;
-                Some(format!("cannot: the {} failed; the edits since the last save are lost", busy.label))
-            }
-        }
+        let answer = busy.done.recv().ok();
+        Some(self.finish_edit(&busy.label, answer))
     }
 
     /// Levels with features and codebooks (from the latest snapshot).

@@ -294,8 +294,7 @@ fn run_iterations(run: &Path) -> Option<u32> {
 
 /// The seed a run was trained with (its config.json).
 fn run_seed(run: &Path) -> Option<u64> {
-    let text = std::fs::read_to_string(run.join("config.json")).ok()?;
-    Some(serde_json::from_str::<crate::train::TrainConfig>(&text).ok()?.seed)
+    Some(super::train::read_config(&run.join("config.json")).ok()?.seed)
 }
 
 fn run_resolution(run: &Path) -> Option<[u32; 2]> {

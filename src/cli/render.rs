@@ -94,14 +94,7 @@ pub struct RenderArgs {
     pub adapter: Option<String>,
 }
 
-/// `point_cloud.ply` inside a run folder, or the file itself.
-pub fn model_path(model: &Path) -> PathBuf {
-    if model.is_dir() {
-        model.join("point_cloud.ply")
-    } else {
-        model.to_path_buf()
-    }
-}
+pub use crate::model::model_path;
 
 pub fn load_model(model: &Path) -> anyhow::Result<GaussianCloud> {
     let path = model_path(model);

@@ -122,14 +122,16 @@ pub fn random_features(count: usize, seed: u64) -> Vec<f32> {
     (0..count).map(|_| rng.random_range(-1.7725f32..1.7725)).collect()
 }
 
+/// A training configuration file (a run's `config.json`, or `--config`).
+pub fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a valid training configuration", path.display()))
+}
+
 fn load_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
-    let from_file = |p: &Path| -> anyhow::Result<TrainConfig> {
-        let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("{}: not a valid training configuration", p.display()))
-    };
     let mut config = match (&args.resume, &args.config) {
-        (_, Some(p)) => from_file(p)?,
-        (Some(run), None) => from_file(&run.join("config.json"))?,
+        (_, Some(p)) => read_config(p)?,
+        (Some(run), None) => read_config(&run.join("config.json"))?,
         (None, None) => TrainConfig::default(),
     };
     if let Some(i) = args.iters {

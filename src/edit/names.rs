@@ -23,8 +23,7 @@ struct NamesFile {
 
 /// The names file of a model: a PLY file, or a run folder (its `point_cloud.ply`).
 pub fn names_path(model: &Path) -> PathBuf {
-    let ply = if model.is_dir() { model.join("point_cloud.ply") } else { model.to_path_buf() };
-    ply.with_extension("names.json")
+    crate::model::model_path(model).with_extension("names.json")
 }
 
 /// The names saved with `model`; none when it has no names file.

@@ -5,3 +5,12 @@ pub mod init;
 pub mod ply;
 
 pub use gaussians::GaussianCloud;
+
+/// `point_cloud.ply` inside a run folder, or the file itself.
+pub fn model_path(model: &std::path::Path) -> std::path::PathBuf {
+    if model.is_dir() {
+        model.join("point_cloud.ply")
+    } else {
+        model.to_path_buf()
+    }
+}

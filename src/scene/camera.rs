@@ -32,7 +32,12 @@ impl Camera {
     /// Pixel coordinates of a world point, or `None` when it is not in front of the camera.
     pub fn project(&self, p: Vec3) -> Option<Vec2> {
         let c = self.world_to_camera(p);
-        (c.z > 1e-6).then(|| Vec2::new(self.fx * c.x / c.z + self.cx, self.fy * c.y / c.z + self.cy))
+        (c.z > 1e-6).then(|| self.pixel_of(c))
+    }
+
+    /// Pixel coordinates of a camera-space point (in front of the camera: z > 0).
+    pub fn pixel_of(&self, c: Vec3) -> Vec2 {
+        Vec2::new(self.fx * c.x / c.z + self.cx, self.fy * c.y / c.z + self.cy)
     }
 
     /// The same camera for an image resized to `width × height`.
