@@ -50,6 +50,10 @@ fn synth_train_resume_render() {
     let peak = m["peak_gpu_memory_bytes"].as_u64().unwrap();
     let floor = 3 * 4 * 59 * m["num_gaussians"].as_u64().unwrap();
     assert!(peak >= floor && peak < 2 << 30, "peak GPU memory {peak} bytes (parameters and moments alone: {floor})");
+    // The last tenth of the 40 iterations (4 of them) took some time, and no more than the loop.
+    let tail = m["tail_seconds_per_iteration"].as_f64().unwrap();
+    let wall = m["wall_seconds"].as_f64().unwrap();
+    assert!(tail > 0.0 && tail * 4.0 <= wall + 1e-9, "tail {tail} s/it, whole loop {wall} s");
     let config: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
     assert_eq!(config["iterations"], 40);
 

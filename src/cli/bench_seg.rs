@@ -75,6 +75,10 @@ pub struct MethodResult {
     pub pred_ids: usize,
     pub train_seconds: f64,
     pub iterations_per_second: f64,
+    /// Mean seconds per iteration over the run's last tenth (`metrics.json`); absent in runs
+    /// made before it was recorded.
+    #[serde(default)]
+    pub tail_seconds_per_iteration: Option<f64>,
     /// HDBSCAN min-cluster size picked (contrastive-cluster only).
     pub cluster_min_size: Option<usize>,
     /// With several seeds: the mIoU of each (the other fields are means).
@@ -97,6 +101,7 @@ fn mean_over_seeds(rows: &[MethodResult]) -> MethodResult {
         pred_ids: mean(&|r| r.pred_ids as f64).round() as usize,
         train_seconds: mean(&|r| r.train_seconds),
         iterations_per_second: mean(&|r| r.iterations_per_second),
+        tail_seconds_per_iteration: mean_opt(&|r| r.tail_seconds_per_iteration),
         cluster_min_size: rows[0].cluster_min_size,
         miou_per_seed: if rows.len() > 1 { rows.iter().map(|r| r.miou).collect() } else { Vec::new() },
     }
@@ -106,7 +111,7 @@ fn method_name(m: Method) -> String {
     clap::ValueEnum::to_possible_value(&m).map(|v| v.get_name().to_string()).unwrap_or_else(|| format!("{m:?}"))
 }
 
-fn scores(method: String, r: &EvalReport, train_seconds: f64, iterations_per_second: f64) -> MethodResult {
+fn scores(method: String, r: &EvalReport, speed: &RunSpeed) -> MethodResult {
     MethodResult {
         method,
         miou: r.replica.miou,
@@ -115,8 +120,9 @@ fn scores(method: String, r: &EvalReport, train_seconds: f64, iterations_per_sec
         lerf_miou: r.lerf.miou,
         lerf_mbiou: r.lerf.mbiou,
         pred_ids: r.replica.pred_ids,
-        train_seconds,
-        iterations_per_second,
+        train_seconds: speed.seconds,
+        iterations_per_second: speed.rate,
+        tail_seconds_per_iteration: speed.tail_seconds_per_iteration,
         cluster_min_size: None,
         miou_per_seed: Vec::new(),
     }
@@ -129,11 +135,19 @@ fn run_metrics(run: &Path) -> anyhow::Result<serde_json::Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
 
-/// (wall seconds, iterations per second) from a run's metrics.json.
-fn run_speed(run: &Path) -> anyhow::Result<(f64, f64)> {
+/// How fast a run trained (its metrics.json).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RunSpeed {
+    pub seconds: f64,
+    /// Iterations per second over the whole run.
+    pub rate: f64,
+    pub tail_seconds_per_iteration: Option<f64>,
+}
+
+fn run_speed(run: &Path) -> anyhow::Result<RunSpeed> {
     let v = run_metrics(run)?;
     let get = |k: &str| v.get(k).and_then(|x| x.as_f64()).ok_or_else(|| anyhow::anyhow!("{}: no {k}", run.join("metrics.json").display()));
-    Ok((get("wall_seconds")?, get("iterations_per_second")?))
+    Ok(RunSpeed { seconds: get("wall_seconds")?, rate: get("iterations_per_second")?, tail_seconds_per_iteration: get("tail_seconds_per_iteration").ok() })
 }
 
 /// Runs this binary as a child process: each training run gets a fresh process, so no GPU
@@ -225,7 +239,7 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         let masks = evaluate(&scene.join("object_mask"), &scene, &EvalOptions::default())?;
         // Rows of an earlier bench in the same folder stay, unless their method is run again.
         let earlier: Vec<MethodResult> = std::fs::read_to_string(dir.join("results.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
-        let mut rows = vec![scores("input masks (per-view ids)".into(), &masks, 0.0, 0.0)];
+        let mut rows = vec![scores("input masks (per-view ids)".into(), &masks, &RunSpeed::default())];
         rows.extend(ALL_METHODS.iter().map(|&m| method_name(m)).filter(|n| !methods.iter().any(|&m| method_name(m) == *n)).filter_map(|n| earlier.iter().find(|r| r.method == n).cloned()));
         anyhow::ensure!(!args.seeds.is_empty(), "--seeds needs at least one seed");
         for &method in &methods {
@@ -239,14 +253,14 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
                 } else {
                     train(args, &scene, &run, Some(method), false, seed)?;
                 }
-                let (seconds, rate) = run_speed(&run)?;
+                let speed = run_speed(&run)?;
                 let row = if method == Method::ContrastiveCluster {
                     let (report, size) = sweep_clusters(args, &scene, &run)?;
-                    MethodResult { cluster_min_size: Some(size), ..scores(name.clone(), &report, seconds, rate) }
+                    MethodResult { cluster_min_size: Some(size), ..scores(name.clone(), &report, &speed) }
                 } else {
                     let ids = run.join("ids");
                     render_ids(args, &scene, &run, &ids)?;
-                    scores(name.clone(), &evaluate(&ids, &scene, &EvalOptions::default())?, seconds, rate)
+                    scores(name.clone(), &evaluate(&ids, &scene, &EvalOptions::default())?, &speed)
                 };
                 eprintln!("   mIoU {:.3} F {:.3} PQ {:.3} ({:.2} it/s)", row.miou, row.f_score, row.pq_scene, row.iterations_per_second);
                 seed_rows.push(row);
@@ -260,10 +274,10 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
             eprintln!("== {preset}: RGB-only reference");
             train(args, &scene, &rgb_run, None, true, args.seeds[0])?;
         }
-        let (rgb_seconds, rgb_rate) = run_speed(&rgb_run)?;
+        let rgb = run_speed(&rgb_run)?;
         let resolution = run_resolution(&rgb_run).unwrap_or_default();
         std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(&rows)?)?;
-        tables.push(format_table(preset, &rows, rgb_seconds, rgb_rate, resolution));
+        tables.push(format_table(preset, &rows, &rgb, resolution));
     }
     let device = crate::gpu::GpuContext::new(args.adapter.as_deref()).map(|c| c.describe()).unwrap_or_default();
     let markdown = format!(
@@ -318,21 +332,30 @@ fn percent(v: f64) -> String {
     format!("{:.1}", 100.0 * v)
 }
 
-pub fn format_table(preset: &str, rows: &[MethodResult], rgb_seconds: f64, rgb_rate: f64, resolution: [u32; 2]) -> String {
+/// One preset's Markdown table. "time/it vs RGB" compares whole runs; "last 10 %" compares the
+/// runs' last tenth of iterations, where both have densified to a similar model.
+pub fn format_table(preset: &str, rows: &[MethodResult], rgb: &RunSpeed, resolution: [u32; 2]) -> String {
     let seeds = rows.iter().any(|r| !r.miou_per_seed.is_empty());
+    let rgb_tail = rgb.tail_seconds_per_iteration.map(|t| format!(", last 10 %: {:.0} ms/it", 1e3 * t)).unwrap_or_default();
     let mut s = format!(
-        "**{preset}** (trained at {}×{}; RGB-only training: {rgb_seconds:.0} s, {rgb_rate:.2} it/s)\n\n| method | mIoU | F-score | PQ^scene | LERF mIoU | LERF mBIoU | ids | train s | it/s | time/it vs RGB |{}\n|---|---|---|---|---|---|---|---|---|---|{}\n",
+        "**{preset}** (trained at {}×{}; RGB-only training: {:.0} s, {:.2} it/s{rgb_tail})\n\n| method | mIoU | F-score | PQ^scene | LERF mIoU | LERF mBIoU | ids | train s | it/s | time/it vs RGB | last 10 % vs RGB |{}\n|---|---|---|---|---|---|---|---|---|---|---|{}\n",
         resolution[0],
         resolution[1],
+        rgb.seconds,
+        rgb.rate,
         if seeds { " mIoU per seed |" } else { "" },
         if seeds { "---|" } else { "" }
     );
     for r in rows {
         let opt = |v: Option<f64>| v.map(percent).unwrap_or_else(|| "–".into());
         let (secs, rate, ratio) = if r.iterations_per_second > 0.0 {
-            (format!("{:.0}", r.train_seconds), format!("{:.2}", r.iterations_per_second), format!("{:.2}×", rgb_rate / r.iterations_per_second))
+            (format!("{:.0}", r.train_seconds), format!("{:.2}", r.iterations_per_second), format!("{:.2}×", rgb.rate / r.iterations_per_second))
         } else {
             ("–".into(), "–".into(), "–".into())
+        };
+        let tail_ratio = match (r.tail_seconds_per_iteration, rgb.tail_seconds_per_iteration) {
+            (Some(t), Some(base)) if base > 0.0 => format!("{:.2}×", t / base),
+            _ => "–".into(),
         };
         let name = match r.cluster_min_size {
             Some(m) => format!("{} (min cluster {m})", r.method),
@@ -346,7 +369,7 @@ pub fn format_table(preset: &str, rows: &[MethodResult], rgb_seconds: f64, rgb_r
             format!(" {} |", r.miou_per_seed.iter().map(|&m| percent(m)).collect::<Vec<_>>().join(" / "))
         };
         s += &format!(
-            "| {name} | {} | {} | {} | {} | {} | {} | {secs} | {rate} | {ratio} |{per_seed}\n",
+            "| {name} | {} | {} | {} | {} | {} | {} | {secs} | {rate} | {ratio} | {tail_ratio} |{per_seed}\n",
             percent(r.miou),
             percent(r.f_score),
             percent(r.pq_scene),
@@ -383,6 +406,7 @@ mod tests {
             pred_ids: 30,
             train_seconds: 100.0,
             iterations_per_second: 4.0,
+            tail_seconds_per_iteration: Some(0.3),
             cluster_min_size: None,
             miou_per_seed: Vec::new(),
         };
@@ -390,8 +414,10 @@ mod tests {
         assert!((mean.miou - 0.5).abs() < 1e-12);
         assert_eq!(mean.lerf_miou, None, "a seed without LERF prompts leaves the mean undefined");
         assert_eq!(mean.miou_per_seed, vec![0.4, 0.5, 0.6]);
-        let table = format_table("messy-25", &[mean, row(0.3, None)], 50.0, 8.0, [128, 96]);
+        let rgb = RunSpeed { seconds: 50.0, rate: 8.0, tail_seconds_per_iteration: Some(0.2) };
+        let table = format_table("messy-25", &[mean, row(0.3, None)], &rgb, [128, 96]);
         assert!(table.contains("| mIoU per seed |") && table.contains("| 40.0 / 50.0 / 60.0 |") && table.contains("| – |"), "{table}");
+        assert!(table.contains("| 2.00× | 1.50× |") && table.contains("last 10 %: 200 ms/it"), "whole-run and tail ratios against RGB: {table}");
         assert!(mean_over_seeds(&[row(0.4, None)]).miou_per_seed.is_empty());
     }
 

@@ -74,6 +74,9 @@ pub struct RunMetrics {
     pub iterations: u32,
     pub wall_seconds: f64,
     pub iterations_per_second: f64,
+    /// Mean wall time of this run's last tenth of iterations (at least one): the cost per
+    /// iteration once densification has grown the model, which a short run's mean hides.
+    pub tail_seconds_per_iteration: Option<f64>,
     pub num_gaussians: usize,
     /// Most device memory the run's buffers and textures held at the end of a step.
     pub peak_gpu_memory_bytes: u64,
@@ -232,6 +235,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     let mut last_psnr = 0.0;
     let mut peak_memory = ctx.memory_in_use();
+    let mut step_ends = Vec::with_capacity(config.iterations.saturating_sub(start_step) as usize);
     while !trainer.is_done() {
         if interrupted.load(Ordering::SeqCst) {
             bar.abandon_with_message("interrupted");
@@ -242,6 +246,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             return Ok(());
         }
         let stats = trainer.step()?;
+        step_ends.push(started.elapsed().as_secs_f64());
         if stats.skipped {
             bar.println(format!("iteration {}: non-finite loss or gradient (loss {}); the step was skipped", stats.step, stats.loss.loss));
         }
@@ -303,6 +308,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         iterations: trainer.step_count(),
         wall_seconds: wall,
         iterations_per_second: iterations_done as f64 / wall.max(1e-9),
+        tail_seconds_per_iteration: tail_seconds_per_iteration(&step_ends),
         num_gaussians: trainer.num_gaussians(),
         peak_gpu_memory_bytes: peak_memory,
         adapter: ctx.describe(),
@@ -328,6 +334,15 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// Mean duration of the last tenth (at least one) of the iterations whose end times, in seconds
+/// from the start of the loop, are `ends`.
+pub fn tail_seconds_per_iteration(ends: &[f64]) -> Option<f64> {
+    let last = *ends.last()?;
+    let tail = (ends.len() / 10).max(1);
+    let start = if tail == ends.len() { 0.0 } else { ends[ends.len() - 1 - tail] };
+    Some((last - start) / tail as f64)
 }
 
 /// The PLY vertex property holding per-Gaussian codebook ids of a level.
@@ -514,4 +529,23 @@ pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
         eprintln!("{:?}: {} clusters", l.level, l.codes);
     }
     file.write(&args.run)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tail_seconds_per_iteration;
+
+    #[test]
+    fn the_tail_is_the_last_tenth_of_the_iterations() {
+        // 20 iterations: 18 of 1 s, then 2 of 3 s; the tail is the last two.
+        let mut ends = Vec::new();
+        let mut t = 0.0;
+        for i in 0..20 {
+            t += if i < 18 { 1.0 } else { 3.0 };
+            ends.push(t);
+        }
+        assert_eq!(tail_seconds_per_iteration(&ends), Some(3.0));
+        assert_eq!(tail_seconds_per_iteration(&[2.5]), Some(2.5), "one iteration is its own tail");
+        assert_eq!(tail_seconds_per_iteration(&[]), None);
+    }
 }
