@@ -131,9 +131,26 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     assert!((after.target - before.target).length() < 1e-5);
 
     // The whole window: panels and viewport.
+    h.settle(TIMEOUT);
     let ui = h.render().unwrap();
     assert_eq!(ui.dimensions(), (900, 600));
     assert!(spread(&ui).0 > 5.0, "the window picture is blank");
+    // The viewport's frame is drawn into its image rect (by the app's own blit pipeline), and
+    // the panels, which draw no fill, show the clear colour.
+    let frame = h.viewport_pixels().unwrap();
+    let rect = h.app.session.as_ref().unwrap().image_rect.unwrap();
+    let (x0, y0) = (rect.min.x.ceil() as u32 + 1, rect.min.y.ceil() as u32 + 1);
+    let (w, hgt) = (rect.width() as u32 - 3, rect.height() as u32 - 3);
+    let shown = image::imageops::crop_imm(&ui, x0, y0, w, hgt).to_image();
+    assert!(spread(&shown).0 > 4.0, "the viewport's image rect is flat in the window picture");
+    let mean = |img: &image::RgbaImage, c: usize| img.pixels().map(|p| p[c] as f64).sum::<f64>() / img.pixels().len() as f64;
+    for c in 0..3 {
+        let (painted, rendered) = (mean(&shown, c), mean(&frame, c));
+        assert!((painted - rendered).abs() < 12.0, "channel {c}: the window shows mean {painted:.1} where the frame has {rendered:.1}");
+    }
+    let fill = h.egui.global_style().visuals.panel_fill;
+    let corner = ui.get_pixel(ui.width() - 3, ui.height() / 2);
+    assert_eq!([corner[0], corner[1], corner[2]], [fill.r(), fill.g(), fill.b()], "the side panel's background is not the panel colour");
 
     // Snapping to a training camera renders at that camera's resolution.
     h.app.options.mode = Mode::Rgb;

@@ -13,6 +13,7 @@ pub mod editor;
 pub mod gizmo;
 pub mod navigation_bench;
 pub mod offscreen;
+mod frame_blit;
 mod panels;
 pub mod recent;
 pub mod screenshot;
@@ -144,6 +145,8 @@ fn run_window(source: Source, options: AppOptions, adapter: Option<String>) -> a
     let native = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default().with_title("unilift").with_inner_size([1400.0, 860.0]),
         wgpu_options: egui_wgpu::WgpuConfiguration { wgpu_setup: egui_wgpu::WgpuSetup::CreateNew(setup), ..Default::default() },
+        // Dithering is per-pixel work at every repaint, which a software renderer pays in full.
+        dithering: false,
         ..Default::default()
     };
     let result = eframe::run_native(
@@ -153,7 +156,7 @@ fn run_window(source: Source, options: AppOptions, adapter: Option<String>) -> a
             let rs = cc.wgpu_render_state.as_ref().ok_or("eframe started without its wgpu renderer")?;
             let gpu = GpuContext::from_device(rs.device.clone(), rs.queue.clone(), rs.adapter.get_info(), rs.device.features())?;
             eprintln!("GPU: {}", gpu.describe());
-            let mut app = ViewerApp::new(&gpu, rs.renderer.clone(), &cc.egui_ctx, options, recent::RecentFiles::load_default());
+            let mut app = ViewerApp::new(&gpu, &rs.renderer, rs.target_format, &cc.egui_ctx, options, recent::RecentFiles::load_default());
             app.open(source);
             Ok(Box::new(WindowApp(app)))
         }),
@@ -194,5 +197,9 @@ struct WindowApp(ViewerApp);
 impl eframe::App for WindowApp {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
         self.0.ui(ui);
+    }
+
+    fn clear_color(&self, visuals: &egui::Visuals) -> [f32; 4] {
+        panels::clear_color(visuals)
     }
 }

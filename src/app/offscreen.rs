@@ -33,7 +33,7 @@ impl Harness {
         let renderer = egui_wgpu::Renderer::new(&gpu.device, TARGET_FORMAT, egui_wgpu::RendererOptions { dithering: false, ..Default::default() });
         let renderer: SharedRenderer = Arc::new(egui::mutex::RwLock::new(renderer));
         let egui = egui::Context::default();
-        let app = ViewerApp::new(gpu, renderer.clone(), &egui, options, RecentFiles::in_memory());
+        let app = ViewerApp::new(gpu, &renderer, TARGET_FORMAT, &egui, options, RecentFiles::in_memory());
         Harness { egui, app, gpu: gpu.clone(), renderer, size: [width.max(64), height.max(64)], time: 0.0, last_output: None, pending_free: Vec::new() }
     }
 
@@ -149,6 +149,9 @@ impl Harness {
             view_formats: &[],
         });
         let view = target.create_view(&Default::default());
+        // As eframe clears a window: to the app's clear colour (the panels draw no fill).
+        let [r, g, b, a] = super::panels::clear_color(&self.egui.global_style().visuals).map(f64::from);
+        let clear = wgpu::Color { r, g, b, a };
         let mut encoder = self.gpu.device.create_command_encoder(&Default::default());
         {
             let mut renderer = self.renderer.write();
@@ -160,7 +163,7 @@ impl Harness {
                         color_attachments: &[Some(wgpu::RenderPassColorAttachment {
                             view: &view,
                             resolve_target: None,
-                            ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
+                            ops: wgpu::Operations { load: wgpu::LoadOp::Clear(clear), store: wgpu::StoreOp::Store },
                             depth_slice: None,
                         })],
                         ..Default::default()

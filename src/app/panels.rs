@@ -23,11 +23,28 @@ pub enum Action {
 /// Plots draw at most this many points per line (the history keeps every step).
 const PLOT_POINTS: usize = 1500;
 
+/// The window's clear colour: the panels' fill, so that panels can leave their fill out.
+pub fn clear_color(visuals: &egui::Visuals) -> [f32; 4] {
+    visuals.panel_fill.to_normalized_gamma_f32()
+}
+
+/// A side/top/bottom panel's frame without its fill (the window is cleared to that colour
+/// already). A software renderer shades every pixel of a fill, so the window's fills cost as much
+/// to paint as everything else in an idle frame.
+pub fn unfilled_panel(ui: &egui::Ui) -> egui::Frame {
+    egui::Frame::side_top_panel(ui.style()).fill(egui::Color32::TRANSPARENT)
+}
+
+/// The central panel's frame without its fill (see `unfilled_panel`).
+pub fn unfilled_central_panel(ui: &egui::Ui) -> egui::Frame {
+    egui::Frame::central_panel(ui.style()).fill(egui::Color32::TRANSPARENT)
+}
+
 pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
     let mut action = None;
     let training = app.session.as_ref().is_some_and(|s| s.source.trains() && !matches!(s.state, RunState::Loading | RunState::Failed));
     let has_model = app.session.as_ref().is_some_and(|s| s.snapshot.is_some());
-    egui::Panel::top("menu").show(ui, |ui| {
+    egui::Panel::top("menu").frame(unfilled_panel(ui)).show(ui, |ui| {
         egui::MenuBar::new().ui(ui, |ui| {
             ui.menu_button("File", |ui| {
                 if ui.button("Open scene folder…").clicked() {
@@ -259,7 +276,7 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
 }
 
 pub fn status_bar(ui: &mut egui::Ui, app: &ViewerApp) {
-    egui::Panel::bottom("status").show(ui, |ui| {
+    egui::Panel::bottom("status").frame(unfilled_panel(ui)).show(ui, |ui| {
         ui.horizontal(|ui| {
             let (text, is_error) = &app.status;
             if *is_error {
@@ -303,7 +320,7 @@ fn decimate(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
 
 pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
     let mut actions = Vec::new();
-    egui::Panel::left("training").default_size(270.0).show(ui, |ui| {
+    egui::Panel::left("training").default_size(270.0).frame(unfilled_panel(ui)).show(ui, |ui| {
         egui::ScrollArea::vertical().show(ui, |ui| {
             let name = session.loaded.as_ref().map(|l| l.name.clone()).unwrap_or_else(|| session.source.path().display().to_string());
             ui.heading(name);
@@ -401,7 +418,7 @@ pub fn side_panel(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpt
     // A fixed width: the viewport must not change size (and re-render) as the selection or the
     // tab changes the panel's content.
     // Wider content scrolls instead of widening the panel.
-    egui::Panel::right("cameras").exact_size(285.0).resizable(false).show(ui, |ui| {
+    egui::Panel::right("cameras").exact_size(285.0).resizable(false).frame(unfilled_panel(ui)).show(ui, |ui| {
         egui::ScrollArea::both().auto_shrink([false, false]).show(ui, |ui| {
             ui.horizontal(|ui| {
                 ui.selectable_value(&mut session.side_tab, SideTab::View, "View & cameras");

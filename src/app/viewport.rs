@@ -88,7 +88,7 @@ pub struct FrameInfo {
     pub error: Option<String>,
     /// Why the requested mode shows something else (e.g. uncertainty without a mask).
     pub note: Option<String>,
-    /// The texture egui shows (for tests and screenshots to read back).
+    /// The finished frame the UI shows (`frame_blit`); tests and screenshots read it back.
     pub texture: Option<wgpu::Texture>,
 }
 
@@ -116,8 +116,6 @@ struct Shared {
 
 pub struct Viewport {
     shared: Arc<Shared>,
-    texture_id: egui::TextureId,
-    renderer: SharedRenderer,
     thread: Option<JoinHandle<()>>,
     next_request: u64,
     next_model: u64,
@@ -136,11 +134,8 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 
 impl Viewport {
     /// Starts the render thread; `repaint` is called when a new frame is in the texture.
-    pub fn new(gpu: &GpuContext, renderer: SharedRenderer, repaint: Arc<dyn Fn() + Send + Sync>) -> Viewport {
+    pub fn new(gpu: &GpuContext, repaint: Arc<dyn Fn() + Send + Sync>) -> Viewport {
         let present = Present::new(gpu);
-        let placeholder = present.texture(gpu, 1, 1);
-        let view = placeholder.create_view(&Default::default());
-        let texture_id = renderer.write().register_native_texture(&gpu.device, &view, wgpu::FilterMode::Linear);
         let shared = Arc::new(Shared {
             inbox: Mutex::new(Inbox::default()),
             wake: Condvar::new(),
@@ -148,16 +143,12 @@ impl Viewport {
             rendered: Condvar::new(),
             picked: Mutex::new(Vec::new()),
         });
-        let worker = Worker { gpu: gpu.clone(), shared: shared.clone(), renderer: renderer.clone(), texture_id, present, repaint };
+        let worker = Worker { gpu: gpu.clone(), shared: shared.clone(), present, repaint };
         let thread = std::thread::Builder::new().name("unilift-viewport".into()).spawn(move || worker.run()).ok();
         if thread.is_none() {
             lock(&shared.info).error = Some("could not start the render thread".into());
         }
-        Viewport { shared, texture_id, renderer, thread, next_request: 0, next_model: 0, next_pick: 0, next_selection: 0, last_request: None, last_overlay: None, last_selection: None }
-    }
-
-    pub fn texture_id(&self) -> egui::TextureId {
-        self.texture_id
+        Viewport { shared, thread, next_request: 0, next_model: 0, next_pick: 0, next_selection: 0, last_request: None, last_overlay: None, last_selection: None }
     }
 
     /// Hands a new model to the render thread (replacing any not yet uploaded).
@@ -277,15 +268,12 @@ impl Drop for Viewport {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
-        self.renderer.write().free_texture(&self.texture_id);
     }
 }
 
 struct Worker {
     gpu: GpuContext,
     shared: Arc<Shared>,
-    renderer: SharedRenderer,
-    texture_id: egui::TextureId,
     present: Present,
     repaint: Arc<dyn Fn() + Send + Sync>,
 }
@@ -508,13 +496,9 @@ impl Worker {
         let mode = features.prepare(&self.gpu, r, params, req, note)?;
         self.present.run(&self.gpu, r, tex, mode, features, selected);
         // Wait for the frame: gives an honest frame time and never queues more than one frame.
+        // The UI is handed the texture (`FrameInfo::texture`) only after this, so it never draws
+        // an unwritten one.
         self.gpu.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(e.to_string()))?;
-        if resized {
-            // Re-pointed only after the new texture's first frame was submitted, so egui never
-            // samples an unwritten texture.
-            let view = tex.create_view(&Default::default());
-            self.renderer.write().update_egui_texture_from_wgpu_texture(&self.gpu.device, &view, wgpu::FilterMode::Linear, self.texture_id);
-        }
         Ok(Some(mode))
     }
 }

@@ -530,7 +530,6 @@ impl Session {
 
 pub struct ViewerApp {
     gpu: GpuContext,
-    renderer: SharedRenderer,
     egui_ctx: egui::Context,
     pub options: AppOptions,
     pub session: Option<Session>,
@@ -547,10 +546,11 @@ pub struct ViewerApp {
 }
 
 impl ViewerApp {
-    pub fn new(gpu: &GpuContext, renderer: SharedRenderer, egui_ctx: &egui::Context, options: AppOptions, recent: RecentFiles) -> ViewerApp {
+    /// `renderer` paints into `target` textures (the window's surface format or the offscreen one).
+    pub fn new(gpu: &GpuContext, renderer: &SharedRenderer, target: wgpu::TextureFormat, egui_ctx: &egui::Context, options: AppOptions, recent: RecentFiles) -> ViewerApp {
+        super::frame_blit::FrameBlit::install(&mut renderer.write(), &gpu.device, target);
         ViewerApp {
             gpu: gpu.clone(),
-            renderer,
             egui_ctx: egui_ctx.clone(),
             options,
             session: None,
@@ -609,7 +609,7 @@ impl ViewerApp {
         self.session = Some(Session {
             source,
             training,
-            viewport: Viewport::new(&self.gpu, self.renderer.clone(), wake.clone()),
+            viewport: Viewport::new(&self.gpu, wake.clone()),
             loaded: None,
             state: RunState::Loading,
             stats: None,
@@ -882,7 +882,7 @@ impl ViewerApp {
                 s.sync_viewport();
             }
         }
-        egui::CentralPanel::default().show(ui, |ui| self.viewport_ui(ui));
+        egui::CentralPanel::default().frame(panels::unfilled_central_panel(ui)).show(ui, |ui| self.viewport_ui(ui));
         self.modals(ui.ctx());
         if let Some(err) = self.session.as_ref().and_then(|s| s.viewport.info().error) {
             self.status = (err, true);
@@ -894,7 +894,7 @@ impl ViewerApp {
         let mode = self.options.mode;
         let max_side = self.options.max_side;
         let Some(session) = self.session.as_mut() else {
-            ui.centered_and_justified(|ui| ui.label("File ▸ Open a scene folder, a run folder or a PLY file"));
+            ui.centered_and_justified(|ui| ui.label("Open a scene folder, a run folder or a PLY file from the File menu"));
             return;
         };
         let (Some(snapshot), Some(_)) = (session.snapshot.as_ref(), session.camera.as_ref()) else {
@@ -984,9 +984,9 @@ impl ViewerApp {
             session.send(Command::YieldToViewer(yield_now));
         }
         let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
-        if info.frames > 0 {
+        if let Some(texture) = info.texture.as_ref().filter(|_| info.frames > 0) {
             let rect = fit(render_rect, info.width as f32 / info.height.max(1) as f32);
-            ui.painter().image(session.viewport.texture_id(), rect, uv, egui::Color32::WHITE);
+            ui.painter().add(super::frame_blit::frame_callback(rect, texture));
             session.image_rect = Some(rect);
             if let Some(note) = &info.note {
                 ui.painter().text(rect.left_bottom() + egui::vec2(4.0, -4.0), egui::Align2::LEFT_BOTTOM, note, egui::FontId::proportional(13.0), egui::Color32::YELLOW);
