@@ -10,6 +10,9 @@ const ALPHA_MIN: f32 = 0.00392156862745098; // 1/255
 const T_MIN: f32 = 0.0001;
 const SH_REST: u32 = 45u; // 15 coefficients x 3 channels, always stored at degree 3
 
+// Bound as a read-only storage buffer, not a uniform one: lavapipe specialises a shader on the
+// uniform values that steer its control flow and compiles a new variant for each new set, and the
+// camera changes every frame (an orbiting viewer paid a ~200 ms compile of `project` per frame).
 struct RenderUniforms {
     // Rows of the world-to-camera [R | t].
     view0: vec4<f32>,

@@ -7,7 +7,7 @@
 // tiles outside it receive nothing in either case, so the output is the same with fewer pairs.
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
 
-@group(0) @binding(0) var<uniform> u: RenderUniforms;
+@group(0) @binding(0) var<storage, read> u: RenderUniforms;
 @group(0) @binding(1) var<storage, read> means: array<f32>;
 @group(0) @binding(2) var<storage, read> log_scales: array<f32>;
 @group(0) @binding(3) var<storage, read> quats: array<f32>;

@@ -6,7 +6,7 @@
 //         += |d loss / d NDC mean|, grad_count[N] += 1 and max_radius[N] for visible Gaussians.
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
 
-@group(0) @binding(0) var<uniform> u: RenderUniforms;
+@group(0) @binding(0) var<storage, read> u: RenderUniforms;
 @group(0) @binding(1) var<storage, read> means: array<f32>;
 @group(0) @binding(2) var<storage, read> log_scales: array<f32>;
 @group(0) @binding(3) var<storage, read> quats: array<f32>;

@@ -20,7 +20,7 @@ const C4: u32 = {{C4}}u;
 const C4_ALLOC: u32 = {{C4_ALLOC}}u;
 const BATCH: u32 = 64u;
 
-@group(0) @binding(0) var<uniform> u: RenderUniforms;
+@group(0) @binding(0) var<storage, read> u: RenderUniforms;
 @group(0) @binding(1) var<storage, read> splats: array<Splat2D>;
 @group(0) @binding(2) var<storage, read> isect_ids: array<u32>;
 @group(0) @binding(3) var<storage, read> ranges: array<u32>;

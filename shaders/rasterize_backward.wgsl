@@ -29,7 +29,7 @@ const WITH_FEATURE_GEOMETRY: bool = true;
 const WITH_FEATURE_GEOMETRY: bool = false;
 //#endif
 
-@group(0) @binding(0) var<uniform> u: RenderUniforms;
+@group(0) @binding(0) var<storage, read> u: RenderUniforms;
 @group(0) @binding(1) var<storage, read> splats: array<Splat2D>;
 @group(0) @binding(2) var<storage, read> isect_ids: array<u32>;
 @group(0) @binding(3) var<storage, read> ranges: array<u32>;

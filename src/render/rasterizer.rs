@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use super::gaussians_gpu::{GpuGaussians, ParamGroup};
-use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, uniform_from, Binding, Kernel, StageTimer};
+use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, storage_params_from, uniform_from, Binding, Kernel, StageTimer};
 use crate::gpu::scan::PrefixSum;
 use crate::gpu::sort::RadixSort;
 use crate::gpu::{GpuContext, GpuError};
@@ -204,6 +204,8 @@ fn channel_values(extra_channels: usize) -> [(&'static str, String); 4] {
 impl Kernels {
     fn new(ctx: &GpuContext, extra_channels: usize) -> Kernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
+        // The camera block (`RenderUniforms`) is read as storage: see shaders/common.wgsl.
+        let cam = R;
         let project_src = with_common(include_str!("../../shaders/project.wgsl"));
         let tiles_src = with_common(include_str!("../../shaders/tiles.wgsl"));
         let c = extra_channels.to_string();
@@ -219,16 +221,16 @@ impl Kernels {
         let raster_template = with_tile_layout(include_str!("../../shaders/rasterize.wgsl"));
         let raster_src = preprocess(&raster_template, &raster_flags, &values);
         let colour_src = preprocess(&raster_template, &raster_flags, &channel_values(0));
-        let raster_bindings = [U, R, R, R, R, W, W, W, W, W, W];
+        let raster_bindings = [cam, R, R, R, R, W, W, W, W, W, W];
         let bwd_template = with_tile_layout(include_str!("../../shaders/rasterize_backward.wgsl"));
         let bwd_src = preprocess(&bwd_template, &flags, &values);
         let geometry_flags: Vec<&str> = flags.iter().copied().chain(["FEATURE_GEOMETRY"]).collect();
         let bwd_geometry_src = preprocess(&bwd_template, &geometry_flags, &values);
-        let bwd_bindings = [U, R, R, R, R, R, R, R, R, R, R, W, W];
+        let bwd_bindings = [cam, R, R, R, R, R, R, R, R, R, R, W, W];
         let pbwd_src = with_common(include_str!("../../shaders/project_backward.wgsl"));
         let tiles_bindings = [U, R, R, R, W, W, W, W];
         Kernels {
-            project: Kernel::get(ctx, "project", &project_src, "project", &[U, R, R, R, R, R, R, W, W, W, W, W]),
+            project: Kernel::get(ctx, "project", &project_src, "project", &[cam, R, R, R, R, R, R, W, W, W, W, W]),
             gather_counts: Kernel::get(ctx, "tiles", &tiles_src, "gather_counts", &tiles_bindings),
             emit: Kernel::get(ctx, "tiles", &tiles_src, "emit", &tiles_bindings),
             clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
@@ -248,7 +250,7 @@ impl Kernels {
                 "project_backward",
                 &pbwd_src,
                 "project_backward",
-                &[U, R, R, R, R, R, R, R, R, W, W, W, W, W, W, W, W, W],
+                &[cam, R, R, R, R, R, R, R, R, W, W, W, W, W, W, W, W, W],
             ),
         }
     }
@@ -298,7 +300,7 @@ impl Rasterizer {
             depth_sort: RadixSort::new(ctx),
             tile_sort: RadixSort::new(ctx),
             scan: PrefixSum::new(ctx),
-            uniforms: uniform_from(ctx, "render uniforms", &RenderUniforms::default()),
+            uniforms: storage_params_from(ctx, "render uniforms", &RenderUniforms::default()),
             bin_params: uniform_from(ctx, "bin params", &BinParams::default()),
             splats: Scratch::new(ctx, "splats"),
             depth_keys: Scratch::new(ctx, "depth keys"),
