@@ -36,6 +36,9 @@ pub struct NavigationTiming {
     /// smoothed frame time at the end.
     pub paint_ms: f64,
     pub render_ms: f64,
+    /// Paused runs only: median time to paint the window with nothing else on the GPU queue
+    /// (the orbiting paint above includes waiting behind the render thread's frames).
+    pub idle_paint_ms: Option<f64>,
 }
 
 /// A copy of `scene` (links to its folders) whose sparse points are replicated with a small
@@ -144,19 +147,20 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, training: Traini
         std::thread::sleep(Duration::from_millis(30));
     }
     let idle_its = (iteration(&h) - it0) as f64 / t0.elapsed().as_secs_f64();
+    let mut idle_paint_ms = None;
     if training == Training::Paused {
         if let Some(s) = h.app.session.as_ref() {
             s.send(super::training_thread::Command::Pause);
         }
         h.run_until(timeout, Duration::from_millis(20), |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused));
         h.settle(timeout);
-        if std::env::var_os("UNILIFT_NAV_DEBUG").is_some() {
-            for _ in 0..5 {
-                let t = Instant::now();
-                h.render()?;
-                eprintln!("idle paint {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
-            }
+        let mut paints = Vec::new();
+        for _ in 0..7 {
+            let t = Instant::now();
+            h.render()?;
+            paints.push(t.elapsed().as_secs_f64() * 1e3);
         }
+        idle_paint_ms = Some(percentile(paints, 0.5));
     }
 
     // Orbit: a held primary button moving a few pixels every UI frame (60 Hz at most).
@@ -224,5 +228,6 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, training: Traini
         frames: frame_count as usize,
         paint_ms,
         render_ms,
+        idle_paint_ms,
     })
 }

@@ -224,11 +224,11 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     for training in [Training::Yields, Training::Competes, Training::Paused] {
         rows.push((training, time_navigation(ctx, args.navigate_gaussians, args.navigate_size, args.navigate_seconds, training)?));
     }
-    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms |");
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (training, t) in rows {
         println!(
-            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {} of {} | {:.2} | {:.0} | {:.0} |",
+            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {} of {} | {:.2} | {:.0} | {:.0} | {} |",
             match training {
                 Training::Yields => "training waits while the camera moves (default)",
                 Training::Competes => "training never waits",
@@ -245,7 +245,8 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
             t.frames,
             t.orbit_its,
             t.render_ms,
-            t.paint_ms
+            t.paint_ms,
+            t.idle_paint_ms.map_or("–".to_string(), |ms| format!("{ms:.0}"))
         );
     }
     Ok(())
