@@ -1,7 +1,7 @@
 //! Draws the viewport's frame inside egui's render pass with a pipeline of its own
 //! (shaders/frame_blit.wgsl): one opaque quad, one filtered sample a pixel, no blending. egui's
 //! image path blends every pixel of the image, and a software renderer (lavapipe) pays that at
-//! every repaint: a 1160×700 window with a model open painted in 42–44 ms with egui's image and
+//! every repaint: a 1160×700 window with a model open painted in 42–53 ms with egui's image and
 //! in 17–25 ms with this blit.
 
 use eframe::egui;
