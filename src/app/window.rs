@@ -432,38 +432,7 @@ impl Session {
         self.busy = Some(BusyEdit { label: label.clone(), done });
         format!("{label}…")
     }
-}
 
-/// Runs one editing command on the editor; the status line (errors start with "cannot").
-fn run_edit(editor: &mut Editor, action: EditAction, up: glam::Vec3) -> String {
-    let result = match action {
-        EditAction::Undo => editor.undo().map(|t| t.unwrap_or_else(|| "nothing to undo".into())),
-        EditAction::Redo => editor.redo().map(|t| t.unwrap_or_else(|| "nothing to redo".into())),
-        EditAction::Delete => editor.delete(),
-        EditAction::Isolate => editor.isolate(),
-        EditAction::Copy => editor.copy(),
-        EditAction::Paste => editor.paste(),
-        EditAction::Transform => editor.transform_selection(),
-        EditAction::PlaceOnSurface => editor.place_on_surface(up),
-        EditAction::SelectAll => Ok(editor.select_all()).map(|_| format!("{} selected", editor.selection.len())),
-        EditAction::SelectNone => Ok(editor.select_none()).map(|_| "selection cleared".into()),
-        EditAction::Invert => Ok(editor.invert()).map(|_| format!("{} selected", editor.selection.len())),
-        EditAction::GrowSimilar => editor.grow_similar().map(|_| format!("{} selected", editor.selection.len())),
-        EditAction::SelectObject(id, mode) => {
-            let object = editor.select_ids(id);
-            let sel = match mode {
-                ClickMode::Replace => object,
-                ClickMode::Add => editor.selection.union(&object),
-                ClickMode::Remove => editor.selection.subtract(&object),
-            };
-            editor.set_selection(sel);
-            Ok(format!("{} selected", editor.selection.len()))
-        }
-    };
-    result.unwrap_or_else(|e| format!("cannot: {e}"))
-}
-
-impl Session {
     /// Sends the editor's model and overlay to the viewport when they changed.
     fn sync_viewport(&mut self) {
         let Some(editor) = self.editor.as_mut() else { return };
@@ -526,6 +495,35 @@ impl Session {
         self.gt_textures.insert(r, handle.clone());
         Some(handle)
     }
+}
+
+/// Runs one editing command on the editor; the status line (errors start with "cannot").
+fn run_edit(editor: &mut Editor, action: EditAction, up: glam::Vec3) -> String {
+    let result = match action {
+        EditAction::Undo => editor.undo().map(|t| t.unwrap_or_else(|| "nothing to undo".into())),
+        EditAction::Redo => editor.redo().map(|t| t.unwrap_or_else(|| "nothing to redo".into())),
+        EditAction::Delete => editor.delete(),
+        EditAction::Isolate => editor.isolate(),
+        EditAction::Copy => editor.copy(),
+        EditAction::Paste => editor.paste(),
+        EditAction::Transform => editor.transform_selection(),
+        EditAction::PlaceOnSurface => editor.place_on_surface(up),
+        EditAction::SelectAll => Ok(editor.select_all()).map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::SelectNone => Ok(editor.select_none()).map(|_| "selection cleared".into()),
+        EditAction::Invert => Ok(editor.invert()).map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::GrowSimilar => editor.grow_similar().map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::SelectObject(id, mode) => {
+            let object = editor.select_ids(id);
+            let sel = match mode {
+                ClickMode::Replace => object,
+                ClickMode::Add => editor.selection.union(&object),
+                ClickMode::Remove => editor.selection.subtract(&object),
+            };
+            editor.set_selection(sel);
+            Ok(format!("{} selected", editor.selection.len()))
+        }
+    };
+    result.unwrap_or_else(|e| format!("cannot: {e}"))
 }
 
 pub struct ViewerApp {
@@ -984,7 +982,8 @@ impl ViewerApp {
             session.send(Command::YieldToViewer(yield_now));
         }
         let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
-        if let Some(texture) = info.texture.as_ref().filter(|_| info.frames > 0) {
+        // The render thread hands over the texture with its first finished frame.
+        if let Some(texture) = &info.texture {
             let rect = fit(render_rect, info.width as f32 / info.height.max(1) as f32);
             ui.painter().add(super::frame_blit::frame_callback(rect, texture));
             session.image_rect = Some(rect);

@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use super::gaussians_gpu::{GpuGaussians, ParamGroup};
-use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, storage_params_from, uniform_from, Binding, Kernel, StageTimer};
+use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, storage_from, uniform_from, Binding, Kernel, StageTimer};
 use crate::gpu::scan::PrefixSum;
 use crate::gpu::sort::RadixSort;
 use crate::gpu::{GpuContext, GpuError};
@@ -300,7 +300,8 @@ impl Rasterizer {
             depth_sort: RadixSort::new(ctx),
             tile_sort: RadixSort::new(ctx),
             scan: PrefixSum::new(ctx),
-            uniforms: storage_params_from(ctx, "render uniforms", &RenderUniforms::default()),
+            // Read as storage, not uniform: see shaders/common.wgsl.
+            uniforms: storage_from(ctx, "render uniforms", &[RenderUniforms::default()]),
             bin_params: uniform_from(ctx, "bin params", &BinParams::default()),
             splats: Scratch::new(ctx, "splats"),
             depth_keys: Scratch::new(ctx, "depth keys"),

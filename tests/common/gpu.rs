@@ -39,7 +39,6 @@ pub fn render(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &
     r.read_frame().expect("readback")
 }
 
-/// Forward + backward with the given output gradients; returns parameter gradients (GPU layout).
 /// [`gradients`] of a test scene with the colour and feature weights of `weights` as upstream
 /// gradients (the backward takes no alpha or depth ones).
 pub fn gradients_for(ctx: &GpuContext, scene: &super::TestScene, settings: &RenderSettings, weights: &super::ImageWeights) -> FlatParams {
@@ -48,6 +47,7 @@ pub fn gradients_for(ctx: &GpuContext, scene: &super::TestScene, settings: &Rend
     gradients(ctx, &scene.cloud, &scene.camera, settings, &v_rgb, &v_extra)
 }
 
+/// Forward + backward with the given output gradients; returns parameter gradients (GPU layout).
 pub fn gradients(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &RenderSettings, v_rgb: &[f32], v_extra: &[f32]) -> FlatParams {
     let model = GpuGaussians::upload(ctx, cloud).expect("upload");
     let mut r = Rasterizer::new(ctx, cloud.extra_channels);
