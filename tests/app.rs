@@ -528,6 +528,9 @@ fn edits_undo_and_export_through_the_editor() {
     let part = dir.join("selection.ply");
     h.app.export(ExportKind::Scene, edited.clone());
     h.app.export(ExportKind::Clean, clean.clone());
+    // For web viewers: SPZ beside the PLY (the PLY's names file stays; checked on reopening).
+    let compact = dir.join("edited.spz");
+    h.app.export(ExportKind::Compact, compact.clone());
     h.app.edit_with_status(EditAction::SelectObject(2, ClickMode::Replace));
     h.app.export(ExportKind::Selection, part.clone());
     assert!(h.run_until(TIMEOUT, TICK, |app| !app.exporting()));
@@ -553,6 +556,9 @@ fn edits_undo_and_export_through_the_editor() {
     assert_eq!(editor_len(&h), n - 216);
     assert_eq!(h.app.session.as_ref().unwrap().editor.as_ref().unwrap().name(2), "blue cube", "the name came back with the model");
     assert!(!unilift::edit::names::names_path(&clean).exists(), "a clean export carries no names");
+    // The SPZ opens in the viewer too, without ids.
+    open_model(&mut h, compact);
+    assert_eq!(editor_len(&h), n - 216);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

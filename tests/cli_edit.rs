@@ -200,6 +200,39 @@ fn run_folder_input_and_reimport_of_an_export() {
 }
 
 #[test]
+fn spz_and_splat_exports_reimport_and_leave_a_ply_s_names_alone() {
+    let dir = temp_dir("formats");
+    let (input, cloud) = write_scene(&dir);
+    let names: unilift::edit::names::ObjectNames = [((MaskLevel::Object, 7), "ball".to_string())].into();
+    let scene_ply = dir.join("copy.ply");
+    ok(&unilift(&["export", &s(&input), "--out", &s(&scene_ply)]));
+    unilift::edit::names::write_names(&scene_ply, &names).unwrap();
+    let n7 = count(&cloud, &[7]);
+    for name in ["copy.spz", "copy.splat"] {
+        let out = dir.join(name);
+        let t = ok(&unilift(&["export", &s(&input), "--ids", "7", "--out", &s(&out)]));
+        assert!(t.contains("without features or instance ids"), "{t}");
+        // copy.names.json belongs to copy.ply beside it.
+        assert_eq!(unilift::edit::names::read_names(&scene_ply).unwrap(), names, "{name} touched the PLY's names");
+        // Read back through the binary: an SPZ or .splat input exports to PLY again.
+        let back = dir.join(format!("{name}.ply"));
+        ok(&unilift(&["export", &s(&out), "--out", &s(&back)]));
+        let got = read_ply(&back).unwrap();
+        assert_eq!(got.len(), n7, "{name}");
+        assert_eq!((got.extra_channels, got.passthrough.len()), (0, 0), "{name}");
+        let first = (0..cloud.len()).find(|&i| ids(&cloud)[i] == 7).unwrap();
+        let (a, b) = (Vec3::from(got.means[0]), Vec3::from(cloud.means[first]));
+        assert!((a - b).length() < 1e-3, "{name}: {a} vs {b}");
+        assert_eq!(got.sh_degree, if name.ends_with("spz") { 1 } else { 0 }, "{name}");
+    }
+    // A damaged file is an error naming it.
+    let bad = dir.join("bad.spz");
+    std::fs::write(&bad, b"not an spz").unwrap();
+    fails_with(&unilift(&["export", &s(&bad), "--out", &s(&dir.join("x.ply"))]), &["bad.spz", "gzip"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn paste_appends_a_rotated_copy_with_rotated_sh() {
     let dir = temp_dir("paste");
     let (input, cloud) = write_scene(&dir);

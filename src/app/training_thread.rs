@@ -443,8 +443,8 @@ impl Worker {
             }
             Command::Export(path) => {
                 match &self.job {
-                    Job::Train { trainer, config, .. } => ply::write_ply(&path, &trained_cloud(trainer, config.min_code_usage)?)?,
-                    Job::View { cloud, .. } => ply::write_ply(&path, cloud)?,
+                    Job::Train { trainer, config, .. } => crate::model::write_model_file(&path, &trained_cloud(trainer, config.min_code_usage)?)?,
+                    Job::View { cloud, .. } => crate::model::write_model_file(&path, cloud)?,
                 }
                 out.send(Message::Saved(path));
             }

@@ -18,7 +18,6 @@ use super::viewport::{FeatureView, FrameInfo, Picked, RenderRequest, SharedRende
 use crate::cli::render::Mode;
 use crate::gpu::GpuContext;
 use crate::render::RenderSettings;
-use crate::model::ply;
 use crate::scene::{Camera, LoadOptions, MaskLevel};
 use crate::train::{ImageView, TrainConfig, ViewMetrics};
 
@@ -91,7 +90,9 @@ pub enum Pick {
     Export(ExportKind),
 }
 
-/// What File ▸ Export writes from the editor (all PLY, written atomically on a helper thread).
+/// What File ▸ Export writes from the editor (atomically, on a helper thread). The file name's
+/// extension picks the format (`crate::model::ModelFormat`): PLY keeps features and ids, SPZ and
+/// `.splat` do not.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ExportKind {
     /// The edited scene: standard properties, features (`obj_dc_*`) and `instance_id*`.
@@ -100,6 +101,9 @@ pub enum ExportKind {
     Selection,
     /// The edited scene with the standard 3DGS properties only.
     Clean,
+    /// The edited scene as compressed SPZ or `.splat`, for web viewers (not a save: it keeps
+    /// no features or ids).
+    Compact,
 }
 
 /// What the right-hand panel shows.
@@ -683,14 +687,16 @@ impl ViewerApp {
         session.wait_for_edit();
         let Some(editor) = session.editor.as_ref() else {
             match kind {
-                ExportKind::Scene => session.send(Command::Export(path)),
+                ExportKind::Scene | ExportKind::Compact => session.send(Command::Export(path)),
                 _ => self.error("pause or stop training to export a selection or a clean PLY".into()),
             }
             return;
         };
         // The names go with the scene or selection; a clean PLY has no ids to name (writing no
-        // names also removes a stale names file at the target).
-        let names = if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() };
+        // names also removes a stale names file at the target). SPZ and .splat files leave the
+        // names file of a PLY beside them alone.
+        let format = crate::model::ModelFormat::of(&path);
+        let names = if kind == ExportKind::Clean { Some(Default::default()) } else { Some(editor.names.clone()) }.filter(|_| format.keeps_extensions());
         let cloud = match kind {
             ExportKind::Scene => editor.cloud().clone(),
             ExportKind::Selection if editor.selection.is_empty() => {
@@ -698,14 +704,17 @@ impl ViewerApp {
                 return;
             }
             ExportKind::Selection => editor.cloud().gather(editor.selection.indices()),
-            ExportKind::Clean => crate::edit::ops::strip_extensions(editor.cloud()),
+            ExportKind::Clean | ExportKind::Compact => crate::edit::ops::strip_extensions(editor.cloud()),
         };
         let (tx, rx) = std::sync::mpsc::channel();
         let ctx = self.egui_ctx.clone();
         let target = path.clone();
         let write = move || {
-            let written = ply::write_ply(&target, &cloud).map_err(|e| format!("{}: {e}", target.display()));
-            let written = written.and_then(|_| crate::edit::names::write_names(&target, &names));
+            let written = crate::model::write_model_file(&target, &cloud).map_err(|e| e.to_string());
+            let written = match &names {
+                Some(names) => written.and_then(|_| crate::edit::names::write_names(&target, names)),
+                None => written,
+            };
             let _ = tx.send(written.map(|_| target.clone()));
             ctx.request_repaint();
         };
@@ -749,7 +758,9 @@ impl ViewerApp {
                             s.unsaved = false;
                         }
                     }
-                    self.status = (format!("saved {}", path.display()), false);
+                    let format = crate::model::ModelFormat::of(&path);
+                    let note = if format.keeps_extensions() { String::new() } else { format!(" ({})", format.losses()) };
+                    self.status = (format!("saved {}{note}", path.display()), false);
                 }
                 Err(e) => self.error(format!("export failed: {e}")),
             }
@@ -1161,11 +1172,23 @@ impl ViewerApp {
             let path = match pick {
                 Pick::OpenScene => d.set_title("Open a scene folder").pick_folder(),
                 Pick::OpenRun => d.set_title("Open a run folder").pick_folder(),
-                Pick::OpenPly => d.set_title("Open a PLY model").add_filter("PLY", &["ply"]).pick_file(),
+                Pick::OpenPly => d.set_title("Open a model (PLY, SPZ or .splat)").add_filter("Splat models", &["ply", "spz", "splat"]).pick_file(),
                 Pick::SaveRun => d.set_title("Save the run into a folder").pick_folder(),
                 Pick::ExportPly => d.set_title("Export PLY").add_filter("PLY", &["ply"]).set_file_name("point_cloud.ply").save_file(),
                 Pick::Export(ExportKind::Scene) => d.set_title("Export the edited scene").add_filter("PLY", &["ply"]).set_file_name("edited.ply").save_file(),
-                Pick::Export(ExportKind::Selection) => d.set_title("Export the selection").add_filter("PLY", &["ply"]).set_file_name("selection.ply").save_file(),
+                Pick::Export(ExportKind::Selection) => d
+                    .set_title("Export the selection")
+                    .add_filter("PLY (features + ids)", &["ply"])
+                    .add_filter("SPZ (compressed)", &["spz"])
+                    .add_filter(".splat (web viewers)", &["splat"])
+                    .set_file_name("selection.ply")
+                    .save_file(),
+                Pick::Export(ExportKind::Compact) => d
+                    .set_title("Export the scene for web viewers")
+                    .add_filter("SPZ (compressed)", &["spz"])
+                    .add_filter(".splat", &["splat"])
+                    .set_file_name("scene.spz")
+                    .save_file(),
                 Pick::Export(ExportKind::Clean) => d.set_title("Export a standard 3DGS PLY").add_filter("PLY", &["ply"]).set_file_name("clean.ply").save_file(),
             };
             let _ = tx.send((pick, path));

@@ -8,17 +8,19 @@ use glam::{Quat, Vec3};
 use super::render::{load_model, model_path, LevelArg};
 use crate::edit::raycast::{drop_onto, GaussianBvh, RaycastOptions};
 use crate::edit::{ops, Edit, EditHistory, RigidTransform, Selection};
-use crate::model::{ply, GaussianCloud};
+use crate::model::{GaussianCloud, ModelFormat};
 
 #[derive(clap::Args, Debug, Clone)]
 #[command(after_help = "Examples:\n  \
     unilift export run --ids 3,7 --out chair.ply          the Gaussians of instances 3 and 7\n  \
     unilift export run --ids 3 --invert --out rest.ply    everything but instance 3 (deletes it)\n  \
-    unilift export run --clean --out plain.ply            the whole model, standard 3DGS properties only")]
+    unilift export run --clean --out plain.ply            the whole model, standard 3DGS properties only\n  \
+    unilift export run --ids 3 --out chair.spz            instance 3 as compressed SPZ (about a tenth of the PLY)")]
 pub struct ExportArgs {
     /// A run folder (its point_cloud.ply) or a PLY file.
     pub model: PathBuf,
-    /// PLY file to write (written to a temporary file first, then renamed).
+    /// File to write: PLY, or by its extension SPZ (`.spz`, compressed) or `.splat` (both keep no
+    /// features or ids). Written to a temporary file first, then renamed.
     #[arg(long)]
     pub out: PathBuf,
     /// Instance ids to export, comma separated (e.g. `3,7`), as `unilift train` wrote them
@@ -45,7 +47,7 @@ pub struct ExportArgs {
 pub struct PasteArgs {
     /// A run folder (its point_cloud.ply) or a PLY file.
     pub model: PathBuf,
-    /// PLY file to write: the whole scene with the copy appended.
+    /// File to write: the whole scene with the copy appended (PLY, or SPZ / .splat by extension).
     #[arg(long)]
     pub out: PathBuf,
     /// Instance ids to copy, comma separated (e.g. `3` or `3,7`).
@@ -124,7 +126,7 @@ fn write(path: &Path, cloud: &GaussianCloud) -> anyhow::Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    Ok(ply::write_ply(path, cloud)?)
+    Ok(crate::model::write_model_file(path, cloud)?)
 }
 
 /// Object names saved with the input model go with its edited copy (`X.names.json`); with
@@ -140,11 +142,16 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     let selected = if args.ids.is_empty() { Selection::all(cloud.len()) } else { select(&cloud, &path, &args.ids, args.level)? };
     let kept = if args.invert { selected.invert(cloud.len()) } else { selected.clone() };
     let mut out = ops::extract(&cloud, &kept)?;
-    if args.clean {
+    let format = ModelFormat::of(&args.out);
+    let clean = args.clean || !format.keeps_extensions();
+    if clean {
         out = ops::strip_extensions(&out);
     }
     write(&args.out, &out)?;
-    carry_names(&args.model, &args.out, !args.clean)?;
+    // Names live beside a PLY (`X.names.json`); an SPZ or .splat beside `X.ply` must not touch its names.
+    if format.keeps_extensions() {
+        carry_names(&args.model, &args.out, !args.clean)?;
+    }
     if !args.ids.is_empty() {
         println!(
             "{}: {} of {} Gaussians have {}-level id {}",
@@ -155,7 +162,11 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
             ids_text(&args.ids)
         );
     }
-    let what = if args.clean { ", standard 3DGS properties only" } else { "" };
+    let what = match format {
+        ModelFormat::Ply if args.clean => ", standard 3DGS properties only".to_string(),
+        ModelFormat::Ply => String::new(),
+        other => format!(" ({})", other.losses()),
+    };
     println!("wrote {} Gaussians to {}{what}", out.len(), args.out.display());
     if out.is_empty() {
         eprintln!("warning: {} holds no Gaussians", args.out.display());
@@ -203,10 +214,14 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
         }
     }
     let scene = history.current();
+    let format = ModelFormat::of(&args.out);
     write(&args.out, scene)?;
-    carry_names(&args.model, &args.out, true)?;
+    if format.keeps_extensions() {
+        carry_names(&args.model, &args.out, true)?;
+    }
+    let losses = if format.keeps_extensions() { String::new() } else { format!(" ({})", format.losses()) };
     println!(
-        "{}: pasted a copy of the {} Gaussians with {}-level id {}; {} → {} Gaussians; wrote {}",
+        "{}: pasted a copy of the {} Gaussians with {}-level id {}; {} → {} Gaussians; wrote {}{losses}",
         path.display(),
         selection.len(),
         level_name(args.level),

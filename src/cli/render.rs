@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 
 use super::{write_atomic, SceneArgs};
-use crate::model::{ply, GaussianCloud};
+use crate::model::GaussianCloud;
 use crate::render::{FrameImages, GpuGaussians, Rasterizer, RenderSettings};
 use crate::scene;
 
@@ -99,9 +99,9 @@ pub use crate::model::model_path;
 pub fn load_model(model: &Path) -> anyhow::Result<GaussianCloud> {
     let path = model_path(model);
     if !path.exists() {
-        bail!("{}: no such model (expected a PLY file or a run folder with point_cloud.ply)", path.display());
+        bail!("{}: no such model (expected a PLY, SPZ or .splat file, or a run folder with point_cloud.ply)", path.display());
     }
-    Ok(ply::read_ply(&path)?)
+    Ok(crate::model::read_model_file(&path)?)
 }
 
 /// 8-bit RGB PNG bytes of a frame in the given mode.

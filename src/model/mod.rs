@@ -3,14 +3,119 @@
 pub mod gaussians;
 pub mod init;
 pub mod ply;
+pub mod splat;
+pub mod spz;
+
+use std::io;
+use std::path::{Path, PathBuf};
 
 pub use gaussians::GaussianCloud;
 
 /// `point_cloud.ply` inside a run folder, or the file itself.
-pub fn model_path(model: &std::path::Path) -> std::path::PathBuf {
+pub fn model_path(model: &Path) -> PathBuf {
     if model.is_dir() {
         model.join("point_cloud.ply")
     } else {
         model.to_path_buf()
+    }
+}
+
+/// A model file that could not be read or written; both name the file.
+#[derive(Debug, thiserror::Error)]
+pub enum FileError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: io::Error },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+}
+
+pub(crate) fn invalid(path: &Path, message: impl Into<String>) -> FileError {
+    FileError::Invalid { path: path.to_path_buf(), message: message.into() }
+}
+
+/// The splat file formats, told apart by the file name's extension (anything else is PLY).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelFormat {
+    /// The 3DGS PLY with this tool's features, instance ids and any extra properties.
+    Ply,
+    /// Niantic's compressed SPZ: quantised, SH up to degree 3, no extra properties.
+    Spz,
+    /// The web viewers' `.splat`: no view-dependent colour, no extra properties.
+    Splat,
+}
+
+impl ModelFormat {
+    pub fn of(path: &Path) -> ModelFormat {
+        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("spz") => ModelFormat::Spz,
+            Some("splat") => ModelFormat::Splat,
+            _ => ModelFormat::Ply,
+        }
+    }
+
+    /// Whether features, instance ids and other extra properties survive a write.
+    pub fn keeps_extensions(self) -> bool {
+        self == ModelFormat::Ply
+    }
+
+    /// What a write in this format leaves out, for messages ("" for PLY).
+    pub fn losses(self) -> &'static str {
+        match self {
+            ModelFormat::Ply => "",
+            ModelFormat::Spz => "SPZ: quantised, without features or instance ids",
+            ModelFormat::Splat => ".splat: base colour only (no view-dependent SH), without features or instance ids",
+        }
+    }
+}
+
+/// Reads a PLY, SPZ or `.splat` file (by extension).
+pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
+    let format = ModelFormat::of(path);
+    if format == ModelFormat::Ply {
+        return ply::read_ply(path);
+    }
+    let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
+    let decoded = match format {
+        ModelFormat::Spz => spz::decode(&bytes),
+        _ => splat::decode(&bytes),
+    };
+    decoded.map_err(|m| invalid(path, m))
+}
+
+/// Writes `cloud` atomically in the format of `path`'s extension (see [`ModelFormat`]).
+pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileError> {
+    let bytes = match ModelFormat::of(path) {
+        ModelFormat::Ply => return ply::write_ply(path, cloud),
+        ModelFormat::Spz => spz::encode(cloud),
+        ModelFormat::Splat => splat::encode(cloud),
+    };
+    let bytes = bytes.map_err(|m| invalid(path, m))?;
+    ply::write_atomic(path, &bytes).map_err(|source| FileError::Io { path: path.to_path_buf(), source })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn formats_follow_the_extension_and_files_round_trip() {
+        assert_eq!(ModelFormat::of(Path::new("a/b.SPZ")), ModelFormat::Spz);
+        assert_eq!(ModelFormat::of(Path::new("b.splat")), ModelFormat::Splat);
+        assert_eq!(ModelFormat::of(Path::new("b.ply")), ModelFormat::Ply);
+        assert_eq!(ModelFormat::of(Path::new("run")), ModelFormat::Ply);
+        let dir = std::env::temp_dir().join(format!("unilift-formats-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cloud = spz::tests::varied(20);
+        for name in ["m.ply", "m.spz", "m.splat"] {
+            let path = dir.join(name);
+            write_model_file(&path, &cloud).unwrap();
+            let back = read_model_file(&path).unwrap();
+            assert_eq!(back.len(), 20, "{name}");
+            assert!((back.means[7][2] - cloud.means[7][2]).abs() < 1e-3, "{name}");
+        }
+        std::fs::write(dir.join("bad.spz"), b"garbage").unwrap();
+        let err = read_model_file(&dir.join("bad.spz")).unwrap_err().to_string();
+        assert!(err.contains("bad.spz") && err.contains("gzip"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

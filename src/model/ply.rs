@@ -9,23 +9,13 @@ use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use super::gaussians::{sh_coeffs, GaussianCloud};
+use super::{invalid, FileError};
 
 /// Headers longer than this are treated as missing their `end_header`.
 const MAX_HEADER_BYTES: usize = 1 << 20;
 /// A sanity cap on `obj_dc_*` channels (a typo'd index must not allocate gigabytes).
 const MAX_EXTRA_CHANNELS: usize = 4096;
 
-#[derive(Debug, thiserror::Error)]
-pub enum PlyError {
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: io::Error },
-    #[error("{path}: {message}")]
-    Invalid { path: PathBuf, message: String },
-}
-
-fn invalid(path: &Path, message: impl Into<String>) -> PlyError {
-    PlyError::Invalid { path: path.to_path_buf(), message: message.into() }
-}
 
 /// PLY scalar types (both the classic and the sized spellings are accepted on read).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -169,25 +159,25 @@ pub fn write_atomic_with(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -
     result
 }
 
-pub fn read_ply(path: &Path) -> Result<GaussianCloud, PlyError> {
-    let bytes = std::fs::read(path).map_err(|source| PlyError::Io { path: path.to_path_buf(), source })?;
+pub fn read_ply(path: &Path) -> Result<GaussianCloud, FileError> {
+    let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
     parse(&bytes, path)
 }
 
 /// Parses PLY bytes held in memory (errors name the file as `<memory>`).
-pub fn read_ply_bytes(bytes: &[u8]) -> Result<GaussianCloud, PlyError> {
+pub fn read_ply_bytes(bytes: &[u8]) -> Result<GaussianCloud, FileError> {
     parse(bytes, Path::new("<memory>"))
 }
 
-pub fn write_ply(path: &Path, cloud: &GaussianCloud) -> Result<(), PlyError> {
+pub fn write_ply(path: &Path, cloud: &GaussianCloud) -> Result<(), FileError> {
     check_writable(cloud).map_err(|m| invalid(path, m))?;
-    write_atomic_with(path, |w| write_to(w, cloud)).map_err(|source| PlyError::Io { path: path.to_path_buf(), source })
+    write_atomic_with(path, |w| write_to(w, cloud)).map_err(|source| FileError::Io { path: path.to_path_buf(), source })
 }
 
-pub fn write_ply_bytes(cloud: &GaussianCloud) -> Result<Vec<u8>, PlyError> {
+pub fn write_ply_bytes(cloud: &GaussianCloud) -> Result<Vec<u8>, FileError> {
     check_writable(cloud).map_err(|m| invalid(Path::new("<memory>"), m))?;
     let mut out = Vec::new();
-    write_to(&mut out, cloud).map_err(|source| PlyError::Io { path: PathBuf::from("<memory>"), source })?;
+    write_to(&mut out, cloud).map_err(|source| FileError::Io { path: PathBuf::from("<memory>"), source })?;
     Ok(out)
 }
 
@@ -342,7 +332,7 @@ fn role_of(name: &str) -> Option<Role> {
     })
 }
 
-fn parse_header(bytes: &[u8], path: &Path) -> Result<(Format, Vec<Element>, usize), PlyError> {
+fn parse_header(bytes: &[u8], path: &Path) -> Result<(Format, Vec<Element>, usize), FileError> {
     let mut pos = 0;
     let mut lines = Vec::new();
     loop {
@@ -419,7 +409,7 @@ fn fixed_size(el: &Element) -> Option<usize> {
         .sum()
 }
 
-fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, PlyError> {
+fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, FileError> {
     let (format, elements, body_start) = parse_header(bytes, path)?;
     let vi = elements
         .iter()
@@ -543,15 +533,15 @@ fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, PlyError> {
     Ok(sink.finish())
 }
 
-fn truncated(path: &Path, v: usize, n: usize) -> PlyError {
+fn truncated(path: &Path, v: usize, n: usize) -> FileError {
     invalid(path, format!("vertex data ends after {v} of {n} vertices"))
 }
 
-fn bad_value(path: &Path, v: usize, prop: &str, tok: &str) -> PlyError {
+fn bad_value(path: &Path, v: usize, prop: &str, tok: &str) -> FileError {
     invalid(path, format!("vertex {v}: bad value {tok:?} for property {prop}"))
 }
 
-fn skip_ascii<'a>(el: &Element, tokens: &mut impl Iterator<Item = &'a str>, path: &Path) -> Result<(), PlyError> {
+fn skip_ascii<'a>(el: &Element, tokens: &mut impl Iterator<Item = &'a str>, path: &Path) -> Result<(), FileError> {
     let short = || invalid(path, format!("file ends inside element {}", el.name));
     for _ in 0..el.count {
         for p in &el.props {
@@ -581,7 +571,7 @@ struct Sink {
 }
 
 impl Sink {
-    fn new(path: &Path, count: u64, body: &[u8], format: Format, props: &[Property], sh_degree: u32, c: usize) -> Result<Sink, PlyError> {
+    fn new(path: &Path, count: u64, body: &[u8], format: Format, props: &[Property], sh_degree: u32, c: usize) -> Result<Sink, FileError> {
         // Every vertex needs at least one byte per property (binary) or a token and a separator
         // (ASCII): a larger count is a lie, whatever else the file holds.
         let min_bytes = match format {
