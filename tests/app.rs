@@ -513,6 +513,28 @@ fn edits_undo_and_export_through_the_editor() {
     assert_eq!(editor_len(&h), n + 216);
     h.app.edit_with_status(EditAction::Undo);
 
+    // Recolour object 0 (the Edit tab's colour): its mean base colour becomes that colour, the
+    // viewport shows it, undo brings the old colours back.
+    let mean_dc = |h: &Harness| {
+        let c = h.app.session.as_ref().unwrap().editor.as_ref().unwrap().cloud();
+        let (k, sel) = (c.sh_per_gaussian(), selection_of(&ids_of(c), &[0]));
+        std::array::from_fn::<f32, 3, _>(|ch| sel.iter().map(|&g| (0.5 + 0.2820948 * c.sh[g * k + ch]).clamp(0.0, 1.0)).sum::<f32>() / sel.len() as f32)
+    };
+    let original = mean_dc(&h);
+    h.settle(TIMEOUT);
+    let before = h.viewport_pixels().unwrap();
+    h.app.edit_with_status(EditAction::SelectObject(0, ClickMode::Replace));
+    h.app.session.as_mut().unwrap().editor.as_mut().unwrap().recolour_rgb = [0.1, 0.7, 0.2];
+    h.app.edit_with_status(EditAction::Recolour);
+    let got = mean_dc(&h);
+    assert!(got.iter().zip([0.1, 0.7, 0.2]).all(|(a, b)| (a - b).abs() < 0.02), "{got:?} (was {original:?}): {:?}", h.app.status);
+    h.settle(TIMEOUT);
+    assert_ne!(h.viewport_pixels().unwrap(), before, "the viewport shows the recoloured model");
+    h.app.edit_with_status(EditAction::Undo);
+    h.app.edit_with_status(EditAction::Undo);
+    assert_eq!(mean_dc(&h), original, "undo restores the colours");
+    assert_eq!(editor_len(&h), n);
+
     // Delete object 1 (the Delete key), export, re-import.
     h.app.edit_with_status(EditAction::SelectObject(1, ClickMode::Replace));
     key(&mut h, egui::Key::Delete, egui::Modifiers::NONE);

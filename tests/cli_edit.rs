@@ -233,6 +233,30 @@ fn spz_and_splat_exports_reimport_and_leave_a_ply_s_names_alone() {
 }
 
 #[test]
+fn recolour_changes_only_those_instances_colour() {
+    let dir = temp_dir("recolour");
+    let (input, cloud) = write_scene(&dir);
+    let out = dir.join("red.ply");
+    let t = ok(&unilift(&["recolour", &s(&input), "--ids", "7", "--rgb", "0.8,0.1,0.1", "--out", &s(&out)]));
+    assert!(t.contains(&format!("recoloured the {} Gaussians", count(&cloud, &[7]))), "{t}");
+    let got = read_ply(&out).unwrap();
+    assert_eq!(got.len(), cloud.len());
+    let k = cloud.sh_per_gaussian();
+    let balls: Vec<usize> = (0..cloud.len()).filter(|&i| ids(&cloud)[i] == 7).collect();
+    for ch in 0..3 {
+        let mean = balls.iter().map(|&i| (0.5 + 0.2820948 * got.sh[i * k + ch]).clamp(0.0, 1.0)).sum::<f32>() / balls.len() as f32;
+        assert!((mean - [0.8, 0.1, 0.1][ch]).abs() < 0.01, "channel {ch}: {mean}");
+    }
+    for i in (0..cloud.len()).filter(|i| !balls.contains(i)) {
+        assert_eq!(got.sh[i * k..(i + 1) * k], cloud.sh[i * k..(i + 1) * k], "Gaussian {i} is not a ball");
+    }
+    assert_eq!((got.means.clone(), got.extra.clone(), ids(&got)), (cloud.means.clone(), cloud.extra.clone(), ids(&cloud)));
+    fails_with(&unilift(&["recolour", &s(&input), "--ids", "7", "--rgb", "2,0,0", "--out", &s(&out)]), &["between 0 and 1"]);
+    fails_with(&unilift(&["recolour", &s(&input), "--ids", "42", "--rgb", "1,0,0", "--out", &s(&out)]), &["42"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn paste_appends_a_rotated_copy_with_rotated_sh() {
     let dir = temp_dir("paste");
     let (input, cloud) = write_scene(&dir);

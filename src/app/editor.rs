@@ -98,6 +98,8 @@ pub struct Editor {
     /// Cosine-similarity threshold of "grow similar".
     pub similarity: f32,
     pub gizmo: Gizmo,
+    /// The colour "recolour" gives the selection (linear RGB, 0..1).
+    pub recolour_rgb: [f32; 3],
     /// Tint the selection in the viewport.
     pub highlight: bool,
     /// The copied selection and the cloud generation it indexes.
@@ -132,6 +134,7 @@ impl Editor {
             hidden: HashSet::new(),
             similarity: 0.9,
             gizmo: Gizmo::default(),
+            recolour_rgb: [0.85, 0.25, 0.2],
             highlight: true,
             clipboard: None,
             cloud_generation: 0,
@@ -354,6 +357,12 @@ impl Editor {
         let pivot = ops::centroid(self.cloud(), &self.selection).map_err(|e| e.to_string())?.unwrap_or(Vec3::ZERO);
         let transform = self.gizmo.transform(pivot);
         self.apply(Edit::Transform { selection: self.selection.clone(), transform })
+    }
+
+    /// Recolours the selection to `recolour_rgb`, keeping its shading.
+    pub fn recolour(&mut self) -> Result<String, String> {
+        self.need_selection("recolour")?;
+        self.apply(Edit::Recolour { selection: self.selection.clone(), rgb: self.recolour_rgb })
     }
 
     /// Drops the selection along −`up` onto the rest of the scene.

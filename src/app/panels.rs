@@ -218,6 +218,12 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                     }
                 }
             });
+            ui.horizontal(|ui| {
+                egui::color_picker::color_edit_button_rgb(ui, &mut editor.recolour_rgb);
+                if ui.button("Recolour").on_hover_text("give the selection this colour, keeping its shading").clicked() {
+                    actions.push(EditAction::Recolour);
+                }
+            });
             ui.label("gizmo (about the selection's centre; in the viewport drag the x / y / z arrows to move, the rings to rotate, the outer circle to scale)");
             egui::Grid::new("gizmo").num_columns(4).show(ui, |ui| {
                 ui.label("move");

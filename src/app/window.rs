@@ -126,6 +126,8 @@ pub enum EditAction {
     /// Move the selection by the gizmo.
     Transform,
     PlaceOnSurface,
+    /// Recolour the selection (to the Edit tab's colour).
+    Recolour,
     SelectAll,
     SelectNone,
     Invert,
@@ -137,7 +139,10 @@ pub enum EditAction {
 impl EditAction {
     /// Whether the action builds a new cloud (the costly edits; selection changes are cheap).
     fn rebuilds_cloud(self) -> bool {
-        matches!(self, EditAction::Undo | EditAction::Redo | EditAction::Delete | EditAction::Isolate | EditAction::Paste | EditAction::Transform | EditAction::PlaceOnSurface)
+        matches!(
+            self,
+            EditAction::Undo | EditAction::Redo | EditAction::Delete | EditAction::Isolate | EditAction::Paste | EditAction::Transform | EditAction::PlaceOnSurface | EditAction::Recolour
+        )
     }
 
     fn label(self) -> &'static str {
@@ -149,6 +154,7 @@ impl EditAction {
             EditAction::Paste => "paste",
             EditAction::Transform => "move",
             EditAction::PlaceOnSurface => "place on surface",
+            EditAction::Recolour => "recolour",
             _ => "edit",
         }
     }
@@ -512,6 +518,7 @@ fn run_edit(editor: &mut Editor, action: EditAction, up: glam::Vec3) -> String {
         EditAction::Paste => editor.paste(),
         EditAction::Transform => editor.transform_selection(),
         EditAction::PlaceOnSurface => editor.place_on_surface(up),
+        EditAction::Recolour => editor.recolour(),
         EditAction::SelectAll => Ok(editor.select_all()).map(|_| format!("{} selected", editor.selection.len())),
         EditAction::SelectNone => Ok(editor.select_none()).map(|_| "selection cleared".into()),
         EditAction::Invert => Ok(editor.invert()).map(|_| format!("{} selected", editor.selection.len())),

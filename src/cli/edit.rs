@@ -80,6 +80,36 @@ pub struct PasteArgs {
     pub k_sigma: f32,
 }
 
+#[derive(clap::Args, Debug, Clone)]
+#[command(after_help = "Each Gaussian takes the colour scaled by its own brightness over the object's mean, so texture and \
+    shading stay; view-dependent SH keeps its strength but loses the old hue.\n\n\
+    Examples:\n  \
+    unilift recolour run --ids 3 --rgb 0.9,0.2,0.2 --out red-chair.ply")]
+pub struct RecolourArgs {
+    /// A run folder (its point_cloud.ply) or a model file.
+    pub model: PathBuf,
+    /// File to write: the whole scene with those instances recoloured (PLY, or SPZ / .splat by extension).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Instance ids to recolour, comma separated (e.g. `3` or `3,7`).
+    #[arg(long, value_delimiter = ',', value_name = "ID,..", required = true)]
+    pub ids: Vec<u32>,
+    /// Mask level the ids refer to (property instance_id, instance_id_fine or instance_id_coarse).
+    #[arg(long, value_enum, default_value_t = LevelArg::Object)]
+    pub level: LevelArg,
+    /// The new colour as r,g,b, each 0..1.
+    #[arg(long, value_parser = parse_colour, value_name = "R,G,B")]
+    pub rgb: [f32; 3],
+}
+
+fn parse_colour(s: &str) -> Result<[f32; 3], String> {
+    let rgb = parse_floats::<3>(s, "r,g,b")?;
+    if rgb.iter().any(|c| !(0.0..=1.0).contains(c)) {
+        return Err(format!("each channel must be between 0 and 1, got {s:?}"));
+    }
+    Ok(rgb)
+}
+
 fn parse_floats<const N: usize>(s: &str, what: &str) -> Result<[f32; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != N {
@@ -233,6 +263,29 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+pub fn run_recolour(args: &RecolourArgs) -> anyhow::Result<()> {
+    let path = model_path(&args.model);
+    let cloud = load_model(&args.model)?;
+    let selection = select(&cloud, &path, &args.ids, args.level)?;
+    let out = ops::recolour(&cloud, &selection, args.rgb)?;
+    let format = ModelFormat::of(&args.out);
+    write(&args.out, &out)?;
+    if format.keeps_extensions() {
+        carry_names(&args.model, &args.out, true)?;
+    }
+    let losses = if format.keeps_extensions() { String::new() } else { format!(" ({})", format.losses()) };
+    let [r, g, b] = args.rgb;
+    println!(
+        "{}: recoloured the {} Gaussians with {}-level id {} to ({r}, {g}, {b}); wrote {}{losses}",
+        path.display(),
+        selection.len(),
+        level_name(args.level),
+        ids_text(&args.ids),
+        args.out.display()
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -248,5 +301,7 @@ mod tests {
         assert!(parse_rotation("0,0,0,90").unwrap_err().contains("zero"));
         assert_eq!(parse_scale("0.5"), Ok(0.5));
         assert!(parse_scale("0").is_err() && parse_scale("-1").is_err() && parse_scale("inf").is_err());
+        assert_eq!(parse_colour("1,0.5,0"), Ok([1.0, 0.5, 0.0]));
+        assert!(parse_colour("1,2,0").unwrap_err().contains("between 0 and 1"));
     }
 }

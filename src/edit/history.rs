@@ -21,6 +21,8 @@ pub enum Edit {
     Paste { selection: Selection, transform: RigidTransform },
     /// Move Gaussians in place (e.g. a pasted set being positioned).
     Transform { selection: Selection, transform: RigidTransform },
+    /// Give the selection another colour, keeping its shading ([`ops::recolour`]).
+    Recolour { selection: Selection, rgb: [f32; 3] },
 }
 
 impl Edit {
@@ -36,6 +38,7 @@ impl Edit {
             }
             Edit::Paste { selection, transform } => ops::paste(cloud, selection, transform),
             Edit::Transform { selection, transform } => Ok((ops::transform(cloud, selection, transform)?, selection.clone())),
+            Edit::Recolour { selection, rgb } => Ok((ops::recolour(cloud, selection, *rgb)?, selection.clone())),
         }
     }
 
@@ -46,6 +49,7 @@ impl Edit {
             Edit::Isolate(s) => format!("isolate {} Gaussians", s.len()),
             Edit::Paste { selection, .. } => format!("paste {} Gaussians", selection.len()),
             Edit::Transform { selection, .. } => format!("move {} Gaussians", selection.len()),
+            Edit::Recolour { selection, .. } => format!("recolour {} Gaussians", selection.len()),
         }
     }
 }
@@ -239,10 +243,11 @@ mod tests {
         let mut h = EditHistory::new(cloud_with_ids(&[1, 2, 3, 4, 5, 6]));
         let mut states = vec![h.current().clone()];
         for k in 0..14 {
-            let edit = match k % 3 {
+            let edit = match k % 4 {
                 0 => Edit::Paste { selection: Selection::from_indices([k % 5]), transform: RigidTransform::from_translation(Vec3::Z * k as f32) },
                 1 => Edit::Transform { selection: Selection::from_indices([0, 2]), transform: RigidTransform::from_translation(Vec3::X) },
-                _ => Edit::Delete(Selection::from_indices([1])),
+                2 => Edit::Delete(Selection::from_indices([1])),
+                _ => Edit::Recolour { selection: Selection::from_indices([0, 3]), rgb: [0.1 * k as f32 / 14.0, 0.5, 0.9] },
             };
             h.apply(edit).unwrap();
             states.push(h.current().clone());

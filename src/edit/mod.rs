@@ -36,6 +36,8 @@ pub enum EditError {
     OutOfRange { index: usize, len: usize },
     #[error("invalid transform: {0}")]
     BadTransform(String),
+    #[error("invalid colour: {0}")]
+    BadColour(String),
     #[error("the clouds cannot be joined: {0}")]
     Layout(String),
     #[error("nothing to {0}: the selection holds no opaque Gaussians")]

@@ -8,6 +8,7 @@ use glam::{Quat, Vec3};
 
 use super::sh_rotation::ShRotation;
 use super::{EditError, Selection};
+use crate::model::gaussians::SH_C0;
 use crate::model::GaussianCloud;
 
 /// Rotate and scale about `pivot`, then translate: `p' = pivot + rotation·(scale·(p − pivot)) +
@@ -165,6 +166,38 @@ pub fn paste(cloud: &GaussianCloud, sel: &Selection, t: &RigidTransform) -> Resu
     Ok((out, pasted))
 }
 
+/// Relative luminance of a linear RGB colour (Rec. 709 weights).
+fn luminance(c: [f32; 3]) -> f32 {
+    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+}
+
+/// Recolours the selection to `rgb` (each 0..1) and keeps its shading: each Gaussian's base colour
+/// becomes `rgb` scaled by its own luminance over the selection's mean luminance (so the set's
+/// mean colour is `rgb` and its texture stays), clamped to 0..1. The view-dependent bands keep
+/// their strength but lose the old hue (each coefficient's three channels become their mean).
+pub fn recolour(cloud: &GaussianCloud, sel: &Selection, rgb: [f32; 3]) -> Result<GaussianCloud, EditError> {
+    sel.check(cloud.len())?;
+    if !rgb.iter().all(|c| c.is_finite() && (0.0..=1.0).contains(c)) {
+        return Err(EditError::BadColour(format!("each channel must be in 0..1, got {rgb:?}")));
+    }
+    let k = cloud.sh_per_gaussian();
+    let base = |i: usize| std::array::from_fn::<f32, 3, _>(|c| (0.5 + SH_C0 * cloud.sh[i * k + c]).clamp(0.0, 1.0));
+    let mean = if sel.is_empty() { 0.0 } else { sel.indices().iter().map(|&i| luminance(base(i)) as f64).sum::<f64>() / sel.len() as f64 };
+    let mut out = cloud.clone();
+    for &i in sel.indices() {
+        // A black selection has no shading to keep: it takes the colour flat.
+        let shade = if mean > 1e-6 { luminance(base(i)) / mean as f32 } else { 1.0 };
+        for (dc, target) in out.sh[i * k..i * k + 3].iter_mut().zip(rgb) {
+            *dc = ((target * shade).clamp(0.0, 1.0) - 0.5) / SH_C0;
+        }
+        for j in (3..k).step_by(3) {
+            let grey = (out.sh[i * k + j] + out.sh[i * k + j + 1] + out.sh[i * k + j + 2]) / 3.0;
+            out.sh[i * k + j..i * k + j + 3].fill(grey);
+        }
+    }
+    Ok(out)
+}
+
 /// Only the standard 3DGS properties: no features (`obj_dc_*`), ids or unknown properties, for
 /// viewers that reject extra vertex properties.
 pub fn strip_extensions(cloud: &GaussianCloud) -> GaussianCloud {
@@ -196,6 +229,42 @@ mod tests {
                 PassthroughProperty { name: "tag".into(), scalar: PlyScalar::U16, data: (0..n as u16).flat_map(|i| (i * 3).to_le_bytes()).collect() },
             ],
         }
+    }
+
+    #[test]
+    fn recolour_sets_the_mean_colour_keeps_shading_and_greys_the_view_dependent_bands() {
+        let k = crate::model::gaussians::sh_coeffs(2) * 3;
+        let mut cloud = tagged(5);
+        // Base colours: a dark and a bright grey-green in the selection, others untouched.
+        let colour = |c: [f32; 3]| c.map(|v| (v - 0.5) / SH_C0);
+        for (i, c) in [(1, [0.2, 0.3, 0.2]), (3, [0.4, 0.6, 0.4]), (4, [0.9, 0.1, 0.1])] {
+            cloud.sh[i * k..i * k + 3].copy_from_slice(&colour(c));
+        }
+        let sel = Selection::from_indices([1, 3]);
+        let target = [0.2, 0.3, 0.6];
+        let out = recolour(&cloud, &sel, target).unwrap();
+        let base = |c: &GaussianCloud, i: usize| std::array::from_fn::<f32, 3, _>(|ch| 0.5 + SH_C0 * c.sh[i * k + ch]);
+        let (a, b) = (base(&out, 1), base(&out, 3));
+        for ch in 0..3 {
+            assert!(((a[ch] + b[ch]) / 2.0 - target[ch]).abs() < 1e-5, "the mean colour is the target: {a:?} {b:?}");
+            // Gaussian 3 was twice as bright as 1 and still is.
+            assert!((b[ch] - 2.0 * a[ch]).abs() < 1e-5, "{a:?} {b:?}");
+        }
+        for j in (3..k).step_by(3) {
+            let grey = |c: &GaussianCloud| (c.sh[3 * k + j] + c.sh[3 * k + j + 1] + c.sh[3 * k + j + 2]) / 3.0;
+            assert_eq!(out.sh[3 * k + j..3 * k + j + 3], [grey(&cloud); 3], "coefficient {}", j / 3);
+        }
+        for i in [0, 2, 4] {
+            assert_eq!(out.sh[i * k..(i + 1) * k], cloud.sh[i * k..(i + 1) * k], "Gaussian {i} is not selected");
+        }
+        assert_eq!((out.means.clone(), out.extra.clone(), out.passthrough.clone()), (cloud.means.clone(), cloud.extra.clone(), cloud.passthrough.clone()));
+        assert!(matches!(recolour(&cloud, &sel, [1.5, 0.0, 0.0]), Err(EditError::BadColour(_))));
+        assert!(matches!(recolour(&cloud, &Selection::from_indices([9]), target), Err(EditError::OutOfRange { .. })));
+        // A black selection takes the colour flat.
+        let mut black = cloud.clone();
+        black.sh[k..k + 3].copy_from_slice(&colour([0.0; 3]));
+        let flat = recolour(&black, &Selection::from_indices([1]), target).unwrap();
+        assert!(base(&flat, 1).iter().zip(target).all(|(a, b)| (a - b).abs() < 1e-5));
     }
 
     /// The original index of Gaussian `g`, read from every array; fails if they disagree.
