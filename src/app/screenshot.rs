@@ -62,8 +62,12 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     h.app.open(source);
 
     let started = Instant::now();
+    // Done loading or training, and the model itself has arrived (the state message can come
+    // before the snapshot: a picture then would show "loading…").
     let settled = h.run_until(Duration::from_secs(3600), Duration::from_millis(50), |app| {
-        app.session.as_ref().is_some_and(|s| matches!(s.state, RunState::Finished | RunState::ViewOnly | RunState::Failed | RunState::Stopped))
+        app.session.as_ref().is_some_and(|s| {
+            s.state == RunState::Failed || (matches!(s.state, RunState::Finished | RunState::ViewOnly | RunState::Stopped) && s.snapshot.is_some())
+        })
     });
     let session = h.app.session.as_ref().context("nothing was opened")?;
     if !settled || session.state == RunState::Failed {
