@@ -655,3 +655,25 @@ fn edits_of_large_clouds_run_in_the_background_and_later_commands_wait_in_order(
     assert_eq!(unilift::model::ply::read_ply(&out).unwrap().len(), n);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn screenshot_of_a_run_folder_shows_the_model() {
+    // The binary end to end. It once pictured a run as "loading…" when the state message came
+    // before the model's snapshot; that race showed with a 69k-Gaussian trained run (256 codes,
+    // SH degree 3), not with this small model, so this checks the picture, not the race.
+    let Some(_gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("screenshot");
+    let (run, _) = cube_run(&dir);
+    let out = dir.join("shot.png");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_unilift"))
+        .args(["screenshot", run.to_str().unwrap(), "--width", "800", "--height", "500", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    let img = image::open(&out).unwrap().to_rgba8();
+    // The middle of the window is the viewport: the cubes, not an empty panel.
+    let middle = image::imageops::crop_imm(&img, 250, 150, 300, 200).to_image();
+    let (std, levels) = spread(&middle);
+    assert!(std > 8.0 && levels > 20, "the viewport is empty (std {std:.1}, {levels} grey levels)");
+    let _ = std::fs::remove_dir_all(&dir);
+}
