@@ -15,7 +15,6 @@ use super::gaussians::{inverse_sigmoid, sh_coeffs, sigmoid, GaussianCloud};
 const MAGIC: u32 = 0x5053_474e; // "NGSP"
 const VERSION: u32 = 3;
 const HEADER_BYTES: usize = 16;
-const FLAG_ANTIALIASED: u8 = 0x1;
 const FLAG_EXTENSIONS: u8 = 0x2;
 /// Extension records of the reference library (Adobe's), skipped on read.
 const EXT_SH_QUANTIZATION: u32 = 0xADBE_0001;
@@ -93,8 +92,17 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
 
 /// Decodes SPZ bytes. Errors say what is wrong with the data.
 pub fn decode(bytes: &[u8]) -> Result<GaussianCloud, String> {
+    // The most a valid file holds: the header, MAX_POINTS points at the largest layout, a few
+    // extension records. A gzip bomb stops there instead of exhausting memory.
+    let limit = HEADER_BYTES as u64 + MAX_POINTS * (9 + 1 + 3 + 3 + 4 + 45) + 4096;
     let mut raw = Vec::new();
-    flate2::read::GzDecoder::new(bytes).read_to_end(&mut raw).map_err(|e| format!("not a gzip stream (SPZ files are gzipped): {e}"))?;
+    flate2::read::GzDecoder::new(bytes)
+        .take(limit + 1)
+        .read_to_end(&mut raw)
+        .map_err(|e| format!("not a gzip stream (SPZ files are gzipped): {e}"))?;
+    if raw.len() as u64 > limit {
+        return Err(format!("more than {limit} bytes after decompression: not an SPZ file this reader accepts"));
+    }
     if raw.len() < HEADER_BYTES {
         return Err(format!("{} bytes after decompression, shorter than the 16-byte SPZ header", raw.len()));
     }
@@ -133,9 +141,8 @@ pub fn decode(bytes: &[u8]) -> Result<GaussianCloud, String> {
     } else {
         (-1.0, 1.0)
     };
-    if flags & FLAG_ANTIALIASED != 0 {
-        // Mip-splatting's 3-D filter is not modelled here; the Gaussians load as they are.
-    }
+    // Flag 0x1 (trained with mip-splatting's 3-D filter) is not modelled here: such Gaussians load as
+    // they are stored.
 
     let mut at = HEADER_BYTES + extensions;
     let mut take = |len: usize| {
