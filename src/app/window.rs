@@ -703,7 +703,7 @@ impl ViewerApp {
         // names also removes a stale names file at the target). SPZ and .splat files leave the
         // names file of a PLY beside them alone.
         let format = crate::model::ModelFormat::of(&path);
-        let names = if kind == ExportKind::Clean { Some(Default::default()) } else { Some(editor.names.clone()) }.filter(|_| format.keeps_extensions());
+        let names = format.keeps_extensions().then(|| if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() });
         let cloud = match kind {
             ExportKind::Scene => editor.cloud().clone(),
             ExportKind::Selection if editor.selection.is_empty() => {
@@ -758,7 +758,9 @@ impl ViewerApp {
                     if let Some(s) = self.session.as_mut() {
                         // The whole edited scene is in a file now (if nothing changed since).
                         let same = s.editor_serial == serial && s.editor.as_ref().is_some_and(|e| e.cloud_generation == generation);
-                        if kind == ExportKind::Scene && same {
+                        // An SPZ or .splat (a name typed into the scene dialog) loses the ids: not a save.
+                        let complete = crate::model::ModelFormat::of(&path).keeps_extensions();
+                        if kind == ExportKind::Scene && same && complete {
                             if let Some(e) = s.editor.as_mut() {
                                 e.mark_saved();
                             }

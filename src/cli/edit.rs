@@ -17,7 +17,7 @@ use crate::model::{GaussianCloud, ModelFormat};
     unilift export run --clean --out plain.ply            the whole model, standard 3DGS properties only\n  \
     unilift export run --ids 3 --out chair.spz            instance 3 as compressed SPZ (about a tenth of the PLY)")]
 pub struct ExportArgs {
-    /// A run folder (its point_cloud.ply) or a PLY file.
+    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).
     pub model: PathBuf,
     /// File to write: PLY, or by its extension SPZ (`.spz`, compressed) or `.splat` (both keep no
     /// features or ids). Written to a temporary file first, then renamed.
@@ -45,7 +45,7 @@ pub struct ExportArgs {
     unilift paste run --ids 3 --translate 1.5,0,0 --out scene.ply\n  \
     unilift paste run --ids 3 --translate -1,2,0 --rotate 0,0,1,90 --scale 0.5 --on-surface --out scene.ply")]
 pub struct PasteArgs {
-    /// A run folder (its point_cloud.ply) or a PLY file.
+    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).
     pub model: PathBuf,
     /// File to write: the whole scene with the copy appended (PLY, or SPZ / .splat by extension).
     #[arg(long)]
@@ -152,18 +152,22 @@ fn select(cloud: &GaussianCloud, path: &Path, ids: &[u32], level: LevelArg) -> a
     Selection::by_ids(cloud, level.level(), ids).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
-fn write(path: &Path, cloud: &GaussianCloud) -> anyhow::Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+/// Writes `cloud` to `out` in the format of its extension. A PLY gets the object names saved with
+/// `input` (`X.names.json`; none with `names` false, which also removes a stale names file at
+/// `out`); an SPZ or .splat gets none and leaves the names file of a PLY beside it alone.
+/// Returns what the format left out, for the message ("" for PLY).
+fn write_output(input: &Path, out: &Path, cloud: &GaussianCloud, names: bool) -> anyhow::Result<String> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    Ok(crate::model::write_model_file(path, cloud)?)
-}
-
-/// Object names saved with the input model go with its edited copy (`X.names.json`); with
-/// `keep` false (a clean PLY has no ids) none do. Either way a stale names file at `to` goes.
-fn carry_names(from: &Path, to: &Path, keep: bool) -> anyhow::Result<()> {
-    let names = if keep { crate::edit::names::read_names(from).map_err(anyhow::Error::msg)? } else { Default::default() };
-    crate::edit::names::write_names(to, &names).map_err(anyhow::Error::msg)
+    crate::model::write_model_file(out, cloud)?;
+    let format = ModelFormat::of(out);
+    if !format.keeps_extensions() {
+        return Ok(format!(" ({})", format.losses()));
+    }
+    let names = if names { crate::edit::names::read_names(input).map_err(anyhow::Error::msg)? } else { Default::default() };
+    crate::edit::names::write_names(out, &names).map_err(anyhow::Error::msg)?;
+    Ok(String::new())
 }
 
 pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
@@ -172,16 +176,10 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     let selected = if args.ids.is_empty() { Selection::all(cloud.len()) } else { select(&cloud, &path, &args.ids, args.level)? };
     let kept = if args.invert { selected.invert(cloud.len()) } else { selected.clone() };
     let mut out = ops::extract(&cloud, &kept)?;
-    let format = ModelFormat::of(&args.out);
-    let clean = args.clean || !format.keeps_extensions();
-    if clean {
+    if args.clean {
         out = ops::strip_extensions(&out);
     }
-    write(&args.out, &out)?;
-    // Names live beside a PLY (`X.names.json`); an SPZ or .splat beside `X.ply` must not touch its names.
-    if format.keeps_extensions() {
-        carry_names(&args.model, &args.out, !args.clean)?;
-    }
+    let left_out = write_output(&args.model, &args.out, &out, !args.clean)?;
     if !args.ids.is_empty() {
         println!(
             "{}: {} of {} Gaussians have {}-level id {}",
@@ -192,11 +190,7 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
             ids_text(&args.ids)
         );
     }
-    let what = match format {
-        ModelFormat::Ply if args.clean => ", standard 3DGS properties only".to_string(),
-        ModelFormat::Ply => String::new(),
-        other => format!(" ({})", other.losses()),
-    };
+    let what = if args.clean && left_out.is_empty() { ", standard 3DGS properties only" } else { &left_out };
     println!("wrote {} Gaussians to {}{what}", out.len(), args.out.display());
     if out.is_empty() {
         eprintln!("warning: {} holds no Gaussians", args.out.display());
@@ -244,12 +238,7 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
         }
     }
     let scene = history.current();
-    let format = ModelFormat::of(&args.out);
-    write(&args.out, scene)?;
-    if format.keeps_extensions() {
-        carry_names(&args.model, &args.out, true)?;
-    }
-    let losses = if format.keeps_extensions() { String::new() } else { format!(" ({})", format.losses()) };
+    let losses = write_output(&args.model, &args.out, scene, true)?;
     println!(
         "{}: pasted a copy of the {} Gaussians with {}-level id {}; {} → {} Gaussians; wrote {}{losses}",
         path.display(),
@@ -268,12 +257,7 @@ pub fn run_recolour(args: &RecolourArgs) -> anyhow::Result<()> {
     let cloud = load_model(&args.model)?;
     let selection = select(&cloud, &path, &args.ids, args.level)?;
     let out = ops::recolour(&cloud, &selection, args.rgb)?;
-    let format = ModelFormat::of(&args.out);
-    write(&args.out, &out)?;
-    if format.keeps_extensions() {
-        carry_names(&args.model, &args.out, true)?;
-    }
-    let losses = if format.keeps_extensions() { String::new() } else { format!(" ({})", format.losses()) };
+    let losses = write_output(&args.model, &args.out, &out, true)?;
     let [r, g, b] = args.rgb;
     println!(
         "{}: recoloured the {} Gaussians with {}-level id {} to ({r}, {g}, {b}); wrote {}{losses}",
