@@ -257,6 +257,35 @@ fn recolour_changes_only_those_instances_colour() {
 }
 
 #[test]
+fn each_object_export_writes_one_file_per_id() {
+    let dir = temp_dir("each");
+    let (input, cloud) = write_scene(&dir);
+    let names: unilift::edit::names::ObjectNames = [((MaskLevel::Object, 7), "ball".to_string()), ((MaskLevel::Object, 3), "box".to_string())].into();
+    unilift::edit::names::write_names(&input, &names).unwrap();
+    let template = dir.join("parts").join("obj.ply");
+    let t = ok(&unilift(&["export", &s(&input), "--each-object", "--out", &s(&template)]));
+    assert!(t.contains("wrote 4 objects"), "{t}");
+    let mut total = 0;
+    for id in [0u32, 3, 5, 7] {
+        let file = dir.join("parts").join(format!("obj_{id}.ply"));
+        let got = read_ply(&file).unwrap();
+        assert_eq!(got.len(), count(&cloud, &[id]), "object {id}");
+        assert!(ids(&got).iter().all(|&i| i == id), "object {id} holds only its own Gaussians");
+        total += got.len();
+        // Each PLY carries its own object's name, nothing else.
+        let own = unilift::edit::names::read_names(&file).unwrap();
+        assert_eq!(own.values().collect::<Vec<_>>(), names.get(&(MaskLevel::Object, id)).into_iter().collect::<Vec<_>>(), "object {id}");
+    }
+    assert_eq!(total, cloud.len());
+    // Some ids, as SPZ.
+    let t = ok(&unilift(&["export", &s(&input), "--each-object", "--ids", "3,7", "--out", &s(&dir.join("spz").join("o.spz"))]));
+    assert!(t.contains("wrote 2 objects") && t.contains("\"ball\""), "{t}");
+    assert!(dir.join("spz/o_3.spz").exists() && dir.join("spz/o_7.spz").exists() && !dir.join("spz/o_5.spz").exists());
+    fails_with(&unilift(&["export", &s(&input), "--each-object", "--ids", "9", "--out", &s(&template)]), &["9"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn paste_appends_a_rotated_copy_with_rotated_sh() {
     let dir = temp_dir("paste");
     let (input, cloud) = write_scene(&dir);

@@ -15,7 +15,8 @@ use crate::model::{GaussianCloud, ModelFormat};
     unilift export run --ids 3,7 --out chair.ply          the Gaussians of instances 3 and 7\n  \
     unilift export run --ids 3 --invert --out rest.ply    everything but instance 3 (deletes it)\n  \
     unilift export run --clean --out plain.ply            the whole model, standard 3DGS properties only\n  \
-    unilift export run --ids 3 --out chair.spz            instance 3 as compressed SPZ (about a tenth of the PLY)")]
+    unilift export run --ids 3 --out chair.spz            instance 3 as compressed SPZ (about a tenth of the PLY)\n  \
+    unilift export run --each-object --out parts/obj.ply  every object in its own file: parts/obj_0.ply, parts/obj_3.ply ...")]
 pub struct ExportArgs {
     /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).
     pub model: PathBuf,
@@ -33,6 +34,10 @@ pub struct ExportArgs {
     /// Export every Gaussian except the selected ones (deleting the selection).
     #[arg(long, requires = "ids")]
     pub invert: bool,
+    /// One file per object (with `--ids`, per listed object): `--out DIR/NAME.EXT` writes
+    /// `DIR/NAME_<id>.EXT` for each id, in the format of EXT; a PLY gets that object's name.
+    #[arg(long, conflicts_with = "invert")]
+    pub each_object: bool,
     /// Write only the standard 3DGS properties (no obj_dc_* features, no instance ids, no other
     /// extra properties), for viewers that reject unknown properties.
     #[arg(long)]
@@ -173,6 +178,9 @@ fn write_output(input: &Path, out: &Path, cloud: &GaussianCloud, names: bool) ->
 pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     let path = model_path(&args.model);
     let cloud = load_model(&args.model)?;
+    if args.each_object {
+        return export_each_object(args, &path, &cloud);
+    }
     let selected = if args.ids.is_empty() { Selection::all(cloud.len()) } else { select(&cloud, &path, &args.ids, args.level)? };
     let kept = if args.invert { selected.invert(cloud.len()) } else { selected.clone() };
     let mut out = ops::extract(&cloud, &kept)?;
@@ -195,6 +203,38 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     if out.is_empty() {
         eprintln!("warning: {} holds no Gaussians", args.out.display());
     }
+    Ok(())
+}
+
+/// `export --each-object`: `--out DIR/NAME.EXT` → `DIR/NAME_<id>.EXT` per object.
+fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> anyhow::Result<()> {
+    let level = args.level.level();
+    let mut objects = Selection::per_object(cloud, level).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    if !args.ids.is_empty() {
+        // Unknown ids are an error naming the ids the model has.
+        select(cloud, path, &args.ids, args.level)?;
+        objects.retain(|id, _| args.ids.contains(id));
+    }
+    let stem = args.out.file_stem().and_then(|s| s.to_str()).filter(|s| !s.is_empty()).unwrap_or("object");
+    let ext = args.out.extension().and_then(|e| e.to_str()).unwrap_or("ply");
+    let dir = args.out.parent().unwrap_or(Path::new(""));
+    let names = crate::edit::names::read_names(&args.model).map_err(anyhow::Error::msg)?;
+    for (id, selection) in &objects {
+        let mut part = ops::extract(cloud, selection)?;
+        if args.clean {
+            part = ops::strip_extensions(&part);
+        }
+        let file = dir.join(format!("{stem}_{id}.{ext}"));
+        let left_out = write_output(&args.model, &file, &part, false)?;
+        let name = names.get(&(level, *id));
+        if let Some(name) = name.filter(|_| left_out.is_empty() && !args.clean) {
+            let own: crate::edit::names::ObjectNames = [((level, *id), name.clone())].into();
+            crate::edit::names::write_names(&file, &own).map_err(anyhow::Error::msg)?;
+        }
+        let named = name.map(|n| format!(" \"{n}\"")).unwrap_or_default();
+        println!("{}-level id {id}{named}: {} Gaussians → {}{left_out}", level_name(args.level), part.len(), file.display());
+    }
+    println!("wrote {} objects of {} ({} Gaussians)", objects.len(), path.display(), cloud.len());
     Ok(())
 }
 

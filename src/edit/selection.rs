@@ -138,6 +138,18 @@ impl Selection {
         Ok(sel)
     }
 
+    /// Every object at `level`: its id and its Gaussians, in id order (Gaussians without an id
+    /// belong to none).
+    pub fn per_object(cloud: &GaussianCloud, level: MaskLevel) -> Result<BTreeMap<u32, Selection>, EditError> {
+        let mut objects: BTreeMap<u32, Selection> = BTreeMap::new();
+        for (i, id) in ids_or_error(cloud, level)?.into_iter().enumerate() {
+            if id != NO_ID {
+                objects.entry(id).or_default().indices.push(i);
+            }
+        }
+        Ok(objects)
+    }
+
     /// Gaussians whose `level` feature has cosine similarity ≥ `threshold` with `feature`.
     pub fn similar(cloud: &GaussianCloud, level: MaskLevel, feature: &[f32; FEATURE_DIM], threshold: f32) -> Result<Selection, EditError> {
         let offset = feature_offset(cloud, level).ok_or(EditError::NoFeatures { level, channels: cloud.extra_channels })?;
