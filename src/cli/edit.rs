@@ -44,23 +44,54 @@ pub struct ExportArgs {
     pub clean: bool,
 }
 
+/// What `paste` and `recolour` share: the model, the instances they edit, where the whole edited
+/// scene goes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct InstanceEditArgs {
+    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).
+    pub model: PathBuf,
+    /// File to write: the whole edited scene (PLY, or SPZ / .splat by extension).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Instance ids to edit, comma separated (e.g. `3` or `3,7`).
+    #[arg(long, value_delimiter = ',', value_name = "ID,..", required = true)]
+    pub ids: Vec<u32>,
+    /// Mask level the ids refer to (property instance_id, instance_id_fine or instance_id_coarse).
+    #[arg(long, value_enum, default_value_t = LevelArg::Object)]
+    pub level: LevelArg,
+}
+
+impl InstanceEditArgs {
+    /// The model file, its cloud and the Gaussians of the ids.
+    fn load(&self) -> anyhow::Result<(PathBuf, GaussianCloud, Selection)> {
+        if self.ids.is_empty() {
+            bail!("--ids needs at least one id: which instances to edit");
+        }
+        let path = model_path(&self.model);
+        let cloud = load_model(&self.model)?;
+        let selection = select(&cloud, &path, &self.ids, self.level)?;
+        Ok((path, cloud, selection))
+    }
+
+    /// Writes the edited scene; returns what its format left out (see [`write_output`]).
+    fn write(&self, scene: &GaussianCloud) -> anyhow::Result<String> {
+        write_output(&self.model, &self.out, scene, true)
+    }
+
+    /// `object-level id 3,7`, for messages.
+    fn describe_ids(&self) -> String {
+        format!("{}-level id {}", level_name(self.level), ids_text(&self.ids))
+    }
+}
+
 #[derive(clap::Args, Debug, Clone)]
 #[command(after_help = "The copy keeps its instance ids and features, so later selections by id include it.\n\n\
     Examples:\n  \
     unilift paste run --ids 3 --translate 1.5,0,0 --out scene.ply\n  \
     unilift paste run --ids 3 --translate -1,2,0 --rotate 0,0,1,90 --scale 0.5 --on-surface --out scene.ply")]
 pub struct PasteArgs {
-    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).
-    pub model: PathBuf,
-    /// File to write: the whole scene with the copy appended (PLY, or SPZ / .splat by extension).
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Instance ids to copy, comma separated (e.g. `3` or `3,7`).
-    #[arg(long, value_delimiter = ',', value_name = "ID,..", required = true)]
-    pub ids: Vec<u32>,
-    /// Mask level the ids refer to (property instance_id, instance_id_fine or instance_id_coarse).
-    #[arg(long, value_enum, default_value_t = LevelArg::Object)]
-    pub level: LevelArg,
+    #[command(flatten)]
+    pub edit: InstanceEditArgs,
     /// Move the copy by x,y,z (world units).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, default_value = "0,0,0", value_name = "X,Y,Z")]
     pub translate: Vec3,
@@ -91,17 +122,8 @@ pub struct PasteArgs {
     Examples:\n  \
     unilift recolour run --ids 3 --rgb 0.9,0.2,0.2 --out red-chair.ply")]
 pub struct RecolourArgs {
-    /// A run folder (its point_cloud.ply) or a model file.
-    pub model: PathBuf,
-    /// File to write: the whole scene with those instances recoloured (PLY, or SPZ / .splat by extension).
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Instance ids to recolour, comma separated (e.g. `3` or `3,7`).
-    #[arg(long, value_delimiter = ',', value_name = "ID,..", required = true)]
-    pub ids: Vec<u32>,
-    /// Mask level the ids refer to (property instance_id, instance_id_fine or instance_id_coarse).
-    #[arg(long, value_enum, default_value_t = LevelArg::Object)]
-    pub level: LevelArg,
+    #[command(flatten)]
+    pub edit: InstanceEditArgs,
     /// The new colour as r,g,b, each 0..1.
     #[arg(long, value_parser = parse_colour, value_name = "R,G,B")]
     pub rgb: [f32; 3],
@@ -239,12 +261,7 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
 }
 
 pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
-    if args.ids.is_empty() {
-        bail!("--ids needs at least one id: which instances to copy");
-    }
-    let path = model_path(&args.model);
-    let cloud = load_model(&args.model)?;
-    let selection = select(&cloud, &path, &args.ids, args.level)?;
+    let (path, cloud, selection) = args.edit.load()?;
     let pivot = match args.pivot {
         Some(p) => p,
         None => ops::centroid(&cloud, &selection)?.unwrap_or(Vec3::ZERO),
@@ -278,34 +295,30 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
         }
     }
     let scene = history.current();
-    let losses = write_output(&args.model, &args.out, scene, true)?;
+    let losses = args.edit.write(scene)?;
     println!(
-        "{}: pasted a copy of the {} Gaussians with {}-level id {}; {} → {} Gaussians; wrote {}{losses}",
+        "{}: pasted a copy of the {} Gaussians with {}; {} → {} Gaussians; wrote {}{losses}",
         path.display(),
         selection.len(),
-        level_name(args.level),
-        ids_text(&args.ids),
+        args.edit.describe_ids(),
         history.base().len(),
         scene.len(),
-        args.out.display()
+        args.edit.out.display()
     );
     Ok(())
 }
 
 pub fn run_recolour(args: &RecolourArgs) -> anyhow::Result<()> {
-    let path = model_path(&args.model);
-    let cloud = load_model(&args.model)?;
-    let selection = select(&cloud, &path, &args.ids, args.level)?;
+    let (path, cloud, selection) = args.edit.load()?;
     let out = ops::recolour(&cloud, &selection, args.rgb)?;
-    let losses = write_output(&args.model, &args.out, &out, true)?;
+    let losses = args.edit.write(&out)?;
     let [r, g, b] = args.rgb;
     println!(
-        "{}: recoloured the {} Gaussians with {}-level id {} to ({r}, {g}, {b}); wrote {}{losses}",
+        "{}: recoloured the {} Gaussians with {} to ({r}, {g}, {b}); wrote {}{losses}",
         path.display(),
         selection.len(),
-        level_name(args.level),
-        ids_text(&args.ids),
-        args.out.display()
+        args.edit.describe_ids(),
+        args.edit.out.display()
     );
     Ok(())
 }
