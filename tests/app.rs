@@ -159,6 +159,22 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     h.settle(TIMEOUT);
     let info = h.app.viewport_info().unwrap();
     assert_eq!((info.width, info.height), (cam.width, cam.height));
+    // Beside the render: the photo, or the view's instance masks in the ids palette.
+    let photo_side = h.render().unwrap();
+    h.app.session.as_mut().unwrap().beside_masks = true;
+    h.settle(TIMEOUT);
+    let masks_side = h.render().unwrap();
+    assert_ne!(photo_side, masks_side);
+    let view1 = ViewRef { test: false, index: 1 };
+    let ctx = h.egui.clone();
+    let (_, mask) = h.app.session.as_mut().unwrap().mask_image(&ctx, view1).expect("view 1 has masks");
+    assert!(mask.is_ok(), "{:?}", mask.err());
+    let (_, path) = h.app.session.as_ref().unwrap().view(view1).unwrap().masks[0].clone();
+    let ids = unilift::scene::masks::load_mask(&path, cam.width, cam.height).unwrap();
+    let palette: std::collections::HashSet<[u8; 3]> = ids.iter().filter(|&&i| i != 0).map(|&i| unilift::cli::render::palette(i as u32)).collect();
+    let shown = masks_side.pixels().filter(|p| palette.contains(&[p[0], p[1], p[2]])).count();
+    assert!(shown > (cam.width * cam.height / 4) as usize, "{shown} pixels in mask colours");
+    h.app.session.as_mut().unwrap().beside_masks = false;
 
     // Save and export go through the channel; the run folder and PLY can be opened again.
     let run = dir.join("run");

@@ -504,6 +504,9 @@ fn camera_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOp
                 session.unsnap();
             }
         });
+        let has_masks = session.view(session.selected).is_some_and(|v| !v.masks.is_empty());
+        ui.add_enabled(has_masks, egui::Checkbox::new(&mut session.beside_masks, "masks beside the render (not the photo)"))
+            .on_disabled_hover_text("this view has no instance masks");
         ui.separator();
         egui::ScrollArea::vertical().show(ui, |ui| {
             let test = session.selected.test;

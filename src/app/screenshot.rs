@@ -30,6 +30,9 @@ pub struct ScreenshotArgs {
     /// Snap the viewport to this training view (photo beside the render) instead of the free camera.
     #[arg(long)]
     pub view: Option<usize>,
+    /// With `--view`: the view's instance masks beside the render instead of the photo.
+    #[arg(long, requires = "view")]
+    pub masks: bool,
     /// Longer side of the free-camera render in pixels.
     #[arg(long, default_value_t = 512)]
     pub max_side: u32,
@@ -84,6 +87,7 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
             bail!("--view {index}: there are {} training views", session.views(false).len());
         }
         session.snap_to(ViewRef { test: false, index });
+        session.beside_masks = args.masks;
     }
     if !args.select.is_empty() {
         let session = h.app.session.as_mut().context("nothing is open")?;

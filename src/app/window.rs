@@ -203,6 +203,10 @@ pub struct Session {
     /// Training was asked to wait for the viewport (`Command::YieldToViewer`).
     pub yielding: bool,
     gt_textures: HashMap<ViewRef, egui::TextureHandle>,
+    /// Beside a snapped render: the view's instance masks (palette colours) instead of the photo.
+    pub beside_masks: bool,
+    /// A view's masks at a level as a palette image, or why they could not be read.
+    mask_textures: HashMap<(ViewRef, MaskLevel), Result<egui::TextureHandle, String>>,
     /// Selection and edits; exists whenever training is not running (see `pump`).
     pub editor: Option<Editor>,
     /// Object names and visibility of the last editor, for the next one.
@@ -493,6 +497,30 @@ impl Session {
         }
     }
 
+    /// The level whose masks show beside view `r`: the session's level if the view has it, else
+    /// the view's first.
+    fn mask_level(&self, r: ViewRef) -> Option<(MaskLevel, PathBuf)> {
+        let masks = &self.view(r)?.masks;
+        masks.iter().find(|(l, _)| *l == self.level).or(masks.first()).cloned()
+    }
+
+    /// View `r`'s instance masks as a palette image (the `render --mode ids --colorize`
+    /// colours; 0, no mask, black), read from disk once, or why it could not be read.
+    pub fn mask_image(&mut self, ctx: &egui::Context, r: ViewRef) -> Option<(MaskLevel, Result<egui::TextureHandle, String>)> {
+        let (level, path) = self.mask_level(r)?;
+        if let Some(t) = self.mask_textures.get(&(r, level)) {
+            return Some((level, t.clone()));
+        }
+        let (w, h) = self.view(r).map(|v| (v.image.width, v.image.height))?;
+        let image = crate::scene::masks::load_mask(&path, w, h).map_err(|e| e.to_string()).map(|ids| {
+            let rgb: Vec<u8> = ids.iter().flat_map(|&id| if id == 0 { [0; 3] } else { crate::cli::render::palette(id as u32) }).collect();
+            let colour = egui::ColorImage::from_rgb([w as usize, h as usize], &rgb);
+            ctx.load_texture(format!("mask-{}-{}-{level:?}", r.test, r.index), colour, egui::TextureOptions::NEAREST)
+        });
+        self.mask_textures.insert((r, level), image.clone());
+        Some((level, image))
+    }
+
     fn ground_truth(&mut self, ctx: &egui::Context, r: ViewRef) -> Option<egui::TextureHandle> {
         if let Some(t) = self.gt_textures.get(&r) {
             return Some(t.clone());
@@ -636,6 +664,8 @@ impl ViewerApp {
             full_frame: None,
             yielding: false,
             gt_textures: HashMap::new(),
+            beside_masks: false,
+            mask_textures: HashMap::new(),
             editor: None,
             labels: ObjectLabels { names, hidden: Default::default() },
             level: MaskLevel::Object,
@@ -1041,13 +1071,19 @@ impl ViewerApp {
             ui.painter().text(render_rect.center(), egui::Align2::CENTER_CENTER, "rendering…", egui::FontId::proportional(16.0), ui.visuals().text_color());
         }
         if let (Some(rect), Some((r, _))) = (gt_rect, snapped) {
-            let label = format!("render: iteration {}", session.iteration());
+            let label = if session.source.trains() { format!("render: iteration {}", session.iteration()) } else { "render".to_string() };
             ui.painter().text(render_rect.left_top() + egui::vec2(4.0, 4.0), egui::Align2::LEFT_TOP, label, egui::FontId::proportional(13.0), egui::Color32::WHITE);
-            if let Some(tex) = session.ground_truth(&ctx, r) {
+            let stem = session.view(r).map(|v| v.stem.clone()).unwrap_or_default();
+            let masks = if session.beside_masks { session.mask_image(&ctx, r) } else { None };
+            let (texture, label) = match masks {
+                Some((level, Ok(tex))) => (Some(tex), format!("masks ({}): {stem}", crate::edit::level_name(level))),
+                Some((_, Err(e))) => (None, format!("masks: {e}")),
+                None => (session.ground_truth(&ctx, r), format!("photo: {stem}")),
+            };
+            if let Some(tex) = texture {
                 ui.painter().image(tex.id(), rect, uv, egui::Color32::WHITE);
-                let label = format!("photo: {}", session.view(r).map(|v| v.stem.as_str()).unwrap_or(""));
-                ui.painter().text(rect.left_top() + egui::vec2(4.0, 4.0), egui::Align2::LEFT_TOP, label, egui::FontId::proportional(13.0), egui::Color32::WHITE);
             }
+            ui.painter().text(rect.left_top() + egui::vec2(4.0, 4.0), egui::Align2::LEFT_TOP, label, egui::FontId::proportional(13.0), egui::Color32::WHITE);
         }
     }
 
