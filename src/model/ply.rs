@@ -16,7 +16,6 @@ const MAX_HEADER_BYTES: usize = 1 << 20;
 /// A sanity cap on `obj_dc_*` channels (a typo'd index must not allocate gigabytes).
 const MAX_EXTRA_CHANNELS: usize = 4096;
 
-
 /// PLY scalar types (both the classic and the sized spellings are accepted on read).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PlyScalar {

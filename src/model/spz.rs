@@ -191,6 +191,9 @@ pub fn decode(bytes: &[u8]) -> Result<GaussianCloud, String> {
         }
     }
     let cloud = GaussianCloud { means, log_scales, rotations, opacity_logits, sh_degree: degree, sh, ..Default::default() };
+    if let Some(g) = cloud.means.iter().position(|m| !m.iter().all(|v| v.is_finite())) {
+        return Err(format!("point {g} has a non-finite position (a version 1 half float of infinity or NaN)"));
+    }
     cloud.validate()?;
     Ok(cloud)
 }
@@ -437,6 +440,31 @@ pub(crate) mod tests {
         let got = quat(back.rotations[0]);
         assert!(got.dot(q).abs() > 0.9999, "{got:?} vs {q:?}");
         assert!((back.means[0][1] - cloud.means[0][1]).abs() < 1e-3);
+    }
+
+    #[test]
+    fn version_1_half_float_positions_decode() {
+        let gz = |raw: &[u8]| {
+            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+            e.write_all(raw).unwrap();
+            e.finish().unwrap()
+        };
+        // One point at (1.5, -2, 0.25) in the file's RUB axes: halfs 0x3e00, 0xc000, 0x3400.
+        let file = |z_half: u16| {
+            let mut raw = MAGIC.to_le_bytes().to_vec();
+            raw.extend_from_slice(&1u32.to_le_bytes());
+            raw.extend_from_slice(&1u32.to_le_bytes());
+            raw.extend_from_slice(&[0, 0, 0, 0]);
+            for h in [0x3e00u16, 0xc000, z_half] {
+                raw.extend_from_slice(&h.to_le_bytes());
+            }
+            raw.extend_from_slice(&[128, 128, 128, 128, 96, 96, 96, 128, 128, 128]);
+            gz(&raw)
+        };
+        let cloud = decode(&file(0x3400)).unwrap();
+        assert_eq!(cloud.means, vec![[1.5, 2.0, -0.25]]);
+        assert_eq!(cloud.log_scales, vec![[-4.0; 3]]);
+        assert!(decode(&file(0x7c00)).unwrap_err().contains("non-finite"), "an infinite half");
     }
 
     fn decompress(bytes: &[u8]) -> Vec<u8> {
