@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand};
         `demo` runs everything on a generated scene. Headless jobs: `train` a scene folder, `render` a trained model, `bench` the GPU kernels, \
         `bench-seg` every segmentation method against the others, `cluster` a run's features with HDBSCAN, \
         `synth` benchmark scenes with ground truth, `eval` segmentation metrics, \
-        `export` instances (or everything but them) to a PLY, SPZ or .splat file, `paste` a moved copy of instances into the scene, \
+        `export` instances (or everything but them) to a PLY, SPZ or .splat file, `paste` a moved copy of instances into the scene, `move` instances, \
         `recolour` instances. \
         GPU work runs through wgpu (Vulkan/Metal/DX12); without a GPU install lavapipe \
         (`apt-get install mesa-vulkan-drivers`)."
@@ -47,6 +47,8 @@ enum Command {
     Export(unilift::cli::edit::ExportArgs),
     /// Copy the Gaussians of some instance ids, move/rotate/scale the copy, add it to the scene.
     Paste(unilift::cli::edit::PasteArgs),
+    /// Move, rotate or scale the Gaussians of some instance ids in place (optionally onto the surface below).
+    Move(unilift::cli::edit::MoveArgs),
     /// Give the Gaussians of some instance ids another colour, keeping their shading.
     #[command(alias = "recolor")]
     Recolour(unilift::cli::edit::RecolourArgs),
@@ -79,6 +81,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Demo(args)) => unilift::cli::demo::run(&args),
         Some(Command::Export(args)) => unilift::cli::edit::run_export(&args),
         Some(Command::Paste(args)) => unilift::cli::edit::run_paste(&args),
+        Some(Command::Move(args)) => unilift::cli::edit::run_move(&args),
         Some(Command::Recolour(args)) => unilift::cli::edit::run_recolour(&args),
         Some(Command::Synth(args)) => unilift::synth::run_synth(&args),
         Some(Command::Eval(args)) => unilift::eval::run_eval(&args),

@@ -286,6 +286,30 @@ fn each_object_export_writes_one_file_per_id() {
 }
 
 #[test]
+fn move_shifts_only_those_instances_and_can_land_them_on_the_floor() {
+    let dir = temp_dir("move");
+    let (input, cloud) = write_scene(&dir);
+    let out = dir.join("moved.ply");
+    let t = ok(&unilift(&["move", &s(&input), "--ids", "7", "--translate", "0,0,1", "--out", &s(&out)]));
+    assert!(t.contains(&format!("moved the {} Gaussians", count(&cloud, &[7]))), "{t}");
+    let got = read_ply(&out).unwrap();
+    assert_eq!((got.len(), ids(&got)), (cloud.len(), ids(&cloud)));
+    for i in 0..cloud.len() {
+        let lift = if ids(&cloud)[i] == 7 { 1.0 } else { 0.0 };
+        let (a, b) = (Vec3::from(got.means[i]), Vec3::from(cloud.means[i]));
+        assert!((a - b - Vec3::new(0.0, 0.0, lift)).length() < 1e-5, "Gaussian {i}: {a} vs {b}");
+    }
+    // Moved over open floor, raised and dropped: the lowest point rests on the discs' tops.
+    let placed = dir.join("placed.ply");
+    ok(&unilift(&["move", &s(&input), "--ids", "7", "--translate=-1.5,-1.5,2", "--on-surface", "--out", &s(&placed)]));
+    let got = read_ply(&placed).unwrap();
+    let balls = Selection::from_indices((0..cloud.len()).filter(|&i| ids(&cloud)[i] == 7));
+    let (low, _) = height_range(&got, &balls, Vec3::Z, &RaycastOptions::default()).unwrap().unwrap();
+    assert!((low - 0.02).abs() < 2e-3, "lowest point at {low}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn paste_appends_a_rotated_copy_with_rotated_sh() {
     let dir = temp_dir("paste");
     let (input, cloud) = write_scene(&dir);

@@ -92,20 +92,40 @@ impl InstanceEditArgs {
 pub struct PasteArgs {
     #[command(flatten)]
     pub edit: InstanceEditArgs,
-    /// Move the copy by x,y,z (world units).
+    #[command(flatten)]
+    pub transform: TransformArgs,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+#[command(after_help = "The Gaussians move in place (positions, orientations, scales, SH bands rotated); the Edit tab's \
+    \"Move selection\" and \"Place on surface\" on the command line.\n\n\
+    Examples:\n  \
+    unilift move run --ids 3 --translate 0,0.5,0 --out scene.ply\n  \
+    unilift move run --ids 3 --rotate 0,0,1,45 --on-surface --out scene.ply")]
+pub struct MoveArgs {
+    #[command(flatten)]
+    pub edit: InstanceEditArgs,
+    #[command(flatten)]
+    pub transform: TransformArgs,
+}
+
+/// How `paste` places its copy and `move` the instances themselves.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TransformArgs {
+    /// Move by x,y,z (world units).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, default_value = "0,0,0", value_name = "X,Y,Z")]
     pub translate: Vec3,
-    /// Rotate the copy about the axis ax,ay,az by an angle in degrees (right-handed), around the pivot.
+    /// Rotate about the axis ax,ay,az by an angle in degrees (right-handed), around the pivot.
     #[arg(long, value_parser = parse_rotation, allow_hyphen_values = true, value_name = "AX,AY,AZ,DEG")]
     pub rotate: Option<Quat>,
-    /// Scale the copy uniformly by this factor (> 0), around the pivot.
+    /// Scale uniformly by this factor (> 0), around the pivot.
     #[arg(long, value_parser = parse_scale, allow_hyphen_values = true, default_value = "1")]
     pub scale: f32,
     /// Centre of rotation and scaling [default: the centroid of the selected Gaussians].
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, value_name = "X,Y,Z")]
     pub pivot: Option<Vec3>,
-    /// After moving it, drop the copy along -up until its lowest point rests on the scene's
-    /// surface below (Gaussians as ellipsoids at `--k-sigma`).
+    /// After moving, drop the moved Gaussians along -up until their lowest point rests on the
+    /// scene's surface below (Gaussians as ellipsoids at `--k-sigma`).
     #[arg(long)]
     pub on_surface: bool,
     /// The scene's up direction for `--on-surface` (synthetic scenes: z up).
@@ -114,6 +134,49 @@ pub struct PasteArgs {
     /// Gaussians are ellipsoids at this many standard deviations for `--on-surface`.
     #[arg(long, value_parser = parse_scale, allow_hyphen_values = true, default_value = "2")]
     pub k_sigma: f32,
+}
+
+impl TransformArgs {
+    /// The transform about `--pivot`, or about the centroid of `selection`.
+    fn rigid(&self, cloud: &GaussianCloud, selection: &Selection) -> anyhow::Result<RigidTransform> {
+        let pivot = match self.pivot {
+            Some(p) => p,
+            None => ops::centroid(cloud, selection)?.unwrap_or(Vec3::ZERO),
+        };
+        Ok(RigidTransform { translation: self.translate, rotation: self.rotate.unwrap_or(Quat::IDENTITY), scale: self.scale, pivot })
+    }
+
+    /// With `--on-surface`, drops the `moved` Gaussians onto the rest of the scene (an edit of
+    /// their own); says where they landed.
+    fn place(&self, history: &mut EditHistory, moved: &Selection) -> anyhow::Result<()> {
+        if !self.on_surface {
+            return Ok(());
+        }
+        let opts = RaycastOptions { k_sigma: self.k_sigma, ..RaycastOptions::default() };
+        let scene = history.current();
+        let bvh = GaussianBvh::build_excluding(scene, &opts, moved);
+        match drop_onto(&bvh, scene, moved, self.up, &opts)? {
+            Some((offset, hit)) => {
+                history.apply(Edit::Transform { selection: moved.clone(), transform: RigidTransform::from_translation(offset) })?;
+                println!(
+                    "placed on Gaussian {} at ({:.3}, {:.3}, {:.3}): moved by {:.3} along up",
+                    hit.index,
+                    hit.point.x,
+                    hit.point.y,
+                    hit.point.z,
+                    offset.dot(self.up.normalize())
+                );
+                Ok(())
+            }
+            None => bail!(
+                "--on-surface: no surface below the moved Gaussians (a ray from their top along -up = -({}, {}, {}) hits nothing); \
+                 move them over the scene with --translate, or give the scene's --up",
+                self.up.x,
+                self.up.y,
+                self.up.z
+            ),
+        }
+    }
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -262,38 +325,10 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
 
 pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
     let (path, cloud, selection) = args.edit.load()?;
-    let pivot = match args.pivot {
-        Some(p) => p,
-        None => ops::centroid(&cloud, &selection)?.unwrap_or(Vec3::ZERO),
-    };
-    let transform = RigidTransform { translation: args.translate, rotation: args.rotate.unwrap_or(Quat::IDENTITY), scale: args.scale, pivot };
+    let transform = args.transform.rigid(&cloud, &selection)?;
     let mut history = EditHistory::new(cloud);
     let pasted = history.apply(Edit::Paste { selection: selection.clone(), transform })?;
-    if args.on_surface {
-        let opts = RaycastOptions { k_sigma: args.k_sigma, ..RaycastOptions::default() };
-        let scene = history.current();
-        let bvh = GaussianBvh::build_excluding(scene, &opts, &pasted);
-        match drop_onto(&bvh, scene, &pasted, args.up, &opts)? {
-            Some((offset, hit)) => {
-                history.apply(Edit::Transform { selection: pasted.clone(), transform: RigidTransform::from_translation(offset) })?;
-                println!(
-                    "placed on Gaussian {} at ({:.3}, {:.3}, {:.3}): moved by {:.3} along up",
-                    hit.index,
-                    hit.point.x,
-                    hit.point.y,
-                    hit.point.z,
-                    offset.dot(args.up.normalize())
-                );
-            }
-            None => bail!(
-                "--on-surface: no surface below the pasted copy (a ray from its top along -up = -({}, {}, {}) hits nothing); \
-                 move it over the scene with --translate, or give the scene's --up",
-                args.up.x,
-                args.up.y,
-                args.up.z
-            ),
-        }
-    }
+    args.transform.place(&mut history, &pasted)?;
     let scene = history.current();
     let losses = args.edit.write(scene)?;
     println!(
@@ -305,6 +340,17 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
         scene.len(),
         args.edit.out.display()
     );
+    Ok(())
+}
+
+pub fn run_move(args: &MoveArgs) -> anyhow::Result<()> {
+    let (path, cloud, selection) = args.edit.load()?;
+    let transform = args.transform.rigid(&cloud, &selection)?;
+    let mut history = EditHistory::new(cloud);
+    history.apply(Edit::Transform { selection: selection.clone(), transform })?;
+    args.transform.place(&mut history, &selection)?;
+    let losses = args.edit.write(history.current())?;
+    println!("{}: moved the {} Gaussians with {}; wrote {}{losses}", path.display(), selection.len(), args.edit.describe_ids(), args.edit.out.display());
     Ok(())
 }
 
