@@ -785,21 +785,19 @@ impl ViewerApp {
         for (kind, serial, generation, result) in done {
             match result {
                 Ok(path) => {
+                    let format = crate::model::ModelFormat::of(&path);
                     if let Some(s) = self.session.as_mut() {
                         // The whole edited scene is in a file now (if nothing changed since).
-                        let same = s.editor_serial == serial && s.editor.as_ref().is_some_and(|e| e.cloud_generation == generation);
                         // An SPZ or .splat (a name typed into the scene dialog) loses the ids: not a save.
-                        let complete = crate::model::ModelFormat::of(&path).keeps_extensions();
-                        if kind == ExportKind::Scene && same && complete {
+                        let same = s.editor_serial == serial && s.editor.as_ref().is_some_and(|e| e.cloud_generation == generation);
+                        if kind == ExportKind::Scene && same && format.keeps_extensions() {
                             if let Some(e) = s.editor.as_mut() {
                                 e.mark_saved();
                             }
                             s.unsaved = false;
                         }
                     }
-                    let format = crate::model::ModelFormat::of(&path);
-                    let note = if format.keeps_extensions() { String::new() } else { format!(" ({})", format.losses()) };
-                    self.status = (format!("saved {}{note}", path.display()), false);
+                    self.status = (format!("saved {}{}", path.display(), format.losses_note()), false);
                 }
                 Err(e) => self.error(format!("export failed: {e}")),
             }

@@ -253,7 +253,7 @@ fn write_output(input: &Path, out: &Path, cloud: &GaussianCloud, names: bool) ->
     crate::model::write_model_file(out, cloud)?;
     let format = ModelFormat::of(out);
     if !format.keeps_extensions() {
-        return Ok(format!(" ({})", format.losses()));
+        return Ok(format.losses_note().to_string());
     }
     let names = if names { crate::edit::names::read_names(input).map_err(anyhow::Error::msg)? } else { Default::default() };
     crate::edit::names::write_names(out, &names).map_err(anyhow::Error::msg)?;

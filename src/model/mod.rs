@@ -58,12 +58,12 @@ impl ModelFormat {
         self == ModelFormat::Ply
     }
 
-    /// What a write in this format leaves out, for messages ("" for PLY).
-    pub fn losses(self) -> &'static str {
+    /// What a write in this format leaves out, as a note to append to a message ("" for PLY).
+    pub fn losses_note(self) -> &'static str {
         match self {
             ModelFormat::Ply => "",
-            ModelFormat::Spz => "SPZ: quantised, without features or instance ids",
-            ModelFormat::Splat => ".splat: base colour only (no view-dependent SH), without features or instance ids",
+            ModelFormat::Spz => " (SPZ: quantised, without features or instance ids)",
+            ModelFormat::Splat => " (.splat: base colour only (no view-dependent SH), without features or instance ids)",
         }
     }
 }
