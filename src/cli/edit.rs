@@ -15,7 +15,7 @@ use crate::model::{GaussianCloud, ModelFormat};
     unilift export run --ids 3,7 --out chair.ply          the Gaussians of instances 3 and 7\n  \
     unilift export run --ids 3 --invert --out rest.ply    everything but instance 3 (deletes it)\n  \
     unilift export run --clean --out plain.ply            the whole model, standard 3DGS properties only\n  \
-    unilift export run --ids 3 --out chair.spz            instance 3 as compressed SPZ (about a tenth of the PLY)\n  \
+    unilift export run --ids 3 --out chair.spz            instance 3 as compressed SPZ (~15x smaller than a PLY)\n  \
     unilift export run --each-object --out parts/obj.ply  every object in its own file: parts/obj_0.ply, parts/obj_3.ply ...")]
 pub struct ExportArgs {
     /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).

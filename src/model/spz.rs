@@ -1,4 +1,4 @@
-//! Niantic's SPZ: a gzipped, quantised splat file (FORMATS.md), about a tenth of a PLY's size.
+//! Niantic's SPZ: a gzipped, quantised splat file (FORMATS.md), about a fifteenth of a standard PLY.
 //!
 //! Writes version 3 (smallest-three rotations) with the reference library's default precision:
 //! positions as 24-bit fixed point (12 fractional bits when the scene fits, fewer for larger
