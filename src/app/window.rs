@@ -730,10 +730,8 @@ impl ViewerApp {
             return;
         };
         // The names go with the scene or selection; a clean PLY has no ids to name (writing no
-        // names also removes a stale names file at the target). SPZ and .splat files leave the
-        // names file of a PLY beside them alone.
-        let format = crate::model::ModelFormat::of(&path);
-        let names = format.keeps_extensions().then(|| if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() });
+        // names also removes a stale names file at the target; SPZ and .splat files get none).
+        let names = if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() };
         let cloud = match kind {
             ExportKind::Scene => editor.cloud().clone(),
             ExportKind::Selection if editor.selection.is_empty() => {
@@ -748,10 +746,7 @@ impl ViewerApp {
         let target = path.clone();
         let write = move || {
             let written = crate::model::write_model_file(&target, &cloud).map_err(|e| e.to_string());
-            let written = match &names {
-                Some(names) => written.and_then(|_| crate::edit::names::write_names(&target, names)),
-                None => written,
-            };
+            let written = written.and_then(|_| crate::edit::names::write_names(&target, &names));
             let _ = tx.send(written.map(|_| target.clone()));
             ctx.request_repaint();
         };

@@ -8,6 +8,7 @@ use glam::{Quat, Vec3};
 use super::render::{load_model, model_path, LevelArg};
 use crate::edit::raycast::{drop_onto, GaussianBvh, RaycastOptions};
 use crate::edit::{ops, Edit, EditHistory, RigidTransform, Selection};
+use crate::edit::names::ObjectNames;
 use crate::model::{GaussianCloud, ModelFormat};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -73,9 +74,10 @@ impl InstanceEditArgs {
         Ok((path, cloud, selection))
     }
 
-    /// Writes the edited scene; returns what its format left out (see [`write_output`]).
-    fn write(&self, scene: &GaussianCloud) -> anyhow::Result<String> {
-        write_output(&self.model, &self.out, scene, true)
+    /// Writes the edited scene with the input's names; returns what its format left out (see
+    /// [`write_output`]).
+    fn write(&self, scene: &GaussianCloud) -> anyhow::Result<&'static str> {
+        write_output(&self.out, scene, &input_names(&self.model)?)
     }
 
     /// `object-level id 3,7`, for messages.
@@ -242,22 +244,21 @@ fn select(cloud: &GaussianCloud, path: &Path, ids: &[u32], level: LevelArg) -> a
     Selection::by_ids(cloud, level.level(), ids).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
-/// Writes `cloud` to `out` in the format of its extension. A PLY gets the object names saved with
-/// `input` (`X.names.json`; none with `names` false, which also removes a stale names file at
-/// `out`); an SPZ or .splat gets none and leaves the names file of a PLY beside it alone.
-/// Returns what the format left out, for the message ("" for PLY).
-fn write_output(input: &Path, out: &Path, cloud: &GaussianCloud, names: bool) -> anyhow::Result<String> {
+/// Writes `cloud` to `out` in the format of its extension, and `names` beside it
+/// ([`crate::edit::names::write_names`]: only a PLY keeps names; empty names remove a stale
+/// names file). Returns what the format left out, for the message ("" for PLY).
+fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyhow::Result<&'static str> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     crate::model::write_model_file(out, cloud)?;
-    let format = ModelFormat::of(out);
-    if !format.keeps_extensions() {
-        return Ok(format.losses_note().to_string());
-    }
-    let names = if names { crate::edit::names::read_names(input).map_err(anyhow::Error::msg)? } else { Default::default() };
-    crate::edit::names::write_names(out, &names).map_err(anyhow::Error::msg)?;
-    Ok(String::new())
+    crate::edit::names::write_names(out, names).map_err(anyhow::Error::msg)?;
+    Ok(ModelFormat::of(out).losses_note())
+}
+
+/// The object names saved with the input model (`X.names.json`).
+fn input_names(model: &Path) -> anyhow::Result<ObjectNames> {
+    crate::edit::names::read_names(model).map_err(anyhow::Error::msg)
 }
 
 pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
@@ -272,7 +273,8 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     if args.clean {
         out = ops::strip_extensions(&out);
     }
-    let left_out = write_output(&args.model, &args.out, &out, !args.clean)?;
+    let names = if args.clean { ObjectNames::new() } else { input_names(&args.model)? };
+    let left_out = write_output(&args.out, &out, &names)?;
     if !args.ids.is_empty() {
         println!(
             "{}: {} of {} Gaussians have {}-level id {}",
@@ -283,7 +285,7 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
             ids_text(&args.ids)
         );
     }
-    let what = if args.clean && left_out.is_empty() { ", standard 3DGS properties only" } else { &left_out };
+    let what = if args.clean && left_out.is_empty() { ", standard 3DGS properties only" } else { left_out };
     println!("wrote {} Gaussians to {}{what}", out.len(), args.out.display());
     if out.is_empty() {
         eprintln!("warning: {} holds no Gaussians", args.out.display());
@@ -303,19 +305,17 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
     let stem = args.out.file_stem().and_then(|s| s.to_str()).filter(|s| !s.is_empty()).unwrap_or("object");
     let ext = args.out.extension().and_then(|e| e.to_str()).unwrap_or("ply");
     let dir = args.out.parent().unwrap_or(Path::new(""));
-    let names = crate::edit::names::read_names(&args.model).map_err(anyhow::Error::msg)?;
+    let names = input_names(&args.model)?;
     for (id, selection) in &objects {
         let mut part = ops::extract(cloud, selection)?;
         if args.clean {
             part = ops::strip_extensions(&part);
         }
         let file = dir.join(format!("{stem}_{id}.{ext}"));
-        let left_out = write_output(&args.model, &file, &part, false)?;
         let name = names.get(&(level, *id));
-        if let Some(name) = name.filter(|_| left_out.is_empty() && !args.clean) {
-            let own: crate::edit::names::ObjectNames = [((level, *id), name.clone())].into();
-            crate::edit::names::write_names(&file, &own).map_err(anyhow::Error::msg)?;
-        }
+        // Each file names its own object (a clean PLY has no ids to name).
+        let own: ObjectNames = name.filter(|_| !args.clean).map(|n| ((level, *id), n.clone())).into_iter().collect();
+        let left_out = write_output(&file, &part, &own)?;
         let named = name.map(|n| format!(" \"{n}\"")).unwrap_or_default();
         println!("{}-level id {id}{named}: {} Gaussians → {}{left_out}", level_name(args.level), part.len(), file.display());
     }

@@ -39,8 +39,13 @@ pub fn read_names(model: &Path) -> Result<ObjectNames, String> {
 }
 
 /// Writes the names beside `model` (atomically); with no names, removes an old names file so
-/// that it cannot name the objects of a different model.
+/// that it cannot name the objects of a different model. An SPZ or `.splat` model holds no ids
+/// to name: nothing is written, and the names file of a PLY beside it (`X.ply` and `X.spz`
+/// share `X.names.json`) stays.
 pub fn write_names(model: &Path, names: &ObjectNames) -> Result<(), String> {
+    if !crate::model::ModelFormat::of(model).keeps_extensions() {
+        return Ok(());
+    }
     let path = names_path(model);
     if names.is_empty() {
         return match std::fs::remove_file(&path) {
@@ -69,6 +74,13 @@ mod tests {
         let names: ObjectNames = [((MaskLevel::Object, 3), "lamp".to_string()), ((MaskLevel::Fine, 7), "lamp shade".to_string())].into();
         write_names(&ply, &names).unwrap();
         assert_eq!(read_names(&ply).unwrap(), names);
+        // An SPZ or .splat beside the PLY shares its names file but holds no ids: it writes
+        // nothing and removes nothing.
+        for other in ["edited.spz", "edited.splat"] {
+            write_names(&dir.join(other), &[((MaskLevel::Object, 1), "other".to_string())].into()).unwrap();
+            write_names(&dir.join(other), &ObjectNames::new()).unwrap();
+            assert_eq!(read_names(&ply).unwrap(), names, "{other} touched the PLY's names");
+        }
         write_names(&ply, &ObjectNames::new()).unwrap();
         assert!(!names_path(&ply).exists(), "an empty set removes the old file");
         std::fs::write(names_path(&ply), b"{ not json").unwrap();
