@@ -177,6 +177,11 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     h.app.session.as_mut().unwrap().beside_masks = false;
 
     // Save and export go through the channel; the run folder and PLY can be opened again.
+    // An SPZ export through the channel is not a save: the features and ids are not in it.
+    let spz = dir.join("export.spz");
+    h.app.send(Command::Export(spz.clone()));
+    assert!(h.run_until(TIMEOUT, TICK, |app| spz.exists() && app.status.0.contains("export.spz")), "{:?}", h.app.status);
+    assert!(h.app.session.as_ref().unwrap().has_unsaved_work(), "an SPZ export counted as a save");
     let run = dir.join("run");
     let ply = dir.join("export.ply");
     h.app.send(Command::Save(run.clone()));

@@ -864,15 +864,20 @@ impl ViewerApp {
                     session.last_eval = Some((iteration, metrics));
                 }
                 Message::Saved(path) => {
-                    session.unsaved = false;
+                    // A run folder or PLY holds the whole model; an SPZ or .splat lacks the
+                    // features and ids, so it saves nothing.
+                    let format = crate::model::ModelFormat::of(&crate::model::model_path(&path));
+                    if format.keeps_extensions() {
+                        session.unsaved = false;
+                        if let Some(e) = session.editor.as_mut().filter(|e| e.cloud_generation == 0) {
+                            // The training thread wrote the unedited model: that is the editor's base.
+                            e.mark_saved();
+                        }
+                    }
                     if let Err(e) = crate::edit::names::write_names(&path, &session.object_names()) {
                         errors.push((format!("could not save the object names: {e}"), true));
                     }
-                    if let Some(e) = session.editor.as_mut().filter(|e| e.cloud_generation == 0) {
-                        // The training thread wrote the unedited model: that is the editor's base.
-                        e.mark_saved();
-                    }
-                    errors.push((format!("saved {}", path.display()), false));
+                    errors.push((format!("saved {}{}", path.display(), format.losses_note()), false));
                 }
                 Message::Error(e) => errors.push((e, true)),
                 Message::Finished { iteration } => errors.push((format!("training finished at iteration {iteration}"), false)),

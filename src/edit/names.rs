@@ -43,7 +43,7 @@ pub fn read_names(model: &Path) -> Result<ObjectNames, String> {
 /// to name: nothing is written, and the names file of a PLY beside it (`X.ply` and `X.spz`
 /// share `X.names.json`) stays.
 pub fn write_names(model: &Path, names: &ObjectNames) -> Result<(), String> {
-    if !crate::model::ModelFormat::of(model).keeps_extensions() {
+    if !crate::model::ModelFormat::of(&crate::model::model_path(model)).keeps_extensions() {
         return Ok(());
     }
     let path = names_path(model);
