@@ -328,8 +328,7 @@ impl Session {
 
     /// The snapped view's mask at the chosen level (the uncertainty map needs it).
     fn mask_path(&self) -> Option<PathBuf> {
-        let view = self.view(self.snapped?)?;
-        view.masks.iter().find(|(l, _)| *l == self.level).map(|(_, p)| p.clone())
+        self.mask_level(self.snapped?).filter(|(l, _)| *l == self.level).map(|(_, p)| p)
     }
 
     /// The object names typed so far (the editor's, or the last editor's).
