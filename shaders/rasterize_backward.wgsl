@@ -8,9 +8,10 @@
 //         8x4 block (tile_layout.wgsl) and walks the tile's list front to back in batches of 64
 //         staged in workgroup memory, each subgroup visiting only the splats that reach its
 //         pixels. A thread sums its pixels' gradients per Gaussian; with subgroups these are
-//         summed across the subgroup too (the 16-channel feature sums by a transposing shuffle
-//         reduction that leaves 2 channels per lane on 8-wide subgroups), so few lanes add them to
-//         global memory.
+//         summed across the subgroup too, by a transposing shuffle reduction of 16 values (the 9
+//         geometry and colour gradients, then each 16 feature channels) that leaves 2 per lane
+//         on 8-wide subgroups, so few lanes add them to global memory. The shuffle offsets are
+//         constants where the device has one subgroup size (SG_FIXED, tile_layout.wgsl).
 // Feature gradients reach opacity and the 2-D geometry only in the FEATURE_GEOMETRY variant
 // (a compile-time switch: without it the per-pixel feature state behind them is never kept,
 // which on CPU drivers keeps 16 channels × 4 pixels out of spilled registers).
@@ -252,15 +253,10 @@ fn rasterize_backward(
                 let gid = s.id;
 //#if SUBGROUPS
                 if subgroupAny(g.any) {
-                    g.xy = subgroupAdd(g.xy);
-                    g.conic = subgroupAdd(g.conic);
-                    g.opacity = subgroupAdd(g.opacity);
-                    g.rgb = subgroupAdd(g.rgb);
-                    if lane == 0u {
-                        accumulate(gid, g);
-                    }
+                    let zero = vec4<f32>(0.0);
+                    reduce_add_16(TO_GRAD2D, gid * G2D, G2D, vec4<f32>(g.xy, g.conic.xy), vec4<f32>(g.conic.z, g.opacity, g.rgb.xy), vec4<f32>(g.rgb.z, 0.0, 0.0, 0.0), zero, lane, sg_size);
                     for (var l = 0u; l < C4 / 4u; l++) {
-                        reduce_add_16(gid, 16u * l, g.feat[4u * l], g.feat[4u * l + 1u], g.feat[4u * l + 2u], g.feat[4u * l + 3u], lane, sg_size);
+                        reduce_add_16(TO_GRAD_EXTRA, gid * C + 16u * l, 16u, g.feat[4u * l], g.feat[4u * l + 1u], g.feat[4u * l + 2u], g.feat[4u * l + 3u], lane, sg_size);
                     }
                     // Channels past the last whole group of 16 (C = 4, 8, 12).
                     for (var c = C4 / 4u * 4u; c < C4; c++) {
@@ -282,6 +278,7 @@ fn rasterize_backward(
     }
 }
 
+//#if !SUBGROUPS
 fn accumulate(gid: u32, g: Grad) {
     let o = gid * G2D;
     add_grad2d(o, g.xy.x);
@@ -293,21 +290,37 @@ fn accumulate(gid: u32, g: Grad) {
     add_grad2d(o + 6u, g.rgb.x);
     add_grad2d(o + 7u, g.rgb.y);
     add_grad2d(o + 8u, g.rgb.z);
-//#if !SUBGROUPS
     for (var c = 0u; c < C4; c++) {
         for (var k = 0u; k < 4u; k++) {
             add_grad_extra(gid * C + 4u * c + k, g.feat[c][k]);
         }
     }
-//#endif
 }
+//#endif
 
 //#if SUBGROUPS
-// Sums 16 channels (a0..a3) over the subgroup and adds them to grad_extra[gid * C + first ..].
-// A transposing reduction: each shuffle step halves the channels a lane carries (the lanes of
-// one half keep the lower channels, the other half the upper), so the subgroup shuffles 14
-// floats per lane on 8-wide subgroups instead of 48, and up to 16 lanes share the atomics.
-fn reduce_add_16(gid: u32, first: u32, a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>, lane: u32, sg_size: u32) {
+const TO_GRAD2D: u32 = 0u;
+const TO_GRAD_EXTRA: u32 = 1u;
+
+// Adds v to element i of grad2d or grad_extra (`dest` is a constant at every call, so the
+// branch folds away).
+fn add_to(dest: u32, i: u32, v: f32) {
+    if dest == TO_GRAD2D {
+        add_grad2d(i, v);
+    } else {
+        add_grad_extra(i, v);
+    }
+}
+
+// Sums 16 channels (a0..a3) over the subgroup and adds the first n of them to
+// grad2d / grad_extra [o ..]. A transposing reduction: each shuffle step halves the channels a
+// lane carries (the lanes of one half keep the lower channels, the other half the upper), so the
+// subgroup shuffles 14 floats per lane on 8-wide subgroups instead of 48, and up to 16 lanes
+// share the atomics. It beats subgroupAdd even for the 9 geometry and colour gradients: CPU
+// drivers run a subgroupAdd as a loop over the lanes, while shuffles by constant offsets
+// become fixed permutations.
+fn reduce_add_16(dest: u32, o: u32, n: u32, a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f32>, a3: vec4<f32>, lane: u32, sg_runtime: u32) {
+    let sg_size = subgroup_size(sg_runtime);
     var off = sg_size / 2u;
     var base = 0u;
     // 16 -> 8 channels per lane.
@@ -344,33 +357,32 @@ fn reduce_add_16(gid: u32, first: u32, a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f3
         base += select(0u, 1u, hi);
         off /= 2u;
     }
-    let o = gid * C + first;
     if sg_size < 2u {
         for (var k = 0u; k < 4u; k++) {
-            add_grad_extra(o + k, a0[k]);
-            add_grad_extra(o + 4u + k, a1[k]);
-            add_grad_extra(o + 8u + k, a2[k]);
-            add_grad_extra(o + 12u + k, a3[k]);
+            if k < n { add_to(dest, o + k, a0[k]); }
+            if 4u + k < n { add_to(dest, o + 4u + k, a1[k]); }
+            if 8u + k < n { add_to(dest, o + 8u + k, a2[k]); }
+            if 12u + k < n { add_to(dest, o + 12u + k, a3[k]); }
         }
         return;
     }
     if sg_size == 2u {
         // Lane 0 holds channels 0..7, lane 1 channels 8..15.
         for (var k = 0u; k < 4u; k++) {
-            add_grad_extra(o + base + k, b0[k]);
-            add_grad_extra(o + base + 4u + k, b1[k]);
+            if base + k < n { add_to(dest, o + base + k, b0[k]); }
+            if base + 4u + k < n { add_to(dest, o + base + 4u + k, b1[k]); }
         }
         return;
     }
     if sg_size == 4u {
         for (var k = 0u; k < 4u; k++) {
-            add_grad_extra(o + base + k, c0[k]);
+            if base + k < n { add_to(dest, o + base + k, c0[k]); }
         }
         return;
     }
     if sg_size == 8u {
-        add_grad_extra(o + base, d0.x);
-        add_grad_extra(o + base + 1u, d0.y);
+        if base < n { add_to(dest, o + base, d0.x); }
+        if base + 1u < n { add_to(dest, o + base + 1u, d0.y); }
         return;
     }
     // Wider subgroups: the lanes that differ only in the low bits hold partial sums of the same
@@ -378,8 +390,8 @@ fn reduce_add_16(gid: u32, first: u32, a0: vec4<f32>, a1: vec4<f32>, a2: vec4<f3
     for (; off > 0u; off /= 2u) {
         e0 += subgroupShuffleXor(e0, off);
     }
-    if (lane & (sg_size / 16u - 1u)) == 0u {
-        add_grad_extra(o + base, e0);
+    if (lane & (sg_size / 16u - 1u)) == 0u && base < n {
+        add_to(dest, o + base, e0);
     }
 }
 //#endif

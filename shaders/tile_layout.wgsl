@@ -9,6 +9,14 @@
 // takes it, so per-pixel early-outs save nothing there; a loop over the set bits of a
 // subgroup-uniform mask really skips the splats that miss the subgroup's pixels.
 
+// The device's subgroup size when it has only one, else 0 (read at run time). As a constant it
+// turns shuffles by size-derived offsets into fixed permutations (GpuCaps::fixed_subgroup_size).
+const SG_FIXED: u32 = {{SG_FIXED}}u;
+
+fn subgroup_size(runtime: u32) -> u32 {
+    return select(runtime, SG_FIXED, SG_FIXED != 0u);
+}
+
 var<workgroup> batch_bbox: array<vec4<f32>, BATCH>;
 
 // The pixel that thread `li` of a tile's workgroup owns as its `row` (0..3).

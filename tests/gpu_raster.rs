@@ -162,6 +162,35 @@ fn feature_gradients_match_the_reference_on_a_stress_scene() {
     assert!(err <= 2e-3, "feature gradients differ from the reference by {err:.3e}\n gpu {got:?}\n ref {want:?}");
 }
 
+/// The kernels built for the device's one subgroup size (constant shuffle offsets) and for a size
+/// read at run time (what devices with several sizes get) give the same gradients.
+#[test]
+fn fixed_and_runtime_subgroup_sizes_give_the_same_gradients() {
+    let Some(ctx) = common::gpu::context() else { return };
+    if ctx.caps.fixed_subgroup_size == 0 {
+        eprintln!("skipping: {} has no single subgroup size (caps {:?})", ctx.describe(), ctx.caps);
+        return;
+    }
+    let mut runtime = ctx.clone();
+    runtime.caps.fixed_subgroup_size = 0;
+    let scene = random_scene(7, 300, 3, 16, SceneKind::Stress);
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let mut weights = ImageWeights::random_rgb(5, w, h, 16);
+    weights.extra = ImageWeights::random(6, w, h, 16).extra;
+    for feature_geometry in [false, true] {
+        let settings = common::gpu::settings(scene.active_sh_degree, scene.background, feature_geometry);
+        let fixed = common::gpu::gradients_for(ctx, &scene, &settings, &weights);
+        let read = common::gpu::gradients_for(&runtime, &scene, &settings, &weights);
+        for group in ParamGroup::ALL {
+            let (a, b) = (&fixed.groups[group as usize], &read.groups[group as usize]);
+            let scale = a.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-12);
+            let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+            assert!(a.iter().any(|v| *v != 0.0) || group == ParamGroup::ShRest, "{group:?}: all gradients zero");
+            assert!(worst <= 1e-4 * scale, "{group:?} (feature geometry {feature_geometry}): differs by {worst:e} of {scale:e}");
+        }
+    }
+}
+
 /// Gaussians on pixel centres, so small and faint that each reaches exactly one pixel (one lane
 /// of a subgroup: the other lanes add zeros to the reduction). Features and SH are linear and
 /// every pixel is far from the 1/255 cutoff, so central differences are exact enough per Gaussian.

@@ -23,17 +23,25 @@ pub struct GpuCaps {
     /// Subgroup reductions in the backward rasterizer (else per-thread atomics).
     pub subgroups: bool,
     pub timestamps: bool,
+    /// The subgroup size when the device has only one (a power of two), else 0. Kernels take it
+    /// as a constant: CPU drivers run subgroup reductions and scans as loops over the lanes, but
+    /// compile shuffles by constant offsets to fixed permutations.
+    pub fixed_subgroup_size: u32,
 }
 
 impl GpuCaps {
-    /// What the kernels may use on a device created with `features`. `UNILIFT_NO_FLOAT_ATOMICS`
-    /// and `UNILIFT_NO_SUBGROUPS` hide those features (to test the portable variants).
-    pub fn new(features: wgpu::Features) -> GpuCaps {
+    /// What the kernels may use on a device created with `features` on adapter `info`.
+    /// `UNILIFT_NO_FLOAT_ATOMICS` and `UNILIFT_NO_SUBGROUPS` hide those features (to test the
+    /// portable variants).
+    pub fn new(features: wgpu::Features, info: &wgpu::AdapterInfo) -> GpuCaps {
         let unset = |name: &str| std::env::var_os(name).is_none();
+        let subgroups = features.contains(wgpu::Features::SUBGROUP) && unset("UNILIFT_NO_SUBGROUPS");
+        let (lo, hi) = (info.subgroup_min_size, info.subgroup_max_size);
         GpuCaps {
             float_atomics: features.contains(wgpu::Features::SHADER_FLOAT32_ATOMIC) && unset("UNILIFT_NO_FLOAT_ATOMICS"),
-            subgroups: features.contains(wgpu::Features::SUBGROUP) && unset("UNILIFT_NO_SUBGROUPS"),
+            subgroups,
             timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+            fixed_subgroup_size: if subgroups && lo == hi && lo.is_power_of_two() { lo } else { 0 },
         }
     }
 }
@@ -130,7 +138,7 @@ impl GpuContext {
             | wgpu::Features::TIMESTAMP_QUERY
             | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
         let required_features = available & wanted_features;
-        let caps = GpuCaps::new(required_features);
+        let caps = GpuCaps::new(required_features, &info);
         let limits = adapter.limits();
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
@@ -162,7 +170,7 @@ impl GpuContext {
                 describe(&info)
             )));
         }
-        let caps = GpuCaps::new(features);
+        let caps = GpuCaps::new(features, &info);
         let limits = device.limits();
         Ok(GpuContext { device, queue, info, caps, limits, kernel_cache: Default::default() })
     }

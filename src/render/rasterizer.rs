@@ -191,13 +191,15 @@ fn with_tile_layout(src: &str) -> String {
     format!("{COMMON}\n{TILE_LAYOUT}\n{src}")
 }
 
-/// The rasterizers' channel-count template values for `extra_channels` channels.
-fn channel_values(extra_channels: usize) -> [(&'static str, String); 4] {
+/// The tile rasterizers' template values: the channel counts for `extra_channels` channels, and
+/// the subgroup size when the device has only one (0: read at run time; see tile_layout.wgsl).
+fn template_values(ctx: &GpuContext, extra_channels: usize) -> [(&'static str, String); 5] {
     [
         ("C", extra_channels.to_string()),
         ("C_ALLOC", extra_channels.max(1).to_string()),
         ("C4", (extra_channels / 4).to_string()),
         ("C4_ALLOC", (extra_channels / 4).max(1).to_string()),
+        ("SG_FIXED", ctx.caps.fixed_subgroup_size.to_string()),
     ]
 }
 
@@ -208,8 +210,10 @@ impl Kernels {
         let cam = R;
         let project_src = with_common(include_str!("../../shaders/project.wgsl"));
         let tiles_src = with_common(include_str!("../../shaders/tiles.wgsl"));
-        let c = extra_channels.to_string();
-        let values = channel_values(extra_channels);
+        // Kernel names carry every template value (the cache is keyed by name).
+        let sg = ctx.caps.fixed_subgroup_size;
+        let c = format!("{extra_channels}_sg{sg}");
+        let values = template_values(ctx, extra_channels);
         let mut flags = Vec::new();
         if ctx.caps.float_atomics {
             flags.push("FLOAT_ATOMICS");
@@ -220,7 +224,7 @@ impl Kernels {
         let raster_flags: Vec<&str> = flags.iter().copied().filter(|f| *f == "SUBGROUPS").collect();
         let raster_template = with_tile_layout(include_str!("../../shaders/rasterize.wgsl"));
         let raster_src = preprocess(&raster_template, &raster_flags, &values);
-        let colour_src = preprocess(&raster_template, &raster_flags, &channel_values(0));
+        let colour_src = preprocess(&raster_template, &raster_flags, &template_values(ctx, 0));
         let raster_bindings = [cam, R, R, R, R, W, W, W, W, W, W];
         let bwd_template = with_tile_layout(include_str!("../../shaders/rasterize_backward.wgsl"));
         let bwd_src = preprocess(&bwd_template, &flags, &values);
@@ -236,7 +240,7 @@ impl Kernels {
             clear_ranges: Kernel::get(ctx, "tiles", &tiles_src, "clear_ranges", &tiles_bindings),
             tile_ranges: Kernel::get(ctx, "tiles", &tiles_src, "tile_ranges", &tiles_bindings),
             rasterize: Kernel::get(ctx, &format!("rasterize_c{c}_{}", raster_flags.join("_")), &raster_src, "rasterize", &raster_bindings),
-            rasterize_colour: Kernel::get(ctx, &format!("rasterize_c0_{}", raster_flags.join("_")), &colour_src, "rasterize", &raster_bindings),
+            rasterize_colour: Kernel::get(ctx, &format!("rasterize_c0_sg{sg}_{}", raster_flags.join("_")), &colour_src, "rasterize", &raster_bindings),
             rasterize_backward: Kernel::get(ctx, &format!("rasterize_backward_c{c}_{}", flags.join("_")), &bwd_src, "rasterize_backward", &bwd_bindings),
             rasterize_backward_geometry: Kernel::get(
                 ctx,
