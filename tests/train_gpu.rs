@@ -101,3 +101,79 @@ fn a_non_finite_step_is_skipped_and_changes_nothing() {
     assert!(!stats.skipped);
     assert_ne!(clean.cloud().expect("download").means, before.means, "a clean step moves the Gaussians");
 }
+
+/// torch.optim.Adam in f64: the reference for the GPU step.
+fn adam_reference(values: &mut [f64], m: &mut [f64], v: &mut [f64], grads: &[f64], lr: f64, step: i32) {
+    let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-15f64);
+    for i in 0..values.len() {
+        m[i] = b1 * m[i] + (1.0 - b1) * grads[i];
+        v[i] = b2 * v[i] + (1.0 - b2) * grads[i] * grads[i];
+        let m_hat = m[i] / (1.0 - b1.powi(step));
+        let v_hat = v[i] / (1.0 - b2.powi(step));
+        values[i] -= lr * m_hat / (v_hat.sqrt() + eps);
+    }
+}
+
+/// The GPU Adam against the f64 reference over three steps, on buffer lengths around the
+/// kernel's workgroup size and its 2-D folding (every scalar must be updated exactly once); a
+/// NaN in one job's gradients skips every job's step.
+#[test]
+fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
+    use unilift::gpu::kernel::{read_buffers, storage_from};
+    use unilift::train::adam::{Adam, AdamJob};
+    let Some(ctx) = common::gpu::context() else { return };
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
+    let lengths = [1usize, 255, 4096, 4097, 70_001];
+    let adam = Adam::new(ctx, 0.9, 0.999, 1e-15);
+    let mut want: Vec<[Vec<f64>; 3]> = Vec::new();
+    let mut buffers = Vec::new();
+    for &n in &lengths {
+        let values: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let zeros = vec![0f32; n];
+        buffers.push([values.clone(), zeros.clone(), zeros].map(|d| storage_from(ctx, "adam test", &d)));
+        want.push([values.iter().map(|&x| x as f64).collect(), vec![0.0; n], vec![0.0; n]]);
+    }
+    let lrs = [1e-3f32, 5e-2, 2.5e-3, 1e-4, 1.6e-4];
+    let run_step = |grads: &[Vec<f32>], step: u32| -> bool {
+        let grad_buffers: Vec<wgpu::Buffer> = grads.iter().map(|g| storage_from(ctx, "adam test grads", g)).collect();
+        let jobs: Vec<AdamJob> = buffers
+            .iter()
+            .zip(&grad_buffers)
+            .zip(lrs.iter().zip(grads))
+            .map(|((b, g), (&lr, host))| AdamJob { values: &b[0], grads: g, m: &b[1], v: &b[2], count: host.len() as u32, lr, step })
+            .collect();
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        adam.record_guarded(&mut encoder, &jobs);
+        let guard = read_buffers(ctx, encoder, &[(adam.guard(), 4)]).expect("guard readback");
+        bytemuck::pod_collect_to_vec::<u8, u32>(&guard[0])[0] != 0
+    };
+    let download = |b: &wgpu::Buffer, n: usize| -> Vec<f32> {
+        let encoder = ctx.device.create_command_encoder(&Default::default());
+        bytemuck::pod_collect_to_vec(&read_buffers(ctx, encoder, &[(b, n as u64 * 4)]).expect("readback")[0])
+    };
+    for step in 1..=3u32 {
+        let grads: Vec<Vec<f32>> = lengths.iter().map(|&n| (0..n).map(|_| rng.random_range(-2.0..2.0)).collect()).collect();
+        assert!(!run_step(&grads, step), "step {step}: the guard tripped on finite gradients");
+        for ((w, g), &lr) in want.iter_mut().zip(&grads).zip(&lrs) {
+            let g64: Vec<f64> = g.iter().map(|&x| x as f64).collect();
+            let [values, m, v] = w;
+            adam_reference(values, m, v, &g64, lr as f64, step as i32);
+        }
+        for (i, (&n, b)) in lengths.iter().zip(&buffers).enumerate() {
+            for (k, name) in ["values", "m", "v"].iter().enumerate() {
+                let got = download(&b[k], n);
+                let worst = got.iter().zip(&want[i][k]).map(|(a, b)| (*a as f64 - b).abs() / b.abs().max(1e-3)).fold(0.0, f64::max);
+                assert!(worst < 1e-4, "step {step}, length {n}: {name} differs from the reference by {worst:e} (relative)");
+            }
+        }
+    }
+    // One NaN in the last job: nothing moves anywhere.
+    let before: Vec<Vec<f32>> = lengths.iter().zip(&buffers).map(|(&n, b)| download(&b[0], n)).collect();
+    let mut grads: Vec<Vec<f32>> = lengths.iter().map(|&n| vec![0.5f32; n]).collect();
+    let last = grads.len() - 1;
+    grads[last][70_000] = f32::NAN;
+    assert!(run_step(&grads, 4), "the guard missed a NaN in the last scalar of the last job");
+    for ((&n, b), old) in lengths.iter().zip(&buffers).zip(&before) {
+        assert_eq!(&download(&b[0], n), old, "length {n}: a guarded step changed values");
+    }
+}
