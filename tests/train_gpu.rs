@@ -115,7 +115,7 @@ fn adam_reference(values: &mut [f64], m: &mut [f64], v: &mut [f64], grads: &[f64
 }
 
 /// The GPU Adam against the f64 reference over three steps, on buffer lengths around the
-/// kernel's workgroup size and its 2-D folding (every scalar must be updated exactly once); a
+/// kernel's workgroup size (every scalar must be updated exactly once); a
 /// NaN in one job's gradients skips every job's step.
 #[test]
 fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
