@@ -35,17 +35,27 @@ const C2: f32 = 0.0009;
 @group(0) @binding(7) var<storage, read_write> partials: array<f32>;
 
 var<workgroup> reduce_buf: array<f32, 256>;
+var<workgroup> reduce_rows: array<f32, 16>;
 
+// The workgroup's sum of v, on every thread. Two levels of 16 (16 threads sum a row of 16, then
+// every thread the 16 row sums) need 2 barriers where a tree needs 9: CPU drivers switch between
+// all of a workgroup's SIMD batches at every barrier.
 fn workgroup_sum(li: u32, v: f32) -> f32 {
     reduce_buf[li] = v;
     workgroupBarrier();
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
-        if li < stride {
-            reduce_buf[li] += reduce_buf[li + stride];
+    if li < 16u {
+        var row = 0.0;
+        for (var k = 0u; k < 16u; k++) {
+            row += reduce_buf[16u * li + k];
         }
-        workgroupBarrier();
+        reduce_rows[li] = row;
     }
-    return reduce_buf[0];
+    workgroupBarrier();
+    var total = 0.0;
+    for (var k = 0u; k < 16u; k++) {
+        total += reduce_rows[k];
+    }
+    return total;
 }
 
 fn wg_index(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
