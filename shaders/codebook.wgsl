@@ -345,37 +345,61 @@ fn label_terms(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
             s = vec4<f32>(lse[i] - dot16(f, cl), dist, f32(argmax[i] != label), 0.0);
         }
     }
+    // Sums over the chunk in two levels of 16 (3 barriers where a tree takes 9; see sum16 in
+    // vec16.wgsl), in chunk_feat and red_s: the first 16 threads sum a row each, write the row
+    // sums back, and thread 0 adds them.
     chunk_feat[li] = fsum;
     red_s[li] = s;
     workgroupBarrier();
-    // The concentration direction shares chunk_feat in a second round, after the first is consumed.
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
-        if li < stride {
-            chunk_feat[li] = add16(chunk_feat[li], chunk_feat[li + stride]);
-            red_s[li] += red_s[li + stride];
+    var row_f = zero16();
+    var row_s = vec4<f32>(0.0);
+    if li < 16u {
+        for (var k = 0u; k < 16u; k++) {
+            row_f = add16(row_f, chunk_feat[16u * li + k]);
+            row_s += red_s[16u * li + k];
         }
-        workgroupBarrier();
     }
+    workgroupBarrier();
+    if li < 16u {
+        chunk_feat[li] = row_f;
+        red_s[li] = row_s;
+    }
+    workgroupBarrier();
     if li == 0u {
-        write16(32u * c, chunk_feat[0]);
-        let t = red_s[0];
+        var total_f = zero16();
+        var t = vec4<f32>(0.0);
+        for (var r = 0u; r < 16u; r++) {
+            total_f = add16(total_f, chunk_feat[r]);
+            t += red_s[r];
+        }
+        write16(32u * c, total_f);
         loss_part[4u * c] = t.x;
         loss_part[4u * c + 1u] = t.y;
         loss_part[4u * c + 2u] = t.z;
         loss_part[4u * c + 3u] = 0.0;
         atomicAdd(&mismatches[0], u32(t.z + 0.5));
     }
+    // The concentration direction shares chunk_feat in a second round, after the first is consumed.
     workgroupBarrier();
     chunk_feat[li] = dir;
     workgroupBarrier();
-    for (var stride = 128u; stride > 0u; stride >>= 1u) {
-        if li < stride {
-            chunk_feat[li] = add16(chunk_feat[li], chunk_feat[li + stride]);
+    var row_d = zero16();
+    if li < 16u {
+        for (var k = 0u; k < 16u; k++) {
+            row_d = add16(row_d, chunk_feat[16u * li + k]);
         }
-        workgroupBarrier();
     }
+    workgroupBarrier();
+    if li < 16u {
+        chunk_feat[li] = row_d;
+    }
+    workgroupBarrier();
     if li == 0u {
-        write16(32u * c + 16u, chunk_feat[0]);
+        var total_d = zero16();
+        for (var r = 0u; r < 16u; r++) {
+            total_d = add16(total_d, chunk_feat[r]);
+        }
+        write16(32u * c + 16u, total_d);
     }
 }
 
