@@ -39,7 +39,7 @@ var<workgroup> batch_ids: array<u32, BATCH>;
 // The batch's extra channels, staged like the rest (global loads at a per-splat address cost a
 // gather per lane on CPU drivers).
 var<workgroup> batch_feat: array<vec4<f32>, BATCH * C4_ALLOC>;
-var<workgroup> any_alive: u32;
+var<workgroup> any_alive: array<u32, 2>;
 
 struct Pixel {
     centre: vec2<f32>,
@@ -164,16 +164,19 @@ fn rasterize(
     var q3 = new_pixel(pixel_coords(wg, li, 3u));
 
     for (var b = 0u; b < batches; b++) {
-        workgroupBarrier();
-        if li == 0u {
-            any_alive = 0u;
-        }
-        workgroupBarrier();
+        // Two barriers a batch (CPU drivers switch between all of a workgroup's SIMD batches at
+        // each): the uniform load's barrier also orders the previous batch's reads of the staged
+        // splats before this batch's writes. The flags alternate: in batch b, thread 0 clears
+        // the flag of batch b + 1, which was last read in batch b - 1 (before its second barrier)
+        // and is next set after this batch's second barrier.
         if !(q0.done && q1.done && q2.done && q3.done) {
-            any_alive = 1u;
+            any_alive[b & 1u] = 1u;
         }
-        if workgroupUniformLoad(&any_alive) == 0u {
+        if workgroupUniformLoad(&any_alive[b & 1u]) == 0u {
             break;
+        }
+        if li == 0u {
+            any_alive[(b + 1u) & 1u] = 0u;
         }
         let idx = start + b * BATCH + li;
         if idx < end {
