@@ -163,7 +163,8 @@ fn feature_gradients_match_the_reference_on_a_stress_scene() {
 }
 
 /// The kernels built for the device's one subgroup size (constant shuffle offsets) and for a size
-/// read at run time (what devices with several sizes get) give the same gradients.
+/// read at run time (what devices with several sizes get) give the same gradients, and a size the
+/// shaders do not really run with is caught before any kernel takes it.
 #[test]
 fn fixed_and_runtime_subgroup_sizes_give_the_same_gradients() {
     let Some(ctx) = common::gpu::context() else { return };
@@ -171,6 +172,14 @@ fn fixed_and_runtime_subgroup_sizes_give_the_same_gradients() {
         eprintln!("skipping: {} has no single subgroup size (caps {:?})", ctx.describe(), ctx.caps);
         return;
     }
+    // A size the shaders do not run with is not taken as a constant.
+    let mut misreported = ctx.clone();
+    misreported.caps.fixed_subgroup_size = 2 * ctx.caps.fixed_subgroup_size;
+    misreported.confirm_fixed_subgroup_size();
+    assert_eq!(misreported.caps.fixed_subgroup_size, 0, "a misreported subgroup size was kept");
+    let mut confirmed = ctx.clone();
+    confirmed.confirm_fixed_subgroup_size();
+    assert_eq!(confirmed.caps, ctx.caps, "the device's own subgroup size was dropped");
     let mut runtime = ctx.clone();
     runtime.caps.fixed_subgroup_size = 0;
     let scene = random_scene(7, 300, 3, 16, SceneKind::Stress);

@@ -149,14 +149,16 @@ impl GpuContext {
             })
             .await
             .map_err(|e| GpuError::Device { adapter: describe(&info), message: e.to_string() })?;
-        Ok(GpuContext {
+        let mut ctx = GpuContext {
             device,
             queue,
             info,
             caps,
             limits,
             kernel_cache: Default::default(),
-        })
+        };
+        ctx.confirm_fixed_subgroup_size();
+        Ok(ctx)
     }
 
     /// Wraps a device someone else created (the viewer's window system), so training and display
@@ -172,7 +174,34 @@ impl GpuContext {
         }
         let caps = GpuCaps::new(features, &info);
         let limits = device.limits();
-        Ok(GpuContext { device, queue, info, caps, limits, kernel_cache: Default::default() })
+        let mut ctx = GpuContext { device, queue, info, caps, limits, kernel_cache: Default::default() };
+        ctx.confirm_fixed_subgroup_size();
+        Ok(ctx)
+    }
+
+    /// Keeps `caps.fixed_subgroup_size` only if a compute shader really runs with that size (a
+    /// kernel that takes a wrong size as a constant computes wrong sums); else 0, the run-time
+    /// path. One 64-thread dispatch (shaders/probe.wgsl).
+    pub fn confirm_fixed_subgroup_size(&mut self) {
+        let reported = self.caps.fixed_subgroup_size;
+        if reported == 0 {
+            return;
+        }
+        let seen = self.probe_subgroup_sizes();
+        if !seen.as_ref().is_ok_and(|sizes| sizes.iter().all(|&s| s == reported)) {
+            eprintln!("{}: reports subgroups of {reported} but compute shaders see {seen:?}; using the run-time subgroup size", self.describe());
+            self.caps.fixed_subgroup_size = 0;
+        }
+    }
+
+    fn probe_subgroup_sizes(&self) -> Result<Vec<u32>, GpuError> {
+        use super::kernel::{read_buffers, storage_buffer, Binding, Kernel};
+        let kernel = Kernel::get(self, "subgroup_probe", include_str!("../../shaders/probe.wgsl"), "probe", &[Binding::ReadWrite]);
+        let sizes = storage_buffer(self, "subgroup sizes", 64 * 4);
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        kernel.dispatch(self, &mut encoder, &[&sizes], [1, 1, 1]);
+        let bytes = read_buffers(self, encoder, &[(&sizes, 64 * 4)])?;
+        Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
     }
 
     pub fn describe(&self) -> String {
