@@ -393,25 +393,20 @@ pub(crate) mod tests {
     #[test]
     fn malformed_files_say_what_is_wrong() {
         assert!(decode(b"not gzip at all").unwrap_err().contains("gzip"));
-        let gz = |raw: &[u8]| {
-            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
-            e.write_all(raw).unwrap();
-            e.finish().unwrap()
-        };
-        assert!(decode(&gz(b"short")).unwrap_err().contains("header"));
+        assert!(decode(&compress(b"short")).unwrap_err().contains("header"));
         let mut raw = decompress(&encode(&varied(10)).unwrap());
         raw[0] ^= 1;
-        assert!(decode(&gz(&raw)).unwrap_err().contains("magic"));
+        assert!(decode(&compress(&raw)).unwrap_err().contains("magic"));
         raw[0] ^= 1;
         raw[4] = 9;
-        assert!(decode(&gz(&raw)).unwrap_err().contains("version 9"));
+        assert!(decode(&compress(&raw)).unwrap_err().contains("version 9"));
         raw[4] = 3;
-        assert!(decode(&gz(&raw[..raw.len() - 5])).unwrap_err().contains("truncated"));
+        assert!(decode(&compress(&raw[..raw.len() - 5])).unwrap_err().contains("truncated"));
         let mut long = raw.clone();
         long.push(0);
-        assert!(decode(&gz(&long)).unwrap_err().contains("1 bytes more"));
+        assert!(decode(&compress(&long)).unwrap_err().contains("1 bytes more"));
         raw[12] = 4;
-        assert!(decode(&gz(&raw)).unwrap_err().contains("SH degree 4"));
+        assert!(decode(&compress(&raw)).unwrap_err().contains("SH degree 4"));
     }
 
     #[test]
@@ -434,9 +429,7 @@ pub(crate) mod tests {
         ext.extend_from_slice(&2.0f32.to_le_bytes());
         raw[14] |= FLAG_EXTENSIONS;
         raw.splice(HEADER_BYTES..HEADER_BYTES, ext);
-        let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
-        e.write_all(&raw).unwrap();
-        let back = decode(&e.finish().unwrap()).unwrap();
+        let back = decode(&compress(&raw)).unwrap();
         let got = quat(back.rotations[0]);
         assert!(got.dot(q).abs() > 0.9999, "{got:?} vs {q:?}");
         assert!((back.means[0][1] - cloud.means[0][1]).abs() < 1e-3);
@@ -444,11 +437,6 @@ pub(crate) mod tests {
 
     #[test]
     fn version_1_half_float_positions_decode() {
-        let gz = |raw: &[u8]| {
-            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
-            e.write_all(raw).unwrap();
-            e.finish().unwrap()
-        };
         // One point at (1.5, -2, 0.25) in the file's RUB axes: halfs 0x3e00, 0xc000, 0x3400.
         let file = |z_half: u16| {
             let mut raw = MAGIC.to_le_bytes().to_vec();
@@ -459,12 +447,18 @@ pub(crate) mod tests {
                 raw.extend_from_slice(&h.to_le_bytes());
             }
             raw.extend_from_slice(&[128, 128, 128, 128, 96, 96, 96, 128, 128, 128]);
-            gz(&raw)
+            compress(&raw)
         };
         let cloud = decode(&file(0x3400)).unwrap();
         assert_eq!(cloud.means, vec![[1.5, 2.0, -0.25]]);
         assert_eq!(cloud.log_scales, vec![[-4.0; 3]]);
         assert!(decode(&file(0x7c00)).unwrap_err().contains("non-finite"), "an infinite half");
+    }
+
+    fn compress(raw: &[u8]) -> Vec<u8> {
+        let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        e.write_all(raw).unwrap();
+        e.finish().unwrap()
     }
 
     fn decompress(bytes: &[u8]) -> Vec<u8> {
