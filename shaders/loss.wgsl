@@ -7,7 +7,7 @@
 //  grad_v:  reads maps3, pred, target; writes v_pred [3·pixels] and partials[4·wg + 0] = Σ|x−y|,
 //           partials[4·wg + 2] = Σ(x−y)².
 // Layout: one thread per pixel (all three channels), 256 per workgroup, 2-D folded dispatch;
-// each workgroup tree-reduces its partial sums in workgroup memory.
+// each workgroup sums its partials with sum1 (vec16.wgsl, prepended).
 
 struct LossParams {
     width: u32,
@@ -33,30 +33,6 @@ const C2: f32 = 0.0009;
 @group(0) @binding(5) var<storage, read_write> maps3: array<f32>;
 @group(0) @binding(6) var<storage, read_write> v_pred: array<f32>;
 @group(0) @binding(7) var<storage, read_write> partials: array<f32>;
-
-var<workgroup> reduce_buf: array<f32, 256>;
-var<workgroup> reduce_rows: array<f32, 16>;
-
-// The workgroup's sum of v, on every thread. Two levels of 16 (16 threads sum a row of 16, then
-// every thread the 16 row sums) need 2 barriers where a tree needs 9: CPU drivers switch between
-// all of a workgroup's SIMD batches at every barrier.
-fn workgroup_sum(li: u32, v: f32) -> f32 {
-    reduce_buf[li] = v;
-    workgroupBarrier();
-    if li < 16u {
-        var row = 0.0;
-        for (var k = 0u; k < 16u; k++) {
-            row += reduce_buf[16u * li + k];
-        }
-        reduce_rows[li] = row;
-    }
-    workgroupBarrier();
-    var total = 0.0;
-    for (var k = 0u; k < 16u; k++) {
-        total += reduce_rows[k];
-    }
-    return total;
-}
 
 fn wg_index(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return wid.x + wid.y * nwg.x;
@@ -139,7 +115,7 @@ fn ssim_v(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             coef3[2u * n3 + idx] = dl_ds * ds_dsxy;
         }
     }
-    let total = workgroup_sum(li, ssim_sum);
+    let total = sum1(li, 256u, ssim_sum);
     if li == 0u {
         partials[4u * wg_index(wid, nwg) + 1u] = total;
     }
@@ -207,9 +183,8 @@ fn grad_v(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             v_pred[idx] = l1_weight * sign(diff) + m[0] + 2.0 * x * m[1] + y * m[2];
         }
     }
-    let l1_total = workgroup_sum(li, l1_sum);
-    workgroupBarrier();
-    let se_total = workgroup_sum(li, se_sum);
+    let l1_total = sum1(li, 256u, l1_sum);
+    let se_total = sum1(li, 256u, se_sum);
     if li == 0u {
         let o = 4u * wg_index(wid, nwg);
         partials[o] = l1_total;

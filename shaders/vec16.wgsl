@@ -1,6 +1,6 @@
 // 16-d vectors (one instance-feature level) as four named vec4, with the few operations the
-// segmentation kernels need, and workgroup sums of them. Prepended to codebook.wgsl,
-// contrastive.wgsl and filter.wgsl.
+// segmentation kernels need, and workgroup sums of them and of single floats. Prepended to
+// codebook.wgsl, contrastive.wgsl, filter.wgsl and loss.wgsl (which sums floats only).
 // Reads and writes only its own workgroup arrays (sum16, sum1); no entry points.
 // Why a struct and not array<f32, 16>: CPU drivers (lavapipe) turn loop-indexed private arrays
 // into per-lane memory gathers; named fields stay in registers.

@@ -76,7 +76,7 @@ impl PhotometricLoss {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         let window = ssim_window().iter().map(|v| format!("{v:.9}")).collect::<Vec<_>>().join(", ");
         let common = include_str!("../../shaders/common.wgsl");
-        let src = preprocess(&format!("{common}\n{}", include_str!("../../shaders/loss.wgsl")), &[], &[("GAUSS", window)]);
+        let src = preprocess(&format!("{common}\n{}", super::with_vec16(include_str!("../../shaders/loss.wgsl"))), &[], &[("GAUSS", window)]);
         let b = [U, R, R, W, W, W, W, W];
         let kernels = ["ssim_h", "ssim_v", "grad_h", "grad_v"].map(|e| Kernel::get(ctx, "loss", &src, e, &b));
         let empty = || storage_buffer(ctx, "loss scratch", 16);

@@ -13,8 +13,8 @@ pub mod trainer;
 pub use config::TrainConfig;
 pub use trainer::{Checkpoint, ImageView, StepStats, TrainError, Trainer, ViewMetrics};
 
-/// A segmentation kernel's source with the shared 16-d vector helpers (shaders/vec16.wgsl) in
-/// front.
+/// A kernel's source with the shared 16-d vector helpers and workgroup sums (shaders/vec16.wgsl)
+/// in front.
 fn with_vec16(src: &str) -> String {
     format!("{}\n{src}", include_str!("../../shaders/vec16.wgsl"))
 }
