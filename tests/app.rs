@@ -246,7 +246,11 @@ fn pause_resume_and_stop_through_the_channel() {
     h.app.send(Command::YieldToViewer(true));
     let yielded_at = iterations_stop(&mut h).expect("training goes on while yielding");
     assert_eq!(state(&h), Some(RunState::Running));
+    // A command while yielding (a step may be held between its phases) is answered at once.
+    h.app.send(Command::Pause);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused)));
     h.app.send(Command::YieldToViewer(false));
+    h.app.send(Command::Resume);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > yielded_at)));
 
     // A click while training runs pauses it, and the click is answered on the paused model.

@@ -177,3 +177,40 @@ fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
         assert_eq!(&download(&b[0], n), old, "length {n}: a guarded step changed values");
     }
 }
+
+/// A step hands the queue over between its phases (a viewer sharing the GPU blocks there), and
+/// the segmentation losses, now read back with the step's last readback, still come through.
+#[test]
+fn a_step_breaks_between_its_phases_and_reports_the_segmentation_losses() {
+    let Some(ctx) = common::gpu::context() else { return };
+    let dir = std::env::temp_dir().join(format!("unilift-breaks-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    unilift::synth::generate(&unilift::synth::SynthConfig::from_preset("tiny", 0).unwrap(), &dir).unwrap();
+    let scene = unilift::scene::load_scene(&dir, &unilift::scene::LoadOptions { max_side: Some(64), ..Default::default() }).unwrap();
+    let views = unilift::cli::train::load_images(&scene.train).unwrap();
+    let levels = vec![unilift::scene::MaskLevel::Object];
+    let config = TrainConfig { iterations: 10, extra_channels: 16, sh_degree: 0, ..TrainConfig::default() };
+    let cloud = unilift::cli::train::initial_cloud(&scene, &config);
+
+    let mut segmented = Trainer::new(ctx, &cloud, views.clone(), config.clone()).unwrap().with_segmentation(levels).unwrap();
+    for _ in 0..3 {
+        let mut breaks = 0;
+        let stats = segmented.step_with_breaks(&mut || breaks += 1).unwrap();
+        assert_eq!(breaks, 3, "after the forward pass, the segmentation's readback and the backward pass");
+        let seg = stats.segmentation.expect("segmentation losses");
+        assert!(seg.contrastive.is_finite() && seg.contrastive != 0.0, "{seg:?}");
+        assert!(seg.sparsity > 0.0 && seg.sparsity.is_finite(), "{seg:?}");
+        assert!(seg.concentration > 0.0 && seg.concentration.is_finite(), "{seg:?}");
+        assert!(seg.kept_fraction > 0.0 && seg.kept_fraction <= 1.0, "{seg:?}");
+        assert!(!stats.skipped && stats.loss.loss.is_finite());
+    }
+
+    let config = TrainConfig { extra_channels: 0, ..config };
+    let cloud = unilift::cli::train::initial_cloud(&scene, &config);
+    let mut colour = Trainer::new(ctx, &cloud, views, config).unwrap();
+    let mut breaks = 0;
+    let stats = colour.step_with_breaks(&mut || breaks += 1).unwrap();
+    assert_eq!(breaks, 2, "no segmentation: after the forward and the backward pass");
+    assert!(stats.segmentation.is_none());
+    let _ = std::fs::remove_dir_all(&dir);
+}

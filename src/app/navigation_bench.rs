@@ -29,6 +29,9 @@ pub struct NavigationTiming {
     pub median_interval_ms: f64,
     pub p90_interval_ms: f64,
     pub orbit_its: f64,
+    /// From the first camera motion to the first frame of the new view: one frame, plus what
+    /// training still had on the GPU queue when the motion began.
+    pub first_frame_ms: f64,
     /// Frames rendered at less than full resolution while orbiting.
     pub reduced_frames: usize,
     pub frames: usize,
@@ -171,6 +174,7 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, training: Traini
     let full = h.app.viewport_info().map(|i| (i.width, i.height)).unwrap_or_default();
     let (t1, it1, f1) = (Instant::now(), iteration(&h), frames(&h));
     let (mut last_frames, mut last_frame_at) = (f1, Instant::now());
+    let mut first_frame_ms = f64::NAN;
     let (mut intervals, mut reduced, mut sizes) = (Vec::new(), 0usize, std::collections::HashMap::new());
     let mut k = 0u32;
     let mut paints = Vec::new();
@@ -187,6 +191,8 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, training: Traini
             let now = Instant::now();
             if last_frames != f1 {
                 intervals.push((now - last_frame_at).as_secs_f64() * 1e3 / (now_frames - last_frames) as f64);
+            } else {
+                first_frame_ms = (now - t1).as_secs_f64() * 1e3;
             }
             last_frames = now_frames;
             last_frame_at = now;
@@ -224,6 +230,7 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, training: Traini
         median_interval_ms: percentile(intervals.clone(), 0.5),
         p90_interval_ms: percentile(intervals, 0.9),
         orbit_its,
+        first_frame_ms,
         reduced_frames: reduced,
         frames: frame_count as usize,
         paint_ms,

@@ -4,6 +4,7 @@
 //! can block or crash the UI: every failure arrives as `Message::Error`.
 
 use crate::segment::InferenceCodebook;
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::sync::Arc;
@@ -286,6 +287,8 @@ struct Worker {
     rate: RateMeter,
     /// `Command::YieldToViewer`.
     yielding: bool,
+    /// Commands that arrived while a step was between its phases, handled after the step.
+    deferred: VecDeque<Command>,
 }
 
 /// Loads the source, reports what it found, and sends the first snapshot.
@@ -322,7 +325,7 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
         }
     };
     out.send(Message::Loaded(Arc::new(loaded)));
-    let mut worker = Worker { gpu: gpu.clone(), job, state: RunState::Ready, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false };
+    let mut worker = Worker { gpu: gpu.clone(), job, state: RunState::Ready, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false, deferred: VecDeque::new() };
     if matches!(worker.job, Job::View { .. }) {
         worker.state = RunState::ViewOnly;
     }
@@ -357,7 +360,9 @@ impl Worker {
     fn run(&mut self, commands: &Receiver<Command>, out: &Outbox) {
         loop {
             // Block while idle or yielding; between steps only look.
-            let command = if self.state == RunState::Running && !self.yielding {
+            let command = if let Some(c) = self.deferred.pop_front() {
+                Some(c)
+            } else if self.state == RunState::Running && !self.yielding {
                 match commands.try_recv() {
                     Ok(c) => Some(c),
                     Err(TryRecvError::Empty) => None,
@@ -375,7 +380,7 @@ impl Worker {
                 }
                 continue;
             }
-            if let Err(e) = self.step(out) {
+            if let Err(e) = self.step(commands, out) {
                 out.send(Message::Error(format!("training stopped: {e:#}")));
                 self.set_state(RunState::Stopped, out);
             }
@@ -412,13 +417,7 @@ impl Worker {
                 // The viewer sees the model it will now watch train.
                 self.snapshot(out)?;
             }
-            Command::YieldToViewer(on) => {
-                if self.yielding && !on {
-                    // The pause is not training speed.
-                    self.rate.restart();
-                }
-                self.yielding = on;
-            }
+            Command::YieldToViewer(on) => set_yielding(&mut self.yielding, &mut self.rate, on),
             Command::SetIterations(n) => {
                 if let Job::Train { trainer, config, .. } = &mut self.job {
                     let n = n.max(trainer.step_count()).max(1);
@@ -454,7 +453,7 @@ impl Worker {
         Ok(())
     }
 
-    fn step(&mut self, out: &Outbox) -> anyhow::Result<()> {
+    fn step(&mut self, commands: &Receiver<Command>, out: &Outbox) -> anyhow::Result<()> {
         let Job::Train { trainer, test, .. } = &mut self.job else {
             self.state = RunState::ViewOnly;
             return Ok(());
@@ -469,8 +468,10 @@ impl Worker {
             return Ok(());
         }
         let started = Instant::now();
-        let stats = trainer.step()?;
-        let step_ms = started.elapsed().as_secs_f64() * 1e3;
+        let (yielding, rate, deferred) = (&mut self.yielding, &mut self.rate, &mut self.deferred);
+        let mut waited = Duration::ZERO;
+        let stats = trainer.step_with_breaks(&mut || waited += between_phases(commands, yielding, rate, deferred))?;
+        let step_ms = (started.elapsed() - waited).as_secs_f64() * 1e3;
         let rate = self.rate.tick(stats.step);
         out.send(Message::Stats(Stats {
             iteration: stats.step,
@@ -537,6 +538,36 @@ impl Worker {
     }
 }
 
+/// Between a training step's phases: takes the commands that arrived. A yield to the viewer is
+/// waited out here, so the viewer's frames do not queue behind the rest of the step; any other
+/// command is kept in `deferred` for after the step, and ends the wait. Returns the time waited.
+fn between_phases(commands: &Receiver<Command>, yielding: &mut bool, rate: &mut RateMeter, deferred: &mut VecDeque<Command>) -> Duration {
+    let mut waited = Duration::ZERO;
+    loop {
+        let next = if *yielding && deferred.is_empty() {
+            let t = Instant::now();
+            let c = commands.recv().ok();
+            waited += t.elapsed();
+            c
+        } else {
+            commands.try_recv().ok()
+        };
+        match next {
+            Some(Command::YieldToViewer(on)) => set_yielding(yielding, rate, on),
+            Some(other) => deferred.push_back(other),
+            None => return waited,
+        }
+    }
+}
+
+fn set_yielding(yielding: &mut bool, rate: &mut RateMeter, on: bool) {
+    if *yielding && !on {
+        // The pause is not training speed.
+        rate.restart();
+    }
+    *yielding = on;
+}
+
 /// The trained model with its per-Gaussian instance ids (as `unilift train` writes it).
 fn trained_cloud(trainer: &Trainer, min_usage: f32) -> anyhow::Result<GaussianCloud> {
     let mut cloud = trainer.cloud()?;
@@ -575,5 +606,54 @@ impl RateMeter {
             }
         }
         self.rate
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_yield_between_phases_holds_the_step_until_it_ends_or_another_command_comes() {
+        let (tx, rx) = mpsc::channel();
+        let (mut yielding, mut rate, mut deferred) = (false, RateMeter::default(), VecDeque::new());
+        // Nothing waiting: the step goes on at once.
+        assert_eq!(between_phases(&rx, &mut yielding, &mut rate, &mut deferred), Duration::ZERO);
+
+        // A yield holds the step until the viewer lets go.
+        tx.send(Command::YieldToViewer(true)).unwrap();
+        let sender = tx.clone();
+        let release = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(150));
+            sender.send(Command::YieldToViewer(false)).unwrap();
+        });
+        let waited = between_phases(&rx, &mut yielding, &mut rate, &mut deferred);
+        release.join().unwrap();
+        assert!(waited >= Duration::from_millis(100), "waited only {waited:?}");
+        assert!(!yielding && deferred.is_empty());
+
+        // Any other command during a yield ends the wait and is kept for after the step; the
+        // yield itself stays on. (A wrong wait would last until the release a second later.)
+        tx.send(Command::YieldToViewer(true)).unwrap();
+        let pause = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(100));
+            tx.send(Command::Pause).unwrap();
+            std::thread::sleep(Duration::from_millis(1000));
+            let _ = tx.send(Command::YieldToViewer(false));
+        });
+        let waited = between_phases(&rx, &mut yielding, &mut rate, &mut deferred);
+        assert!(waited < Duration::from_millis(900), "waited {waited:?} past the pause");
+        assert!(yielding);
+        assert_eq!(deferred.iter().collect::<Vec<_>>(), vec![&Command::Pause]);
+        pause.join().unwrap();
+
+        // With a command waiting for the step's end, later breaks do not block, yielding or not.
+        let (tx, rx) = mpsc::channel();
+        let late = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(500));
+            let _ = tx.send(Command::YieldToViewer(false));
+        });
+        assert_eq!(between_phases(&rx, &mut yielding, &mut rate, &mut deferred), Duration::ZERO);
+        late.join().unwrap();
     }
 }

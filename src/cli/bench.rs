@@ -224,11 +224,11 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     for training in [Training::Yields, Training::Competes, Training::Paused] {
         rows.push((training, time_navigation(ctx, args.navigate_gaussians, args.navigate_size, args.navigate_seconds, training)?));
     }
-    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms |");
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | first frame after the motion starts, ms | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (training, t) in rows {
         println!(
-            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {} of {} | {:.2} | {:.0} | {:.0} | {} |",
+            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {:.0} | {} of {} | {:.2} | {:.0} | {:.0} | {} |",
             match training {
                 Training::Yields => "training waits while the camera moves (default)",
                 Training::Competes => "training never waits",
@@ -241,6 +241,7 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
             t.fps,
             t.median_interval_ms,
             t.p90_interval_ms,
+            t.first_frame_ms,
             t.reduced_frames,
             t.frames,
             t.orbit_its,

@@ -42,6 +42,53 @@ struct LevelStep {
     assoc: super::codebook::Association,
 }
 
+/// A step's segmentation loss values, recorded on the GPU and read back with the caller's
+/// encoder (the trainer's one readback at the end of the step).
+pub struct PendingLosses {
+    contrastive: f64,
+    codebook: bool,
+    codes: usize,
+    levels: Vec<PendingLevel>,
+}
+
+struct PendingLevel {
+    /// Per chunk `LOSS_PARTS` partial sums (cross-entropy, concentration, ...).
+    losses: wgpu::Buffer,
+    chunks: usize,
+    /// `kept[0]`: pixels the noisy-label filter kept.
+    kept: wgpu::Buffer,
+    pixels: usize,
+}
+
+impl PendingLosses {
+    /// Buffers to read back, in the order `finish` takes them.
+    pub fn sources(&self) -> Vec<(&wgpu::Buffer, u64)> {
+        let mut sources: Vec<(&wgpu::Buffer, u64)> = self.levels.iter().map(|l| (&l.losses, (l.chunks * LOSS_PARTS * 4) as u64)).collect();
+        sources.extend(self.levels.iter().map(|l| (&l.kept, 4)));
+        sources
+    }
+
+    /// The loss values from the bytes of `sources`, summed over levels.
+    pub fn finish(&self, bytes: &[Vec<u8>]) -> SegmentationLosses {
+        let mut out = SegmentationLosses { contrastive: self.contrastive, ..Default::default() };
+        if self.levels.is_empty() {
+            out.kept_fraction = if self.codebook { 0.0 } else { 1.0 };
+            return out;
+        }
+        let n_levels = self.levels.len();
+        let ln_codes = (self.codes as f64).ln();
+        for (l, level) in self.levels.iter().enumerate() {
+            let parts: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[l]);
+            let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[n_levels + l]);
+            out.kept_fraction += kept[0] as f64 / level.pixels.max(1) as f64 / n_levels as f64;
+            let n = kept[0].max(1) as f64;
+            out.sparsity += parts.chunks_exact(LOSS_PARTS).map(|p| p[0] as f64).sum::<f64>() / (n * ln_codes);
+            out.concentration += parts.chunks_exact(LOSS_PARTS).map(|p| p[1] as f64).sum::<f64>() / n;
+        }
+        out
+    }
+}
+
 impl Segmentation {
     pub fn new(ctx: &GpuContext, levels: Vec<MaskLevel>, config: &TrainConfig) -> Segmentation {
         let codebooks = (0..levels.len()).map(|l| Codebook::new(ctx, config.codebook_size, config.seed + l as u64)).collect();
@@ -52,12 +99,15 @@ impl Segmentation {
         self.levels.len() * FEATURE_DIM
     }
 
-    /// Records every segmentation loss of one view into `v_extra` (cleared here) and steps the
-    /// codebooks. One readback (the association sums) sits in the middle: the assignment runs on
-    /// the CPU.
+    /// Records every segmentation loss of one view into `v_extra` (cleared here): the work up to
+    /// the assignment runs on its own submission, whose one readback (the association sums)
+    /// the CPU's assignment needs; the loss terms after it are recorded into `encoder`, ahead
+    /// of the backward pass that reads `v_extra`. Their values come back with the caller's
+    /// readback of that encoder (`PendingLosses::sources`, then `finish`).
     #[allow(clippy::too_many_arguments)]
     pub fn step(
         &mut self,
+        encoder: &mut wgpu::CommandEncoder,
         features: &wgpu::Buffer,
         v_extra: &wgpu::Buffer,
         masks: &[(MaskLevel, PathBuf)],
@@ -65,13 +115,13 @@ impl Segmentation {
         height: u32,
         config: &TrainConfig,
         rng: &mut SmallRng,
-    ) -> Result<SegmentationLosses, super::TrainError> {
+    ) -> Result<PendingLosses, super::TrainError> {
         let ctx = self.ctx.clone();
         let channels = self.channels();
-        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        let mut first = ctx.device.create_command_encoder(&Default::default());
         let mut timer = crate::gpu::kernel::StageTimer::from_env();
-        timer.mark(&ctx, &mut encoder, "seg start");
-        encoder.clear_buffer(v_extra, 0, None);
+        timer.mark(&ctx, &mut first, "seg start");
+        first.clear_buffer(v_extra, 0, None);
         self.pending_grads.clear();
         let mut steps = Vec::with_capacity(self.levels.len());
         let mut contrastive_parts = Vec::new();
@@ -86,9 +136,9 @@ impl Segmentation {
             if config.ignore_mask_zero {
                 samples = samples.without_id(0);
             }
-            timer.mark(&ctx, &mut encoder, "mask load");
+            timer.mark(&ctx, &mut first, "mask load");
             let contrastive = if config.contrastive {
-                self.contrastive.record(&mut encoder, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight)
+                self.contrastive.record(&mut first, features, v_extra, channels, l * FEATURE_DIM, &samples, config.contrastive_weight, config.norm_weight)
             } else {
                 None
             };
@@ -96,7 +146,7 @@ impl Segmentation {
             if !config.codebook {
                 continue;
             }
-            timer.mark(&ctx, &mut encoder, "contrastive");
+            timer.mark(&ctx, &mut first, "contrastive");
             let layout = MaskLayout::sampled(&mask, config.codebook_pixels, config.ignore_mask_zero.then_some(0), rng);
             if layout.pixels.is_empty() {
                 continue;
@@ -104,11 +154,11 @@ impl Segmentation {
             let assoc = self.kernels.prepare(&layout, config.codebook_size);
             // The filter first: the association pass sums the kept pixels' gradient part.
             if config.noisy_label_filter {
-                self.filter.record(&mut encoder, features, channels, l * FEATURE_DIM, &layout, &assoc, config.noisy_label_tau);
+                self.filter.record(&mut first, features, channels, l * FEATURE_DIM, &layout, &assoc, config.noisy_label_tau);
             }
-            timer.mark(&ctx, &mut encoder, "filter");
-            self.kernels.record_association(&mut encoder, features, channels, l * FEATURE_DIM, &assoc, &self.codebooks[l]);
-            timer.mark(&ctx, &mut encoder, "association");
+            timer.mark(&ctx, &mut first, "filter");
+            self.kernels.record_association(&mut first, features, channels, l * FEATURE_DIM, &assoc, &self.codebooks[l]);
+            timer.mark(&ctx, &mut first, "association");
             steps.push(LevelStep { level: l, layout, assoc });
         }
         let codes = config.codebook_size;
@@ -118,52 +168,37 @@ impl Segmentation {
             steps.iter().map(|s| (&s.assoc.chunk_sums, (s.layout.num_chunks() * codes * 4) as u64)).collect();
         let contrastive_at = sources.len();
         sources.extend(contrastive_parts.iter().map(|c| (&c.buffer, (c.len * 4) as u64)));
-        let sums = read_buffers(&ctx, encoder, &sources)?;
+        let sums = read_buffers(&ctx, first, &sources)?;
         let contrastive: f64 = sums[contrastive_at..]
             .iter()
             .flat_map(|b| bytemuck::pod_collect_to_vec::<u8, f32>(b))
             .map(|v| v as f64)
             .sum();
         // No level reached the codebook (not trained, or no usable pixels): nothing more to do.
+        let mut pending = PendingLosses { contrastive, codebook: config.codebook, codes, levels: Vec::new() };
         if steps.is_empty() {
-            let kept_fraction = if config.codebook { 0.0 } else { 1.0 };
-            return Ok(SegmentationLosses { contrastive, kept_fraction, ..Default::default() });
+            return Ok(pending);
         }
 
-        let mut encoder = ctx.device.create_command_encoder(&Default::default());
         let weights = CodebookLossWeights {
             sparsity: config.sparsity_weight,
             concentration: if config.use_concentration { config.concentration_weight } else { 0.0 },
             l1_concentration: config.l1_concentration,
             skip_agreeing: config.skip_agreeing_sparsity,
         };
-        let mut loss_parts = Vec::new();
-        for (i, s) in steps.iter().enumerate() {
+        for (i, s) in steps.into_iter().enumerate() {
             let association = s.layout.mask_association(&bytemuck::pod_collect_to_vec::<u8, f32>(&sums[i]), codes);
             let labels = assign_codes(&association, &s.layout.areas, codes, config.area_aware);
             self.codebooks[s.level].record_usage(&labels, &s.layout.areas);
             let offset = s.level * FEATURE_DIM;
             let feature_grad = config.codebook_grad_to_features.then_some(v_extra);
-            let (grad, losses) = self.kernels.record_losses(&mut encoder, features, channels, offset, &s.assoc, &labels, &weights, &self.codebooks[s.level], feature_grad);
+            let (grad, losses) = self.kernels.record_losses(encoder, features, channels, offset, &s.assoc, &labels, &weights, &self.codebooks[s.level], feature_grad);
             self.pending_grads.push((s.level, grad));
-            loss_parts.push((losses, s.layout.num_chunks()));
-            timer.mark(&ctx, &mut encoder, "assign+losses");
+            pending.levels.push(PendingLevel { losses, chunks: s.layout.num_chunks(), kept: s.assoc.kept, pixels: s.layout.pixels.len() });
+            timer.mark(&ctx, encoder, "assign+losses");
         }
         timer.report();
-        let mut sources: Vec<(&wgpu::Buffer, u64)> = loss_parts.iter().map(|(b, chunks)| (b, (*chunks * LOSS_PARTS * 4) as u64)).collect();
-        sources.extend(steps.iter().map(|s| (&s.assoc.kept, 4)));
-        let bytes = read_buffers(&ctx, encoder, &sources)?;
-        let levels = steps.len().max(1);
-        let mut out = SegmentationLosses { contrastive, ..Default::default() };
-        for (l, s) in steps.iter().enumerate() {
-            let parts: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes[l]);
-            let kept: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes[steps.len() + l]);
-            out.kept_fraction += kept[0] as f64 / s.layout.pixels.len().max(1) as f64 / levels as f64;
-            let n = kept[0].max(1) as f64;
-            out.sparsity += parts.chunks_exact(LOSS_PARTS).map(|p| p[0] as f64).sum::<f64>() / (n * (codes as f64).ln());
-            out.concentration += parts.chunks_exact(LOSS_PARTS).map(|p| p[1] as f64).sum::<f64>() / n;
-        }
-        Ok(out)
+        Ok(pending)
     }
 
     /// Adam jobs for the codebooks' gradients of the last `step` (advances their step counts).

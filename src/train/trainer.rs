@@ -237,6 +237,14 @@ impl Trainer {
 
     /// One iteration. Returns what it measured; a non-finite loss is an error.
     pub fn step(&mut self) -> Result<StepStats, TrainError> {
+        self.step_with_breaks(&mut || {})
+    }
+
+    /// `step`, calling `between_phases` where the GPU queue holds no more than one phase of the
+    /// step (after the forward pass, after the segmentation's readback, after the backward pass).
+    /// A viewer sharing the queue can block there to get its frames in without waiting for the
+    /// whole step.
+    pub fn step_with_breaks(&mut self, between_phases: &mut dyn FnMut()) -> Result<StepStats, TrainError> {
         let vi = self.next_view();
         let view = self.views[vi].clone();
         let cam = &view.camera;
@@ -246,17 +254,26 @@ impl Trainer {
         let settings = self.settings();
         let frame = self.rasterizer.forward(&self.model, cam, &settings)?;
         let out = self.rasterizer.outputs();
+        between_phases();
+        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         let segmentation = match self.segmentation.as_mut() {
-            Some(seg) => Some(seg.step(&out.extra, &self.zero_extra_grad, &view.masks, cam.width, cam.height, &self.config, &mut self.rng)?),
+            Some(seg) => {
+                let pending = seg.step(&mut encoder, &out.extra, &self.zero_extra_grad, &view.masks, cam.width, cam.height, &self.config, &mut self.rng)?;
+                between_phases();
+                Some(pending)
+            }
             None => None,
         };
-        let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
         let mut timer = StageTimer::from_env();
-        timer.mark(&self.ctx, &mut encoder, "forward");
+        timer.mark(&self.ctx, &mut encoder, "forward+seg losses");
         self.loss.record(&mut encoder, &out.rgb, &self.target, cam.width, cam.height, self.config.ssim_weight);
         timer.mark(&self.ctx, &mut encoder, "loss");
         self.rasterizer.backward(&mut encoder, &self.model, &self.grads, &self.loss.grad, &self.zero_extra_grad);
         timer.mark(&self.ctx, &mut encoder, "backward");
+        // Submitted here, so a break before Adam leaves only the backward pass on the queue.
+        let backward = std::mem::replace(&mut encoder, self.ctx.device.create_command_encoder(&Default::default()));
+        self.ctx.queue.submit([backward.finish()]);
+        between_phases();
         let lrs = self.learning_rates();
         let mut jobs = self.adam.model_jobs(&self.model, &self.grads.params, &mut self.adam_state, &lrs);
         if let Some(seg) = self.segmentation.as_mut() {
@@ -267,7 +284,10 @@ impl Trainer {
         timer.mark(&self.ctx, &mut encoder, "adam");
         timer.report();
         let partials_len = self.loss.partials_len();
-        let bytes = read_buffers(&self.ctx, encoder, &[(&self.loss.partials, (partials_len * 4) as u64), (self.adam.guard(), 4)])?;
+        let mut sources = vec![(&self.loss.partials, (partials_len * 4) as u64), (self.adam.guard(), 4)];
+        sources.extend(segmentation.iter().flat_map(|s| s.sources()));
+        let bytes = read_buffers(&self.ctx, encoder, &sources)?;
+        let segmentation = segmentation.map(|s| s.finish(&bytes[2..]));
         let loss = LossValues::from_partials(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), cam.width * cam.height, self.config.ssim_weight);
         let guard_tripped = bytemuck::pod_collect_to_vec::<u8, u32>(&bytes[1])[0] != 0;
         self.step += 1;
