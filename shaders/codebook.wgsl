@@ -345,34 +345,10 @@ fn label_terms(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
             s = vec4<f32>(lse[i] - dot16(f, cl), dist, f32(argmax[i] != label), 0.0);
         }
     }
-    // Sums over the chunk in two levels of 16 (3 barriers where a tree takes 9; see sum16 in
-    // vec16.wgsl), in chunk_feat and red_s: the first 16 threads sum a row each, write the row
-    // sums back, and thread 0 adds them.
-    chunk_feat[li] = fsum;
-    red_s[li] = s;
-    workgroupBarrier();
-    var row_f = zero16();
-    var row_s = vec4<f32>(0.0);
-    if li < 16u {
-        for (var k = 0u; k < 16u; k++) {
-            row_f = add16(row_f, chunk_feat[16u * li + k]);
-            row_s += red_s[16u * li + k];
-        }
-    }
-    workgroupBarrier();
-    if li < 16u {
-        chunk_feat[li] = row_f;
-        red_s[li] = row_s;
-    }
-    workgroupBarrier();
+    let first = chunk_sums(li, fsum, s, true);
     if li == 0u {
-        var total_f = zero16();
-        var t = vec4<f32>(0.0);
-        for (var r = 0u; r < 16u; r++) {
-            total_f = add16(total_f, chunk_feat[r]);
-            t += red_s[r];
-        }
-        write16(32u * c, total_f);
+        write16(32u * c, first.f);
+        let t = first.s;
         loss_part[4u * c] = t.x;
         loss_part[4u * c + 1u] = t.y;
         loss_part[4u * c + 2u] = t.z;
@@ -381,26 +357,55 @@ fn label_terms(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
     }
     // The concentration direction shares chunk_feat in a second round, after the first is consumed.
     workgroupBarrier();
-    chunk_feat[li] = dir;
+    let second = chunk_sums(li, dir, vec4<f32>(0.0), false);
+    if li == 0u {
+        write16(32u * c + 16u, second.f);
+    }
+}
+
+struct ChunkSums {
+    f: V16,
+    s: vec4<f32>,
+}
+
+// label_terms' sums of f (and, with `with_scores`, s) over its 256 threads, valid in thread 0. Two
+// levels of 16 (3 barriers where a tree takes 9; see sum16 in vec16.wgsl) in chunk_feat and
+// red_s, which the kernel already has: sum16's own scratch would not fit beside them. The first
+// 16 threads sum a row each and write the row sums back; thread 0 adds those. Call from uniform
+// control flow, after every thread's last read of chunk_feat / red_s.
+fn chunk_sums(li: u32, f: V16, s: vec4<f32>, with_scores: bool) -> ChunkSums {
+    chunk_feat[li] = f;
+    if with_scores {
+        red_s[li] = s;
+    }
     workgroupBarrier();
-    var row_d = zero16();
+    var row = ChunkSums(zero16(), vec4<f32>(0.0));
     if li < 16u {
         for (var k = 0u; k < 16u; k++) {
-            row_d = add16(row_d, chunk_feat[16u * li + k]);
+            row.f = add16(row.f, chunk_feat[16u * li + k]);
+            if with_scores {
+                row.s += red_s[16u * li + k];
+            }
         }
     }
     workgroupBarrier();
     if li < 16u {
-        chunk_feat[li] = row_d;
+        chunk_feat[li] = row.f;
+        if with_scores {
+            red_s[li] = row.s;
+        }
     }
     workgroupBarrier();
+    var total = ChunkSums(zero16(), vec4<f32>(0.0));
     if li == 0u {
-        var total_d = zero16();
         for (var r = 0u; r < 16u; r++) {
-            total_d = add16(total_d, chunk_feat[r]);
+            total.f = add16(total.f, chunk_feat[r]);
+            if with_scores {
+                total.s += red_s[r];
+            }
         }
-        write16(32u * c + 16u, total_d);
     }
+    return total;
 }
 
 @compute @workgroup_size(256, 1, 1)
