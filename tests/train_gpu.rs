@@ -119,7 +119,7 @@ fn adam_reference(values: &mut [f64], m: &mut [f64], v: &mut [f64], grads: &[f64
 /// NaN in one job's gradients skips every job's step.
 #[test]
 fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
-    use unilift::gpu::kernel::{read_buffers, storage_from};
+    use unilift::gpu::kernel::{read_buffers, read_f32, storage_from};
     use unilift::train::adam::{Adam, AdamJob};
     let Some(ctx) = common::gpu::context() else { return };
     let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
@@ -147,10 +147,7 @@ fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
         let guard = read_buffers(ctx, encoder, &[(adam.guard(), 4)]).expect("guard readback");
         bytemuck::pod_collect_to_vec::<u8, u32>(&guard[0])[0] != 0
     };
-    let download = |b: &wgpu::Buffer, n: usize| -> Vec<f32> {
-        let encoder = ctx.device.create_command_encoder(&Default::default());
-        bytemuck::pod_collect_to_vec(&read_buffers(ctx, encoder, &[(b, n as u64 * 4)]).expect("readback")[0])
-    };
+    let download = |b: &wgpu::Buffer, n: usize| read_f32(ctx, b, n).expect("readback");
     for step in 1..=3u32 {
         let grads: Vec<Vec<f32>> = lengths.iter().map(|&n| (0..n).map(|_| rng.random_range(-2.0..2.0)).collect()).collect();
         assert!(!run_step(&grads, step), "step {step}: the guard tripped on finite gradients");

@@ -285,9 +285,10 @@ impl Trainer {
         timer.report();
         let partials_len = self.loss.partials_len();
         let mut sources = vec![(&self.loss.partials, (partials_len * 4) as u64), (self.adam.guard(), 4)];
+        let segmentation_at = sources.len();
         sources.extend(segmentation.iter().flat_map(|s| s.sources()));
         let bytes = read_buffers(&self.ctx, encoder, &sources)?;
-        let segmentation = segmentation.map(|s| s.finish(&bytes[2..]));
+        let segmentation = segmentation.map(|s| s.finish(&bytes[segmentation_at..]));
         let loss = LossValues::from_partials(&bytemuck::pod_collect_to_vec::<u8, f32>(&bytes[0]), cam.width * cam.height, self.config.ssim_weight);
         let guard_tripped = bytemuck::pod_collect_to_vec::<u8, u32>(&bytes[1])[0] != 0;
         self.step += 1;
