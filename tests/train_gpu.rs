@@ -115,15 +115,16 @@ fn adam_reference(values: &mut [f64], m: &mut [f64], v: &mut [f64], grads: &[f64
 }
 
 /// The GPU Adam against the f64 reference over three steps, on buffer lengths around the
-/// kernel's workgroup size (every scalar must be updated exactly once); a
-/// NaN in one job's gradients skips every job's step.
+/// kernel's workgroup size and with every remainder mod 4 (whole vec4s, then the scalar tail:
+/// every scalar must be updated exactly once); a NaN in one job's gradients, in a vec4 or in the
+/// tail, skips every job's step.
 #[test]
 fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
     use unilift::gpu::kernel::{read_buffers, read_f32, storage_from};
     use unilift::train::adam::{Adam, AdamJob};
     let Some(ctx) = common::gpu::context() else { return };
     let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
-    let lengths = [1usize, 255, 4096, 4097, 70_001];
+    let lengths = [1usize, 255, 4096, 4097, 4098, 70_001];
     let adam = Adam::new(ctx, 0.9, 0.999, 1e-15);
     let mut want: Vec<[Vec<f64>; 3]> = Vec::new();
     let mut buffers = Vec::new();
@@ -133,7 +134,8 @@ fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
         buffers.push([values.clone(), zeros.clone(), zeros].map(|d| storage_from(ctx, "adam test", &d)));
         want.push([values.iter().map(|&x| x as f64).collect(), vec![0.0; n], vec![0.0; n]]);
     }
-    let lrs = [1e-3f32, 5e-2, 2.5e-3, 1e-4, 1.6e-4];
+    let lrs = [1e-3f32, 5e-2, 2.5e-3, 1e-4, 3e-4, 1.6e-4];
+    assert_eq!(lrs.len(), lengths.len());
     let run_step = |grads: &[Vec<f32>], step: u32| -> bool {
         let grad_buffers: Vec<wgpu::Buffer> = grads.iter().map(|g| storage_from(ctx, "adam test grads", g)).collect();
         let jobs: Vec<AdamJob> = buffers
@@ -164,14 +166,15 @@ fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
             }
         }
     }
-    // One NaN in the last job: nothing moves anywhere.
+    // One NaN, in the tail of the last job or in the last vec4 of the third: nothing moves anywhere.
     let before: Vec<Vec<f32>> = lengths.iter().zip(&buffers).map(|(&n, b)| download(&b[0], n)).collect();
-    let mut grads: Vec<Vec<f32>> = lengths.iter().map(|&n| vec![0.5f32; n]).collect();
-    let last = grads.len() - 1;
-    grads[last][70_000] = f32::NAN;
-    assert!(run_step(&grads, 4), "the guard missed a NaN in the last scalar of the last job");
-    for ((&n, b), old) in lengths.iter().zip(&buffers).zip(&before) {
-        assert_eq!(&download(&b[0], n), old, "length {n}: a guarded step changed values");
+    for (job, at) in [(lengths.len() - 1, 70_000), (2, 4095)] {
+        let mut grads: Vec<Vec<f32>> = lengths.iter().map(|&n| vec![0.5f32; n]).collect();
+        grads[job][at] = f32::NAN;
+        assert!(run_step(&grads, 4), "the guard missed a NaN at scalar {at} of job {job}");
+        for ((&n, b), old) in lengths.iter().zip(&buffers).zip(&before) {
+            assert_eq!(&download(&b[0], n), old, "length {n}: a guarded step changed values");
+        }
     }
 }
 

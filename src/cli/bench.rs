@@ -185,6 +185,12 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     for (n, bits) in [(1_000_000u32, 32u32), (4_000_000, 32), (4_000_000, 10)] {
         println!("| {bits}-bit | {n} | {:.1} |", crate::gpu::sort::bench_sort_bits(&ctx, n, bits));
     }
+    println!();
+    println!("| guarded Adam step | scalars | ms |");
+    println!("|---|---:|---:|");
+    for n in [1_000_000usize, 4_000_000] {
+        println!("| 6 groups, finiteness check then update | {n} | {:.1} |", crate::train::adam::bench_adam(&ctx, n));
+    }
     if let Some(scene) = &args.scene {
         println!();
         println!("| training (RGB loss; C channels blended and back-propagated) | C | iterations | it/s | Gaussians | test PSNR dB |");

@@ -2,7 +2,7 @@
 
 use std::sync::{Arc, Mutex};
 
-use crate::gpu::kernel::{uniform_from, Binding, Kernel};
+use crate::gpu::kernel::{groups_1d, prefix_binding, preprocess, uniform_from, Binding, Kernel};
 use crate::gpu::GpuContext;
 use crate::render::{GpuGaussians, ParamGroup};
 
@@ -16,8 +16,9 @@ pub struct AdamParams {
     pub eps: f32,
     pub bias1: f32,
     pub bias2: f32,
+    /// Elements `first..count` of the bindings are updated.
     pub count: u32,
-    pub _pad: u32,
+    pub first: u32,
 }
 
 /// First and second moments for every parameter group, and the step counter.
@@ -29,10 +30,11 @@ pub struct AdamState {
 
 pub struct Adam {
     ctx: GpuContext,
-    kernel: Arc<Kernel>,
-    check: Arc<Kernel>,
+    /// (check_finite, adam_step) over whole vec4s, then over the last `count % 4` scalars.
+    vec4: [Arc<Kernel>; 2],
+    tail: [Arc<Kernel>; 2],
     guard: wgpu::Buffer,
-    /// One parameter uniform per job of a step, reused from step to step.
+    /// Two parameter uniforms per job of a step (its vec4s, its tail), reused from step to step.
     uniforms: Mutex<Vec<wgpu::Buffer>>,
     pub beta1: f32,
     pub beta2: f32,
@@ -44,10 +46,12 @@ impl Adam {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         let src = include_str!("../../shaders/adam.wgsl");
         let layout = [U, R, W, W, W, W];
-        let kernel = Kernel::get(ctx, "adam", src, "adam_step", &layout);
-        let check = Kernel::get(ctx, "adam", src, "check_finite", &layout);
+        let build = |name: &str, flags: &[&str]| {
+            let source = preprocess(src, flags, &[]);
+            ["check_finite", "adam_step"].map(|entry| Kernel::get(ctx, name, &source, entry, &layout))
+        };
         let guard = crate::gpu::kernel::storage_buffer(ctx, "adam guard", 16);
-        Adam { ctx: ctx.clone(), kernel, check, guard, uniforms: Mutex::new(Vec::new()), beta1, beta2, eps }
+        Adam { ctx: ctx.clone(), vec4: build("adam_vec4", &["VEC4"]), tail: build("adam_tail", &[]), guard, uniforms: Mutex::new(Vec::new()), beta1, beta2, eps }
     }
 
     pub fn new_state(&self, count: usize, extra_channels: usize) -> AdamState {
@@ -59,7 +63,7 @@ impl Adam {
     }
 
     /// Kernel parameters for step `step` (1-based; bias corrections 1 − β^t).
-    fn params_for(&self, lr: f32, step: u32, count: u32) -> AdamParams {
+    fn params_for(&self, lr: f32, step: u32, first: u32, count: u32) -> AdamParams {
         let t = step.max(1) as i32;
         AdamParams {
             lr,
@@ -69,7 +73,7 @@ impl Adam {
             bias1: 1.0 - self.beta1.powi(t),
             bias2: 1.0 - self.beta2.powi(t),
             count,
-            _pad: 0,
+            first,
         }
     }
 
@@ -86,16 +90,32 @@ impl Adam {
     pub fn record_guarded(&self, encoder: &mut wgpu::CommandEncoder, jobs: &[AdamJob<'_>]) {
         encoder.clear_buffer(&self.guard, 0, None);
         let mut params = self.uniforms.lock().unwrap_or_else(|e| e.into_inner());
-        while params.len() < jobs.len() {
+        while params.len() < 2 * jobs.len() {
             params.push(uniform_from(&self.ctx, "adam params", &AdamParams::default()));
         }
-        for (job, p) in jobs.iter().zip(params.iter()) {
-            self.ctx.queue.write_buffer(p, 0, bytemuck::bytes_of(&self.params_for(job.lr, job.step, job.count)));
+        for (job, p) in jobs.iter().zip(params.chunks_exact(2)) {
+            let whole = job.count / 4;
+            self.ctx.queue.write_buffer(&p[0], 0, bytemuck::bytes_of(&self.params_for(job.lr, job.step, 0, whole)));
+            self.ctx.queue.write_buffer(&p[1], 0, bytemuck::bytes_of(&self.params_for(job.lr, job.step, 4 * whole, job.count)));
         }
-        for kernel in [&self.check, &self.kernel] {
-            for (job, p) in jobs.iter().zip(params.iter()) {
-                if job.count > 0 {
-                    kernel.dispatch_1d(&self.ctx, encoder, &[p, job.grads, job.values, job.m, job.v, &self.guard], job.count);
+        for stage in 0..2 {
+            for (job, p) in jobs.iter().zip(params.chunks_exact(2)) {
+                let whole = job.count / 4;
+                if whole > 0 {
+                    // The vec4 view ends at the last whole vec4 (the buffer may end mid-vec4).
+                    let bytes = whole as u64 * 16;
+                    let bindings = [
+                        p[0].as_entire_buffer_binding(),
+                        prefix_binding(job.grads, bytes),
+                        prefix_binding(job.values, bytes),
+                        prefix_binding(job.m, bytes),
+                        prefix_binding(job.v, bytes),
+                        self.guard.as_entire_buffer_binding(),
+                    ];
+                    self.vec4[stage].dispatch_bindings(&self.ctx, encoder, &bindings, groups_1d(whole));
+                }
+                if job.count % 4 > 0 {
+                    self.tail[stage].dispatch(&self.ctx, encoder, &[&p[1], job.grads, job.values, job.m, job.v, &self.guard], [1, 1, 1]);
                 }
             }
         }
@@ -134,6 +154,42 @@ pub struct AdamJob<'a> {
     pub lr: f32,
     /// 1-based step of this buffer's optimiser (bias correction).
     pub step: u32,
+}
+
+/// Median wall time (ms, of 5 after a warm-up) of one guarded Adam step over `scalars` values in
+/// groups shaped like a model's (`bench`).
+pub fn bench_adam(ctx: &GpuContext, scalars: usize) -> f64 {
+    let adam = Adam::new(ctx, 0.9, 0.999, 1e-15);
+    let buffers: Vec<[wgpu::Buffer; 4]> = [0.05f64, 0.05, 0.07, 0.02, 0.05, 0.76]
+        .iter()
+        .map(|share| {
+            let n = ((scalars as f64 * share) as usize).max(1);
+            let grad: Vec<f32> = (0..n).map(|i| ((i % 97) as f32 - 48.0) * 1e-4).collect();
+            [
+                crate::gpu::kernel::storage_from(ctx, "bench adam grads", &grad),
+                crate::gpu::kernel::storage_buffer(ctx, "bench adam values", n as u64 * 4),
+                crate::gpu::kernel::storage_buffer(ctx, "bench adam m", n as u64 * 4),
+                crate::gpu::kernel::storage_buffer(ctx, "bench adam v", n as u64 * 4),
+            ]
+        })
+        .collect();
+    let mut times = Vec::new();
+    for step in 1..=6u32 {
+        let jobs: Vec<AdamJob<'_>> = buffers
+            .iter()
+            .map(|[g, p, m, v]| AdamJob { values: p, grads: g, m, v, count: (g.size() / 4) as u32, lr: 1e-3, step })
+            .collect();
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        adam.record_guarded(&mut encoder, &jobs);
+        let t = std::time::Instant::now();
+        ctx.queue.submit([encoder.finish()]);
+        let _ = ctx.device.poll(wgpu::PollType::wait_indefinitely());
+        if step > 1 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
 }
 
 #[cfg(test)]
