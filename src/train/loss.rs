@@ -98,9 +98,11 @@ impl PhotometricLoss {
             return;
         }
         let n3 = pixels as u64 * 3 * 4;
-        self.maps5 = storage_buffer(&self.ctx, "ssim maps", 5 * n3);
-        self.coef3 = storage_buffer(&self.ctx, "ssim coefficients", 3 * n3);
-        self.maps3 = storage_buffer(&self.ctx, "ssim blurred coefficients", 3 * n3);
+        // The scratch maps: one vec4 per pixel and quantity.
+        let n4 = pixels as u64 * 16;
+        self.maps5 = storage_buffer(&self.ctx, "ssim maps", 5 * n4);
+        self.coef3 = storage_buffer(&self.ctx, "ssim coefficients", 3 * n4);
+        self.maps3 = storage_buffer(&self.ctx, "ssim blurred coefficients", 3 * n4);
         self.grad = storage_buffer(&self.ctx, "image gradient", n3);
         let g = groups_1d(pixels);
         self.partials = storage_buffer(&self.ctx, "loss partials", (g[0] * g[1]) as u64 * 16);
