@@ -2,7 +2,9 @@
 // Reads:  uniforms, means, log_scales, quats, opacity_logits, sh_dc, sh_rest, splats,
 //         grad2d[9N] (from rasterize_backward).
 // Writes: g_means[3N], g_log_scales[3N], g_quats[4N], g_opacity[N], g_sh_dc[3N], g_sh_rest[45N]
-//         (overwritten, zero for culled Gaussians), and densification statistics: grad_accum[N]
+//         of visible Gaussians, and of g_sh_rest only the bands of the active degree (the caller
+//         clears these buffers first, so culled Gaussians and unused bands stay zero without a
+//         store per lane), and densification statistics: grad_accum[N]
 //         += |d loss / d NDC mean|, grad_count[N] += 1 and max_radius[N] for visible Gaussians.
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
 
@@ -52,21 +54,6 @@ fn sh_direction_grad(d: vec3<f32>, degree: u32, w: array<f32, 16>) -> vec3<f32> 
     return g;
 }
 
-fn write_zero(i: u32) {
-    for (var k = 0u; k < 3u; k++) {
-        g_means[3u * i + k] = 0.0;
-        g_log_scales[3u * i + k] = 0.0;
-        g_sh_dc[3u * i + k] = 0.0;
-    }
-    for (var k = 0u; k < 4u; k++) {
-        g_quats[4u * i + k] = 0.0;
-    }
-    for (var k = 0u; k < SH_REST; k++) {
-        g_sh_rest[i * SH_REST + k] = 0.0;
-    }
-    g_opacity[i] = 0.0;
-}
-
 @compute @workgroup_size(256, 1, 1)
 fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = linear_id(gid, nwg);
@@ -75,7 +62,6 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     }
     let radius = splats[i].xy_depth_radius.w;
     if radius <= 0.0 {
-        write_zero(i);
         return;
     }
     let o2 = 9u * i;
@@ -139,19 +125,13 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     for (var k = 0u; k < 3u; k++) {
         g_sh_dc[3u * i + k] = y[0] * v_rgb[k];
     }
-    for (var k = 1u; k < 16u; k++) {
+    for (var k = 1u; k < kmax; k++) {
         let o = i * SH_REST + (k - 1u) * 3u;
-        if k < kmax {
-            let coef = vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]);
-            coef_w[k] = dot(v_rgb, coef);
-            g_sh_rest[o] = y[k] * v_rgb.x;
-            g_sh_rest[o + 1u] = y[k] * v_rgb.y;
-            g_sh_rest[o + 2u] = y[k] * v_rgb.z;
-        } else {
-            g_sh_rest[o] = 0.0;
-            g_sh_rest[o + 1u] = 0.0;
-            g_sh_rest[o + 2u] = 0.0;
-        }
+        let coef = vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]);
+        coef_w[k] = dot(v_rgb, coef);
+        g_sh_rest[o] = y[k] * v_rgb.x;
+        g_sh_rest[o + 1u] = y[k] * v_rgb.y;
+        g_sh_rest[o + 2u] = y[k] * v_rgb.z;
     }
     let v_dir = sh_direction_grad(dir, degree, coef_w);
     var v_p = (v_dir - dir * dot(dir, v_dir)) / view_len;

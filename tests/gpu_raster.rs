@@ -114,6 +114,36 @@ fn check_gradients(seed: u64, channels: usize, feature_geometry: bool) {
     }
 }
 
+/// The backward leaves no gradient of an earlier step behind: into buffers full of a stale value
+/// it writes what it writes into zeroed ones, so Gaussians behind the camera and the SH bands
+/// above the active degree end at exactly zero.
+#[test]
+fn backward_overwrites_stale_gradients_of_culled_gaussians_and_unused_bands() {
+    let Some(ctx) = common::gpu::context() else { return };
+    let scene = random_scene(11, 300, 3, 16, SceneKind::Stress);
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let weights = ImageWeights::random(12, w, h, 16);
+    let v_rgb: Vec<f32> = weights.rgb.iter().map(|&v| v as f32).collect();
+    let v_extra: Vec<f32> = weights.extra.iter().map(|&v| v as f32).collect();
+    // Degree 1 of a degree-3 cloud: bands 2 and 3 are stored but unused.
+    let settings = common::gpu::settings(1, scene.background, false);
+    let run = |stale: f32| common::gpu::gradients_over(ctx, &scene.cloud, &scene.camera, &settings, &v_rgb, &v_extra, stale);
+    let (fresh, stale) = (run(0.0), run(7.0));
+    let n = scene.cloud.len();
+    let culled: Vec<usize> = (0..n)
+        .filter(|&i| fresh.groups.iter().all(|g| { let c = g.len() / n; g[c * i..c * (i + 1)].iter().all(|&v| v == 0.0) }))
+        .collect();
+    assert!(!culled.is_empty() && culled.len() < n, "the stress scene should have some culled Gaussians, has {} of {n}", culled.len());
+    for (k, (a, b)) in fresh.groups.iter().zip(&stale.groups).enumerate() {
+        for (j, (&x, &y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= 1e-4 * (x.abs() + 1e-3), "group {k}, scalar {j}: {y} after stale values, {x} after zeros");
+        }
+    }
+    let rest = &stale.groups[ParamGroup::ShRest as usize];
+    let used = 3 * (sh_coeffs(1) - 1);
+    assert!(rest.chunks_exact(45).all(|g| g[used..].iter().all(|&v| v == 0.0)), "unused SH bands have non-zero gradients");
+}
+
 #[test]
 fn backward_matches_finite_differences_rgb_only() {
     check_gradients(3, 0, false);

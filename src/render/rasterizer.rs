@@ -535,6 +535,11 @@ impl Rasterizer {
             tiles,
         );
         timer.mark(ctx, encoder, "rasterize backward");
+        // project_backward writes only visible Gaussians' gradients and only the SH bands in
+        // use: a memset here is cheaper than its per-lane zero stores.
+        for g in &grads.params[..6] {
+            encoder.clear_buffer(g, 0, None);
+        }
         self.kernels.project_backward.dispatch(
             ctx,
             encoder,

@@ -48,11 +48,21 @@ pub fn gradients_for(ctx: &GpuContext, scene: &super::TestScene, settings: &Rend
 }
 
 /// Forward + backward with the given output gradients; returns parameter gradients (GPU layout).
+/// The gradient buffers start out holding a stale non-zero value, as after an earlier step: the
+/// backward must overwrite all of them, culled Gaussians and unused SH bands included.
 pub fn gradients(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &RenderSettings, v_rgb: &[f32], v_extra: &[f32]) -> FlatParams {
+    gradients_over(ctx, cloud, cam, settings, v_rgb, v_extra, 7.0)
+}
+
+/// [`gradients`] into buffers that hold `stale` in every scalar before the backward.
+pub fn gradients_over(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &RenderSettings, v_rgb: &[f32], v_extra: &[f32], stale: f32) -> FlatParams {
     let model = GpuGaussians::upload(ctx, cloud).expect("upload");
     let mut r = Rasterizer::new(ctx, cloud.extra_channels);
     r.forward(&model, cam, settings).expect("forward");
     let grads = GpuGradients::new(ctx, cloud.len(), cloud.extra_channels);
+    for g in &grads.params {
+        ctx.queue.write_buffer(g, 0, bytemuck::cast_slice(&vec![stale; (g.size() / 4) as usize]));
+    }
     let v_rgb = unilift::gpu::kernel::storage_from(ctx, "v_rgb", v_rgb);
     let v_extra = unilift::gpu::kernel::storage_from(ctx, "v_extra", v_extra);
     let mut encoder = ctx.device.create_command_encoder(&Default::default());
