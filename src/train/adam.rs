@@ -160,24 +160,20 @@ pub struct AdamJob<'a> {
 /// groups shaped like a model's (`bench`).
 pub fn bench_adam(ctx: &GpuContext, scalars: usize) -> f64 {
     let adam = Adam::new(ctx, 0.9, 0.999, 1e-15);
-    let buffers: Vec<[wgpu::Buffer; 4]> = [0.05f64, 0.05, 0.07, 0.02, 0.05, 0.76]
+    let buffers: Vec<(u32, [wgpu::Buffer; 4])> = [0.05f64, 0.05, 0.07, 0.02, 0.05, 0.76]
         .iter()
         .map(|share| {
             let n = ((scalars as f64 * share) as usize).max(1);
             let grad: Vec<f32> = (0..n).map(|i| ((i % 97) as f32 - 48.0) * 1e-4).collect();
-            [
-                crate::gpu::kernel::storage_from(ctx, "bench adam grads", &grad),
-                crate::gpu::kernel::storage_buffer(ctx, "bench adam values", n as u64 * 4),
-                crate::gpu::kernel::storage_buffer(ctx, "bench adam m", n as u64 * 4),
-                crate::gpu::kernel::storage_buffer(ctx, "bench adam v", n as u64 * 4),
-            ]
+            let zeros = || crate::gpu::kernel::storage_buffer(ctx, "bench adam state", n as u64 * 4);
+            (n as u32, [crate::gpu::kernel::storage_from(ctx, "bench adam grads", &grad), zeros(), zeros(), zeros()])
         })
         .collect();
     let mut times = Vec::new();
     for step in 1..=6u32 {
         let jobs: Vec<AdamJob<'_>> = buffers
             .iter()
-            .map(|[g, p, m, v]| AdamJob { values: p, grads: g, m, v, count: (g.size() / 4) as u32, lr: 1e-3, step })
+            .map(|(n, [g, p, m, v])| AdamJob { values: p, grads: g, m, v, count: *n, lr: 1e-3, step })
             .collect();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         adam.record_guarded(&mut encoder, &jobs);
