@@ -14,7 +14,8 @@
 // Layout: 256 threads per workgroup, but 64 in `logits` (a workgroup still covers 256 samples);
 // per-sample kernels use 2-D folded dispatch. Blocking four samples (or clusters) a thread lets
 // each centroid (or sample) read from memory serve four dot products: CPU drivers turn even
-// uniform loads into gathers, so loads bound a one-pair-per-load loop.
+// uniform loads into gathers, so loads bound a one-pair-per-load loop; for the same reason the
+// per-sample and per-cluster vectors are stored as vec4s (one gather per four floats).
 
 struct ContrastParams {
     num_samples: u32,
@@ -34,12 +35,12 @@ const D: u32 = 16u;
 @group(0) @binding(2) var<storage, read> sample_pixels: array<u32>;
 @group(0) @binding(3) var<storage, read> sample_cluster: array<u32>;
 @group(0) @binding(4) var<storage, read> cluster_offsets: array<u32>;
-@group(0) @binding(5) var<storage, read_write> fhat: array<f32>;
-@group(0) @binding(6) var<storage, read_write> centroids: array<f32>;
+@group(0) @binding(5) var<storage, read_write> fhat: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read_write> centroids: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> phi: array<f32>;
 @group(0) @binding(8) var<storage, read_write> sample_sum: array<f32>;
-@group(0) @binding(9) var<storage, read_write> sample_grad: array<f32>;
-@group(0) @binding(10) var<storage, read_write> centroid_grad: array<f32>;
+@group(0) @binding(9) var<storage, read_write> sample_grad: array<vec4<f32>>;
+@group(0) @binding(10) var<storage, read_write> centroid_grad: array<vec4<f32>>;
 //#if FLOAT_ATOMICS
 @group(0) @binding(11) var<storage, read_write> v_extra: array<atomic<f32>>;
 fn add_v_extra(i: u32, v: f32) { atomicAdd(&v_extra[i], v); }
@@ -62,15 +63,6 @@ fn sample_id(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * 256u;
 }
 
-fn load4(buf_base: u32, k: u32) -> vec4<f32> {
-    return vec4<f32>(fhat[buf_base + 4u * k], fhat[buf_base + 4u * k + 1u], fhat[buf_base + 4u * k + 2u], fhat[buf_base + 4u * k + 3u]);
-}
-
-fn centroid4(c: u32, k: u32) -> vec4<f32> {
-    let b = c * D + 4u * k;
-    return vec4<f32>(centroids[b], centroids[b + 1u], centroids[b + 2u], centroids[b + 3u]);
-}
-
 @compute @workgroup_size(256, 1, 1)
 fn normalize(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let s = sample_id(gid, nwg);
@@ -84,8 +76,9 @@ fn normalize(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
         n2 += f * f;
     }
     let inv = 1.0 / (sqrt(n2) + 1e-6);
-    for (var c = 0u; c < D; c++) {
-        fhat[s * D + c] = features[base + c] * inv;
+    for (var q = 0u; q < 4u; q++) {
+        let c = base + 4u * q;
+        fhat[4u * s + q] = vec4<f32>(features[c], features[c + 1u], features[c + 2u], features[c + 3u]) * inv;
     }
 }
 
@@ -107,33 +100,27 @@ fn centroids_and_temperatures(@builtin(workgroup_id) wid: vec3<u32>, @builtin(lo
     }
     let spread_total = sum1(li, 256u, spread);
     if li == 0u {
-        for (var j = 0u; j < 4u; j++) {
-            centroids[k * D + j] = u.a[j];
-            centroids[k * D + 4u + j] = u.b[j];
-            centroids[k * D + 8u + j] = u.c[j];
-            centroids[k * D + 12u + j] = u.d[j];
-        }
+        centroids[4u * k] = u.a;
+        centroids[4u * k + 1u] = u.b;
+        centroids[4u * k + 2u] = u.c;
+        centroids[4u * k + 3u] = u.d;
         phi[k] = clamp(10.0 * spread_total / (n * log(n + 10.0)), 0.5, 1.0);
     }
 }
 
 fn fhat16(s: u32) -> V16 {
-    let b = s * D;
-    return V16(load4(b, 0u), load4(b, 1u), load4(b, 2u), load4(b, 3u));
+    return V16(fhat[4u * s], fhat[4u * s + 1u], fhat[4u * s + 2u], fhat[4u * s + 3u]);
 }
 
 fn centroid16(k: u32) -> V16 {
-    return V16(centroid4(k, 0u), centroid4(k, 1u), centroid4(k, 2u), centroid4(k, 3u));
+    return V16(centroids[4u * k], centroids[4u * k + 1u], centroids[4u * k + 2u], centroids[4u * k + 3u]);
 }
 
 fn store_sample_grad(s: u32, g: V16) {
-    let b = s * D;
-    for (var c = 0u; c < 4u; c++) {
-        sample_grad[b + c] = g.a[c];
-        sample_grad[b + 4u + c] = g.b[c];
-        sample_grad[b + 8u + c] = g.c[c];
-        sample_grad[b + 12u + c] = g.d[c];
-    }
+    sample_grad[4u * s] = g.a;
+    sample_grad[4u * s + 1u] = g.b;
+    sample_grad[4u * s + 2u] = g.c;
+    sample_grad[4u * s + 3u] = g.d;
 }
 
 // Sample s's loss (its draws counted) and gradient w.r.t. fhat, from its Σ_k exp and Σ_k
@@ -191,13 +178,10 @@ fn store_centroid_grad(k: u32, g: V16) {
     if k >= params.num_clusters {
         return;
     }
-    let b = k * D;
-    for (var c = 0u; c < 4u; c++) {
-        centroid_grad[b + c] = g.a[c];
-        centroid_grad[b + 4u + c] = g.b[c];
-        centroid_grad[b + 8u + c] = g.c[c];
-        centroid_grad[b + 12u + c] = g.d[c];
-    }
+    centroid_grad[4u * k] = g.a;
+    centroid_grad[4u * k + 1u] = g.b;
+    centroid_grad[4u * k + 2u] = g.c;
+    centroid_grad[4u * k + 3u] = g.d;
 }
 
 @compute @workgroup_size(256, 1, 1)
@@ -256,9 +240,12 @@ fn scatter(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let inv = 1.0 / (norm + 1e-6);
     // Norm regulariser: the mean over draws of (|F| - 1)^2.
     let reg = params.norm_weight * 2.0 * (norm - 1.0) / (max(norm, 1e-12) * params.total_draws);
-    for (var c = 0u; c < D; c++) {
-        let g_hat = sample_grad[s * D + c] + centroid_grad[k * D + c] / n_k;
-        // Distinct pixels: no other sample adds here (atomic only for the bindings' type).
-        add_v_extra(base + c, draws * (params.loss_weight * g_hat * inv + reg * features[base + c]));
+    for (var q = 0u; q < 4u; q++) {
+        let g_hat = sample_grad[4u * s + q] + centroid_grad[4u * k + q] / n_k;
+        for (var j = 0u; j < 4u; j++) {
+            let c = base + 4u * q + j;
+            // Distinct pixels: no other sample adds here (atomic only for the bindings' type).
+            add_v_extra(c, draws * (params.loss_weight * g_hat[j] * inv + reg * features[c]));
+        }
     }
 }
