@@ -27,7 +27,7 @@ enum Command {
     Train(unilift::cli::train::TrainArgs),
     /// Render a trained model from a scene's cameras to PNG files.
     Render(unilift::cli::render::RenderArgs),
-    /// Time the rasterizer, the sort and training.
+    /// Time the rasterizer, the sort, a guarded Adam step and training.
     Bench(unilift::cli::bench::BenchArgs),
     /// Train every segmentation method on generated scenes, score the test views and write a
     /// Markdown table like the paper's (mIoU, F-score, PQ^scene, LERF mIoU/mBIoU, time, it/s).
