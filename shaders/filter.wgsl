@@ -28,26 +28,24 @@ struct FilterParams {
 const D: u32 = 16u;
 
 @group(0) @binding(0) var<uniform> params: FilterParams;
-@group(0) @binding(1) var<storage, read> features: array<f32>;
+@group(0) @binding(1) var<storage, read> features: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> pixels: array<u32>;
 @group(0) @binding(3) var<storage, read> chunks: array<u32>;
 @group(0) @binding(4) var<storage, read> mask_chunks: array<u32>;
 @group(0) @binding(5) var<storage, read> pixel_mask: array<u32>;
 @group(0) @binding(6) var<storage, read_write> part: array<f32>;
-@group(0) @binding(7) var<storage, read_write> centroids: array<f32>;
+@group(0) @binding(7) var<storage, read_write> centroids: array<vec4<f32>>;
 @group(0) @binding(8) var<storage, read_write> spread: array<f32>;
 @group(0) @binding(9) var<storage, read_write> temps: array<f32>;
 @group(0) @binding(10) var<storage, read_write> w_out: array<f32>;
 @group(0) @binding(11) var<storage, read_write> keep: array<u32>;
 @group(0) @binding(12) var<storage, read_write> kept: array<atomic<u32>>;
 
+// Features and centroids are read as vec4s: one gather per four floats on CPU drivers (channels
+// and offsets are multiples of 16).
 fn load16(b: u32) -> V16 {
-    return V16(
-        vec4<f32>(features[b], features[b + 1u], features[b + 2u], features[b + 3u]),
-        vec4<f32>(features[b + 4u], features[b + 5u], features[b + 6u], features[b + 7u]),
-        vec4<f32>(features[b + 8u], features[b + 9u], features[b + 10u], features[b + 11u]),
-        vec4<f32>(features[b + 12u], features[b + 13u], features[b + 14u], features[b + 15u]),
-    );
+    let q = b / 4u;
+    return V16(features[q], features[q + 1u], features[q + 2u], features[q + 3u]);
 }
 
 // Image pixel p's feature, normalised.
@@ -57,13 +55,7 @@ fn fhat(p: u32) -> V16 {
 }
 
 fn centroid(m: u32) -> V16 {
-    let b = m * D;
-    return V16(
-        vec4<f32>(centroids[b], centroids[b + 1u], centroids[b + 2u], centroids[b + 3u]),
-        vec4<f32>(centroids[b + 4u], centroids[b + 5u], centroids[b + 6u], centroids[b + 7u]),
-        vec4<f32>(centroids[b + 8u], centroids[b + 9u], centroids[b + 10u], centroids[b + 11u]),
-        vec4<f32>(centroids[b + 12u], centroids[b + 13u], centroids[b + 14u], centroids[b + 15u]),
-    );
+    return V16(centroids[4u * m], centroids[4u * m + 1u], centroids[4u * m + 2u], centroids[4u * m + 3u]);
 }
 
 @compute @workgroup_size(256, 1, 1)
@@ -99,12 +91,13 @@ fn mask_centroids(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let n = mask_area(m);
-    for (var d = 0u; d < D; d++) {
-        var s = 0.0;
+    for (var q = 0u; q < 4u; q++) {
+        var s = vec4<f32>(0.0);
         for (var c = mask_chunks[m]; c < mask_chunks[m + 1u]; c++) {
-            s += part[c * D + d];
+            let b = c * D + 4u * q;
+            s += vec4<f32>(part[b], part[b + 1u], part[b + 2u], part[b + 3u]);
         }
-        centroids[m * D + d] = s / n;
+        centroids[4u * m + q] = s / n;
     }
 }
 
