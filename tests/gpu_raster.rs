@@ -134,9 +134,12 @@ fn backward_overwrites_stale_gradients_of_culled_gaussians_and_unused_bands() {
         .filter(|&i| fresh.groups.iter().all(|g| { let c = g.len() / n; g[c * i..c * (i + 1)].iter().all(|&v| v == 0.0) }))
         .collect();
     assert!(!culled.is_empty() && culled.len() < n, "the stress scene should have some culled Gaussians, has {} of {n}", culled.len());
+    // The float atomics of the blending backward sum in a different order from run to run, so
+    // the runs agree to rounding; a stale 7.0 that survives is far outside that.
     for (k, (a, b)) in fresh.groups.iter().zip(&stale.groups).enumerate() {
+        let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         for (j, (&x, &y)) in a.iter().zip(b).enumerate() {
-            assert!((x - y).abs() <= 1e-4 * (x.abs() + 1e-3), "group {k}, scalar {j}: {y} after stale values, {x} after zeros");
+            assert!((x - y).abs() <= 1e-2 * x.abs() + 1e-4 * scale, "group {k}, scalar {j}: {y} after stale values, {x} after zeros");
         }
     }
     let rest = &stale.groups[ParamGroup::ShRest as usize];
