@@ -295,6 +295,24 @@ pub struct StageTimer {
     pub stages: Vec<(&'static str, f64)>,
 }
 
+/// Median wall time (ms) of `runs - 1` submissions, each waited for, after one warm-up run
+/// (pipelines compile lazily). `record(run)` returns the encoder to time; untimed set-up it
+/// submits itself is not counted.
+pub fn median_submit_ms(ctx: &GpuContext, runs: u32, mut record: impl FnMut(u32) -> wgpu::CommandEncoder) -> f64 {
+    let mut times = Vec::new();
+    for run in 0..runs.max(2) {
+        let encoder = record(run);
+        let t = std::time::Instant::now();
+        ctx.queue.submit([encoder.finish()]);
+        let _ = ctx.device.poll(wgpu::PollType::wait_indefinitely());
+        if run > 0 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
 impl StageTimer {
     pub fn from_env() -> StageTimer {
         StageTimer { enabled: std::env::var_os("UNILIFT_PROFILE").is_some(), last: std::time::Instant::now(), stages: Vec::new() }

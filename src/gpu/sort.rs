@@ -211,27 +211,16 @@ pub fn bench_sort_bits(ctx: &GpuContext, n: u32, bits: u32) -> f64 {
     let k = storage_buffer(ctx, "bench sort keys", bytes);
     let v = storage_buffer(ctx, "bench sort values", bytes);
     let mut sorter = RadixSort::new(ctx);
-    let wait = || {
-        ctx.device.poll(wgpu::PollType::wait_indefinitely()).expect("device poll failed");
-    };
-    let mut times = Vec::new();
-    for run in 0..6 {
+    super::kernel::median_submit_ms(ctx, 6, |_| {
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         encoder.copy_buffer_to_buffer(&source_keys, 0, &k, 0, n as u64 * 4);
         encoder.copy_buffer_to_buffer(&source_vals, 0, &v, 0, n as u64 * 4);
         ctx.queue.submit([encoder.finish()]);
-        wait();
+        ctx.device.poll(wgpu::PollType::wait_indefinitely()).expect("device poll failed");
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         sorter.sort(ctx, &mut encoder, &k, &v, n, bits).expect("bench sort");
-        let t = std::time::Instant::now();
-        ctx.queue.submit([encoder.finish()]);
-        wait();
-        if run > 0 {
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    times.sort_by(|a, b| a.total_cmp(b));
-    times[times.len() / 2]
+        encoder
+    })
 }
 
 #[cfg(test)]

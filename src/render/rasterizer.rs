@@ -512,7 +512,12 @@ impl Rasterizer {
         let mut timer = StageTimer::from_env();
         timer.mark(ctx, encoder, "start");
         encoder.clear_buffer(&grads.grad2d, 0, None);
-        encoder.clear_buffer(grads.param(ParamGroup::Extra), 0, None);
+        // The blending backward adds into the extra channels' gradient; project_backward writes
+        // only visible Gaussians' gradients and only the SH bands in use. A memset per buffer is
+        // cheaper than per-lane zero stores.
+        for g in &grads.params {
+            encoder.clear_buffer(g, 0, None);
+        }
         let kernel = if self.last_feature_geometry { &self.kernels.rasterize_backward_geometry } else { &self.kernels.rasterize_backward };
         kernel.dispatch(
             ctx,
@@ -535,11 +540,6 @@ impl Rasterizer {
             tiles,
         );
         timer.mark(ctx, encoder, "rasterize backward");
-        // project_backward writes only visible Gaussians' gradients and only the SH bands in
-        // use: a memset here is cheaper than its per-lane zero stores.
-        for g in &grads.params[..6] {
-            encoder.clear_buffer(g, 0, None);
-        }
         self.kernels.project_backward.dispatch(
             ctx,
             encoder,

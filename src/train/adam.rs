@@ -169,23 +169,15 @@ pub fn bench_adam(ctx: &GpuContext, scalars: usize) -> f64 {
             (n as u32, [crate::gpu::kernel::storage_from(ctx, "bench adam grads", &grad), zeros(), zeros(), zeros()])
         })
         .collect();
-    let mut times = Vec::new();
-    for step in 1..=6u32 {
+    crate::gpu::kernel::median_submit_ms(ctx, 6, |run| {
         let jobs: Vec<AdamJob<'_>> = buffers
             .iter()
-            .map(|(n, [g, p, m, v])| AdamJob { values: p, grads: g, m, v, count: *n, lr: 1e-3, step })
+            .map(|(n, [g, p, m, v])| AdamJob { values: p, grads: g, m, v, count: *n, lr: 1e-3, step: run + 1 })
             .collect();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         adam.record_guarded(&mut encoder, &jobs);
-        let t = std::time::Instant::now();
-        ctx.queue.submit([encoder.finish()]);
-        let _ = ctx.device.poll(wgpu::PollType::wait_indefinitely());
-        if step > 1 {
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+        encoder
+    })
 }
 
 #[cfg(test)]
