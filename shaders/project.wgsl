@@ -1,5 +1,6 @@
 // Projection of every Gaussian into the current camera (EWA splatting, 3DGS conventions).
-// Reads:  uniforms, means[3N], log_scales[3N], quats[4N], opacity_logits[N], sh_dc[3N], sh_rest[45N].
+// Reads:  uniforms, means[3N], log_scales[3N], quats[4N], opacity_logits[N], sh_dc[3N], sh_rest[45N]
+//         (bindings 1-6, declared in gaussian_params.wgsl).
 // Writes: splats[N] (pixel mean, depth, radius, conic, opacity, colour), depth_keys[N] (20-bit
 //         depth key, 0xffffffff when culled), depth_vals[N] (= index), tiles_touched[N], rects[N]
 //         (tiles [x0, y0, x1, y1) the splat is binned into).
@@ -8,12 +9,6 @@
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
 
 @group(0) @binding(0) var<storage, read> u: RenderUniforms;
-@group(0) @binding(1) var<storage, read> means: array<f32>;
-@group(0) @binding(2) var<storage, read> log_scales: array<f32>;
-@group(0) @binding(3) var<storage, read> quats: array<f32>;
-@group(0) @binding(4) var<storage, read> opacity_logits: array<f32>;
-@group(0) @binding(5) var<storage, read> sh_dc: array<f32>;
-@group(0) @binding(6) var<storage, read> sh_rest: array<f32>;
 @group(0) @binding(7) var<storage, read_write> splats: array<Splat2D>;
 @group(0) @binding(8) var<storage, read_write> depth_keys: array<u32>;
 @group(0) @binding(9) var<storage, read_write> depth_vals: array<u32>;
@@ -35,7 +30,7 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     if i >= n {
         return;
     }
-    let p = vec3<f32>(means[3u * i], means[3u * i + 1u], means[3u * i + 2u]);
+    let p = gaussian_mean(i);
     let R = view_rotation(u);
     let t = R * p + vec3<f32>(u.view0.w, u.view1.w, u.view2.w);
     if !(t.z > NEAR) {
@@ -47,8 +42,8 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let xy = vec2<f32>(fx * t.x / t.z + u.focal.z, fy * t.y / t.z + u.focal.w);
 
     // 3-D covariance from scale and rotation.
-    let s = exp(vec3<f32>(log_scales[3u * i], log_scales[3u * i + 1u], log_scales[3u * i + 2u]));
-    let q = vec4<f32>(quats[4u * i], quats[4u * i + 1u], quats[4u * i + 2u], quats[4u * i + 3u]);
+    let s = exp(gaussian_log_scale(i));
+    let q = quats[i];
     let M = quat_to_mat(q) * mat3x3<f32>(vec3<f32>(s.x, 0.0, 0.0), vec3<f32>(0.0, s.y, 0.0), vec3<f32>(0.0, 0.0, s.z));
     let sigma = M * transpose(M);
 
@@ -92,13 +87,7 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     // View-dependent colour.
     let dir = normalize(p - u.center.xyz);
     let y = sh_basis(dir, u.counts.y);
-    var rgb = y[0] * vec3<f32>(sh_dc[3u * i], sh_dc[3u * i + 1u], sh_dc[3u * i + 2u]);
-    let kmax = (u.counts.y + 1u) * (u.counts.y + 1u);
-    for (var k = 1u; k < kmax; k++) {
-        let o = i * SH_REST + (k - 1u) * 3u;
-        rgb += y[k] * vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]);
-    }
-    rgb = max(rgb + 0.5, vec3<f32>(0.0));
+    let rgb = max(sh_colour(y, gaussian_sh_dc(i), gaussian_sh_rest(i, u.counts.y)) + 0.5, vec3<f32>(0.0));
 
     splats[i] = Splat2D(vec4<f32>(xy, t.z, radius), vec4<f32>(conic, opacity), vec4<f32>(rgb, -0.5 * tau));
     // Positive floats order like their bits: the sort key is the bits above NEAR's, less the 8

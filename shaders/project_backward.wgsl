@@ -1,6 +1,6 @@
 // Backward of the projection: from per-Gaussian 2-D gradients to parameter gradients.
 // Reads:  uniforms, means, log_scales, quats, opacity_logits, sh_dc, sh_rest, splats,
-//         grad2d[9N] (from rasterize_backward).
+//         grad2d[9N] (from rasterize_backward; read as vec4s like the parameters).
 // Writes: g_means[3N], g_log_scales[3N], g_quats[4N], g_opacity[N], g_sh_dc[3N], g_sh_rest[45N]
 //         of visible Gaussians, and of g_sh_rest only the bands of the active degree (the caller
 //         clears these buffers first, so culled Gaussians and unused bands stay zero without a
@@ -9,17 +9,12 @@
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
 
 @group(0) @binding(0) var<storage, read> u: RenderUniforms;
-@group(0) @binding(1) var<storage, read> means: array<f32>;
-@group(0) @binding(2) var<storage, read> log_scales: array<f32>;
-@group(0) @binding(3) var<storage, read> quats: array<f32>;
-@group(0) @binding(4) var<storage, read> opacity_logits: array<f32>;
-@group(0) @binding(5) var<storage, read> sh_dc: array<f32>;
-@group(0) @binding(6) var<storage, read> sh_rest: array<f32>;
+// Bindings 1-6 (the parameters) are declared in gaussian_params.wgsl.
 @group(0) @binding(7) var<storage, read> splats: array<Splat2D>;
-@group(0) @binding(8) var<storage, read> grad2d: array<f32>;
+@group(0) @binding(8) var<storage, read> grad2d: array<vec4<f32>>;
 @group(0) @binding(9) var<storage, read_write> g_means: array<f32>;
 @group(0) @binding(10) var<storage, read_write> g_log_scales: array<f32>;
-@group(0) @binding(11) var<storage, read_write> g_quats: array<f32>;
+@group(0) @binding(11) var<storage, read_write> g_quats: array<vec4<f32>>;
 @group(0) @binding(12) var<storage, read_write> g_opacity: array<f32>;
 @group(0) @binding(13) var<storage, read_write> g_sh_dc: array<f32>;
 @group(0) @binding(14) var<storage, read_write> g_sh_rest: array<f32>;
@@ -64,20 +59,27 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     if radius <= 0.0 {
         return;
     }
-    let o2 = 9u * i;
-    let v_xy = vec2<f32>(grad2d[o2], grad2d[o2 + 1u]);
-    let v_conic = vec3<f32>(grad2d[o2 + 2u], grad2d[o2 + 3u], grad2d[o2 + 4u]);
-    let v_opacity = grad2d[o2 + 5u];
-    var v_rgb = vec3<f32>(grad2d[o2 + 6u], grad2d[o2 + 7u], grad2d[o2 + 8u]);
+    // The 9 floats at 9i lie in three vec4s from lane (9i) % 4 = i % 4 on.
+    let o2 = (9u * i) >> 2u;
+    let r2 = i & 3u;
+    let g0 = grad2d[o2];
+    let g1 = grad2d[o2 + 1u];
+    let g2 = grad2d[o2 + 2u];
+    let head = shifted4(g0, g1, r2);
+    let mid = shifted4(g1, g2, r2);
+    let v_xy = head.xy;
+    let v_conic = vec3<f32>(head.zw, mid.x);
+    let v_opacity = mid.y;
+    var v_rgb = vec3<f32>(mid.zw, lane(g2, r2));
 
     // Recompute the forward quantities.
-    let p = vec3<f32>(means[3u * i], means[3u * i + 1u], means[3u * i + 2u]);
+    let p = gaussian_mean(i);
     let R = view_rotation(u);
     let t = R * p + vec3<f32>(u.view0.w, u.view1.w, u.view2.w);
     let fx = u.focal.x; let fy = u.focal.y;
     let W = f32(u.image.x); let H = f32(u.image.y);
-    let s = exp(vec3<f32>(log_scales[3u * i], log_scales[3u * i + 1u], log_scales[3u * i + 2u]));
-    let q = vec4<f32>(quats[4u * i], quats[4u * i + 1u], quats[4u * i + 2u], quats[4u * i + 3u]);
+    let s = exp(gaussian_log_scale(i));
+    let q = quats[i];
     let Rq = quat_to_mat(q);
     let M = Rq * mat3x3<f32>(vec3<f32>(s.x, 0.0, 0.0), vec3<f32>(0.0, s.y, 0.0), vec3<f32>(0.0, 0.0, s.z));
     let sigma = M * transpose(M);
@@ -113,26 +115,37 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     let view_len = length(view_vec);
     let dir = view_vec / view_len;
     let y = sh_basis(dir, degree);
-    var raw = y[0] * vec3<f32>(sh_dc[3u * i], sh_dc[3u * i + 1u], sh_dc[3u * i + 2u]);
-    for (var k = 1u; k < kmax; k++) {
-        let o = i * SH_REST + (k - 1u) * 3u;
-        raw += y[k] * vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]);
-    }
-    raw += 0.5;
+    let dc = gaussian_sh_dc(i);
+    let rest = gaussian_sh_rest(i, degree);
+    let raw = sh_colour(y, dc, rest) + 0.5;
     v_rgb = select(v_rgb, vec3<f32>(0.0), raw < vec3<f32>(0.0));
-    var coef_w: array<f32, 16>;
-    coef_w[0] = dot(v_rgb, vec3<f32>(sh_dc[3u * i], sh_dc[3u * i + 1u], sh_dc[3u * i + 2u]));
     for (var k = 0u; k < 3u; k++) {
         g_sh_dc[3u * i + k] = y[0] * v_rgb[k];
     }
     for (var k = 1u; k < kmax; k++) {
         let o = i * SH_REST + (k - 1u) * 3u;
-        let coef = vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]);
-        coef_w[k] = dot(v_rgb, coef);
         g_sh_rest[o] = y[k] * v_rgb.x;
         g_sh_rest[o + 1u] = y[k] * v_rgb.y;
         g_sh_rest[o + 2u] = y[k] * v_rgb.z;
     }
+    // d loss / d Y_k (zero for the unused bands, whose coefficients are zero here).
+    var coef_w: array<f32, 16>;
+    coef_w[0] = dot(v_rgb, dc);
+    coef_w[1] = dot(v_rgb, rest[0]);
+    coef_w[2] = dot(v_rgb, rest[1]);
+    coef_w[3] = dot(v_rgb, rest[2]);
+    coef_w[4] = dot(v_rgb, rest[3]);
+    coef_w[5] = dot(v_rgb, rest[4]);
+    coef_w[6] = dot(v_rgb, rest[5]);
+    coef_w[7] = dot(v_rgb, rest[6]);
+    coef_w[8] = dot(v_rgb, rest[7]);
+    coef_w[9] = dot(v_rgb, rest[8]);
+    coef_w[10] = dot(v_rgb, rest[9]);
+    coef_w[11] = dot(v_rgb, rest[10]);
+    coef_w[12] = dot(v_rgb, rest[11]);
+    coef_w[13] = dot(v_rgb, rest[12]);
+    coef_w[14] = dot(v_rgb, rest[13]);
+    coef_w[15] = dot(v_rgb, rest[14]);
     let v_dir = sh_direction_grad(dir, degree, coef_w);
     var v_p = (v_dir - dir * dot(dir, v_dir)) / view_len;
 
@@ -174,9 +187,7 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
         -2.0 * z * g00 - w * g01 + x * g02 + w * g10 - 2.0 * z * g11 + yq * g12 + x * g20 + yq * g21,
     );
     let v_q = (v_n - n * dot(n, v_n)) / max(length(q), 1e-12);
-    for (var k = 0u; k < 4u; k++) {
-        g_quats[4u * i + k] = v_q[k];
-    }
+    g_quats[i] = v_q;
 
     // Densification statistics (gradient w.r.t. the NDC mean, as 3DGS thresholds it).
     grad_accum[i] += length(vec2<f32>(v_xy.x * 0.5 * W, v_xy.y * 0.5 * H));

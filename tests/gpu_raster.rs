@@ -26,8 +26,11 @@ fn max_err(gpu: &[f32], reference: &[f64], skip: &dyn Fn(usize) -> bool) -> (f64
 #[test]
 fn forward_matches_reference_on_stress_scenes() {
     let Some(ctx) = common::gpu::context() else { return };
-    for (seed, n, c) in [(7u64, 300usize, 16usize), (11, 200, 0), (23, 400, 16)] {
-        let scene = random_scene(seed, n, 3, c, SceneKind::Stress);
+    // Counts of every residue mod 4 and every active degree of a degree-3 cloud: the projection
+    // picks each Gaussian's floats out of whole vec4s, which depends on both.
+    for (seed, n, c, degree) in [(7u64, 300usize, 16usize, 3u32), (11, 200, 0, 3), (23, 400, 16, 3), (29, 301, 0, 2), (31, 303, 4, 1), (37, 201, 0, 0)] {
+        let mut scene = random_scene(seed, n, 3, c, SceneKind::Stress);
+        scene.active_sh_degree = degree;
         let cloud64 = CloudF64::new(&scene.cloud);
         let reference = render_f64(&cloud64, &scene.camera, scene.active_sh_degree, scene.background);
         let fragile = fragile_pixels(&cloud64, &scene.camera, scene.active_sh_degree, 1e-4, 1e-3);

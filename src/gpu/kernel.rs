@@ -183,21 +183,25 @@ pub fn prefix_binding(buffer: &wgpu::Buffer, bytes: u64) -> wgpu::BufferBinding<
 pub const STORAGE: wgpu::BufferUsages =
     wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
 
-/// A zeroed storage buffer of at least 4 bytes (zero-sized bindings are invalid).
-pub fn storage_buffer(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
-    ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size: bytes.max(16).next_multiple_of(4),
-        usage: STORAGE,
-        mapped_at_creation: false,
-    })
+/// The size of a storage buffer holding `bytes` bytes: whole vec4s, plus one. Kernels may then
+/// read any data as an array of vec4 (one load instead of four per lane on CPU drivers, see
+/// shaders/gaussian_params.wgsl), including the vec4 after the one holding the last float.
+pub fn storage_size(bytes: u64) -> u64 {
+    bytes.next_multiple_of(16) + 16
 }
 
+/// A zeroed storage buffer for `bytes` bytes (sized by `storage_size`, so never empty).
+pub fn storage_buffer(ctx: &GpuContext, label: &str, bytes: u64) -> wgpu::Buffer {
+    ctx.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: storage_size(bytes), usage: STORAGE, mapped_at_creation: false })
+}
+
+/// A storage buffer holding `data`, zero-padded to `storage_size`.
 pub fn storage_from<T: bytemuck::Pod>(ctx: &GpuContext, label: &str, data: &[T]) -> wgpu::Buffer {
-    if data.is_empty() {
-        return storage_buffer(ctx, label, 16);
-    }
-    ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: bytemuck::cast_slice(data), usage: STORAGE })
+    let bytes: &[u8] = bytemuck::cast_slice(data);
+    let mut contents = Vec::with_capacity(storage_size(bytes.len() as u64) as usize);
+    contents.extend_from_slice(bytes);
+    contents.resize(storage_size(bytes.len() as u64) as usize, 0);
+    ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: &contents, usage: STORAGE })
 }
 
 pub fn uniform_from<T: bytemuck::Pod>(ctx: &GpuContext, label: &str, value: &T) -> wgpu::Buffer {

@@ -1,7 +1,7 @@
 //! The Gaussian model on the GPU: one storage buffer per parameter group (structure of arrays,
 //! so no single binding outgrows the 128 MiB limit long before the model does).
 
-use crate::gpu::kernel::{read_buffers, storage_buffer, storage_from};
+use crate::gpu::kernel::{read_buffers, storage_buffer, storage_from, storage_size};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::gaussians::sh_coeffs;
 use crate::model::GaussianCloud;
@@ -148,7 +148,7 @@ impl GpuGaussians {
         let max = ctx.max_binding_bytes();
         for (group, data) in ParamGroup::ALL.iter().zip(&flat.groups) {
             let bytes = (data.len() * 4) as u64;
-            if bytes > max {
+            if storage_size(bytes) > max {
                 return Err(GpuError::Limit(format!(
                     "{} Gaussians need {bytes} bytes for {group:?}, above this GPU's {max}-byte storage binding limit",
                     flat.count

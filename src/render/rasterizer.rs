@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use super::gaussians_gpu::{GpuGaussians, ParamGroup};
-use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, storage_from, uniform_from, Binding, Kernel, StageTimer};
+use crate::gpu::kernel::{groups_1d, preprocess, read_buffers, storage_buffer, storage_from, storage_size, uniform_from, Binding, Kernel, StageTimer};
 use crate::gpu::scan::PrefixSum;
 use crate::gpu::sort::RadixSort;
 use crate::gpu::{GpuContext, GpuError};
@@ -151,13 +151,14 @@ impl Scratch {
             return Ok(());
         }
         let max = ctx.max_binding_bytes();
-        if bytes > max {
+        if storage_size(bytes) > max {
             return Err(GpuError::Limit(format!(
                 "{} needs {bytes} bytes, above this GPU's {max}-byte storage binding limit (fewer Gaussians or a smaller image)",
                 self.label
             )));
         }
-        let grown = (bytes + bytes / 2).min(max).next_multiple_of(16);
+        // storage_size pads by up to 32 bytes, and the whole buffer is bound.
+        let grown = (bytes + bytes / 2).min(max - 32).max(bytes);
         self.buffer = storage_buffer(ctx, self.label, grown);
         Ok(())
     }
@@ -185,6 +186,12 @@ fn with_common(src: &str) -> String {
 }
 
 const TILE_LAYOUT: &str = include_str!("../../shaders/tile_layout.wgsl");
+const GAUSSIAN_PARAMS: &str = include_str!("../../shaders/gaussian_params.wgsl");
+
+/// The projection kernels share the parameter bindings and their vec4 loads.
+fn with_gaussian_params(src: &str) -> String {
+    format!("{COMMON}\n{GAUSSIAN_PARAMS}\n{src}")
+}
 
 /// The tile rasterizers also share their pixel layout and batch culling.
 fn with_tile_layout(src: &str) -> String {
@@ -208,7 +215,7 @@ impl Kernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         // The camera block (`RenderUniforms`) is read as storage: see shaders/common.wgsl.
         let cam = R;
-        let project_src = with_common(include_str!("../../shaders/project.wgsl"));
+        let project_src = with_gaussian_params(include_str!("../../shaders/project.wgsl"));
         let tiles_src = with_common(include_str!("../../shaders/tiles.wgsl"));
         // Kernel names carry every template value (the cache is keyed by name).
         let sg = ctx.caps.fixed_subgroup_size;
@@ -231,7 +238,7 @@ impl Kernels {
         let geometry_flags: Vec<&str> = flags.iter().copied().chain(["FEATURE_GEOMETRY"]).collect();
         let bwd_geometry_src = preprocess(&bwd_template, &geometry_flags, &values);
         let bwd_bindings = [cam, R, R, R, R, R, R, R, R, R, R, W, W];
-        let pbwd_src = with_common(include_str!("../../shaders/project_backward.wgsl"));
+        let pbwd_src = with_gaussian_params(include_str!("../../shaders/project_backward.wgsl"));
         let tiles_bindings = [U, R, R, R, W, W, W, W];
         Kernels {
             project: Kernel::get(ctx, "project", &project_src, "project", &[cam, R, R, R, R, R, R, W, W, W, W, W]),

@@ -1,0 +1,122 @@
+// Per-Gaussian parameters as the projection kernels read them (not a kernel itself; prepended
+// after common.wgsl to project.wgsl and project_backward.wgsl, which share bindings 1-6).
+// Reads:  means[3N], log_scales[3N], quats[4N], opacity_logits[N], sh_dc[3N], sh_rest[45N], all
+//         bound as arrays of vec4 (buffers are padded to whole vec4s plus one, see
+//         gpu::kernel::storage_buffer). Writes nothing.
+// Why vec4: CPU drivers gather one float per lane for each storage load whose address differs
+// between lanes, so a Gaussian's 3 floats cost 2 loads (the two vec4s they lie in) instead of 3,
+// and its 45 SH coefficients 12 instead of 45. The floats are then picked out by lane
+// arithmetic: `lane` / `shifted4` below.
+
+@group(0) @binding(1) var<storage, read> means: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> log_scales: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> quats: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> opacity_logits: array<f32>;
+@group(0) @binding(5) var<storage, read> sh_dc: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read> sh_rest: array<vec4<f32>>;
+
+// Component r (< 4) of v, by selects (a dynamic component index spills to memory on CPU drivers).
+fn lane(v: vec4<f32>, r: u32) -> f32 {
+    return select(select(v.x, v.y, r == 1u), select(v.z, v.w, r == 3u), r >= 2u);
+}
+
+// Floats r .. r + 3 of the eight floats (a, b), r < 4.
+fn shifted4(a: vec4<f32>, b: vec4<f32>, r: u32) -> vec4<f32> {
+    return select(
+        select(a, vec4<f32>(a.yzw, b.x), r == 1u),
+        select(vec4<f32>(a.zw, b.xy), vec4<f32>(a.w, b.xyz), r == 3u),
+        r >= 2u,
+    );
+}
+
+// The three floats of Gaussian i in a 3-per-Gaussian group (they start at float 3i).
+fn triple(a: vec4<f32>, b: vec4<f32>, i: u32) -> vec3<f32> {
+    return shifted4(a, b, (3u * i) & 3u).xyz;
+}
+
+fn gaussian_mean(i: u32) -> vec3<f32> {
+    let v = (3u * i) >> 2u;
+    return triple(means[v], means[v + 1u], i);
+}
+
+fn gaussian_log_scale(i: u32) -> vec3<f32> {
+    let v = (3u * i) >> 2u;
+    return triple(log_scales[v], log_scales[v + 1u], i);
+}
+
+fn gaussian_sh_dc(i: u32) -> vec3<f32> {
+    let v = (3u * i) >> 2u;
+    return triple(sh_dc[v], sh_dc[v + 1u], i);
+}
+
+// The SH coefficients of bands 1..degree of Gaussian i: coefficient k (1 ≤ k < 16) is
+// coefs[k - 1] (rgb), and those of bands above `degree` are zero (never loaded).
+fn gaussian_sh_rest(i: u32, degree: u32) -> array<vec3<f32>, 15> {
+    var coefs: array<vec3<f32>, 15>;
+    if degree == 0u {
+        return coefs;
+    }
+    // The 45 floats start at lane r of vec4 v; s_j below holds floats 4j .. 4j + 3.
+    let v = (SH_REST * i) >> 2u;
+    let r = (SH_REST * i) & 3u;
+    let w0 = sh_rest[v];
+    let w1 = sh_rest[v + 1u];
+    let w2 = sh_rest[v + 2u];
+    let s0 = shifted4(w0, w1, r);
+    let s1 = shifted4(w1, w2, r);
+    // Band 1: floats 0..8.
+    coefs[0] = s0.xyz;
+    coefs[1] = vec3<f32>(s0.w, s1.xy);
+    if degree == 1u {
+        coefs[2] = vec3<f32>(s1.zw, lane(w2, r));
+        return coefs;
+    }
+    // Band 2: floats 9..23.
+    let w3 = sh_rest[v + 3u];
+    let w4 = sh_rest[v + 4u];
+    let w5 = sh_rest[v + 5u];
+    let w6 = sh_rest[v + 6u];
+    let s2 = shifted4(w2, w3, r);
+    let s3 = shifted4(w3, w4, r);
+    let s4 = shifted4(w4, w5, r);
+    let s5 = shifted4(w5, w6, r);
+    coefs[2] = vec3<f32>(s1.zw, s2.x);
+    coefs[3] = s2.yzw;
+    coefs[4] = s3.xyz;
+    coefs[5] = vec3<f32>(s3.w, s4.xy);
+    coefs[6] = vec3<f32>(s4.zw, s5.x);
+    coefs[7] = s5.yzw;
+    if degree == 2u {
+        return coefs;
+    }
+    // Band 3: floats 24..44.
+    let w7 = sh_rest[v + 7u];
+    let w8 = sh_rest[v + 8u];
+    let w9 = sh_rest[v + 9u];
+    let w10 = sh_rest[v + 10u];
+    let w11 = sh_rest[v + 11u];
+    let s6 = shifted4(w6, w7, r);
+    let s7 = shifted4(w7, w8, r);
+    let s8 = shifted4(w8, w9, r);
+    let s9 = shifted4(w9, w10, r);
+    let s10 = shifted4(w10, w11, r);
+    coefs[8] = s6.xyz;
+    coefs[9] = vec3<f32>(s6.w, s7.xy);
+    coefs[10] = vec3<f32>(s7.zw, s8.x);
+    coefs[11] = s8.yzw;
+    coefs[12] = s9.xyz;
+    coefs[13] = vec3<f32>(s9.w, s10.xy);
+    coefs[14] = vec3<f32>(s10.zw, lane(w11, r));
+    return coefs;
+}
+
+// Σ_k Y_k c_k over all 16 coefficients (those of unused bands are zero in both), with constant
+// indices so that no private array is indexed per lane.
+fn sh_colour(y: array<f32, 16>, dc: vec3<f32>, rest: array<vec3<f32>, 15>) -> vec3<f32> {
+    var rgb = y[0] * dc;
+    rgb += y[1] * rest[0] + y[2] * rest[1] + y[3] * rest[2];
+    rgb += y[4] * rest[3] + y[5] * rest[4] + y[6] * rest[5] + y[7] * rest[6] + y[8] * rest[7];
+    rgb += y[9] * rest[8] + y[10] * rest[9] + y[11] * rest[10] + y[12] * rest[11];
+    rgb += y[13] * rest[12] + y[14] * rest[13] + y[15] * rest[14];
+    return rgb;
+}
