@@ -5,7 +5,7 @@
 // order the Rust side passes them.
 //
 // count   (flag COUNT), G workgroups of 256 threads:
-//           reads  src_keys[n] (workgroup g: keys [g*chunk, min((g+1)*chunk, n)) )
+//           reads  src_keys[n] as vec4s (workgroup g: keys [g*chunk, min((g+1)*chunk, n)) )
 //           writes hist[digit * G + g] = number of keys of that digit in the chunk (16 * G).
 //           Per-thread packed 16-bit counters (two vec4<u32> = 16 digits), then a raking
 //           reduction in workgroup memory (chunk < 65536 keeps the 16-bit fields exact).
@@ -15,7 +15,7 @@
 //           Each thread scans a contiguous segment serially; segment sums are scanned in
 //           workgroup memory (Hillis-Steele).
 // scatter (flag SCATTER), G workgroups of 256 threads:
-//           reads  src_keys[n], src_vals[n], hist[16 * G] (scanned)
+//           reads  src_keys[n], src_vals[n] as vec4s, hist[16 * G] (scanned)
 //           writes dst_keys[n], dst_vals[n] (every key to its stable rank for this digit).
 //           A workgroup walks its chunk in order in blocks of BLOCK = 2048 keys; the thread in
 //           slot t owns the 8 consecutive keys t*8 .. t*8+7 of a block. Ranks inside a block come from an
@@ -90,9 +90,20 @@ fn row(w: u32, r: u32) -> u32 {
     return w * ROWS + r + (r >> 3u);
 }
 
+// Keys and values are read as vec4s (CPU drivers gather one word per lane and load, so this is
+// a quarter of the loads); the caller binds whole vec4s (n rounded up to 4) and chunk starts are
+// multiples of 4. Writes stay scalar: they scatter.
+
 //#if COUNT
-@group(0) @binding(1) var<storage, read> src_keys: array<u32>;
+@group(0) @binding(1) var<storage, read> src_keys: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read_write> hist: array<u32>;
+
+// Counts key k in the packed counters when `valid`.
+fn count_key(lo: ptr<function, vec4<u32>>, hi: ptr<function, vec4<u32>>, k: u32, valid: bool) {
+    let d = digit(k);
+    *lo += select(vec4<u32>(0u), inc(d), valid);
+    *hi += select(vec4<u32>(0u), inc(d - 8u), valid);
+}
 
 var<workgroup> red: array<u32, 2304>; // 8 * ROWS
 var<workgroup> seg: array<u32, WG>;   // [w * 32 + q]: sum of rows q*8 .. q*8+7 of word w
@@ -104,10 +115,12 @@ fn count(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid: 
     let end = min(start + P.chunk, P.n);
     var lo = vec4<u32>(0u);
     var hi = vec4<u32>(0u);
-    for (var i = start + lid; i < end; i += WG) {
-        let d = digit(src_keys[i]);
-        lo += inc(d);
-        hi += inc(d - 8u);
+    for (var v = start / 4u + lid; 4u * v < end; v += WG) {
+        let k = src_keys[v];
+        count_key(&lo, &hi, k.x, true);
+        count_key(&lo, &hi, k.y, 4u * v + 1u < end);
+        count_key(&lo, &hi, k.z, 4u * v + 2u < end);
+        count_key(&lo, &hi, k.w, 4u * v + 3u < end);
     }
     for (var w = 0u; w < 4u; w++) {
         red[row(w, lid)] = lo[w];
@@ -169,8 +182,8 @@ fn scan(@builtin(local_invocation_index) lid: u32) {
 //#endif
 
 //#if SCATTER
-@group(0) @binding(1) var<storage, read> src_keys: array<u32>;
-@group(0) @binding(2) var<storage, read> src_vals: array<u32>;
+@group(0) @binding(1) var<storage, read> src_keys: array<vec4<u32>>;
+@group(0) @binding(2) var<storage, read> src_vals: array<vec4<u32>>;
 @group(0) @binding(3) var<storage, read> hist: array<u32>;
 @group(0) @binding(4) var<storage, read_write> dst_keys: array<u32>;
 @group(0) @binding(5) var<storage, read_write> dst_vals: array<u32>;
@@ -217,14 +230,22 @@ fn scatter(@builtin(local_invocation_index) lid: u32, @builtin(workgroup_id) wid
         var info: array<u32, K>;
         var lo = vec4<u32>(0u);
         var hi = vec4<u32>(0u);
+        // This thread's 8 keys are two whole vec4s; past n the indices are clamped (and unused).
+        let last = (P.n - 1u) / 4u;
+        let v0 = min((base + slot * K) / 4u, last);
+        let v1 = min(v0 + 1u, last);
+        let keys_lo = src_keys[v0];
+        let keys_hi = src_keys[v1];
+        let vals_lo = src_vals[v0];
+        let vals_hi = src_vals[v1];
         for (var j = 0u; j < K; j++) {
             let i = slot * K + j;
             info[j] = INVALID;
             if i < count {
-                let k = src_keys[base + i];
+                let k = select(keys_hi[j & 3u], keys_lo[j & 3u], j < 4u);
                 let d = digit(k);
                 keys[j] = k;
-                vals[j] = src_vals[base + i];
+                vals[j] = select(vals_hi[j & 3u], vals_lo[j & 3u], j < 4u);
                 info[j] = (d << 16u) | field(lo, hi, d);
                 lo += inc(d);
                 hi += inc(d - 8u);

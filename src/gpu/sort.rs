@@ -129,9 +129,14 @@ impl RadixSort {
                  over this device's storage binding limit of {max} bytes"
             )));
         }
+        // The kernels read whole vec4s (see shaders/sort.wgsl); `storage_buffer` sizes allow that.
+        let bound = bytes.next_multiple_of(16);
         for (name, buffer) in [("keys", keys), ("values", values)] {
-            if buffer.size() < bytes {
-                return Err(GpuError::Limit(format!("radix sort of {n} pairs: the {name} buffer holds only {} bytes", buffer.size())));
+            if buffer.size() < bound {
+                return Err(GpuError::Limit(format!(
+                    "radix sort of {n} pairs: the {name} buffer holds only {} bytes, it needs {bound} (whole 16-byte words)",
+                    buffer.size()
+                )));
             }
         }
         if (n as u64) > self.capacity {
@@ -147,10 +152,10 @@ impl RadixSort {
             self.hist_entries = entries;
         }
 
-        let keys_b = prefix_binding(keys, bytes);
-        let vals_b = prefix_binding(values, bytes);
-        let tk_b = prefix_binding(&self.tmp_keys, bytes);
-        let tv_b = prefix_binding(&self.tmp_vals, bytes);
+        let keys_b = prefix_binding(keys, bound);
+        let vals_b = prefix_binding(values, bound);
+        let tk_b = prefix_binding(&self.tmp_keys, bound);
+        let tv_b = prefix_binding(&self.tmp_vals, bound);
         let hist_b = self.hist.as_entire_buffer_binding();
         let passes = bits.div_ceil(4);
         for pass in 0..passes {
@@ -243,8 +248,10 @@ mod tests {
         let values: Vec<u32> = (0..n as u32).collect();
         let make = |label: &str, data: &[u32]| {
             use wgpu::util::DeviceExt;
-            let contents: &[u8] = if data.is_empty() { &[0; 16] } else { bytemuck::cast_slice(data) };
-            ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
+            // Exactly the whole 16-byte words the sort needs, so a read past them would show.
+            let mut contents: Vec<u8> = bytemuck::cast_slice(data).to_vec();
+            contents.resize(contents.len().max(1).next_multiple_of(16), 0);
+            ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: &contents, usage })
         };
         let kb = make("test keys", keys);
         let vb = make("test values", &values);
@@ -365,7 +372,8 @@ mod tests {
         assert_eq!(read_u32(ctx, &vb_buf, 9000).unwrap(), wvb);
 
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        let err = sorter.sort(ctx, &mut encoder, &ka_buf, &va_buf, 3001, 32).unwrap_err();
+        // 3000 keys fill 12 000 bytes, padded to 12 016 (`storage_size`); 3005 need 12 032.
+        let err = sorter.sort(ctx, &mut encoder, &ka_buf, &va_buf, 3005, 32).unwrap_err();
         assert!(err.to_string().contains("holds only"), "{err}");
         let huge = (ctx.max_binding_bytes() / 4 + 1).min(u32::MAX as u64) as u32;
         if (huge as u64) * 4 > ctx.max_binding_bytes() {
