@@ -3,7 +3,11 @@
 // Built twice: with VEC4 every element is four scalars (the group's whole vec4s; CPU drivers
 // load a lane's four contiguous floats at once instead of gathering one float per lane, about
 // twice as fast on lavapipe), without it one scalar (the group's last count % 4 scalars).
-// Elements first..count of the bindings are updated.
+// Elements first..count of the bindings are updated; or, for a row-prefix job (row_vec4s > 0,
+// VEC4 only), elements e < count stand for vec4 e % row_vec4s of the row e / row_vec4s of
+// row_floats floats (rows start mid-vec4): the SH bands of the active degree, a prefix of each
+// Gaussian's 45 coefficients. The vec4s around a prefix hold floats of unused bands, whose
+// gradients and moments are zero, so the step leaves them exactly as they are.
 // Entry points:
 //  check_finite: reads grads[n]; sets guard[0] = 1 if any is NaN or ±inf. Runs over every
 //                group's gradient before any adam_step of the iteration.
@@ -23,6 +27,11 @@ struct AdamParams {
     // elements [first, count) of the bindings
     count: u32,
     first: u32,
+    // row-prefix jobs: floats per row, vec4s of each row (0 = a contiguous job)
+    row_floats: u32,
+    row_vec4s: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 //#if VEC4
@@ -44,10 +53,23 @@ fn non_finite(x: Elem) -> bool {
 @group(0) @binding(4) var<storage, read_write> v: array<Elem>;
 @group(0) @binding(5) var<storage, read_write> guard: array<atomic<u32>>;
 
+// The binding index of this thread's element, or 0xffffffff past the job.
+fn element(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    let e = params.first + gid.x + gid.y * nwg.x * 256u;
+    if e >= params.count {
+        return 0xffffffffu;
+    }
+    if params.row_vec4s == 0u {
+        return e;
+    }
+    let row = e / params.row_vec4s;
+    return (row * params.row_floats) / 4u + e % params.row_vec4s;
+}
+
 @compute @workgroup_size(256, 1, 1)
 fn check_finite(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = params.first + gid.x + gid.y * nwg.x * 256u;
-    if i >= params.count {
+    let i = element(gid, nwg);
+    if i == 0xffffffffu {
         return;
     }
     // Exponent bits all set: NaN or infinity (WGSL has no isnan, and fast-math may fold x != x).
@@ -58,8 +80,8 @@ fn check_finite(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
 
 @compute @workgroup_size(256, 1, 1)
 fn adam_step(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = params.first + gid.x + gid.y * nwg.x * 256u;
-    if i >= params.count || atomicLoad(&guard[0]) != 0u {
+    let i = element(gid, nwg);
+    if i == 0xffffffffu || atomicLoad(&guard[0]) != 0u {
         return;
     }
     let g = grads[i];

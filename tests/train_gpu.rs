@@ -142,7 +142,7 @@ fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
             .iter()
             .zip(&grad_buffers)
             .zip(lrs.iter().zip(grads))
-            .map(|((b, g), (&lr, host))| AdamJob { values: &b[0], grads: g, m: &b[1], v: &b[2], count: host.len() as u32, lr, step })
+            .map(|((b, g), (&lr, host))| AdamJob { values: &b[0], grads: g, m: &b[1], v: &b[2], count: host.len() as u32, lr, step, rows: None })
             .collect();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         adam.record_guarded(&mut encoder, &jobs);
@@ -175,6 +175,49 @@ fn adam_steps_match_the_reference_and_a_nan_skips_all_jobs() {
         for ((&n, b), old) in lengths.iter().zip(&buffers).zip(&before) {
             assert_eq!(&download(&b[0], n), old, "length {n}: a guarded step changed values");
         }
+    }
+}
+
+/// Stepping only the active SH bands (a prefix of each 45-float row, rows starting at every lane
+/// of a vec4) gives exactly what stepping the whole buffer gives when the other bands have no
+/// gradient, as bands above the active degree never have; a NaN in a prefix still trips the guard.
+#[test]
+fn adam_row_prefix_jobs_match_whole_buffer_steps() {
+    use unilift::gpu::kernel::{read_buffers, read_f32, storage_from};
+    use unilift::train::adam::{Adam, AdamJob, RowPrefix};
+    let Some(ctx) = common::gpu::context() else { return };
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(8);
+    let adam = Adam::new(ctx, 0.9, 0.999, 1e-15);
+    let (rows, width) = (1001usize, 45usize);
+    for active in [9usize, 24] {
+        let prefix = RowPrefix::of(width as u32, active as u32).expect("a prefix job");
+        let values: Vec<f32> = (0..rows * width).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let zeros = vec![0f32; rows * width];
+        let whole = [&values, &zeros, &zeros].map(|d| storage_from(ctx, "adam whole", d));
+        let rowed = [&values, &zeros, &zeros].map(|d| storage_from(ctx, "adam rows", d));
+        let run = |b: &[wgpu::Buffer; 3], grads: &wgpu::Buffer, rows_of: Option<RowPrefix>, step: u32| -> bool {
+            let job = AdamJob { values: &b[0], grads, m: &b[1], v: &b[2], count: (rows * width) as u32, lr: 1e-2, step, rows: rows_of };
+            let mut encoder = ctx.device.create_command_encoder(&Default::default());
+            adam.record_guarded(&mut encoder, &[job]);
+            let guard = read_buffers(ctx, encoder, &[(adam.guard(), 4)]).expect("guard readback");
+            bytemuck::pod_collect_to_vec::<u8, u32>(&guard[0])[0] != 0
+        };
+        for step in 1..=3u32 {
+            let grads: Vec<f32> = (0..rows * width).map(|i| if i % width < active { rng.random_range(-2.0..2.0) } else { 0.0 }).collect();
+            let g = storage_from(ctx, "adam grads", &grads);
+            assert!(!run(&whole, &g, None, step) && !run(&rowed, &g, Some(prefix), step), "the guard tripped on finite gradients");
+            for k in 0..3 {
+                let (a, b) = (read_f32(ctx, &whole[k], rows * width).unwrap(), read_f32(ctx, &rowed[k], rows * width).unwrap());
+                let differ = a.iter().zip(&b).position(|(x, y)| x.to_bits() != y.to_bits());
+                assert!(differ.is_none(), "{active} active floats, step {step}, buffer {k}: float {differ:?} differs");
+            }
+        }
+        let moved = read_f32(ctx, &rowed[0], rows * width).unwrap();
+        assert!(moved.iter().zip(&values).enumerate().all(|(i, (a, b))| (a != b) == (i % width < active)), "exactly the active floats move");
+        let mut grads = vec![0f32; rows * width];
+        grads[(rows - 1) * width + active - 1] = f32::NAN;
+        assert!(run(&rowed, &storage_from(ctx, "adam nan", &grads), Some(prefix), 4), "the guard missed a NaN in the last row's prefix");
+        assert_eq!(read_f32(ctx, &rowed[0], rows * width).unwrap(), moved, "a guarded step changed values");
     }
 }
 

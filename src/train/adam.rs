@@ -19,6 +19,34 @@ pub struct AdamParams {
     /// Elements `first..count` of the bindings are updated.
     pub count: u32,
     pub first: u32,
+    /// Row-prefix jobs ([`RowPrefix`]): floats per row and vec4s per row (0: contiguous).
+    pub row_floats: u32,
+    pub row_vec4s: u32,
+    pub _pad: [u32; 2],
+}
+
+/// Only the first `active` floats of each `row_floats`-float row take part in a job: the SH
+/// bands of the active degree among a Gaussian's 45 coefficients. The rest of each row must have
+/// zero gradients and moments (bands above the active degree never had a gradient), which
+/// Adam leaves exactly as they are, so the row's vec4s around the prefix may be stepped too.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RowPrefix {
+    pub row_floats: u32,
+    pub active: u32,
+}
+
+impl RowPrefix {
+    /// The vec4s a prefix touches, whatever lane of a vec4 its row starts at.
+    pub fn vec4s_per_row(self) -> u32 {
+        (self.active + 3).div_ceil(4)
+    }
+
+    /// The prefix of `active` floats, when stepping it is cheaper than the whole row and rows
+    /// cannot share a vec4 (`None`: step the whole buffer).
+    pub fn of(row_floats: u32, active: u32) -> Option<RowPrefix> {
+        let prefix = RowPrefix { row_floats, active };
+        (active < row_floats && prefix.vec4s_per_row() < row_floats / 4).then_some(prefix)
+    }
 }
 
 /// First and second moments for every parameter group, and the step counter.
@@ -74,6 +102,21 @@ impl Adam {
             bias2: 1.0 - self.beta2.powi(t),
             count,
             first,
+            ..AdamParams::default()
+        }
+    }
+
+    /// The uniforms of a job (its vec4s, its scalar tail) and the vec4 elements of its dispatch.
+    fn job_params(&self, job: &AdamJob<'_>) -> ([AdamParams; 2], u32) {
+        let whole = job.count / 4;
+        match job.rows {
+            Some(rows) => {
+                let elements = job.count / rows.row_floats * rows.vec4s_per_row();
+                let params = AdamParams { row_floats: rows.row_floats, row_vec4s: rows.vec4s_per_row(), ..self.params_for(job.lr, job.step, 0, elements) };
+                // The prefix vec4s cover every active float: no tail.
+                ([params, self.params_for(job.lr, job.step, job.count, job.count)], elements)
+            }
+            None => ([self.params_for(job.lr, job.step, 0, whole), self.params_for(job.lr, job.step, 4 * whole, job.count)], whole),
         }
     }
 
@@ -94,16 +137,16 @@ impl Adam {
             params.push(uniform_from(&self.ctx, "adam params", &AdamParams::default()));
         }
         for (job, p) in jobs.iter().zip(params.chunks_exact(2)) {
-            let whole = job.count / 4;
-            self.ctx.queue.write_buffer(&p[0], 0, bytemuck::bytes_of(&self.params_for(job.lr, job.step, 0, whole)));
-            self.ctx.queue.write_buffer(&p[1], 0, bytemuck::bytes_of(&self.params_for(job.lr, job.step, 4 * whole, job.count)));
+            let (job_params, _) = self.job_params(job);
+            self.ctx.queue.write_buffer(&p[0], 0, bytemuck::bytes_of(&job_params[0]));
+            self.ctx.queue.write_buffer(&p[1], 0, bytemuck::bytes_of(&job_params[1]));
         }
         for stage in 0..2 {
             for (job, p) in jobs.iter().zip(params.chunks_exact(2)) {
-                let whole = job.count / 4;
-                if whole > 0 {
+                let (_, elements) = self.job_params(job);
+                if elements > 0 {
                     // The vec4 view ends at the last whole vec4 (the buffer may end mid-vec4).
-                    let bytes = whole as u64 * 16;
+                    let bytes = (job.count / 4) as u64 * 16;
                     let bindings = [
                         p[0].as_entire_buffer_binding(),
                         prefix_binding(job.grads, bytes),
@@ -112,9 +155,9 @@ impl Adam {
                         prefix_binding(job.v, bytes),
                         self.guard.as_entire_buffer_binding(),
                     ];
-                    self.vec4[stage].dispatch_bindings(&self.ctx, encoder, &bindings, groups_1d(whole));
+                    self.vec4[stage].dispatch_bindings(&self.ctx, encoder, &bindings, groups_1d(elements));
                 }
-                if job.count % 4 > 0 {
+                if job.rows.is_none() && job.count % 4 > 0 {
                     self.tail[stage].dispatch(&self.ctx, encoder, &[&p[1], job.grads, job.values, job.m, job.v, &self.guard], [1, 1, 1]);
                 }
             }
@@ -122,23 +165,29 @@ impl Adam {
     }
 
     /// The jobs of every Gaussian parameter group whose learning rate is positive (advances the
-    /// state's step).
-    pub fn model_jobs<'a>(&self, model: &'a GpuGaussians, grads: &'a [wgpu::Buffer; 7], state: &'a mut AdamState, lrs: &[f32; 7]) -> Vec<AdamJob<'a>> {
+    /// state's step). Of the SH coefficients only the bands up to `active_sh_degree` (the degree
+    /// the gradients were rendered with) are stepped: the others have had no gradient yet.
+    pub fn model_jobs<'a>(&self, model: &'a GpuGaussians, grads: &'a [wgpu::Buffer; 7], state: &'a mut AdamState, lrs: &[f32; 7], active_sh_degree: u32) -> Vec<AdamJob<'a>> {
         state.step += 1;
         let step = state.step;
         let state: &'a AdamState = state;
+        let sh_rest_floats = (crate::model::gaussians::sh_coeffs(active_sh_degree.min(3)) - 1) as u32 * 3;
         ParamGroup::ALL
             .iter()
             .enumerate()
-            .filter(|&(i, _)| lrs[i] > 0.0)
-            .map(|(i, group)| AdamJob {
-                values: model.buffer(*group),
-                grads: &grads[i],
-                m: &state.m[i],
-                v: &state.v[i],
-                count: (model.count * group.width(model.extra_channels)) as u32,
-                lr: lrs[i],
-                step,
+            .filter(|&(i, group)| lrs[i] > 0.0 && !(*group == ParamGroup::ShRest && sh_rest_floats == 0))
+            .map(|(i, group)| {
+                let width = group.width(model.extra_channels) as u32;
+                AdamJob {
+                    values: model.buffer(*group),
+                    grads: &grads[i],
+                    m: &state.m[i],
+                    v: &state.v[i],
+                    count: model.count as u32 * width,
+                    lr: lrs[i],
+                    step,
+                    rows: if *group == ParamGroup::ShRest { RowPrefix::of(width, sh_rest_floats) } else { None },
+                }
             })
             .collect()
     }
@@ -154,6 +203,8 @@ pub struct AdamJob<'a> {
     pub lr: f32,
     /// 1-based step of this buffer's optimiser (bias correction).
     pub step: u32,
+    /// Step only a prefix of each row (`count` is then a whole number of rows).
+    pub rows: Option<RowPrefix>,
 }
 
 /// Median wall time (ms, of 5 after a warm-up) of one guarded Adam step over `scalars` values in
@@ -172,7 +223,7 @@ pub fn bench_adam(ctx: &GpuContext, scalars: usize) -> f64 {
     crate::gpu::kernel::median_submit_ms(ctx, 6, |run| {
         let jobs: Vec<AdamJob<'_>> = buffers
             .iter()
-            .map(|(n, [g, p, m, v])| AdamJob { values: p, grads: g, m, v, count: *n, lr: 1e-3, step: run + 1 })
+            .map(|(n, [g, p, m, v])| AdamJob { values: p, grads: g, m, v, count: *n, lr: 1e-3, step: run + 1, rows: None })
             .collect();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         adam.record_guarded(&mut encoder, &jobs);
@@ -184,6 +235,6 @@ pub fn bench_adam(ctx: &GpuContext, scalars: usize) -> f64 {
 mod tests {
     #[test]
     fn adam_params_size() {
-        assert_eq!(std::mem::size_of::<super::AdamParams>(), 32);
+        assert_eq!(std::mem::size_of::<super::AdamParams>(), 48);
     }
 }

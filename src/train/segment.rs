@@ -210,7 +210,7 @@ impl Segmentation {
         }
         for (level, grad) in &self.pending_grads {
             let book = &self.codebooks[*level];
-            jobs.push(AdamJob { values: &book.values, grads: grad, m: &book.m, v: &book.v, count: (book.codes * FEATURE_DIM) as u32, lr, step: book.step });
+            jobs.push(AdamJob { values: &book.values, grads: grad, m: &book.m, v: &book.v, count: (book.codes * FEATURE_DIM) as u32, lr, step: book.step, rows: None });
         }
         jobs
     }

@@ -275,7 +275,7 @@ impl Trainer {
         self.ctx.queue.submit([backward.finish()]);
         between_phases();
         let lrs = self.learning_rates();
-        let mut jobs = self.adam.model_jobs(&self.model, &self.grads.params, &mut self.adam_state, &lrs);
+        let mut jobs = self.adam.model_jobs(&self.model, &self.grads.params, &mut self.adam_state, &lrs, settings.sh_degree);
         if let Some(seg) = self.segmentation.as_mut() {
             jobs.extend(seg.adam_jobs(self.config.codebook_lr));
         }
