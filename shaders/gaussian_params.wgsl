@@ -49,6 +49,18 @@ fn gaussian_sh_dc(i: u32) -> vec3<f32> {
     return triple(sh_dc[v], sh_dc[v + 1u], i);
 }
 
+// The four rgb coefficients in twelve floats (three vec4s).
+fn unpack4(a: vec4<f32>, b: vec4<f32>, c: vec4<f32>) -> array<vec3<f32>, 4> {
+    return array<vec3<f32>, 4>(a.xyz, vec3<f32>(a.w, b.xy), vec3<f32>(b.zw, c.x), c.yzw);
+}
+
+// Stores the first n of four coefficients at coefs[at..] (at and n are constants at every call).
+fn put(coefs: ptr<function, array<vec3<f32>, 15>>, at: u32, four: array<vec3<f32>, 4>, n: u32) {
+    for (var k = 0u; k < n; k++) {
+        (*coefs)[at + k] = four[k];
+    }
+}
+
 // The SH coefficients of bands 1..degree of Gaussian i: coefficient k (1 ≤ k < 16) is
 // coefs[k - 1] (rgb), and those of bands above `degree` are zero (never loaded).
 fn gaussian_sh_rest(i: u32, degree: u32) -> array<vec3<f32>, 15> {
@@ -56,7 +68,7 @@ fn gaussian_sh_rest(i: u32, degree: u32) -> array<vec3<f32>, 15> {
     if degree == 0u {
         return coefs;
     }
-    // The 45 floats start at lane r of vec4 v; s_j below holds floats 4j .. 4j + 3.
+    // The 45 floats start at lane r of vec4 v; shifted4(w_j, w_j+1, r) holds floats 4j .. 4j + 3.
     let v = (SH_REST * i) >> 2u;
     let r = (SH_REST * i) & 3u;
     let w0 = sh_rest[v];
@@ -64,11 +76,9 @@ fn gaussian_sh_rest(i: u32, degree: u32) -> array<vec3<f32>, 15> {
     let w2 = sh_rest[v + 2u];
     let s0 = shifted4(w0, w1, r);
     let s1 = shifted4(w1, w2, r);
-    // Band 1: floats 0..8.
-    coefs[0] = s0.xyz;
-    coefs[1] = vec3<f32>(s0.w, s1.xy);
     if degree == 1u {
-        coefs[2] = vec3<f32>(s1.zw, lane(w2, r));
+        // Floats 0..8 (float 8 is lane r of w2).
+        put(&coefs, 0u, unpack4(s0, s1, vec4<f32>(lane(w2, r))), 3u);
         return coefs;
     }
     // Band 2: floats 9..23.
@@ -76,37 +86,19 @@ fn gaussian_sh_rest(i: u32, degree: u32) -> array<vec3<f32>, 15> {
     let w4 = sh_rest[v + 4u];
     let w5 = sh_rest[v + 5u];
     let w6 = sh_rest[v + 6u];
-    let s2 = shifted4(w2, w3, r);
-    let s3 = shifted4(w3, w4, r);
-    let s4 = shifted4(w4, w5, r);
-    let s5 = shifted4(w5, w6, r);
-    coefs[2] = vec3<f32>(s1.zw, s2.x);
-    coefs[3] = s2.yzw;
-    coefs[4] = s3.xyz;
-    coefs[5] = vec3<f32>(s3.w, s4.xy);
-    coefs[6] = vec3<f32>(s4.zw, s5.x);
-    coefs[7] = s5.yzw;
+    put(&coefs, 0u, unpack4(s0, s1, shifted4(w2, w3, r)), 4u);
+    put(&coefs, 4u, unpack4(shifted4(w3, w4, r), shifted4(w4, w5, r), shifted4(w5, w6, r)), 4u);
     if degree == 2u {
         return coefs;
     }
-    // Band 3: floats 24..44.
+    // Band 3: floats 24..44 (float 44 is lane r of w11).
     let w7 = sh_rest[v + 7u];
     let w8 = sh_rest[v + 8u];
     let w9 = sh_rest[v + 9u];
     let w10 = sh_rest[v + 10u];
     let w11 = sh_rest[v + 11u];
-    let s6 = shifted4(w6, w7, r);
-    let s7 = shifted4(w7, w8, r);
-    let s8 = shifted4(w8, w9, r);
-    let s9 = shifted4(w9, w10, r);
-    let s10 = shifted4(w10, w11, r);
-    coefs[8] = s6.xyz;
-    coefs[9] = vec3<f32>(s6.w, s7.xy);
-    coefs[10] = vec3<f32>(s7.zw, s8.x);
-    coefs[11] = s8.yzw;
-    coefs[12] = s9.xyz;
-    coefs[13] = vec3<f32>(s9.w, s10.xy);
-    coefs[14] = vec3<f32>(s10.zw, lane(w11, r));
+    put(&coefs, 8u, unpack4(shifted4(w6, w7, r), shifted4(w7, w8, r), shifted4(w8, w9, r)), 4u);
+    put(&coefs, 12u, unpack4(shifted4(w9, w10, r), shifted4(w10, w11, r), vec4<f32>(lane(w11, r))), 3u);
     return coefs;
 }
 
