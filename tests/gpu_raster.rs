@@ -335,3 +335,37 @@ fn colour_frames_and_one_tile_reblend_match_the_full_forward() {
     let outside = (0..w * h).filter(|&p| (p % w / 16, p / w / 16) != tile).any(|p| (0..c).any(|k| extra[p * c + k] != 0.0 && extra[p * c + k] == full.extra[p * c + k]));
     assert!(!outside, "a colour frame plus one re-blended tile wrote features outside that tile");
 }
+
+/// Frames that may reuse the last sorted depth order (the viewer's moving frames) blend in that
+/// order for at most `reuse_depth_order` frames in a row, then sort again; a model of another
+/// Gaussian count always sorts; a frame that reuses nothing equals the exact frame.
+#[test]
+fn frames_reuse_the_kept_depth_order_only_as_allowed() {
+    use unilift::render::{GpuGaussians, Rasterizer};
+    let Some(ctx) = common::gpu::context() else { return };
+    let scene = random_scene(41, 300, 3, 0, SceneKind::Stress);
+    // The same box seen from the other side: the kept order is about reversed there.
+    let behind = common::scenes::look_at_camera(glam::Vec3::new(-0.3, 4.0, 1.2), glam::Vec3::ZERO, 77, 61, 60.0);
+    let exact = common::gpu::settings(3, scene.background, false);
+    let moving = unilift::render::RenderSettings { reuse_depth_order: 2, ..exact };
+    let model = GpuGaussians::upload(ctx, &scene.cloud).expect("upload");
+    let mut r = Rasterizer::new(ctx, 0);
+    let mut frame = |model: &GpuGaussians, cam: &unilift::scene::Camera, settings| {
+        r.forward(model, cam, settings).expect("forward");
+        r.read_frame().expect("readback").rgb
+    };
+    let exact_front = common::gpu::render(ctx, &scene.cloud, &scene.camera, &exact).rgb;
+    let exact_behind = common::gpu::render(ctx, &scene.cloud, &behind, &exact).rgb;
+    assert_eq!(frame(&model, &scene.camera, &moving), exact_front, "the first frame sorts");
+    let stale = frame(&model, &behind, &moving);
+    let differ = stale.iter().zip(&exact_behind).filter(|(a, b)| (*a - *b).abs() > 1e-3).count();
+    assert!(differ * 10 > stale.len(), "a reused front order should blend the back view differently ({differ} of {} values differ)", stale.len());
+    assert_eq!(frame(&model, &behind, &moving), stale, "the second frame in a row reuses the order too");
+    assert_eq!(frame(&model, &behind, &moving), exact_behind, "the third frame sorts again");
+    // Another Gaussian count: the kept order is not of this model.
+    let fewer = scene.cloud.gather(&(0..299).collect::<Vec<_>>());
+    let fewer_model = GpuGaussians::upload(ctx, &fewer).expect("upload");
+    let exact_fewer = common::gpu::render(ctx, &fewer, &scene.camera, &exact).rgb;
+    assert_eq!(frame(&fewer_model, &scene.camera, &moving), exact_fewer, "a model of another count sorts");
+    assert_eq!(frame(&model, &behind, &exact), exact_behind, "reuse 0 always sorts");
+}

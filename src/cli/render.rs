@@ -152,6 +152,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
         sh_degree: cloud.sh_degree,
         feature_geometry: false,
         blend_extra: args.mode.needs_features(),
+        reuse_depth_order: 0,
     };
     let bar = indicatif::ProgressBar::new(views.len() as u64);
     let features = match args.mode {

@@ -62,11 +62,17 @@ pub struct RenderSettings {
     /// only, about half the blending work; the extra image is then stale). The viewer turns it
     /// off for colour frames and re-blends one tile when it needs a pixel's features.
     pub blend_extra: bool,
+    /// Up to this many frames in a row may blend in the depth order of the last sorted frame
+    /// instead of sorting again (0: every frame sorts, the exact order). The order must be of
+    /// the same Gaussian count, else the frame sorts. The viewer allows a few while the camera
+    /// moves: the depth sort is then left out of most moving frames, their blending order lags
+    /// the camera by a frame or two, and the frame after the motion sorts again.
+    pub reuse_depth_order: u32,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { background: [0.0; 3], sh_degree: 3, feature_geometry: false, blend_extra: true }
+        RenderSettings { background: [0.0; 3], sh_degree: 3, feature_geometry: false, blend_extra: true, reuse_depth_order: 0 }
     }
 }
 
@@ -279,6 +285,12 @@ pub struct Rasterizer {
     splats: Scratch,
     depth_keys: Scratch,
     depth_vals: Scratch,
+    /// The last sorted depth order, kept for frames that reuse it
+    /// (`RenderSettings::reuse_depth_order`), and for how many Gaussians it is.
+    depth_order: Scratch,
+    depth_order_of: Option<u64>,
+    /// Frames blended in `depth_order` since it was sorted.
+    depth_order_age: u32,
     tiles_touched: Scratch,
     rects: Scratch,
     counts: Scratch,
@@ -317,6 +329,9 @@ impl Rasterizer {
             splats: Scratch::new(ctx, "splats"),
             depth_keys: Scratch::new(ctx, "depth keys"),
             depth_vals: Scratch::new(ctx, "depth values"),
+            depth_order: Scratch::new(ctx, "kept depth order"),
+            depth_order_of: None,
+            depth_order_age: 0,
             tiles_touched: Scratch::new(ctx, "tiles touched"),
             rects: Scratch::new(ctx, "tile rects"),
             counts: Scratch::new(ctx, "tile counts"),
@@ -407,13 +422,28 @@ impl Rasterizer {
             n as u32,
         );
         timer.mark(&ctx, &mut encoder, "project");
-        self.depth_sort.sort(&ctx, &mut encoder, &self.depth_keys.buffer, &self.depth_vals.buffer, n as u32, DEPTH_KEY_BITS)?;
+        let reuse_order = self.depth_order_of == Some(n) && self.depth_order_age < settings.reuse_depth_order;
+        let order = if reuse_order {
+            self.depth_order_age += 1;
+            self.depth_order.buffer.clone()
+        } else {
+            self.depth_sort.sort(&ctx, &mut encoder, &self.depth_keys.buffer, &self.depth_vals.buffer, n as u32, DEPTH_KEY_BITS)?;
+            if settings.reuse_depth_order > 0 && n > 0 {
+                self.depth_order.ensure(&ctx, n * 4)?;
+                encoder.copy_buffer_to_buffer(&self.depth_vals.buffer, 0, &self.depth_order.buffer, 0, n * 4);
+                self.depth_order_of = Some(n);
+                self.depth_order_age = 0;
+            } else {
+                self.depth_order_of = None;
+            }
+            self.depth_vals.buffer.clone()
+        };
         timer.mark(&ctx, &mut encoder, "depth sort");
         let tiles_bind = |counts: &wgpu::Buffer, s: &Self| {
             [
                 s.bin_params.clone(),
                 s.rects.buffer.clone(),
-                s.depth_vals.buffer.clone(),
+                order.clone(),
                 s.tiles_touched.buffer.clone(),
                 counts.clone(),
                 s.isect_tiles.buffer.clone(),

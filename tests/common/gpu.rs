@@ -29,7 +29,7 @@ pub fn context() -> Option<&'static GpuContext> {
 }
 
 pub fn settings(sh_degree: u32, background: [f64; 3], feature_geometry: bool) -> RenderSettings {
-    RenderSettings { background: background.map(|v| v as f32), sh_degree, feature_geometry, blend_extra: true }
+    RenderSettings { background: background.map(|v| v as f32), sh_degree, feature_geometry, blend_extra: true, reuse_depth_order: 0 }
 }
 
 pub fn render(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &RenderSettings) -> FrameImages {
