@@ -6,7 +6,7 @@
 // Why vec4: CPU drivers gather one float per lane for each storage load whose address differs
 // between lanes, so a Gaussian's 3 floats cost 2 loads (the two vec4s they lie in) instead of 3,
 // and its 45 SH coefficients 12 instead of 45. The floats are then picked out by lane
-// arithmetic: `lane` / `shifted4` below.
+// arithmetic: `lane` / `shifted4` (lanes.wgsl, prepended before this file).
 
 @group(0) @binding(1) var<storage, read> means: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> log_scales: array<vec4<f32>>;
@@ -14,20 +14,6 @@
 @group(0) @binding(4) var<storage, read> opacity_logits: array<f32>;
 @group(0) @binding(5) var<storage, read> sh_dc: array<vec4<f32>>;
 @group(0) @binding(6) var<storage, read> sh_rest: array<vec4<f32>>;
-
-// Component r (< 4) of v, by selects (a dynamic component index spills to memory on CPU drivers).
-fn lane(v: vec4<f32>, r: u32) -> f32 {
-    return select(select(v.x, v.y, r == 1u), select(v.z, v.w, r == 3u), r >= 2u);
-}
-
-// Floats r .. r + 3 of the eight floats (a, b), r < 4.
-fn shifted4(a: vec4<f32>, b: vec4<f32>, r: u32) -> vec4<f32> {
-    return select(
-        select(a, vec4<f32>(a.yzw, b.x), r == 1u),
-        select(vec4<f32>(a.zw, b.xy), vec4<f32>(a.w, b.xyz), r == 3u),
-        r >= 2u,
-    );
-}
 
 // The three floats of Gaussian i in a 3-per-Gaussian group (they start at float 3i).
 fn triple(a: vec4<f32>, b: vec4<f32>, i: u32) -> vec3<f32> {

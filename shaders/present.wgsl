@@ -6,6 +6,8 @@
 // of `unilift render --colorize`), PCA of the features, or the uncertainty map W. With
 // `highlight` set, pixels whose dominant Gaussian (the rasterizer's `out_dominant`) is in the
 // `selected` bitset are tinted: a new selection shows without rendering the model again.
+// The float buffers are read as whole vec4s (lanes.wgsl is prepended): a pixel's colour is two
+// loads, its 16 features four, and a code four, instead of one load per float and lane.
 // Layout: 16x16 threads, one per pixel.
 
 struct Present {
@@ -24,19 +26,19 @@ struct Present {
 }
 
 @group(0) @binding(0) var<uniform> params: Present;
-@group(0) @binding(1) var<storage, read> rgb: array<f32>;
+@group(0) @binding(1) var<storage, read> rgb: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> depth: array<f32>;
 @group(0) @binding(3) var<storage, read> transmittance: array<f32>;
 // [min, max] of the expected depth as float bits; cleared to [0xffffffff, 0] before each frame.
 @group(0) @binding(4) var<storage, read_write> depth_bits: array<atomic<u32>, 2>;
 @group(0) @binding(5) var out_image: texture_storage_2d<rgba8unorm, write>;
-@group(0) @binding(6) var<storage, read> extra: array<f32>;
+@group(0) @binding(6) var<storage, read> extra: array<vec4<f32>>;
 // codes × 16 values, then one flag per code (1 = left out of the argmax).
-@group(0) @binding(7) var<storage, read> codebook: array<f32>;
+@group(0) @binding(7) var<storage, read> codebook: array<vec4<f32>>;
 // The uncertainty map W of this frame (one float per pixel).
 @group(0) @binding(8) var<storage, read> aux: array<f32>;
 // mean[16], axes[3][16], lo[3] (+pad), hi[3] (+pad)
-@group(0) @binding(9) var<storage, read> pca: array<f32>;
+@group(0) @binding(9) var<storage, read> pca: array<vec4<f32>>;
 // Per pixel, the Gaussian with the largest blending weight (0xffffffff: none).
 @group(0) @binding(10) var<storage, read> dominant: array<u32>;
 // One bit per Gaussian: selected.
@@ -57,18 +59,38 @@ fn palette(id: u32) -> vec3<f32> {
     return vec3<f32>(f32((h & 0xffu) | 0x20u), f32(((h >> 8u) & 0xffu) | 0x20u), f32(((h >> 16u) & 0xffu) | 0x20u)) / 255.0;
 }
 
+// The 16 channels of the shown level at pixel i (channels and offset are multiples of 4).
+struct Features {
+    a: vec4<f32>,
+    b: vec4<f32>,
+    c: vec4<f32>,
+    d: vec4<f32>,
+}
+
+fn pixel_features(i: u32) -> Features {
+    let v = (i * params.channels + params.offset) / 4u;
+    return Features(extra[v], extra[v + 1u], extra[v + 2u], extra[v + 3u]);
+}
+
+// Σ_c f_c · x[4v + c] over the 16 floats from vec4 v of the codebook or PCA basis.
+fn dot_codebook(f: Features, v: u32) -> f32 {
+    return dot(f.a, codebook[v]) + dot(f.b, codebook[v + 1u]) + dot(f.c, codebook[v + 2u]) + dot(f.d, codebook[v + 3u]);
+}
+
+fn dot_pca(f: Features, v: u32) -> f32 {
+    return dot(f.a, pca[v]) + dot(f.b, pca[v + 1u]) + dot(f.c, pca[v + 2u]) + dot(f.d, pca[v + 3u]);
+}
+
 fn code_argmax(i: u32) -> u32 {
-    let base = i * params.channels + params.offset;
+    let f = pixel_features(i);
     var best = 0u;
     var best_score = -3.4e38;
     for (var k = 0u; k < params.codes; k++) {
-        if codebook[params.codes * 16u + k] > 0.5 {
+        // The flags follow the codes × 16 values.
+        if lane(codebook[params.codes * 4u + k / 4u], k % 4u) > 0.5 {
             continue;
         }
-        var s = 0.0;
-        for (var c = 0u; c < 16u; c++) {
-            s += extra[base + c] * codebook[k * 16u + c];
-        }
+        let s = dot_codebook(f, 4u * k);
         // Strictly greater: ties go to the lowest code, as the CPU argmax of a click.
         if s > best_score {
             best_score = s;
@@ -125,22 +147,20 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
         case 4u: {
-            let base = i * params.channels + params.offset;
-            for (var a = 0u; a < 3u; a++) {
-                var v = 0.0;
-                for (var k = 0u; k < 16u; k++) {
-                    v += (extra[base + k] - pca[k]) * pca[16u + a * 16u + k];
-                }
-                let lo = pca[64u + a];
-                let hi = pca[68u + a];
-                c[a] = (v - lo) / max(hi - lo, 1e-6);
-            }
+            // pca: mean (vec4s 0-3), three axes (4-7, 8-11, 12-15), lo (16), hi (17).
+            let x = pixel_features(i);
+            let f = Features(x.a - pca[0], x.b - pca[1], x.c - pca[2], x.d - pca[3]);
+            let v = vec3<f32>(dot_pca(f, 4u), dot_pca(f, 8u), dot_pca(f, 12u));
+            let lo = pca[16].xyz;
+            let hi = pca[17].xyz;
+            c = (v - lo) / max(hi - lo, vec3<f32>(1e-6));
         }
         case 5u: {
             c = vec3<f32>(aux[i]);
         }
         default: {
-            c = vec3<f32>(rgb[3u * i], rgb[3u * i + 1u], rgb[3u * i + 2u]);
+            let v = (3u * i) >> 2u;
+            c = shifted4(rgb[v], rgb[v + 1u], (3u * i) & 3u).xyz;
         }
     }
     if params.highlight == 1u && is_selected(i) {

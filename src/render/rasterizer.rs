@@ -193,10 +193,12 @@ fn with_common(src: &str) -> String {
 
 const TILE_LAYOUT: &str = include_str!("../../shaders/tile_layout.wgsl");
 const GAUSSIAN_PARAMS: &str = include_str!("../../shaders/gaussian_params.wgsl");
+/// Picking floats out of whole vec4s (also used by the viewer's display pass).
+pub const LANES_WGSL: &str = include_str!("../../shaders/lanes.wgsl");
 
 /// The projection kernels share the parameter bindings and their vec4 loads.
 fn with_gaussian_params(src: &str) -> String {
-    format!("{COMMON}\n{GAUSSIAN_PARAMS}\n{src}")
+    format!("{COMMON}\n{LANES_WGSL}\n{GAUSSIAN_PARAMS}\n{src}")
 }
 
 /// The tile rasterizers also share their pixel layout and batch culling.
