@@ -27,8 +27,11 @@ pub struct AdamParams {
 
 /// Only the first `active` floats of each `row_floats`-float row take part in a job: the SH
 /// bands of the active degree among a Gaussian's 45 coefficients. The rest of each row must have
-/// zero gradients and moments (bands above the active degree never had a gradient), which
-/// Adam leaves exactly as they are, so the row's vec4s around the prefix may be stepped too.
+/// zero gradients and moments, which Adam leaves exactly as they are, so the row's vec4s around
+/// the prefix may be stepped too. Bands above the active degree have zero gradients, and zero
+/// moments as long as the degree never went down (a run resumed with a slower degree schedule
+/// keeps the moments of bands it no longer renders: those bands then stay put instead of
+/// drifting on their old momentum).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RowPrefix {
     pub row_floats: u32,
