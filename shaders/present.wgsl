@@ -6,9 +6,11 @@
 // of `unilift render --colorize`), PCA of the features, or the uncertainty map W. With
 // `highlight` set, pixels whose dominant Gaussian (the rasterizer's `out_dominant`) is in the
 // `selected` bitset are tinted: a new selection shows without rendering the model again.
+// In ids mode `code_ids` runs first and writes each pixel's code into pixel_ids.
 // The float buffers are read as whole vec4s (lanes.wgsl is prepended): a pixel's colour is two
 // loads, its 16 features four, and a code four, instead of one load per float and lane.
-// Layout: 16x16 threads, one per pixel.
+// Layout: 16x16 threads, one per pixel (`code_ids`: 16x4 threads, four pixels each, so that
+// each code loaded serves four pixels).
 
 struct Present {
     width: u32,
@@ -43,6 +45,8 @@ struct Present {
 @group(0) @binding(10) var<storage, read> dominant: array<u32>;
 // One bit per Gaussian: selected.
 @group(0) @binding(11) var<storage, read> selected: array<u32>;
+// Per pixel, argmax_k F·c_k over the codes not left out (ids mode; written by `code_ids`).
+@group(0) @binding(12) var<storage, read_write> pixel_ids: array<u32>;
 
 // `editor::HIGHLIGHT`, mixed in as the editor's tint was.
 const HIGHLIGHT: vec3<f32> = vec3<f32>(1.0, 0.45, 0.05);
@@ -59,7 +63,8 @@ fn palette(id: u32) -> vec3<f32> {
     return vec3<f32>(f32((h & 0xffu) | 0x20u), f32(((h >> 8u) & 0xffu) | 0x20u), f32(((h >> 16u) & 0xffu) | 0x20u)) / 255.0;
 }
 
-// The 16 channels of the shown level at pixel i (channels and offset are multiples of 4).
+// The 16 channels of the shown level at pixel i (channels and offset are multiples of 4), or
+// 16 floats of the codebook or the PCA basis.
 struct Features {
     a: vec4<f32>,
     b: vec4<f32>,
@@ -72,32 +77,51 @@ fn pixel_features(i: u32) -> Features {
     return Features(extra[v], extra[v + 1u], extra[v + 2u], extra[v + 3u]);
 }
 
-// Σ_c f_c · x[4v + c] over the 16 floats from vec4 v of the codebook or PCA basis.
-fn dot_codebook(f: Features, v: u32) -> f32 {
-    return dot(f.a, codebook[v]) + dot(f.b, codebook[v + 1u]) + dot(f.c, codebook[v + 2u]) + dot(f.d, codebook[v + 3u]);
+fn code(k: u32) -> Features {
+    let v = 4u * k;
+    return Features(codebook[v], codebook[v + 1u], codebook[v + 2u], codebook[v + 3u]);
 }
 
-fn dot_pca(f: Features, v: u32) -> f32 {
-    return dot(f.a, pca[v]) + dot(f.b, pca[v + 1u]) + dot(f.c, pca[v + 2u]) + dot(f.d, pca[v + 3u]);
+fn pca_row(v: u32) -> Features {
+    return Features(pca[v], pca[v + 1u], pca[v + 2u], pca[v + 3u]);
 }
 
-fn code_argmax(i: u32) -> u32 {
-    let f = pixel_features(i);
-    var best = 0u;
-    var best_score = -3.4e38;
+fn dot16(x: Features, y: Features) -> f32 {
+    return dot(x.a, y.a) + dot(x.b, y.b) + dot(x.c, y.c) + dot(x.d, y.d);
+}
+
+@compute @workgroup_size(16, 4)
+fn code_ids(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let x = wg.x * 16u + lid.x;
+    let y = wg.y * 16u + lid.y;
+    let w = params.width;
+    let h = params.height;
+    // Rows y, y + 4, y + 8, y + 12 of the block, clamped into the image (those not in it are
+    // not stored).
+    let xc = min(x, w - 1u);
+    let f0 = pixel_features(min(y, h - 1u) * w + xc);
+    let f1 = pixel_features(min(y + 4u, h - 1u) * w + xc);
+    let f2 = pixel_features(min(y + 8u, h - 1u) * w + xc);
+    let f3 = pixel_features(min(y + 12u, h - 1u) * w + xc);
+    var best = vec4<u32>(0u);
+    var best_score = vec4<f32>(-3.4e38);
     for (var k = 0u; k < params.codes; k++) {
         // The flags follow the codes × 16 values.
         if lane(codebook[params.codes * 4u + k / 4u], k % 4u) > 0.5 {
             continue;
         }
-        let s = dot_codebook(f, 4u * k);
+        let c = code(k);
+        let s = vec4<f32>(dot16(f0, c), dot16(f1, c), dot16(f2, c), dot16(f3, c));
         // Strictly greater: ties go to the lowest code, as the CPU argmax of a click.
-        if s > best_score {
-            best_score = s;
-            best = k;
+        let better = s > best_score;
+        best_score = select(best_score, s, better);
+        best = select(best, vec4<u32>(k), better);
+    }
+    for (var r = 0u; r < 4u; r++) {
+        if x < w && y + 4u * r < h {
+            pixel_ids[(y + 4u * r) * w + x] = best[r];
         }
     }
-    return best;
 }
 
 // Σ z·α·T / Σ α·T where something was hit, else -1.
@@ -143,14 +167,14 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
         case 3u: {
             // Pixels a click would find empty (`editor::MIN_PICK_ALPHA`) show no object: black.
             if 1.0 - transmittance[i] >= 0.3 {
-                c = palette(code_argmax(i));
+                c = palette(pixel_ids[i]);
             }
         }
         case 4u: {
             // pca: mean (vec4s 0-3), three axes (4-7, 8-11, 12-15), lo (16), hi (17).
             let x = pixel_features(i);
             let f = Features(x.a - pca[0], x.b - pca[1], x.c - pca[2], x.d - pca[3]);
-            let v = vec3<f32>(dot_pca(f, 4u), dot_pca(f, 8u), dot_pca(f, 12u));
+            let v = vec3<f32>(dot16(f, pca_row(4u)), dot16(f, pca_row(8u)), dot16(f, pca_row(12u)));
             let lo = pca[16].xyz;
             let hi = pca[17].xyz;
             c = (v - lo) / max(hi - lo, vec3<f32>(1e-6));

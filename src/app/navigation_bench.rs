@@ -113,20 +113,20 @@ pub enum Training {
 }
 
 /// Orbits for `seconds` after as long with the camera still.
-pub fn time_navigation(ctx: &GpuContext, gaussians: usize, side: u32, seconds: f64, training: Training) -> anyhow::Result<NavigationTiming> {
+pub fn time_navigation(ctx: &GpuContext, gaussians: usize, side: u32, seconds: f64, mode: crate::cli::render::Mode, training: Training) -> anyhow::Result<NavigationTiming> {
     let demo = crate::cli::demo::demo_scene("messy-25", None)?;
     let dir: PathBuf = std::env::temp_dir().join(format!("unilift-navigate-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     scene_with_points(&demo, gaussians, &dir)?;
-    let result = run(ctx, &dir, side, seconds, training);
+    let result = run(ctx, &dir, side, seconds, mode, training);
     let _ = std::fs::remove_dir_all(&dir);
     result
 }
 
-fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, training: Training) -> anyhow::Result<NavigationTiming> {
+fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, mode: crate::cli::render::Mode, training: Training) -> anyhow::Result<NavigationTiming> {
     let timeout = Duration::from_secs(600);
     let yield_training = training == Training::Yields;
-    let mut options = AppOptions { max_side: side, autostart: true, eval_every: 0, yield_training, ..AppOptions::default() };
+    let mut options = AppOptions { max_side: side, autostart: true, eval_every: 0, yield_training, mode, ..AppOptions::default() };
     options.config.densify_until = 0;
     options.config.iterations = 10_000_000;
     let source = Source::Scene { path: scene.to_path_buf(), options: options.load.clone(), config: Box::new(options.config.clone()) };

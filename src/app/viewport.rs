@@ -507,6 +507,7 @@ impl Worker {
 struct Present {
     layout: wgpu::BindGroupLayout,
     depth_range: wgpu::ComputePipeline,
+    code_ids: wgpu::ComputePipeline,
     present: wgpu::ComputePipeline,
     params: wgpu::Buffer,
     depth_bits: wgpu::Buffer,
@@ -536,6 +537,7 @@ impl Present {
                 buffer(9, read),
                 buffer(10, read),
                 buffer(11, read),
+                buffer(12, wgpu::BufferBindingType::Storage { read_only: false }),
                 wgpu::BindGroupLayoutEntry {
                     binding: 5,
                     visibility: wgpu::ShaderStages::COMPUTE,
@@ -566,6 +568,7 @@ impl Present {
         };
         Present {
             depth_range: pipeline("depth_range"),
+            code_ids: pipeline("code_ids"),
             present: pipeline("present"),
             layout,
             params: uniform("present params", 32),
@@ -624,6 +627,8 @@ impl Present {
                 wgpu::BindGroupEntry { binding: 9, resource: f.pca.as_ref().map(|p| &p.2).unwrap_or(&f.dummy).as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 10, resource: out.dominant.as_entire_binding() },
                 wgpu::BindGroupEntry { binding: 11, resource: selected.map_or(&f.dummy, |(b, _)| b).as_entire_binding() },
+                // Written, so never the read-only dummy.
+                wgpu::BindGroupEntry { binding: 12, resource: f.ids.as_ref().filter(|_| mode == Mode::Ids).unwrap_or(&f.dummy_ids).as_entire_binding() },
             ],
         });
         let mut encoder = gpu.device.create_command_encoder(&Default::default());
@@ -633,6 +638,10 @@ impl Present {
             let groups = (w.div_ceil(16), h.div_ceil(16), 1);
             if mode == Mode::Depth {
                 pass.set_pipeline(&self.depth_range);
+                pass.dispatch_workgroups(groups.0, groups.1, groups.2);
+            }
+            if mode == Mode::Ids {
+                pass.set_pipeline(&self.code_ids);
                 pass.dispatch_workgroups(groups.0, groups.1, groups.2);
             }
             pass.set_pipeline(&self.present);
@@ -673,12 +682,25 @@ struct FeatureState {
     /// (model identity, offset, [mean 16, basis 3×16, lo 3, pad, hi 3, pad]).
     pca: Option<(usize, usize, wgpu::Buffer)>,
     aux: Option<wgpu::Buffer>,
+    /// Each pixel's code in ids mode (written by the display pass's `code_ids`).
+    ids: Option<wgpu::Buffer>,
+    dummy_ids: wgpu::Buffer,
     mask: Option<(PathBuf, u32, u32, Vec<u16>)>,
 }
 
 impl FeatureState {
     fn new(gpu: &GpuContext) -> FeatureState {
-        FeatureState { dummy: storage_buffer(gpu, "unused", 16), offset: 0, codes: 0, codebook: None, pca: None, aux: None, mask: None }
+        FeatureState {
+            dummy: storage_buffer(gpu, "unused", 16),
+            offset: 0,
+            codes: 0,
+            codebook: None,
+            pca: None,
+            aux: None,
+            ids: None,
+            dummy_ids: storage_buffer(gpu, "unused ids", 16),
+            mask: None,
+        }
     }
 
     /// Uploads what `req.mode` needs and returns the mode to present (colour, with a note,
@@ -698,6 +720,12 @@ impl FeatureState {
         }
         self.codes = fv.codebook.codes();
         match req.mode {
+            Mode::Ids => {
+                let bytes = req.camera.width as u64 * req.camera.height as u64 * 4;
+                if self.ids.as_ref().is_none_or(|b| b.size() < bytes) {
+                    self.ids = Some(storage_buffer(gpu, "pixel ids", bytes));
+                }
+            }
             Mode::Pca => {
                 let Some(p) = params else { return Ok(Mode::Rgb) };
                 let identity = p as *const FlatParams as usize ^ p.count;

@@ -59,6 +59,9 @@ pub struct BenchArgs {
     /// Seconds with the camera still, then as many orbiting.
     #[arg(long, default_value_t = 10.0)]
     pub navigate_seconds: f64,
+    /// The view shown while orbiting (the feature views show the object level).
+    #[arg(long, value_enum, default_value = "rgb")]
+    pub navigate_mode: crate::cli::render::Mode,
 }
 
 /// A camera at distance 4 looking at the origin down +z.
@@ -228,9 +231,9 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     let mut rows = Vec::new();
     use crate::app::navigation_bench::{time_navigation, Training};
     for training in [Training::Yields, Training::Competes, Training::Paused] {
-        rows.push((training, time_navigation(ctx, args.navigate_gaussians, args.navigate_size, args.navigate_seconds, training)?));
+        rows.push((training, time_navigation(ctx, args.navigate_gaussians, args.navigate_size, args.navigate_seconds, args.navigate_mode, training)?));
     }
-    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | first frame after the motion starts, ms | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms |");
+    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels; {:?} view) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | first frame after the motion starts, ms | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms |", args.navigate_mode);
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (training, t) in rows {
         println!(
