@@ -15,11 +15,6 @@
 @group(0) @binding(5) var<storage, read> sh_dc: array<vec4<f32>>;
 @group(0) @binding(6) var<storage, read> sh_rest: array<vec4<f32>>;
 
-// The three floats of Gaussian i in a 3-per-Gaussian group (they start at float 3i).
-fn triple(a: vec4<f32>, b: vec4<f32>, i: u32) -> vec3<f32> {
-    return shifted4(a, b, (3u * i) & 3u).xyz;
-}
-
 fn gaussian_mean(i: u32) -> vec3<f32> {
     let v = (3u * i) >> 2u;
     return triple(means[v], means[v + 1u], i);

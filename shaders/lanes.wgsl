@@ -16,3 +16,9 @@ fn shifted4(a: vec4<f32>, b: vec4<f32>, r: u32) -> vec4<f32> {
         r >= 2u,
     );
 }
+
+// The three floats of record i in an array of 3-float records (floats 3i .. 3i + 2), given the
+// vec4s (3i) / 4 and the one after it.
+fn triple(a: vec4<f32>, b: vec4<f32>, i: u32) -> vec3<f32> {
+    return shifted4(a, b, (3u * i) & 3u).xyz;
+}

@@ -184,7 +184,7 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         default: {
             let v = (3u * i) >> 2u;
-            c = shifted4(rgb[v], rgb[v + 1u], (3u * i) & 3u).xyz;
+            c = triple(rgb[v], rgb[v + 1u], i);
         }
     }
     if params.highlight == 1u && is_selected(i) {

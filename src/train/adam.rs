@@ -139,14 +139,14 @@ impl Adam {
         while params.len() < 2 * jobs.len() {
             params.push(uniform_from(&self.ctx, "adam params", &AdamParams::default()));
         }
-        for (job, p) in jobs.iter().zip(params.chunks_exact(2)) {
-            let (job_params, _) = self.job_params(job);
+        let prepared: Vec<([AdamParams; 2], u32)> = jobs.iter().map(|job| self.job_params(job)).collect();
+        for ((job_params, _), p) in prepared.iter().zip(params.chunks_exact(2)) {
             self.ctx.queue.write_buffer(&p[0], 0, bytemuck::bytes_of(&job_params[0]));
             self.ctx.queue.write_buffer(&p[1], 0, bytemuck::bytes_of(&job_params[1]));
         }
         for stage in 0..2 {
-            for (job, p) in jobs.iter().zip(params.chunks_exact(2)) {
-                let (_, elements) = self.job_params(job);
+            for ((job, (job_params, elements)), p) in jobs.iter().zip(&prepared).zip(params.chunks_exact(2)) {
+                let elements = *elements;
                 if elements > 0 {
                     // The vec4 view ends at the last whole vec4 (the buffer may end mid-vec4).
                     let bytes = (job.count / 4) as u64 * 16;
@@ -160,7 +160,8 @@ impl Adam {
                     ];
                     self.vec4[stage].dispatch_bindings(&self.ctx, encoder, &bindings, groups_1d(elements));
                 }
-                if job.rows.is_none() && job.count % 4 > 0 {
+                // The scalar tail, where the job has one (row-prefix jobs have none).
+                if job_params[1].first < job_params[1].count {
                     self.tail[stage].dispatch(&self.ctx, encoder, &[&p[1], job.grads, job.values, job.m, job.v, &self.guard], [1, 1, 1]);
                 }
             }
