@@ -272,6 +272,35 @@ fn pause_resume_and_stop_through_the_channel() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A click right after a Resume, before the session has heard that training runs again, still
+/// leaves training paused with the click answered on the paused model (the state the session
+/// shows lags the commands it sent).
+#[test]
+fn a_click_just_after_resume_still_pauses_training() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("click-after-resume");
+    let scene = tiny_scene(&dir);
+    let mut h = Harness::new(gpu, 640, 480, AppOptions { autostart: false, ..options(100_000) });
+    start_then_pause(&mut h, scene);
+    h.settle(TIMEOUT);
+    let info = h.app.viewport_info().unwrap();
+    h.app.send(Command::Resume);
+    // No UI frame in between: the session still shows Paused.
+    assert_eq!(state(&h), Some(RunState::Paused));
+    h.app.session.as_mut().unwrap().click_pixel(info.width / 2, info.height / 2, unilift::app::editor::ClickMode::Replace);
+    // The click is answered, and training (which the Resume started) stops again and stays
+    // paused with an editor.
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| !s.clicks_pending())), "{:?} {}", state(&h), h.app.status.0);
+    iterations_stop(&mut h).expect("training goes on after the click");
+    assert!(
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.editor.is_some())),
+        "{:?} {}",
+        state(&h),
+        h.app.status.0
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn resume_trains_on_the_edited_model() {
     let Some(gpu) = common::gpu::context() else { return };

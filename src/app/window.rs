@@ -373,7 +373,10 @@ impl Session {
     /// A click at render pixel (x, y) of the frame on screen. Training is paused first if it
     /// runs: selection and edits need a fixed model.
     pub fn click_pixel(&mut self, x: u32, y: u32, mode: ClickMode) {
-        if self.state == RunState::Running {
+        // Also when the state shown is Paused: it lags the commands, and a Resume sent just
+        // before may still be on its way (the click must then pause the run it starts). The
+        // training thread ignores a Pause when it is not running.
+        if self.source.trains() {
             self.send(Command::Pause);
         }
         self.side_tab = SideTab::Edit;
