@@ -32,13 +32,11 @@ const BATCH: u32 = 64u;
 @group(0) @binding(9) var<storage, read_write> out_count: array<u32>;
 @group(0) @binding(10) var<storage, read_write> out_dominant: array<u32>;
 
-var<workgroup> batch_xy_depth: array<vec4<f32>, BATCH>;
-var<workgroup> batch_conic_opacity: array<vec4<f32>, BATCH>;
-var<workgroup> batch_rgb: array<vec4<f32>, BATCH>;
-var<workgroup> batch_ids: array<u32, BATCH>;
-// The batch's extra channels, staged like the rest (global loads at a per-splat address cost a
-// gather per lane on CPU drivers).
-var<workgroup> batch_feat: array<vec4<f32>, BATCH * C4_ALLOC>;
+// The batch's records, REC vec4s each: (x, y, depth, id bits), conic + opacity, colour + power
+// floor, then the extra channels (global loads at a per-splat address cost a gather per lane on
+// CPU drivers, so they are staged too).
+const REC: u32 = 3u + C4;
+var<workgroup> batch_rec: array<vec4<f32>, BATCH * REC>;
 var<workgroup> any_alive: array<u32, 2>;
 
 struct Pixel {
@@ -72,15 +70,11 @@ struct Staged {
     feat: array<vec4<f32>, C4_ALLOC>,
 }
 
-fn staged(j: u32) -> Staged {
+fn staged(j: u32, lane: u32) -> Staged {
     var s: Staged;
-    s.xyd = batch_xy_depth[j];
-    s.co = batch_conic_opacity[j];
-    s.rgb_power_min = batch_rgb[j];
-    s.id = batch_ids[j];
-    for (var c = 0u; c < C4; c++) {
-        s.feat[c] = batch_feat[j * C4 + c];
-    }
+    let base = j * REC;
+{{STAGED_LOAD}}
+    s.id = bitcast<u32>(s.xyd.w);
     return s;
 }
 
@@ -182,13 +176,12 @@ fn rasterize(
         if idx < end {
             let g = isect_ids[idx];
             let s = splats[g];
-            batch_xy_depth[li] = s.xy_depth_radius;
-            batch_conic_opacity[li] = s.conic_opacity;
-            batch_rgb[li] = s.rgb_power_min;
-            batch_ids[li] = g;
+            batch_rec[li * REC] = vec4<f32>(s.xy_depth_radius.xyz, bitcast<f32>(g));
+            batch_rec[li * REC + 1u] = s.conic_opacity;
+            batch_rec[li * REC + 2u] = s.rgb_power_min;
             batch_bbox[li] = splat_bbox(s.xy_depth_radius.xy, s.conic_opacity, s.rgb_power_min.w);
             for (var c = 0u; c < C4; c++) {
-                batch_feat[li * C4 + c] = extra[g * C4 + c];
+                batch_rec[li * REC + 3u + c] = extra[g * C4 + c];
             }
         }
         workgroupBarrier();
@@ -202,13 +195,13 @@ fn rasterize(
         for (var w = 0u; w < 2u; w++) {
             var m = mask[w];
             loop {
-                if m == 0u || (q0.done && q1.done && q2.done && q3.done) {
+                if m == 0u || all_lanes(q0.done && q1.done && q2.done && q3.done) {
                     break;
                 }
                 let j = 32u * w + firstTrailingBit(m);
                 m &= m - 1u;
                 let list_pos = b * BATCH + j;
-                let s = staged(j);
+                let s = staged(j, lanes.x);
                 blend(&q0, s, list_pos);
                 blend(&q1, s, list_pos);
                 blend(&q2, s, list_pos);

@@ -69,10 +69,10 @@ fn add_grad_extra(i: u32, v: f32) {
 }
 //#endif
 
-var<workgroup> batch_xy: array<vec2<f32>, BATCH>;
-var<workgroup> batch_conic_opacity: array<vec4<f32>, BATCH>;
-var<workgroup> batch_rgb: array<vec4<f32>, BATCH>;
-var<workgroup> batch_ids: array<u32, BATCH>;
+// The batch's records, REC vec4s each: (x, y, id bits, unused), conic + opacity, colour + power
+// floor.
+const REC: u32 = 3u;
+var<workgroup> batch_rec: array<vec4<f32>, BATCH * REC>;
 var<workgroup> max_count_atomic: atomic<u32>;
 var<workgroup> max_count: u32;
 
@@ -134,8 +134,14 @@ struct Staged {
     id: u32,
 }
 
-fn staged(j: u32) -> Staged {
-    return Staged(batch_xy[j], batch_conic_opacity[j], batch_rgb[j], batch_ids[j]);
+fn staged(j: u32, lane: u32) -> Staged {
+    var s: Staged;
+    let base = j * REC;
+    var xy_id: vec4<f32>;
+{{STAGED_LOAD}}
+    s.xy = xy_id.xy;
+    s.id = bitcast<u32>(xy_id.z);
+    return s;
 }
 
 // Adds the gradients of splat s at pixel q to g and advances q past it.
@@ -218,10 +224,9 @@ fn rasterize_backward(
         if idx < end {
             let g = isect_ids[idx];
             let s = splats[g];
-            batch_xy[li] = s.xy_depth_radius.xy;
-            batch_conic_opacity[li] = s.conic_opacity;
-            batch_rgb[li] = s.rgb_power_min;
-            batch_ids[li] = g;
+            batch_rec[li * REC] = vec4<f32>(s.xy_depth_radius.xy, bitcast<f32>(g), 0.0);
+            batch_rec[li * REC + 1u] = s.conic_opacity;
+            batch_rec[li * REC + 2u] = s.rgb_power_min;
             batch_bbox[li] = splat_bbox(s.xy_depth_radius.xy, s.conic_opacity, s.rgb_power_min.w);
         }
         workgroupBarrier();
@@ -245,7 +250,11 @@ fn rasterize_backward(
                 m &= m - 1u;
                 let list_pos = b * BATCH + j;
                 var g: Grad;
-                let s = staged(j);
+//#if SUBGROUPS
+                let s = staged(j, lane);
+//#else
+                let s = staged(j, 0u);
+//#endif
                 contribute(&q0, &g, s, list_pos, with_feature_geometry);
                 contribute(&q1, &g, s, list_pos, with_feature_geometry);
                 contribute(&q2, &g, s, list_pos, with_feature_geometry);

@@ -61,3 +61,13 @@ fn batch_mask(count: u32, lo: vec2<f32>, hi: vec2<f32>, lanes: vec2<u32>) -> vec
     return vec2<u32>(low, high);
 //#endif
 }
+
+// Whether b holds on every lane of the subgroup (on the one thread without subgroups): a loop
+// that breaks on it stays subgroup-uniform, as the staged loads' broadcasts need.
+fn all_lanes(b: bool) -> bool {
+//#if SUBGROUPS
+    return subgroupAll(b);
+//#else
+    return b;
+//#endif
+}

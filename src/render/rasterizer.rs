@@ -218,6 +218,34 @@ fn template_values(ctx: &GpuContext, extra_channels: usize) -> [(&'static str, S
     ]
 }
 
+/// WGSL statements that fill the fields `fields` of a staged splat (`s`), in record order, from
+/// the workgroup array `batch_rec[base ..]` (one vec4 per field). The loops over a batch are
+/// subgroup-uniform, so with subgroups of one known size the lanes load the record's vec4s side
+/// by side and broadcast them: CPU drivers otherwise gather every lane's copy of each load.
+fn staged_load_wgsl(fields: &[String], caps: &crate::gpu::GpuCaps) -> String {
+    let sg = caps.fixed_subgroup_size as usize;
+    let last = fields.len() - 1;
+    if !caps.subgroups || sg < 2 {
+        return fields.iter().enumerate().map(|(k, f)| format!("    {f} = batch_rec[base + {k}u];\n")).collect();
+    }
+    let mut out = String::new();
+    for (round, group) in fields.chunks(sg).enumerate() {
+        let first = round * sg;
+        out += &format!("    let v{round} = batch_rec[base + min({first}u + lane, {last}u)];\n");
+        for (k, f) in group.iter().enumerate() {
+            out += &format!("    {f} = subgroupBroadcast(v{round}, {k}u);\n");
+        }
+    }
+    out
+}
+
+/// The forward rasterizer's staged record: position, conic, colour, then the extra channels.
+fn forward_staged_fields(extra_channels: usize) -> Vec<String> {
+    let mut fields: Vec<String> = ["s.xyd", "s.co", "s.rgb_power_min"].map(String::from).to_vec();
+    fields.extend((0..extra_channels / 4).map(|c| format!("s.feat[{c}]")));
+    fields
+}
+
 impl Kernels {
     fn new(ctx: &GpuContext, extra_channels: usize) -> Kernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
@@ -238,13 +266,20 @@ impl Kernels {
         }
         let raster_flags: Vec<&str> = flags.iter().copied().filter(|f| *f == "SUBGROUPS").collect();
         let raster_template = with_tile_layout(include_str!("../../shaders/rasterize.wgsl"));
-        let raster_src = preprocess(&raster_template, &raster_flags, &values);
-        let colour_src = preprocess(&raster_template, &raster_flags, &template_values(ctx, 0));
+        let raster_values = |channels: usize| {
+            let mut v = template_values(ctx, channels).to_vec();
+            v.push(("STAGED_LOAD", staged_load_wgsl(&forward_staged_fields(channels), &ctx.caps)));
+            v
+        };
+        let raster_src = preprocess(&raster_template, &raster_flags, &raster_values(extra_channels));
+        let colour_src = preprocess(&raster_template, &raster_flags, &raster_values(0));
         let raster_bindings = [cam, R, R, R, R, W, W, W, W, W, W];
         let bwd_template = with_tile_layout(include_str!("../../shaders/rasterize_backward.wgsl"));
-        let bwd_src = preprocess(&bwd_template, &flags, &values);
+        let mut bwd_values = values.to_vec();
+        bwd_values.push(("STAGED_LOAD", staged_load_wgsl(&["xy_id", "s.co", "s.rgb_power_min"].map(String::from), &ctx.caps)));
+        let bwd_src = preprocess(&bwd_template, &flags, &bwd_values);
         let geometry_flags: Vec<&str> = flags.iter().copied().chain(["FEATURE_GEOMETRY"]).collect();
-        let bwd_geometry_src = preprocess(&bwd_template, &geometry_flags, &values);
+        let bwd_geometry_src = preprocess(&bwd_template, &geometry_flags, &bwd_values);
         let bwd_bindings = [cam, R, R, R, R, R, R, R, R, R, R, W, W];
         let pbwd_src = with_gaussian_params(include_str!("../../shaders/project_backward.wgsl"));
         let tiles_bindings = [U, R, R, R, W, W, W, W];
