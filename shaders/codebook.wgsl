@@ -26,6 +26,9 @@
 //                label (released rule).
 // Layout: code_lse and pixel_lse run 32 threads per workgroup (eight items each: a workgroup
 // covers 256 items), associate 64, the others 256; per-item kernels use 2-D folded dispatch.
+// The loops every lane walks together (codes in the lse passes, pixels in associate) are
+// generated: {{LSE_CODES}} and {{ASSOCIATE_PIXELS}}, by `gpu::kernel::uniform_loop_wgsl`, which
+// with one known subgroup size loads a run of items one per lane and broadcasts them.
 // 16-d vectors are V16 (vec16.wgsl, prepended).
 
 struct CodebookParams {
@@ -141,38 +144,49 @@ fn logits_hi(x: Items, c: V16) -> vec4<f32> {
     return vec4<f32>(dot16(x.f4, c), dot16(x.f5, c), dot16(x.f6, c), dot16(x.f7, c));
 }
 
+// The running sums and argmax of `log_sum_exp8`'s first pass.
+struct LseRun {
+    sum_lo: vec4<f32>,
+    sum_hi: vec4<f32>,
+    best_lo: vec4<f32>,
+    best_hi: vec4<f32>,
+    k_lo: vec4<u32>,
+    k_hi: vec4<u32>,
+}
+
+// Adds code c (index k) to the run: a code that is not `valid` (past the last) adds nothing, an
+// `excluded` one takes no part in the argmax.
+fn lse_code(run: ptr<function, LseRun>, x: Items, c: V16, k: u32, valid: bool, excluded: bool, bound_lo: vec4<f32>, bound_hi: vec4<f32>) {
+    let z_lo = logits_lo(x, c);
+    let z_hi = logits_hi(x, c);
+    let w = f32(valid);
+    (*run).sum_lo += w * exp(z_lo - bound_lo);
+    (*run).sum_hi += w * exp(z_hi - bound_hi);
+    let eligible = vec4<bool>(valid && !excluded);
+    let b_lo = (z_lo > (*run).best_lo) & eligible;
+    let b_hi = (z_hi > (*run).best_hi) & eligible;
+    (*run).best_lo = select((*run).best_lo, z_lo, b_lo);
+    (*run).best_hi = select((*run).best_hi, z_hi, b_hi);
+    (*run).k_lo = select((*run).k_lo, vec4<u32>(k), b_lo);
+    (*run).k_hi = select((*run).k_hi, vec4<u32>(k), b_hi);
+}
+
 // (log Σ_k exp(F·c_k), argmax) of eight items (two vec4 of four). Fast path: one exp per code,
 // shifted by the Cauchy–Schwarz bound |F|·max_k |c_k| ≥ every logit (never overflows). Where that
 // bound is so loose that the sum underflows, a second pass with a running maximum (rescaled sum)
 // gives the exact value. With `skip_excluded`, flagged codes take no part in the argmax.
-fn log_sum_exp8(x: Items, max_code_norm: f32, skip_excluded: bool) -> Lse8 {
+fn log_sum_exp8(x: Items, max_code_norm: f32, skip_excluded: bool, lane: u32) -> Lse8 {
     let bound_lo = sqrt(vec4<f32>(dot16(x.f0, x.f0), dot16(x.f1, x.f1), dot16(x.f2, x.f2), dot16(x.f3, x.f3))) * max_code_norm;
     let bound_hi = sqrt(vec4<f32>(dot16(x.f4, x.f4), dot16(x.f5, x.f5), dot16(x.f6, x.f6), dot16(x.f7, x.f7))) * max_code_norm;
-    var best_lo = vec4<f32>(-3.0e38);
-    var best_hi = vec4<f32>(-3.0e38);
-    var k_lo = vec4<u32>(0u);
-    var k_hi = vec4<u32>(0u);
-    var sum_lo = vec4<f32>(0.0);
-    var sum_hi = vec4<f32>(0.0);
-    for (var k = 0u; k < params.codes; k++) {
-        let c = code(k);
-        let z_lo = logits_lo(x, c);
-        let z_hi = logits_hi(x, c);
-        sum_lo += exp(z_lo - bound_lo);
-        sum_hi += exp(z_hi - bound_hi);
-        let eligible = vec4<bool>(!(skip_excluded && excluded(k)));
-        let b_lo = (z_lo > best_lo) & eligible;
-        let b_hi = (z_hi > best_hi) & eligible;
-        best_lo = select(best_lo, z_lo, b_lo);
-        best_hi = select(best_hi, z_hi, b_hi);
-        k_lo = select(k_lo, vec4<u32>(k), b_lo);
-        k_hi = select(k_hi, vec4<u32>(k), b_hi);
-    }
+    var run = LseRun(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(-3.0e38), vec4<f32>(-3.0e38), vec4<u32>(0u), vec4<u32>(0u));
+{{LSE_CODES}}
+    let sum_lo = run.sum_lo;
+    let sum_hi = run.sum_hi;
     var r: Lse8;
     r.value[0] = bound_lo + log(sum_lo);
     r.value[1] = bound_hi + log(sum_hi);
-    r.best[0] = k_lo;
-    r.best[1] = k_hi;
+    r.best[0] = run.k_lo;
+    r.best[1] = run.k_hi;
     if all(sum_lo > vec4<f32>(1e-30)) && all(sum_hi > vec4<f32>(1e-30)) {
         return r;
     }
@@ -223,24 +237,45 @@ fn store_lse(first: u32, r: Lse8) {
 // The per-item pass: feature rows with excluded codes left out of the argmax (code_lse), or the
 // grouped pixels over every code (pixel_lse). Call from the entry point (max_code_norm has
 // barriers).
-fn lse_pass(gid: vec3<u32>, nwg: vec3<u32>, li: u32, grouped: bool) {
+// Threads past the last item run too (their items clamped, nothing stored): the code loop's
+// broadcasts need every lane.
+fn lse_pass(gid: vec3<u32>, nwg: vec3<u32>, li: u32, grouped: bool, lane: u32) {
     let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
     let norm = max_code_norm(li, ITEM_WG);
-    if first >= params.count {
-        return;
-    }
-    store_lse(first, log_sum_exp8(items(first, grouped), norm, !grouped));
+    store_lse(first, log_sum_exp8(items(first, grouped), norm, !grouped, lane));
 }
 
 @compute @workgroup_size(32, 1, 1)
-fn code_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    lse_pass(gid, nwg, li, false);
+fn code_lse(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+//#endif
+) {
+//#if SUBGROUPS
+    lse_pass(gid, nwg, li, false, lane);
+//#else
+    lse_pass(gid, nwg, li, false, 0u);
+//#endif
 }
 
 // lse[i], argmax[i] of the grouped pixels (i indexes `pixels`, like keep).
 @compute @workgroup_size(32, 1, 1)
-fn pixel_lse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) li: u32) {
-    lse_pass(gid, nwg, li, true);
+fn pixel_lse(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+//#endif
+) {
+//#if SUBGROUPS
+    lse_pass(gid, nwg, li, true, lane);
+//#else
+    lse_pass(gid, nwg, li, true, 0u);
+//#endif
 }
 
 fn store_association(c: u32, k: u32, sum: f32, g: V16) {
@@ -255,8 +290,35 @@ fn store_association(c: u32, k: u32, sum: f32, g: V16) {
     grad_part[o + 3u] = g.d;
 }
 
+// One pixel's share of a thread's four codes in `associate`.
+struct AssocSums {
+    sum: vec4<f32>,
+    g0: V16,
+    g1: V16,
+    g2: V16,
+    g3: V16,
+}
+
+// Adds pixel feature f (log-sum-exp lse, filter verdict keep = 0 or 1) to the sums of codes
+// c0..c3. keep is a multiply, not a branch (CPU drivers run if-bodies regardless).
+fn associate_pixel(acc: ptr<function, AssocSums>, f: V16, lse: f32, keep: f32, c0: V16, c1: V16, c2: V16, c3: V16) {
+    let prob = exp(vec4<f32>(dot16(f, c0), dot16(f, c1), dot16(f, c2), dot16(f, c3)) - lse);
+    (*acc).sum += prob;
+    let kept_prob = prob * keep;
+    (*acc).g0 = add16((*acc).g0, scale16(f, kept_prob.x));
+    (*acc).g1 = add16((*acc).g1, scale16(f, kept_prob.y));
+    (*acc).g2 = add16((*acc).g2, scale16(f, kept_prob.z));
+    (*acc).g3 = add16((*acc).g3, scale16(f, kept_prob.w));
+}
+
 @compute @workgroup_size(64, 1, 1)
-fn associate(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+fn associate(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+//#endif
+) {
     let c = wid.x;
     let start = chunks[3u * c + 1u];
     let len = chunks[3u * c + 2u] - start;
@@ -267,31 +329,22 @@ fn associate(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
     }
     workgroupBarrier();
     let last = params.codes - 1u;
-    for (var k = CODES_PER_THREAD * li; k < params.codes; k += CODES_PER_THREAD * ASSOC_WG) {
-        let c0 = code(k);
+    // Every thread runs every round (codes past the last are clamped and not stored), so the
+    // pixel loop stays subgroup-uniform for its broadcasts.
+    let per_round = CODES_PER_THREAD * ASSOC_WG;
+    let rounds = (params.codes + per_round - 1u) / per_round;
+    for (var r = 0u; r < rounds; r++) {
+        let k = CODES_PER_THREAD * li + per_round * r;
+        let c0 = code(min(k, last));
         let c1 = code(min(k + 1u, last));
         let c2 = code(min(k + 2u, last));
         let c3 = code(min(k + 3u, last));
-        var sum = vec4<f32>(0.0);
-        var g0 = zero16();
-        var g1 = zero16();
-        var g2 = zero16();
-        var g3 = zero16();
-        for (var i = 0u; i < len; i++) {
-            let f = chunk_feat[i];
-            let prob = exp(vec4<f32>(dot16(f, c0), dot16(f, c1), dot16(f, c2), dot16(f, c3)) - chunk_lse[i]);
-            sum += prob;
-            // keep is 0 or 1: a multiply, not a branch (CPU drivers run if-bodies regardless).
-            let kept_prob = prob * f32(chunk_keep[i]);
-            g0 = add16(g0, scale16(f, kept_prob.x));
-            g1 = add16(g1, scale16(f, kept_prob.y));
-            g2 = add16(g2, scale16(f, kept_prob.z));
-            g3 = add16(g3, scale16(f, kept_prob.w));
-        }
-        store_association(c, k, sum.x, g0);
-        store_association(c, k + 1u, sum.y, g1);
-        store_association(c, k + 2u, sum.z, g2);
-        store_association(c, k + 3u, sum.w, g3);
+        var acc = AssocSums(vec4<f32>(0.0), zero16(), zero16(), zero16(), zero16());
+{{ASSOCIATE_PIXELS}}
+        store_association(c, k, acc.sum.x, acc.g0);
+        store_association(c, k + 1u, acc.sum.y, acc.g1);
+        store_association(c, k + 2u, acc.sum.z, acc.g2);
+        store_association(c, k + 3u, acc.sum.w, acc.g3);
     }
 }
 

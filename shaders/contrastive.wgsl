@@ -15,7 +15,9 @@
 // per-sample kernels use 2-D folded dispatch. Blocking four samples (or clusters) a thread lets
 // each centroid (or sample) read from memory serve four dot products: CPU drivers turn even
 // uniform loads into gathers, so loads bound a one-pair-per-load loop; for the same reason the
-// per-sample and per-cluster vectors are stored as vec4s (one gather per four floats).
+// per-sample and per-cluster vectors are stored as vec4s (one gather per four floats). The
+// cluster loop of `logits` ({{CLUSTER_LOOP}}, from `gpu::kernel::uniform_loop_wgsl`) loads a run
+// of clusters one per lane and broadcasts them where the subgroup size is known.
 
 struct ContrastParams {
     num_samples: u32,
@@ -139,35 +141,49 @@ fn finish_sample(s: u32, f: V16, sum: f32, weighted: V16) -> f32 {
     return f32(sample_count[s]) * (-dot16(f, u) * inv_phi + log(denom));
 }
 
+// The sums of a thread's four samples in `logits`.
+struct LogitSums {
+    sum: vec4<f32>,
+    w0: V16,
+    w1: V16,
+    w2: V16,
+    w3: V16,
+}
+
+// Adds cluster centroid u (1/φ = inv_phi) to the sums of samples f0..f3; a cluster that is not
+// `valid` (padding) adds nothing.
+fn logit_cluster(acc: ptr<function, LogitSums>, f0: V16, f1: V16, f2: V16, f3: V16, u: V16, inv_phi: f32, valid: bool) {
+    let e = exp(vec4<f32>(dot16(f0, u), dot16(f1, u), dot16(f2, u), dot16(f3, u)) * inv_phi) * f32(valid);
+    (*acc).sum += e;
+    let ew = e * inv_phi;
+    (*acc).w0 = fma16((*acc).w0, ew.x, u);
+    (*acc).w1 = fma16((*acc).w1, ew.y, u);
+    (*acc).w2 = fma16((*acc).w2, ew.z, u);
+    (*acc).w3 = fma16((*acc).w3, ew.w, u);
+}
+
 @compute @workgroup_size(64, 1, 1)
-fn logits(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-          @builtin(local_invocation_index) li: u32, @builtin(workgroup_id) wid: vec3<u32>) {
+fn logits(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+    @builtin(workgroup_id) wid: vec3<u32>,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+//#endif
+) {
     let first = 4u * (gid.x + gid.y * nwg.x * 64u);
     let last = params.num_samples - 1u;
     let f0 = fhat16(min(first, last));
     let f1 = fhat16(min(first + 1u, last));
     let f2 = fhat16(min(first + 2u, last));
     let f3 = fhat16(min(first + 3u, last));
-    var sum = vec4<f32>(0.0);
-    var w0 = zero16();
-    var w1 = zero16();
-    var w2 = zero16();
-    var w3 = zero16();
-    for (var k = 0u; k < params.num_clusters; k++) {
-        let u = centroid16(k);
-        let inv_phi = 1.0 / phi[k];
-        let e = exp(vec4<f32>(dot16(f0, u), dot16(f1, u), dot16(f2, u), dot16(f3, u)) * inv_phi);
-        sum += e;
-        let ew = e * inv_phi;
-        w0 = fma16(w0, ew.x, u);
-        w1 = fma16(w1, ew.y, u);
-        w2 = fma16(w2, ew.z, u);
-        w3 = fma16(w3, ew.w, u);
-    }
-    var loss = finish_sample(first, f0, sum.x, w0);
-    loss += finish_sample(first + 1u, f1, sum.y, w1);
-    loss += finish_sample(first + 2u, f2, sum.z, w2);
-    loss += finish_sample(first + 3u, f3, sum.w, w3);
+    var acc = LogitSums(vec4<f32>(0.0), zero16(), zero16(), zero16(), zero16());
+{{CLUSTER_LOOP}}
+    var loss = finish_sample(first, f0, acc.sum.x, acc.w0);
+    loss += finish_sample(first + 1u, f1, acc.sum.y, acc.w1);
+    loss += finish_sample(first + 2u, f2, acc.sum.z, acc.w2);
+    loss += finish_sample(first + 3u, f3, acc.sum.w, acc.w3);
     let total = sum1(li, 64u, loss);
     if li == 0u {
         partials[wid.x + wid.y * nwg.x] = total / f32(params.num_clusters);

@@ -12,7 +12,9 @@
 //                  order, for the uncertainty map), keep[i] = W ≤ τ (grouped order, as codebook.wgsl),
 //                  kept[0] += number kept (atomic).
 // Layout: 256 threads per workgroup (64 in `weights`, a workgroup still covering 256 pixels);
-// per-item kernels use 2-D folded dispatch.
+// per-item kernels use 2-D folded dispatch. The mask loop of `weights` ({{MASK_LOOP}}, from
+// `gpu::kernel::uniform_loop_wgsl`) loads a run of masks one per lane and broadcasts them where
+// the subgroup size is known.
 
 struct FilterParams {
     count: u32,
@@ -132,6 +134,14 @@ fn mask_temps(@builtin(global_invocation_id) gid: vec3<u32>) {
     temps[m] = clamp(0.1 * phi, 0.1, 1.0);
 }
 
+// Adds mask m (centroid u, temperature t) to the sums of four pixels (features f0..f3, own
+// masks `own`); a mask that is not `valid` (padding) adds nothing.
+fn weigh_mask(sum: ptr<function, vec4<f32>>, own_e: ptr<function, vec4<f32>>, f0: V16, f1: V16, f2: V16, f3: V16, own: vec4<u32>, m: u32, u: V16, t: f32, valid: bool) {
+    let e = exp(vec4<f32>(dot16(f0, u), dot16(f1, u), dot16(f2, u), dot16(f3, u)) / t - 10.0) * f32(valid);
+    *sum += e;
+    *own_e += select(vec4<f32>(0.0), e, own == vec4<u32>(m));
+}
+
 // Pixel i's W stored (w at its image index, keep at i); returns 1 if kept. i past the end: 0.
 fn store_weight(i: u32, w: f32) -> u32 {
     if i >= params.count {
@@ -145,12 +155,17 @@ fn store_weight(i: u32, w: f32) -> u32 {
 
 // Four grouped pixels a thread (64 threads, 256 pixels a workgroup): each centroid read serves
 // four logits (CPU drivers turn even uniform loads into gathers).
+// Threads past the last pixel run too (their pixels clamped, nothing stored): the mask loop's
+// broadcasts need every lane.
 @compute @workgroup_size(64, 1, 1)
-fn weights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn weights(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+//#endif
+) {
     let first = 4u * (gid.x + gid.y * nwg.x * 64u);
-    if first >= params.count {
-        return;
-    }
     let last = params.count - 1u;
     let ii = min(vec4<u32>(first, first + 1u, first + 2u, first + 3u), vec4<u32>(last));
     let f0 = fhat(pixels[ii.x]);
@@ -162,12 +177,7 @@ fn weights(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     // [-10, 10]: a fixed shift of 10 can neither overflow nor lose the largest term.
     var sum = vec4<f32>(0.0);
     var own_e = vec4<f32>(0.0);
-    for (var m = 0u; m < params.masks; m++) {
-        let u = centroid(m);
-        let e = exp(vec4<f32>(dot16(f0, u), dot16(f1, u), dot16(f2, u), dot16(f3, u)) / temps[m] - 10.0);
-        sum += e;
-        own_e += select(vec4<f32>(0.0), e, own == vec4<u32>(m));
-    }
+{{MASK_LOOP}}
     let w = 1.0 - own_e / sum;
     let k = store_weight(first, w.x) + store_weight(first + 1u, w.y) + store_weight(first + 2u, w.z) + store_weight(first + 3u, w.w);
     if k > 0u {

@@ -11,7 +11,9 @@
 // Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels of a column of an
 //         8x4 block (tile_layout.wgsl), kept in separate variables (CPU drivers turn
 //         loop-indexed private arrays into gathers). Gaussians are staged through workgroup
-//         memory in batches of 64; each subgroup blends only those that reach its pixels.
+//         memory in batches of 64 (one record of REC vec4s each); each subgroup blends only
+//         those that reach its pixels, its lanes loading a splat's record side by side and
+//         broadcasting it ({{STAGED_LOAD}}, `staged_load_wgsl` in render/rasterizer.rs).
 
 const C: u32 = {{C}}u;
 const C_ALLOC: u32 = {{C_ALLOC}}u;

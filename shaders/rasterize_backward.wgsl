@@ -7,7 +7,8 @@
 // Layout: one 64-thread workgroup per 16x16 tile; each thread owns 4 pixels of a column of an
 //         8x4 block (tile_layout.wgsl) and walks the tile's list front to back in batches of 64
 //         staged in workgroup memory, each subgroup visiting only the splats that reach its
-//         pixels. A thread sums its pixels' gradients per Gaussian; with subgroups these are
+//         pixels (a splat's record loaded side by side by the lanes and broadcast, as in the
+//         forward pass). A thread sums its pixels' gradients per Gaussian; with subgroups these are
 //         summed across the subgroup too, by a transposing shuffle reduction of 16 values (the 9
 //         geometry and colour gradients, then each 16 feature channels) that leaves 2 per lane
 //         on 8-wide subgroups, so few lanes add them to global memory. The shuffle offsets are

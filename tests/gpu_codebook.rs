@@ -40,11 +40,16 @@ fn association_and_codebook_gradients_match_reference() {
     let Some(ctx) = common::gpu::context() else { return };
     // Every pixel, 8 codes; then 13 codes (the kernels' blocks of four codes end part-full) with
     // mask 0 left out (the grouped pixels are then fewer than the image's).
-    check_codebook(ctx, 8, None, true);
-    check_codebook(ctx, 13, Some(0), true);
-    // More codes than one round of the association's threads (256 codes a round, the last part-full);
-    // the association only (finite differences over 300 × 16 codebook values would be slow).
-    check_codebook(ctx, 301, None, false);
+    // Each with the broadcasting loops and with the plain ones (13 and 301 codes end a run of
+    // eight codes part-full).
+    for ctx in &common::gpu::loop_variants(ctx) {
+        check_codebook(ctx, 8, None, true);
+        check_codebook(ctx, 13, Some(0), true);
+        // More codes than one round of the association's threads (256 codes a round, the last
+        // part-full); the association only (finite differences over 300 × 16 codebook values
+        // would be slow).
+        check_codebook(ctx, 301, None, false);
+    }
 }
 
 fn check_codebook(ctx: &unilift::gpu::GpuContext, codes: usize, skip_id: Option<u16>, gradients: bool) {
@@ -158,6 +163,13 @@ fn sparsity_is_skipped_when_every_argmax_agrees() {
 #[test]
 fn noisy_label_filter_matches_reference() {
     let Some(ctx) = common::gpu::context() else { return };
+    // With the broadcasting mask loop and with the plain one (3 masks: a run of eight part-full).
+    for ctx in &common::gpu::loop_variants(ctx) {
+        check_filter(ctx);
+    }
+}
+
+fn check_filter(ctx: &unilift::gpu::GpuContext) {
     let (pixels, channels, offset) = (700usize, 32usize, 16usize);
     let mut rng = rand::rngs::SmallRng::seed_from_u64(8);
     // Three masks whose features cluster around different directions, with some outliers.

@@ -84,12 +84,15 @@ fn contrastive_loss_and_gradient_match_reference() {
             if x == 0 && y < 2 { 77 } else { (2 * (y >= h / 2) as u16 + (x >= w / 2) as u16) * 5 }
         })
         .collect();
-    check_contrastive(ctx, w, h, &quadrants, &[0, 5, 10, 15]);
     // Six stripes on an odd-sized image: the kernels' blocks of four clusters and four samples
     // end part-full.
-    let (w, h) = (15usize, 13usize);
-    let stripes: Vec<u16> = (0..w * h).map(|i| ((i % w) * 6 / w) as u16 + 1).collect();
-    check_contrastive(ctx, w, h, &stripes, &[1, 2, 3, 4, 5, 6]);
+    let (sw, sh) = (15usize, 13usize);
+    let stripes: Vec<u16> = (0..sw * sh).map(|i| ((i % sw) * 6 / sw) as u16 + 1).collect();
+    // With the broadcasting cluster loop and with the plain one.
+    for ctx in &common::gpu::loop_variants(ctx) {
+        check_contrastive(ctx, w, h, &quadrants, &[0, 5, 10, 15]);
+        check_contrastive(ctx, sw, sh, &stripes, &[1, 2, 3, 4, 5, 6]);
+    }
 }
 
 fn check_contrastive(ctx: &unilift::gpu::GpuContext, w: usize, h: usize, mask: &[u16], expected_ids: &[u16]) {

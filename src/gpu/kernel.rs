@@ -59,6 +59,54 @@ pub fn preprocess(source: &str, flags: &[&str], values: &[(&str, String)]) -> St
     out
 }
 
+/// A value that `uniform_loop_wgsl`'s body reads per item: its name in the body, its WGSL type
+/// (`V16`, `bool` or one that `subgroupBroadcast` takes) and its load, with `{i}` for the item.
+pub struct LoopValue<'a> {
+    pub name: &'a str,
+    pub ty: &'a str,
+    pub load: &'a str,
+}
+
+/// WGSL for a loop over items `0 .. count` that every lane of a subgroup walks together (a
+/// subgroup-uniform loop: no lane may have left it). The body sees the item as `index`, `valid`
+/// (false for the padding items of the last run, which must add nothing) and `values`.
+///
+/// Why: CPU drivers load a value at a lane-uniform address once per lane (a gather). With
+/// subgroups of one known size the lanes load a run of items side by side instead, one item
+/// each, and the body runs once per item of the run on values broadcast from its lane (by
+/// constant lanes, which CPU drivers compile to one extract). Without, a plain loop.
+pub fn uniform_loop_wgsl(caps: &super::GpuCaps, count: &str, index: &str, values: &[LoopValue], body: &str) -> String {
+    let sg = caps.fixed_subgroup_size;
+    let mut out = String::new();
+    if !caps.subgroups || sg < 2 {
+        out += &format!("for (var {index} = 0u; {index} < {count}; {index}++) {{\n    let valid = true;\n");
+        for v in values {
+            out += &format!("    let {} = {};\n", v.name, v.load.replace("{i}", index));
+        }
+        return out + &format!("    {body}\n}}\n");
+    }
+    out += &format!("for (var run_start = 0u; run_start < {count}; run_start += {sg}u) {{\n    let mine = min(run_start + lane, {count} - 1u);\n");
+    for v in values {
+        let load = v.load.replace("{i}", "mine");
+        let load = if v.ty == "bool" { format!("u32({load})") } else { load };
+        out += &format!("    let {}_of_lane = {load};\n", v.name);
+    }
+    for t in 0..sg {
+        out += &format!("    {{\n        let {index} = run_start + {t}u;\n        let valid = {index} < {count};\n");
+        for v in values {
+            let n = format!("{}_of_lane", v.name);
+            let value = match v.ty {
+                "V16" => format!("V16(subgroupBroadcast({n}.a, {t}u), subgroupBroadcast({n}.b, {t}u), subgroupBroadcast({n}.c, {t}u), subgroupBroadcast({n}.d, {t}u))"),
+                "bool" => format!("subgroupBroadcast({n}, {t}u) != 0u"),
+                _ => format!("subgroupBroadcast({n}, {t}u)"),
+            };
+            out += &format!("        let {} = {value};\n", v.name);
+        }
+        out += &format!("        {body}\n    }}\n");
+    }
+    out + "}\n"
+}
+
 pub struct Kernel {
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,

@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use crate::gpu::kernel::{groups_1d, storage_buffer, storage_from, uniform_from, Binding, Kernel};
+use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_wgsl, Binding, Kernel, LoopValue};
 use crate::gpu::GpuContext;
 
 pub const CODE_DIM: usize = 16;
@@ -230,12 +230,36 @@ pub struct CodebookLossWeights {
 /// disagreeing pixels, unused).
 pub const LOSS_PARTS: usize = 4;
 
+/// The pixel loop of `associate` and the first code loop of `log_sum_exp8` (codebook.wgsl):
+/// every thread of a subgroup walks the same pixels (codes), see `uniform_loop_wgsl`.
+fn associate_pixels_wgsl(caps: &crate::gpu::GpuCaps) -> String {
+    let values = [
+        LoopValue { name: "f", ty: "V16", load: "chunk_feat[{i}]" },
+        LoopValue { name: "z", ty: "f32", load: "chunk_lse[{i}]" },
+        LoopValue { name: "kp", ty: "f32", load: "f32(chunk_keep[{i}])" },
+    ];
+    // A padding pixel gets an infinite log-sum-exp: its probabilities are 0.
+    uniform_loop_wgsl(caps, "len", "i", &values, "associate_pixel(&acc, f, select(3.0e38, z, valid), kp, c0, c1, c2, c3);")
+}
+
+fn lse_codes_wgsl(caps: &crate::gpu::GpuCaps) -> String {
+    let values = [
+        LoopValue { name: "c", ty: "V16", load: "code({i})" },
+        LoopValue { name: "ex", ty: "bool", load: "skip_excluded && excluded({i})" },
+    ];
+    uniform_loop_wgsl(caps, "params.codes", "k", &values, "lse_code(&run, x, c, k, valid, ex, bound_lo, bound_hi);")
+}
+
 impl CodebookKernels {
     pub fn new(ctx: &GpuContext) -> CodebookKernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
-        let src = super::with_vec16(include_str!("../../shaders/codebook.wgsl"));
+        let template = super::with_vec16(include_str!("../../shaders/codebook.wgsl"));
+        let sg = ctx.caps.fixed_subgroup_size;
+        let flags = super::loop_flags(&ctx.caps);
+        let src = preprocess(&template, &flags, &[("ASSOCIATE_PIXELS", associate_pixels_wgsl(&ctx.caps)), ("LSE_CODES", lse_codes_wgsl(&ctx.caps))]);
         let b = [U, R, R, R, R, R, R, W, W, W, W, W, W, R, W, W, W];
-        let kernels = ["code_lse", "associate", "label_terms", "grad_reduce", "feature_grad", "pixel_lse"].map(|e| Kernel::get(ctx, "codebook", &src, e, &b));
+        let key = format!("codebook_sg{sg}_{}", flags.join("_"));
+        let kernels = ["code_lse", "associate", "label_terms", "grad_reduce", "feature_grad", "pixel_lse"].map(|e| Kernel::get(ctx, &key, &src, e, &b));
         CodebookKernels { ctx: ctx.clone(), kernels }
     }
 

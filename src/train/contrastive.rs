@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use rand::Rng;
 
-use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, Binding, Kernel};
+use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_wgsl, Binding, Kernel, LoopValue};
 use crate::gpu::GpuContext;
 
 /// Channels per level.
@@ -146,9 +146,17 @@ pub struct ContrastivePartials {
 impl ContrastiveLoss {
     pub fn new(ctx: &GpuContext) -> ContrastiveLoss {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
-        let flags: &[&str] = if ctx.caps.float_atomics { &["FLOAT_ATOMICS"] } else { &[] };
-        let src = preprocess(&super::with_vec16(include_str!("../../shaders/contrastive.wgsl")), flags, &[]);
-        let key = format!("contrastive_{}", flags.join("_"));
+        let mut flags = super::loop_flags(&ctx.caps);
+        if ctx.caps.float_atomics {
+            flags.push("FLOAT_ATOMICS");
+        }
+        let values = [
+            LoopValue { name: "u", ty: "V16", load: "centroid16({i})" },
+            LoopValue { name: "inv_phi", ty: "f32", load: "1.0 / phi[{i}]" },
+        ];
+        let cluster_loop = uniform_loop_wgsl(&ctx.caps, "params.num_clusters", "k", &values, "logit_cluster(&acc, f0, f1, f2, f3, u, inv_phi, valid);");
+        let src = preprocess(&super::with_vec16(include_str!("../../shaders/contrastive.wgsl")), &flags, &[("CLUSTER_LOOP", cluster_loop)]);
+        let key = format!("contrastive_sg{}_{}", ctx.caps.fixed_subgroup_size, flags.join("_"));
         let b = [U, R, R, R, R, W, W, W, W, W, W, W, W, R, R];
         let kernels = ["normalize", "centroids_and_temperatures", "logits", "centroid_grad_kernel", "scatter"]
             .map(|e| Kernel::get(ctx, &key, &src, e, &b));

@@ -18,3 +18,9 @@ pub use trainer::{Checkpoint, ImageView, StepStats, TrainError, Trainer, ViewMet
 fn with_vec16(src: &str) -> String {
     format!("{}\n{src}", include_str!("../../shaders/vec16.wgsl"))
 }
+
+/// Preprocessor flags of the segmentation kernels: `SUBGROUPS` gives their entry points the lane
+/// index that `uniform_loop_wgsl`'s broadcasting loops read.
+fn loop_flags(caps: &crate::gpu::GpuCaps) -> Vec<&'static str> {
+    if caps.subgroups { vec!["SUBGROUPS"] } else { Vec::new() }
+}

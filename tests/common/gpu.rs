@@ -28,6 +28,20 @@ pub fn context() -> Option<&'static GpuContext> {
     .as_ref()
 }
 
+/// The context, and where it has one known subgroup size also a copy that takes the size as
+/// unknown: the segmentation kernels then compile their plain loops instead of the broadcasting
+/// ones (`gpu::kernel::uniform_loop_wgsl`), and a test run on both checks both.
+#[allow(dead_code)]
+pub fn loop_variants(ctx: &GpuContext) -> Vec<GpuContext> {
+    let mut variants = vec![ctx.clone()];
+    if ctx.caps.fixed_subgroup_size != 0 {
+        let mut plain = ctx.clone();
+        plain.caps.fixed_subgroup_size = 0;
+        variants.push(plain);
+    }
+    variants
+}
+
 pub fn settings(sh_degree: u32, background: [f64; 3], feature_geometry: bool) -> RenderSettings {
     RenderSettings { background: background.map(|v| v as f32), sh_degree, feature_geometry, blend_extra: true, reuse_depth_order: 0 }
 }
