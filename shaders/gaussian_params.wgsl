@@ -6,7 +6,7 @@
 // Why vec4: CPU drivers gather one float per lane for each storage load whose address differs
 // between lanes, so a Gaussian's 3 floats cost 2 loads (the two vec4s they lie in) instead of 3,
 // and its 45 SH coefficients 12 instead of 45. The floats are then picked out by lane
-// arithmetic: `lane` / `shifted4` (lanes.wgsl, prepended before this file).
+// arithmetic: `component` / `shifted4` (lanes.wgsl, prepended before this file).
 
 @group(0) @binding(1) var<storage, read> means: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> log_scales: array<vec4<f32>>;
@@ -59,7 +59,7 @@ fn gaussian_sh_rest(i: u32, degree: u32) -> array<vec3<f32>, 15> {
     let s1 = shifted4(w1, w2, r);
     if degree == 1u {
         // Floats 0..8 (float 8 is lane r of w2).
-        put(&coefs, 0u, unpack4(s0, s1, vec4<f32>(lane(w2, r))), 3u);
+        put(&coefs, 0u, unpack4(s0, s1, vec4<f32>(component(w2, r))), 3u);
         return coefs;
     }
     // Band 2: floats 9..23.
@@ -79,7 +79,7 @@ fn gaussian_sh_rest(i: u32, degree: u32) -> array<vec3<f32>, 15> {
     let w10 = sh_rest[v + 10u];
     let w11 = sh_rest[v + 11u];
     put(&coefs, 8u, unpack4(shifted4(w6, w7, r), shifted4(w7, w8, r), shifted4(w8, w9, r)), 4u);
-    put(&coefs, 12u, unpack4(shifted4(w9, w10, r), shifted4(w10, w11, r), vec4<f32>(lane(w11, r))), 3u);
+    put(&coefs, 12u, unpack4(shifted4(w9, w10, r), shifted4(w10, w11, r), vec4<f32>(component(w11, r))), 3u);
     return coefs;
 }
 

@@ -4,7 +4,7 @@
 // its floats out with selects costs a quarter of the loads.
 
 // Component r (< 4) of v, by selects (a dynamic component index spills to memory on CPU drivers).
-fn lane(v: vec4<f32>, r: u32) -> f32 {
+fn component(v: vec4<f32>, r: u32) -> f32 {
     return select(select(v.x, v.y, r == 1u), select(v.z, v.w, r == 3u), r >= 2u);
 }
 

@@ -10,7 +10,9 @@
 // The float buffers are read as whole vec4s (lanes.wgsl is prepended): a pixel's colour is two
 // loads, its 16 features four, and a code four, instead of one load per float and lane.
 // Layout: 16x16 threads, one per pixel (`code_ids`: 16x4 threads, four pixels each, so that
-// each code loaded serves four pixels).
+// each code loaded serves four pixels; its code loop, template value CODE_LOOP from
+// `gpu::kernel::uniform_loop_wgsl`, loads a run of codes one per lane and broadcasts them where
+// the subgroup size is known).
 
 struct Present {
     width: u32,
@@ -65,33 +67,48 @@ fn palette(id: u32) -> vec3<f32> {
 
 // The 16 channels of the shown level at pixel i (channels and offset are multiples of 4), or
 // 16 floats of the codebook or the PCA basis.
-struct Features {
+struct V16 {
     a: vec4<f32>,
     b: vec4<f32>,
     c: vec4<f32>,
     d: vec4<f32>,
 }
 
-fn pixel_features(i: u32) -> Features {
+fn pixel_features(i: u32) -> V16 {
     let v = (i * params.channels + params.offset) / 4u;
-    return Features(extra[v], extra[v + 1u], extra[v + 2u], extra[v + 3u]);
+    return V16(extra[v], extra[v + 1u], extra[v + 2u], extra[v + 3u]);
 }
 
-fn code(k: u32) -> Features {
+fn code(k: u32) -> V16 {
     let v = 4u * k;
-    return Features(codebook[v], codebook[v + 1u], codebook[v + 2u], codebook[v + 3u]);
+    return V16(codebook[v], codebook[v + 1u], codebook[v + 2u], codebook[v + 3u]);
 }
 
-fn pca_row(v: u32) -> Features {
-    return Features(pca[v], pca[v + 1u], pca[v + 2u], pca[v + 3u]);
+fn pca_row(v: u32) -> V16 {
+    return V16(pca[v], pca[v + 1u], pca[v + 2u], pca[v + 3u]);
 }
 
-fn dot16(x: Features, y: Features) -> f32 {
+fn dot16(x: V16, y: V16) -> f32 {
     return dot(x.a, y.a) + dot(x.b, y.b) + dot(x.c, y.c) + dot(x.d, y.d);
 }
 
+// Code k (excluded codes are not `eligible`) against the four pixels' best so far; strictly
+// greater, so ties go to the lowest code, as the CPU argmax of a click.
+fn consider_code(best: ptr<function, vec4<u32>>, best_score: ptr<function, vec4<f32>>, f0: V16, f1: V16, f2: V16, f3: V16, c: V16, k: u32, eligible: bool) {
+    let s = vec4<f32>(dot16(f0, c), dot16(f1, c), dot16(f2, c), dot16(f3, c));
+    let better = (s > *best_score) & vec4<bool>(eligible);
+    *best_score = select(*best_score, s, better);
+    *best = select(*best, vec4<u32>(k), better);
+}
+
 @compute @workgroup_size(16, 4)
-fn code_ids(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+fn code_ids(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+//#endif
+) {
     let x = wg.x * 16u + lid.x;
     let y = wg.y * 16u + lid.y;
     let w = params.width;
@@ -105,18 +122,7 @@ fn code_ids(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) 
     let f3 = pixel_features(min(y + 12u, h - 1u) * w + xc);
     var best = vec4<u32>(0u);
     var best_score = vec4<f32>(-3.4e38);
-    for (var k = 0u; k < params.codes; k++) {
-        // The flags follow the codes × 16 values.
-        if lane(codebook[params.codes * 4u + k / 4u], k % 4u) > 0.5 {
-            continue;
-        }
-        let c = code(k);
-        let s = vec4<f32>(dot16(f0, c), dot16(f1, c), dot16(f2, c), dot16(f3, c));
-        // Strictly greater: ties go to the lowest code, as the CPU argmax of a click.
-        let better = s > best_score;
-        best_score = select(best_score, s, better);
-        best = select(best, vec4<u32>(k), better);
-    }
+{{CODE_LOOP}}
     for (var r = 0u; r < 4u; r++) {
         if x < w && y + 4u * r < h {
             pixel_ids[(y + 4u * r) * w + x] = best[r];
@@ -173,7 +179,7 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
         case 4u: {
             // pca: mean (vec4s 0-3), three axes (4-7, 8-11, 12-15), lo (16), hi (17).
             let x = pixel_features(i);
-            let f = Features(x.a - pca[0], x.b - pca[1], x.c - pca[2], x.d - pca[3]);
+            let f = V16(x.a - pca[0], x.b - pca[1], x.c - pca[2], x.d - pca[3]);
             let v = vec3<f32>(dot16(f, pca_row(4u)), dot16(f, pca_row(8u)), dot16(f, pca_row(12u)));
             let lo = pca[16].xyz;
             let hi = pca[17].xyz;

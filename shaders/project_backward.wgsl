@@ -70,7 +70,7 @@ fn project_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     let v_xy = head.xy;
     let v_conic = vec3<f32>(head.zw, mid.x);
     let v_opacity = mid.y;
-    var v_rgb = vec3<f32>(mid.zw, lane(g2, r2));
+    var v_rgb = vec3<f32>(mid.zw, component(g2, r2));
 
     // Recompute the forward quantities.
     let p = gaussian_mean(i);

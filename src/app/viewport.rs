@@ -16,7 +16,7 @@ use eframe::egui_wgpu;
 
 use crate::cli::render::Mode;
 use crate::gpu::{GpuContext, GpuError};
-use crate::gpu::kernel::{read_buffers, storage_buffer, storage_from};
+use crate::gpu::kernel::{preprocess, read_buffers, storage_buffer, storage_from, uniform_loop_wgsl, LoopValue};
 use crate::render::{FlatParams, GpuGaussians, ParamGroup, Rasterizer, RenderSettings};
 use crate::scene::Camera;
 
@@ -552,7 +552,15 @@ impl Present {
         });
         // An explicit layout: both entry points share it although each uses only some bindings.
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("present"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("present"), source: wgpu::ShaderSource::Wgsl(format!("{}\n{PRESENT_SRC}", crate::render::rasterizer::LANES_WGSL).into()) });
+        // The flags follow the codes × 16 values.
+        let values = [
+            LoopValue { name: "c", ty: "V16", load: "code({i})" },
+            LoopValue { name: "excluded", ty: "bool", load: "component(codebook[params.codes * 4u + {i} / 4u], {i} % 4u) > 0.5" },
+        ];
+        let code_loop = uniform_loop_wgsl(&gpu.caps, "params.codes", "k", &values, "consider_code(&best, &best_score, f0, f1, f2, f3, c, k, valid && !excluded);");
+        let flags: &[&str] = if gpu.caps.subgroups { &["SUBGROUPS"] } else { &[] };
+        let src = preprocess(&format!("{}\n{PRESENT_SRC}", crate::render::rasterizer::LANES_WGSL), flags, &[("CODE_LOOP", code_loop)]);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("present"), source: wgpu::ShaderSource::Wgsl(src.into()) });
         let pipeline = |entry: &str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                 label: Some(entry),

@@ -20,7 +20,7 @@ pub enum Binding {
 }
 
 /// Expands `//#if NAME` (or `//#if !NAME`) / `//#else` / `//#endif` blocks (flags) and `{{KEY}}`
-/// substitutions.
+/// substitutions (outside comment lines).
 pub fn preprocess(source: &str, flags: &[&str], values: &[(&str, String)]) -> String {
     let mut out = String::with_capacity(source.len());
     // Each entry: (this block is active, some enclosing block is inactive).
@@ -48,13 +48,19 @@ pub fn preprocess(source: &str, flags: &[&str], values: &[(&str, String)]) -> St
             stack.pop();
             continue;
         }
-        if active(&stack) {
-            out.push_str(line);
-            out.push('\n');
+        if !active(&stack) {
+            continue;
         }
-    }
-    for (key, value) in values {
-        out = out.replace(&format!("{{{{{key}}}}}"), value);
+        // Comment lines keep their text: a comment that names a `{{KEY}}` must not turn into
+        // the (often multi-line) code behind it.
+        let mut line = line.to_string();
+        if !t.starts_with("//") {
+            for (key, value) in values {
+                line = line.replace(&format!("{{{{{key}}}}}"), value);
+            }
+        }
+        out.push_str(&line);
+        out.push('\n');
     }
     out
 }
@@ -325,6 +331,8 @@ mod tests {
         let src = "a\n//#if X\nb {{N}}\n//#else\nc\n//#endif\n//#if Y\nd\n//#endif\n";
         assert_eq!(preprocess(src, &["X"], &[("N", "3".into())]), "a\nb 3\n");
         assert_eq!(preprocess(src, &["Y"], &[]), "a\nc\nd\n");
+        // A comment that names a key keeps it.
+        assert_eq!(preprocess("// see {{N}}\nx {{N}}\n", &[], &[("N", "a\nb".into())]), "// see {{N}}\nx a\nb\n");
         let negated = "//#if !X\nn\n//#endif\n";
         assert_eq!(preprocess(negated, &[], &[]), "n\n");
         assert_eq!(preprocess(negated, &["X"], &[]), "");
