@@ -9,7 +9,7 @@
 // In ids mode `code_ids` runs first and writes each pixel's code into pixel_ids.
 // The float buffers are read as whole vec4s (lanes.wgsl is prepended): a pixel's colour is two
 // loads, its 16 features four, and a code four, instead of one load per float and lane.
-// Layout: 16x16 threads, one per pixel (`code_ids`: 16x4 threads, four pixels each, so that
+// Layout: 16x16 threads, one per pixel (`code_ids`: 64 threads as 16x4, four pixels each, so that
 // each code loaded serves four pixels; its code loop, template value CODE_LOOP from
 // `gpu::kernel::uniform_loop_wgsl`, loads a run of codes one per lane and broadcasts them where
 // the subgroup size is known).
@@ -101,16 +101,17 @@ fn consider_code(best: ptr<function, vec4<u32>>, best_score: ptr<function, vec4<
     *best = select(*best, vec4<u32>(k), better);
 }
 
-@compute @workgroup_size(16, 4)
+// One-dimensional (64 threads as 16x4), as the subgroup lane index requires.
+@compute @workgroup_size(64)
 fn code_ids(
     @builtin(workgroup_id) wg: vec3<u32>,
-    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
 //#if SUBGROUPS
     @builtin(subgroup_invocation_id) lane: u32,
 //#endif
 ) {
-    let x = wg.x * 16u + lid.x;
-    let y = wg.y * 16u + lid.y;
+    let x = wg.x * 16u + li % 16u;
+    let y = wg.y * 16u + li / 16u;
     let w = params.width;
     let h = params.height;
     // Rows y, y + 4, y + 8, y + 12 of the block, clamped into the image (those not in it are
