@@ -237,45 +237,38 @@ fn store_lse(first: u32, r: Lse8) {
 // The per-item pass: feature rows with excluded codes left out of the argmax (code_lse), or the
 // grouped pixels over every code (pixel_lse). Call from the entry point (max_code_norm has
 // barriers).
+// The invocation ids of the per-item passes (the lane index only with subgroups).
+struct ItemInvocation {
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+//#if SUBGROUPS
+    @builtin(subgroup_invocation_id) lane: u32,
+//#endif
+}
+
 // Threads past the last item run too (their items clamped, nothing stored): the code loop's
 // broadcasts need every lane.
-fn lse_pass(gid: vec3<u32>, nwg: vec3<u32>, li: u32, grouped: bool, lane: u32) {
-    let first = ITEMS * (gid.x + gid.y * nwg.x * ITEM_WG);
-    let norm = max_code_norm(li, ITEM_WG);
+fn lse_pass(inv: ItemInvocation, grouped: bool) {
+    let first = ITEMS * (inv.gid.x + inv.gid.y * inv.nwg.x * ITEM_WG);
+    let norm = max_code_norm(inv.li, ITEM_WG);
+//#if SUBGROUPS
+    let lane = inv.lane;
+//#else
+    let lane = 0u;
+//#endif
     store_lse(first, log_sum_exp8(items(first, grouped), norm, !grouped, lane));
 }
 
 @compute @workgroup_size(32, 1, 1)
-fn code_lse(
-    @builtin(global_invocation_id) gid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-//#if SUBGROUPS
-    @builtin(subgroup_invocation_id) lane: u32,
-//#endif
-) {
-//#if SUBGROUPS
-    lse_pass(gid, nwg, li, false, lane);
-//#else
-    lse_pass(gid, nwg, li, false, 0u);
-//#endif
+fn code_lse(inv: ItemInvocation) {
+    lse_pass(inv, false);
 }
 
 // lse[i], argmax[i] of the grouped pixels (i indexes `pixels`, like keep).
 @compute @workgroup_size(32, 1, 1)
-fn pixel_lse(
-    @builtin(global_invocation_id) gid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) li: u32,
-//#if SUBGROUPS
-    @builtin(subgroup_invocation_id) lane: u32,
-//#endif
-) {
-//#if SUBGROUPS
-    lse_pass(gid, nwg, li, true, lane);
-//#else
-    lse_pass(gid, nwg, li, true, 0u);
-//#endif
+fn pixel_lse(inv: ItemInvocation) {
+    lse_pass(inv, true);
 }
 
 fn store_association(c: u32, k: u32, sum: f32, g: V16) {
