@@ -29,7 +29,7 @@
 // The loops every lane walks together (codes in the lse passes, pixels in associate) are
 // generated: {{LSE_CODES}} and {{ASSOCIATE_PIXELS}}, by `gpu::kernel::uniform_loop_wgsl`, which
 // with one known subgroup size loads a run of items one per lane and broadcasts them.
-// 16-d vectors are V16 (vec16.wgsl, prepended).
+// 16-d vectors are V16 (vec16.wgsl, prepended, then workgroup_sums.wgsl).
 
 struct CodebookParams {
     count: u32,
@@ -415,7 +415,7 @@ struct ChunkSums {
 }
 
 // label_terms' sums of f (and, with `with_scores`, s) over its 256 threads, valid in thread 0. Two
-// levels of 16 (3 barriers where a tree takes 9; see sum16 in vec16.wgsl) in chunk_feat and
+// levels of 16 (3 barriers where a tree takes 9; see sum16 in workgroup_sums.wgsl) in chunk_feat and
 // red_s, which the kernel already has: sum16's own scratch would not fit beside them. The first
 // 16 threads sum a row each and write the row sums back; thread 0 adds those. Call from uniform
 // control flow, after every thread's last read of chunk_feat / red_s.

@@ -10,7 +10,7 @@
 //  grad_v:  reads maps3, pred, target; writes v_pred [3·pixels] and partials[4·wg + 0] = Σ|x−y|,
 //           partials[4·wg + 2] = Σ(x−y)².
 // Layout: one thread per pixel (all three channels), 256 per workgroup, 2-D folded dispatch;
-// each workgroup sums its partials with sum1 (vec16.wgsl, prepended).
+// each workgroup sums its partials with sum1 (workgroup_sums.wgsl, prepended).
 
 struct LossParams {
     width: u32,

@@ -7,7 +7,7 @@
 // `highlight` set, pixels whose dominant Gaussian (the rasterizer's `out_dominant`) is in the
 // `selected` bitset are tinted: a new selection shows without rendering the model again.
 // In ids mode `code_ids` runs first and writes each pixel's code into pixel_ids.
-// The float buffers are read as whole vec4s (lanes.wgsl is prepended): a pixel's colour is two
+// The float buffers are read as whole vec4s (lanes.wgsl and vec16.wgsl are prepended): a pixel's colour is two
 // loads, its 16 features four, and a code four, instead of one load per float and lane.
 // Layout: 16x16 threads, one per pixel (`code_ids`: 64 threads as 16x4, four pixels each, so that
 // each code loaded serves four pixels; its code loop, template value CODE_LOOP from
@@ -66,14 +66,7 @@ fn palette(id: u32) -> vec3<f32> {
 }
 
 // The 16 channels of the shown level at pixel i (channels and offset are multiples of 4), or
-// 16 floats of the codebook or the PCA basis.
-struct V16 {
-    a: vec4<f32>,
-    b: vec4<f32>,
-    c: vec4<f32>,
-    d: vec4<f32>,
-}
-
+// 16 floats of the codebook or the PCA basis, as V16 (vec16.wgsl, prepended).
 fn pixel_features(i: u32) -> V16 {
     let v = (i * params.channels + params.offset) / 4u;
     return V16(extra[v], extra[v + 1u], extra[v + 2u], extra[v + 3u]);
@@ -86,10 +79,6 @@ fn code(k: u32) -> V16 {
 
 fn pca_row(v: u32) -> V16 {
     return V16(pca[v], pca[v + 1u], pca[v + 2u], pca[v + 3u]);
-}
-
-fn dot16(x: V16, y: V16) -> f32 {
-    return dot(x.a, y.a) + dot(x.b, y.b) + dot(x.c, y.c) + dot(x.d, y.d);
 }
 
 // Code k (excluded codes are not `eligible`) against the four pixels' best so far; strictly
@@ -179,8 +168,7 @@ fn present(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         case 4u: {
             // pca: mean (vec4s 0-3), three axes (4-7, 8-11, 12-15), lo (16), hi (17).
-            let x = pixel_features(i);
-            let f = V16(x.a - pca[0], x.b - pca[1], x.c - pca[2], x.d - pca[3]);
+            let f = sub16(pixel_features(i), pca_row(0u));
             let v = vec3<f32>(dot16(f, pca_row(4u)), dot16(f, pca_row(8u)), dot16(f, pca_row(12u)));
             let lo = pca[16].xyz;
             let hi = pca[17].xyz;

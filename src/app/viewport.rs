@@ -16,7 +16,7 @@ use eframe::egui_wgpu;
 
 use crate::cli::render::Mode;
 use crate::gpu::{GpuContext, GpuError};
-use crate::gpu::kernel::{preprocess, read_buffers, storage_buffer, storage_from, uniform_loop_wgsl, LoopValue};
+use crate::gpu::kernel::{preprocess, read_buffers, storage_buffer, storage_from, uniform_loop_flags, uniform_loop_wgsl, LoopValue, VEC16_WGSL};
 use crate::render::{FlatParams, GpuGaussians, ParamGroup, Rasterizer, RenderSettings};
 use crate::scene::Camera;
 
@@ -558,8 +558,7 @@ impl Present {
             LoopValue { name: "excluded", ty: "bool", load: "component(codebook[params.codes * 4u + {i} / 4u], {i} % 4u) > 0.5" },
         ];
         let code_loop = uniform_loop_wgsl(&gpu.caps, "params.codes", "k", &values, "consider_code(&best, &best_score, f0, f1, f2, f3, c, k, valid && !excluded);");
-        let flags: &[&str] = if gpu.caps.subgroups { &["SUBGROUPS"] } else { &[] };
-        let src = preprocess(&format!("{}\n{PRESENT_SRC}", crate::render::rasterizer::LANES_WGSL), flags, &[("CODE_LOOP", code_loop)]);
+        let src = preprocess(&format!("{}\n{VEC16_WGSL}\n{PRESENT_SRC}", crate::render::rasterizer::LANES_WGSL), &uniform_loop_flags(&gpu.caps), &[("CODE_LOOP", code_loop)]);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor { label: Some("present"), source: wgpu::ShaderSource::Wgsl(src.into()) });
         let pipeline = |entry: &str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {

@@ -65,6 +65,16 @@ pub fn preprocess(source: &str, flags: &[&str], values: &[(&str, String)]) -> St
     out
 }
 
+/// The 16-d vector type `V16` and its operations (shaders/vec16.wgsl), which
+/// `uniform_loop_wgsl` broadcasts field by field.
+pub const VEC16_WGSL: &str = include_str!("../../shaders/vec16.wgsl");
+
+/// Preprocessor flags of kernels with `uniform_loop_wgsl` loops: `SUBGROUPS` gives their entry
+/// points the lane index that the broadcasting loops read.
+pub fn uniform_loop_flags(caps: &super::GpuCaps) -> Vec<&'static str> {
+    if caps.subgroups { vec!["SUBGROUPS"] } else { Vec::new() }
+}
+
 /// A value that `uniform_loop_wgsl`'s body reads per item: its name in the body, its WGSL type
 /// (`V16`, `bool` or one that `subgroupBroadcast` takes) and its load, with `{i}` for the item.
 pub struct LoopValue<'a> {

@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_wgsl, Binding, Kernel, LoopValue};
+use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_flags, uniform_loop_wgsl, Binding, Kernel, LoopValue};
 use crate::gpu::GpuContext;
 
 pub const CODE_DIM: usize = 16;
@@ -255,7 +255,7 @@ impl CodebookKernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         let template = super::with_vec16(include_str!("../../shaders/codebook.wgsl"));
         let sg = ctx.caps.fixed_subgroup_size;
-        let flags = super::loop_flags(&ctx.caps);
+        let flags = uniform_loop_flags(&ctx.caps);
         let src = preprocess(&template, &flags, &[("ASSOCIATE_PIXELS", associate_pixels_wgsl(&ctx.caps)), ("LSE_CODES", lse_codes_wgsl(&ctx.caps))]);
         let b = [U, R, R, R, R, R, R, W, W, W, W, W, W, R, W, W, W];
         let key = format!("codebook_sg{sg}_{}", flags.join("_"));

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use rand::Rng;
 
-use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_wgsl, Binding, Kernel, LoopValue};
+use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_flags, uniform_loop_wgsl, Binding, Kernel, LoopValue};
 use crate::gpu::GpuContext;
 
 /// Channels per level.
@@ -146,7 +146,7 @@ pub struct ContrastivePartials {
 impl ContrastiveLoss {
     pub fn new(ctx: &GpuContext) -> ContrastiveLoss {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
-        let mut flags = super::loop_flags(&ctx.caps);
+        let mut flags = uniform_loop_flags(&ctx.caps);
         if ctx.caps.float_atomics {
             flags.push("FLOAT_ATOMICS");
         }

@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use super::codebook::{Association, MaskLayout};
-use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_wgsl, Binding, Kernel, LoopValue};
+use crate::gpu::kernel::{groups_1d, preprocess, storage_buffer, storage_from, uniform_from, uniform_loop_flags, uniform_loop_wgsl, Binding, Kernel, LoopValue};
 use crate::gpu::GpuContext;
 
 /// Mirrors `FilterParams` in shaders/filter.wgsl.
@@ -28,7 +28,7 @@ pub struct NoisyLabelFilter {
 impl NoisyLabelFilter {
     pub fn new(ctx: &GpuContext) -> NoisyLabelFilter {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
-        let flags = super::loop_flags(&ctx.caps);
+        let flags = uniform_loop_flags(&ctx.caps);
         let values = [LoopValue { name: "u", ty: "V16", load: "centroid({i})" }, LoopValue { name: "t", ty: "f32", load: "temps[{i}]" }];
         let mask_loop = uniform_loop_wgsl(&ctx.caps, "params.masks", "m", &values, "weigh_mask(&sum, &own_e, f0, f1, f2, f3, own, m, u, t, valid);");
         let src = preprocess(&super::with_vec16(include_str!("../../shaders/filter.wgsl")), &flags, &[("MASK_LOOP", mask_loop)]);
