@@ -15,12 +15,13 @@
 @group(0) @binding(10) var<storage, read_write> tiles_touched: array<u32>;
 @group(0) @binding(11) var<storage, read_write> rects: array<vec4<u32>>;
 
+// A culled Gaussian touches no tile, so only its radius (0: project_backward skips it), sort key
+// and tile count are read again; its rect and the rest of its splat are left as they were.
 fn culled(i: u32) {
-    splats[i] = Splat2D(vec4<f32>(0.0), vec4<f32>(0.0), vec4<f32>(0.0));
+    splats[i].xy_depth_radius = vec4<f32>(0.0);
     depth_keys[i] = 0xffffffffu;
     depth_vals[i] = i;
     tiles_touched[i] = 0u;
-    rects[i] = vec4<u32>(0u);
 }
 
 @compute @workgroup_size(256, 1, 1)
