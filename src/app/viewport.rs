@@ -790,23 +790,28 @@ fn pca_basis(p: &FlatParams, offset: usize) -> Vec<f32> {
     out
 }
 
-/// Reads an rgba8 texture back (tests, screenshots): `width × height × 4` bytes, rows unpadded.
+/// Reads an rgba8 texture back (tests, screenshots, the offscreen window): `width × height × 4`
+/// bytes, rows unpadded. One copy into a mappable buffer: the offscreen harness reads every
+/// window frame this way, so this stands in for a window's present and should cost no more.
 pub fn read_texture(gpu: &GpuContext, texture: &wgpu::Texture) -> Result<Vec<u8>, GpuError> {
-    let (w, h) = (texture.width(), texture.height());
-    let row = (w * 4).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+    let (w, h) = (texture.width() as usize, texture.height() as usize);
+    let row = (w * 4).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT as usize);
     let staging = gpu.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("texture readback"),
         size: (row * h) as u64,
-        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
     let mut encoder = gpu.device.create_command_encoder(&Default::default());
     encoder.copy_texture_to_buffer(
         texture.as_image_copy(),
-        wgpu::TexelCopyBufferInfo { buffer: &staging, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row), rows_per_image: Some(h) } },
+        wgpu::TexelCopyBufferInfo { buffer: &staging, layout: wgpu::TexelCopyBufferLayout { offset: 0, bytes_per_row: Some(row as u32), rows_per_image: Some(h as u32) } },
         texture.size(),
     );
-    let bytes = crate::gpu::kernel::read_buffers(gpu, encoder, &[(&staging, (row * h) as u64)])?;
-    let padded = &bytes[0];
-    Ok((0..h as usize).flat_map(|y| padded[y * row as usize..y * row as usize + w as usize * 4].iter().copied()).collect())
+    let padded = crate::gpu::kernel::read_mapped(gpu, encoder, &[(staging, (row * h) as u64)])?.remove(0);
+    let mut pixels = Vec::with_capacity(w * h * 4);
+    for y in 0..h {
+        pixels.extend_from_slice(&padded[y * row..y * row + w * 4]);
+    }
+    Ok(pixels)
 }

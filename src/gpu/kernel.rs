@@ -295,6 +295,11 @@ pub fn read_buffers(ctx: &GpuContext, encoder: wgpu::CommandEncoder, sources: &[
             (dst, bytes)
         })
         .collect();
+    read_mapped(ctx, encoder, &staging)
+}
+
+/// Submits `encoder` and reads back the first `bytes` of each `MAP_READ` buffer it fills.
+pub fn read_mapped(ctx: &GpuContext, encoder: wgpu::CommandEncoder, staging: &[(wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>, super::GpuError> {
     ctx.queue.submit([encoder.finish()]);
     let (tx, rx) = std::sync::mpsc::channel();
     for (i, (dst, _)) in staging.iter().enumerate() {
@@ -311,7 +316,7 @@ pub fn read_buffers(ctx: &GpuContext, encoder: wgpu::CommandEncoder, sources: &[
         r.map_err(|e| super::GpuError::Readback(e.to_string()))?;
     }
     let mut out = Vec::with_capacity(staging.len());
-    for (dst, bytes) in &staging {
+    for (dst, bytes) in staging {
         let view = dst.slice(..).get_mapped_range().map_err(|e| super::GpuError::Readback(e.to_string()))?;
         out.push(view[..*bytes as usize].to_vec());
         drop(view);
