@@ -160,7 +160,7 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
             ui.horizontal_wrapped(|ui| mode_choice(ui, &mut options.mode));
             ui.heading("Select & edit");
             if running {
-                ui.label("Clicking or editing pauses training; resuming training drops the edits.");
+                ui.label("Clicking or editing pauses training; resuming trains on the edited model.");
             }
             if !levels.is_empty() {
                 ui.horizontal(|ui| {
