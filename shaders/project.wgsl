@@ -1,9 +1,10 @@
 // Projection of every Gaussian into the current camera (EWA splatting, 3DGS conventions).
 // Reads:  uniforms, means[3N], log_scales[3N], quats[4N], opacity_logits[N], sh_dc[3N], sh_rest[45N]
 //         (bindings 1-6, declared in gaussian_params.wgsl).
-// Writes: splats[N] (pixel mean, depth, radius, conic, opacity, colour), depth_keys[N] (20-bit
-//         depth key, 0xffffffff when culled), depth_vals[N] (= index), tiles_touched[N], rects[N]
-//         (tiles [x0, y0, x1, y1) the splat is binned into).
+// Writes: splats[N] (pixel mean, depth, radius, conic, opacity, colour; of a culled Gaussian
+//         only the radius, 0), depth_keys[N] (20-bit depth key, 0xffffffff when culled),
+//         depth_vals[N] (= index), tiles_touched[N] (0 when culled), rects[N] (tiles
+//         [x0, y0, x1, y1) the splat is binned into; not written when culled).
 // The rect is 3DGS's 3σ square intersected with the bounding box of the ellipse where α ≥ 1/255:
 // tiles outside it receive nothing in either case, so the output is the same with fewer pairs.
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
