@@ -202,6 +202,11 @@ fn rasterize_backward(
     let start = ranges[2u * tile];
     let end = ranges[2u * tile + 1u];
     let with_feature_geometry = WITH_FEATURE_GEOMETRY;
+//#if SUBGROUPS
+    let lanes = vec2<u32>(lane, sg_size);
+//#else
+    let lanes = vec2<u32>(0u, 1u);
+//#endif
 
     var q0 = load_pixel(wg, li, 0u);
     var q1 = load_pixel(wg, li, 1u);
@@ -236,11 +241,7 @@ fn rasterize_backward(
         let finished = max(max(q0.last, q1.last), max(q2.last, q3.last)) <= b * BATCH;
         let lo = select(q0.centre, vec2<f32>(1e30), finished);
         let hi = select(q3.centre, vec2<f32>(-1e30), finished);
-//#if SUBGROUPS
-        let mask = batch_mask(count, lo, hi, vec2<u32>(lane, sg_size));
-//#else
-        let mask = batch_mask(count, lo, hi, vec2<u32>(0u, 1u));
-//#endif
+        let mask = batch_mask(count, lo, hi, lanes);
         for (var w = 0u; w < 2u; w++) {
             var m = mask[w];
             loop {
@@ -251,11 +252,7 @@ fn rasterize_backward(
                 m &= m - 1u;
                 let list_pos = b * BATCH + j;
                 var g: Grad;
-//#if SUBGROUPS
-                let s = staged(j, lane);
-//#else
-                let s = staged(j, 0u);
-//#endif
+                let s = staged(j, lanes.x);
                 contribute(&q0, &g, s, list_pos, with_feature_geometry);
                 contribute(&q1, &g, s, list_pos, with_feature_geometry);
                 contribute(&q2, &g, s, list_pos, with_feature_geometry);

@@ -75,6 +75,14 @@ pub fn uniform_loop_flags(caps: &super::GpuCaps) -> Vec<&'static str> {
     if caps.subgroups { vec!["SUBGROUPS"] } else { Vec::new() }
 }
 
+/// The subgroup size that generated WGSL may broadcast across by constant lane indices: the
+/// device's one subgroup size, when it has subgroups and only one size (of at least 2 lanes).
+/// `None`: generate plain per-lane code.
+pub fn broadcast_lanes(caps: &super::GpuCaps) -> Option<usize> {
+    let sg = caps.fixed_subgroup_size as usize;
+    (caps.subgroups && sg >= 2).then_some(sg)
+}
+
 /// A value that `uniform_loop_wgsl`'s body reads per item: its name in the body, its WGSL type
 /// (`V16`, `bool` or one that `subgroupBroadcast` takes) and its load, with `{i}` for the item.
 pub struct LoopValue<'a> {
@@ -92,15 +100,14 @@ pub struct LoopValue<'a> {
 /// each, and the body runs once per item of the run on values broadcast from its lane (by
 /// constant lanes, which CPU drivers compile to one extract). Without, a plain loop.
 pub fn uniform_loop_wgsl(caps: &super::GpuCaps, count: &str, index: &str, values: &[LoopValue], body: &str) -> String {
-    let sg = caps.fixed_subgroup_size;
     let mut out = String::new();
-    if !caps.subgroups || sg < 2 {
+    let Some(sg) = broadcast_lanes(caps) else {
         out += &format!("for (var {index} = 0u; {index} < {count}; {index}++) {{\n    let valid = true;\n");
         for v in values {
             out += &format!("    let {} = {};\n", v.name, v.load.replace("{i}", index));
         }
         return out + &format!("    {body}\n}}\n");
-    }
+    };
     out += &format!("for (var run_start = 0u; run_start < {count}; run_start += {sg}u) {{\n    let mine = min(run_start + lane, {count} - 1u);\n");
     for v in values {
         let load = v.load.replace("{i}", "mine");

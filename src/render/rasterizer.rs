@@ -223,11 +223,10 @@ fn template_values(ctx: &GpuContext, extra_channels: usize) -> [(&'static str, S
 /// subgroup-uniform, so with subgroups of one known size the lanes load the record's vec4s side
 /// by side and broadcast them: CPU drivers otherwise gather every lane's copy of each load.
 fn staged_load_wgsl(fields: &[String], caps: &crate::gpu::GpuCaps) -> String {
-    let sg = caps.fixed_subgroup_size as usize;
     let last = fields.len() - 1;
-    if !caps.subgroups || sg < 2 {
+    let Some(sg) = crate::gpu::kernel::broadcast_lanes(caps) else {
         return fields.iter().enumerate().map(|(k, f)| format!("    {f} = batch_rec[base + {k}u];\n")).collect();
-    }
+    };
     let mut out = String::new();
     for (round, group) in fields.chunks(sg).enumerate() {
         let first = round * sg;
