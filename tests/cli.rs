@@ -70,6 +70,32 @@ fn synth_train_resume_render() {
         assert!((usage - expected).abs() < 1e-3, "{}: usage sums to {usage}, expected {expected}", level["level"]);
     }
 
+    // `--iters` counts from the start: asking for no more than the checkpoint has is an error
+    // that changes nothing.
+    let checkpoint = std::fs::read(run.join("checkpoint.bin")).unwrap();
+    let out = unilift(&["train", &s(&scene), "--resume", &s(&run), "--iters", "60", "--quiet"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("at iteration 60 already"), "{err}");
+    // Resuming into another folder continues there and leaves the run as it was.
+    let fork = dir.join("fork");
+    let text = ok(&unilift(&["train", &s(&scene), "--resume", &s(&run), "--out", &s(&fork), "--iters", "70", "--quiet"]));
+    assert!(text.contains("resumed") && text.contains("at iteration 60"), "{text}");
+    assert_eq!(metrics(&fork)["iterations"], 70);
+    assert_eq!(metrics(&run)["iterations"], 60);
+    assert!(std::fs::read(run.join("checkpoint.bin")).unwrap() == checkpoint, "the resumed run's checkpoint changed");
+    // ... but never over another run.
+    let out = unilift(&["train", &s(&scene), "--resume", &s(&run), "--out", &s(&fork), "--iters", "80", "--quiet"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("holds a run already"), "{err}");
+    assert_eq!(metrics(&fork)["iterations"], 70);
+
+    // A model without Gaussians (an export of nothing) renders the background, with a warning.
+    let empty_model = dir.join("empty.ply");
+    unilift::model::ply::write_ply(&empty_model, &unilift::model::GaussianCloud { sh_degree: 0, ..Default::default() }).unwrap();
+    let out_dir = dir.join("render-empty");
+    let text = ok(&unilift(&["render", &s(&empty_model), "--scene", &s(&scene), "--split", "test", "--out", &s(&out_dir), "--background", "1,0,0"]));
+    assert!(text.contains("no Gaussians"), "{text}");
+
     let stems: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(scene.join("splits.json")).unwrap()).unwrap();
     let test_stems: Vec<&str> = stems["test"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
     // The run trained segmentation (the tiny scene has masks): feature views too.
@@ -81,6 +107,10 @@ fn synth_train_resume_render() {
             let (lo, hi) = img.pixels().fold((255u8, 0u8), |(lo, hi), p| (lo.min(p[0]), hi.max(p[0])));
             assert!(hi > lo + 20, "{mode} render of {stem} is flat ({lo}..{hi})");
         }
+    }
+    for stem in &test_stems {
+        let img = image::open(out_dir.join(format!("{stem}.png"))).unwrap().to_rgb8();
+        assert!(img.pixels().all(|p| p.0 == [255, 0, 0]), "the empty model's render of {stem} is not the background");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -96,6 +126,12 @@ fn bad_input_gives_clear_errors() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("empty"), "error does not name the folder: {err}");
     assert!(!err.contains("panicked"), "{err}");
+    assert!(!dir.join("run").exists(), "a failed train left its run folder behind");
+
+    let out = unilift(&["synth", &s(&dir.join("none")), "--preset", "tiny", "--objects", "0"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--objects must be at least 1"), "{err}");
+    assert!(!dir.join("none").exists());
 
     let bad_ply = dir.join("bad.ply");
     std::fs::write(&bad_ply, b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\nend_header\n\x00\x01").unwrap();

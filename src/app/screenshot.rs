@@ -20,11 +20,13 @@ pub struct ScreenshotArgs {
     /// Training iterations before the picture (scene folders).
     #[arg(long, default_value_t = 200)]
     pub iters: u32,
+    /// The PNG to write (missing folders are created).
     #[arg(long, default_value = "screenshots/app.png")]
     pub out: PathBuf,
-    /// Window size in pixels.
+    /// Window width in pixels (64 up to the GPU's largest texture side).
     #[arg(long, default_value_t = 1280)]
     pub width: u32,
+    /// Window height in pixels (as `--width`).
     #[arg(long, default_value_t = 800)]
     pub height: u32,
     /// Snap the viewport to this training view (photo beside the render) instead of the free camera.
@@ -52,6 +54,10 @@ pub struct ScreenshotArgs {
 
 pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     let gpu = crate::cli::gpu(args.adapter.as_deref())?;
+    let largest = gpu.limits.max_texture_dimension_2d;
+    if !(64..=largest).contains(&args.width) || !(64..=largest).contains(&args.height) {
+        bail!("--width and --height must be between 64 and {largest} pixels on this GPU (got {}×{})", args.width, args.height);
+    }
     let path = match &args.source {
         Some(p) => p.clone(),
         None => crate::cli::demo::demo_scene(super::DEMO_PRESET, None)?,
@@ -74,7 +80,13 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     });
     let session = h.app.session.as_ref().context("nothing was opened")?;
     if !settled || session.state == RunState::Failed {
-        bail!("{}: {}", path.display(), h.app.error_popup.clone().unwrap_or_else(|| "did not load in time".into()));
+        let why = h.app.error_popup.clone().unwrap_or_else(|| "did not load in time".into());
+        // Most load errors name the file already.
+        let name = path.display().to_string();
+        if why.starts_with(&name) {
+            bail!("{why}");
+        }
+        bail!("{name}: {why}");
     }
     if trains {
         eprintln!("trained {} iterations in {:.1} s", session.iteration(), started.elapsed().as_secs_f64());
@@ -91,6 +103,9 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     }
     if !args.select.is_empty() {
         let session = h.app.session.as_mut().context("nothing is open")?;
+        // As `export --ids`: unknown ids are an error that lists the ids there are.
+        let editor = session.editor.as_ref().context("--select: the model is not open for editing")?;
+        crate::edit::Selection::by_ids(editor.cloud(), crate::scene::MaskLevel::Object, &args.select).context("--select")?;
         session.side_tab = super::window::SideTab::Edit;
         for (i, &id) in args.select.iter().enumerate() {
             let mode = if i == 0 { super::editor::ClickMode::Replace } else { super::editor::ClickMode::Add };

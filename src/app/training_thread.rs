@@ -207,6 +207,8 @@ pub enum Message {
     /// Mean test-view metrics at an iteration.
     Eval { iteration: u32, metrics: ViewMetrics },
     Saved(PathBuf),
+    /// A problem with the inputs that training works around (shown in the status line).
+    Warning(String),
     Error(String),
     Finished { iteration: u32 },
 }
@@ -473,6 +475,9 @@ impl Worker {
         let stats = trainer.step_with_breaks(&mut || waited += between_phases(commands, yielding, rate, deferred))?;
         let step_ms = (started.elapsed() - waited).as_secs_f64() * 1e3;
         let rate = self.rate.tick(stats.step);
+        for w in stats.warnings {
+            out.send(Message::Warning(w));
+        }
         out.send(Message::Stats(Stats {
             iteration: stats.step,
             loss: stats.loss.loss,

@@ -886,6 +886,7 @@ impl ViewerApp {
                     }
                     errors.push((format!("saved {}{}", path.display(), format.losses_note()), false));
                 }
+                Message::Warning(w) => errors.push((format!("warning: {w}"), false)),
                 Message::Error(e) => errors.push((e, true)),
                 Message::Finished { iteration } => errors.push((format!("training finished at iteration {iteration}"), false)),
             }

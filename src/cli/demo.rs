@@ -58,7 +58,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let scene = demo_scene(&args.preset, args.scene.clone())?;
     let train = TrainArgs {
         scene: scene.clone(),
-        out: args.out.clone(),
+        out: Some(args.out.clone()),
         iters: Some(args.iters),
         scene_args: SceneArgs { eval_every: 8, ..Default::default() },
         no_segment: !args.segment,

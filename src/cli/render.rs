@@ -143,7 +143,9 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     if args.background.len() != 3 {
         bail!("--background takes three numbers r,g,b");
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    if cloud.is_empty() {
+        eprintln!("warning: {} has no Gaussians: every image is the background", model_path(&args.model).display());
+    }
     let ctx = super::gpu(args.adapter.as_deref())?;
     let model = GpuGaussians::upload(&ctx, &cloud)?;
     let mut rasterizer = Rasterizer::new(&ctx, cloud.extra_channels);
@@ -154,11 +156,19 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
         blend_extra: args.mode.needs_features(),
         reuse_depth_order: 0,
     };
-    let bar = indicatif::ProgressBar::new(views.len() as u64);
     let features = match args.mode {
         m if m.needs_features() => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level(), args.min_usage)?),
         _ => None,
     };
+    let level = args.level.level();
+    if args.mode == Mode::Uncertainty {
+        if let Some(view) = views.iter().find(|v| !v.masks.iter().any(|(l, _)| *l == level)) {
+            bail!("view {}: no {} mask, which the uncertainty map needs", view.stem, level.folder());
+        }
+    }
+    // Only now that the inputs are known to fit: a failed command leaves no empty folder.
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let bar = indicatif::ProgressBar::new(views.len() as u64);
     for view in views {
         rasterizer.forward(&model, &view.camera, &settings)?;
         let frame = rasterizer.read_frame()?;
@@ -173,7 +183,6 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
             }
             (Some(f), Mode::Pca) => encode_png_rgb8(frame.width, frame.height, f.pca_rgb(&frame))?,
             (Some(f), Mode::Uncertainty) => {
-                let level = args.level.level();
                 let path = view.masks.iter().find(|(l, _)| *l == level).map(|(_, p)| p).ok_or_else(|| {
                     anyhow::anyhow!("view {}: no {} mask, which the uncertainty map needs", view.stem, level.folder())
                 })?;

@@ -19,9 +19,11 @@ pub struct TrainArgs {
     /// Scene folder: COLMAP (`sparse/0` + `images/`) or NeRF (`transforms.json`), optionally with
     /// `object_mask*/` instance masks and `splits.json`.
     pub scene: PathBuf,
-    /// Run folder to write (config.json, checkpoint, point_cloud.ply, metrics.json).
-    #[arg(long, default_value = "run")]
-    pub out: PathBuf,
+    /// Run folder to write (config.json, checkpoint, point_cloud.ply, metrics.json)
+    /// [default: run]. With `--resume RUN`: a new folder to continue into, leaving RUN as it
+    /// was (default: RUN itself).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Training iterations [default: 30000, or the config file's].
     #[arg(long)]
     pub iters: Option<u32>,
@@ -56,7 +58,8 @@ pub struct TrainArgs {
     /// Save a resumable checkpoint every N iterations (0 = only at the end and on Ctrl-C).
     #[arg(long, default_value_t = 0)]
     pub save_every: u32,
-    /// Continue the run in this folder from its checkpoint (its config.json is reused).
+    /// Continue the run in this folder from its checkpoint (its config.json is reused);
+    /// `--iters` is the total count, so it must exceed the checkpoint's iteration.
     #[arg(long)]
     pub resume: Option<PathBuf>,
     /// GPU adapter: index or part of the name (see `unilift adapters`).
@@ -175,10 +178,58 @@ pub fn load_checkpoint(run: &Path) -> anyhow::Result<Checkpoint> {
     Checkpoint::from_bytes(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
+/// A line above the progress bar, or on stderr when the bar is hidden (`--quiet`, no
+/// terminal), where indicatif would drop it.
+fn print_line(bar: &indicatif::ProgressBar, line: &str) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
+/// Where the run is written: `--out`, else the resumed run, else `run`. A different folder to
+/// resume into must not hold a run already (its files would be overwritten).
+fn run_folder(args: &TrainArgs) -> anyhow::Result<PathBuf> {
+    let out = match (&args.out, &args.resume) {
+        (Some(out), _) => out.clone(),
+        (None, Some(run)) => run.clone(),
+        (None, None) => PathBuf::from("run"),
+    };
+    if let Some(run) = &args.resume {
+        let same = match (std::fs::canonicalize(run), std::fs::canonicalize(&out)) {
+            (Ok(a), Ok(b)) => a == b,
+            _ => *run == out,
+        };
+        if same {
+            return Ok(run.clone());
+        }
+        if out.join("checkpoint.bin").exists() || out.join("point_cloud.ply").exists() {
+            bail!("{}: holds a run already; to continue {} into it, choose an empty or new folder (or resume {} itself)", out.display(), run.display(), out.display());
+        }
+    }
+    Ok(out)
+}
+
+/// Copies the files of run folder `from` (not its subfolders, such as renders) into `to`, so
+/// that a resumed run written there starts as a copy and `from` stays as it was.
+fn copy_run(from: &Path, to: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
+    for entry in std::fs::read_dir(from).with_context(|| format!("reading {}", from.display()))? {
+        let path = entry?.path();
+        if path.is_file() {
+            let target = to.join(path.file_name().context("a file without a name")?);
+            let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+            write_atomic(&target, &bytes).with_context(|| format!("writing {}", target.display()))?;
+        }
+    }
+    Ok(())
+}
+
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let mut config = load_config(args)?;
-    let out = args.resume.clone().unwrap_or_else(|| args.out.clone());
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let out = run_folder(args)?;
+    // Nothing written before the inputs are known to load: a failed run leaves no empty folder.
     let ctx = super::gpu(args.adapter.as_deref())?;
 
     let scene = scene::load_scene(&args.scene, &args.scene_args.load_options())?;
@@ -206,16 +257,31 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
 
     let cloud = initial_cloud(&scene, &config);
     let mut trainer = Trainer::new(&ctx, &cloud, train_views.clone(), config.clone())?.with_segmentation(levels.clone())?;
-    if args.resume.is_some() {
-        let ckpt = load_checkpoint(&out)?;
+    if let Some(run) = &args.resume {
+        let ckpt = load_checkpoint(run)?;
+        if ckpt.step >= config.iterations {
+            bail!(
+                "{}: the checkpoint is at iteration {} already; `--iters` counts from the start, so pass more than {} to train further",
+                run.display(),
+                ckpt.step,
+                ckpt.step
+            );
+        }
         trainer.restore(&ckpt)?;
         if let Some(seg) = trainer.segmentation_mut() {
-            let (values, usage) = read_codebooks(&out, &levels)?;
+            let (values, usage) = read_codebooks(run, &levels)?;
             seg.set_codebooks(&values);
             seg.set_usage(&usage);
         }
-        eprintln!("resumed at iteration {} with {} Gaussians", ckpt.step, ckpt.params.count);
+        let into = if out != *run {
+            copy_run(run, &out)?;
+            format!(" from {}, into {} ({} stays as it was)", run.display(), out.display(), run.display())
+        } else {
+            String::new()
+        };
+        eprintln!("resumed at iteration {} with {} Gaussians{into}", ckpt.step, ckpt.params.count);
     }
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes())?;
 
     let interrupted = Arc::new(AtomicBool::new(false));
@@ -247,8 +313,11 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         }
         let stats = trainer.step()?;
         step_ends.push(started.elapsed().as_secs_f64());
+        for w in &stats.warnings {
+            print_line(&bar, &format!("warning: {w}"));
+        }
         if stats.skipped {
-            bar.println(format!("iteration {}: non-finite loss or gradient (loss {}); the step was skipped", stats.step, stats.loss.loss));
+            print_line(&bar, &format!("iteration {}: non-finite loss or gradient (loss {}); the step was skipped", stats.step, stats.loss.loss));
         }
         last_psnr = 0.9 * last_psnr + 0.1 * stats.loss.psnr();
         let memory = ctx.memory_in_use();

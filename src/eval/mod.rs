@@ -185,6 +185,7 @@ pub fn evaluate(pred_dir: &Path, scene_dir: &Path, opts: &EvalOptions) -> anyhow
     let image = match rgb_dir {
         None => None,
         Some(dir) => {
+            anyhow::ensure!(dir.is_dir(), "{}: RGB render folder does not exist", dir.display());
             let (mut psnr, mut ssim) = (0.0, 0.0);
             for s in &stems {
                 let path = dir.join(format!("{s}.png"));
@@ -276,6 +277,9 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     }
     print!("{}", format_table(&r));
     if let Some(out) = &args.out {
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
         write_atomic(out, &serde_json::to_vec_pretty(&r)?).with_context(|| format!("{}: cannot write", out.display()))?;
         println!("wrote {}", out.display());
     }

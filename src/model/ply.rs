@@ -298,6 +298,20 @@ enum Role {
     Pass(usize),
 }
 
+/// The property's name in a 3DGS PLY.
+fn role_name(role: Role) -> String {
+    match role {
+        Role::Mean(a) => ["x", "y", "z"][a].to_string(),
+        Role::Dc(ch) => format!("f_dc_{ch}"),
+        Role::Rest(j) => format!("f_rest_{j}"),
+        Role::Opacity => "opacity".into(),
+        Role::Scale(a) => format!("scale_{a}"),
+        Role::Rot(a) => format!("rot_{a}"),
+        Role::Obj(j) => format!("obj_dc_{j}"),
+        Role::Ignored | Role::Pass(_) => "an unused property".into(),
+    }
+}
+
 fn indexed(name: &str, prefix: &str) -> Option<usize> {
     let digits = name.strip_prefix(prefix)?;
     if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) || digits.len() > 6 {
@@ -529,7 +543,7 @@ fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, FileError> {
             }
         }
     }
-    Ok(sink.finish())
+    sink.finish(path)
 }
 
 fn truncated(path: &Path, v: usize, n: usize) -> FileError {
@@ -567,6 +581,9 @@ struct Sink {
     c: usize,
     cloud: GaussianCloud,
     passthrough: Vec<PassthroughProperty>,
+    /// Non-finite values met (NaN or ±inf in a property the model uses), and the first one.
+    non_finite: usize,
+    first_non_finite: Option<(usize, Role)>,
 }
 
 impl Sink {
@@ -593,10 +610,14 @@ impl Sink {
             extra: vec![0.0; n * c],
             passthrough: Vec::new(),
         };
-        Ok(Sink { n, kt, c, cloud, passthrough: Vec::new() })
+        Ok(Sink { n, kt, c, cloud, passthrough: Vec::new(), non_finite: 0, first_non_finite: None })
     }
 
     fn put(&mut self, v: usize, role: Role, x: f32) {
+        if !x.is_finite() && !matches!(role, Role::Ignored | Role::Pass(_)) {
+            self.non_finite += 1;
+            self.first_non_finite.get_or_insert((v, role));
+        }
         let cl = &mut self.cloud;
         match role {
             Role::Mean(a) => cl.means[v][a] = x,
@@ -614,9 +635,18 @@ impl Sink {
         }
     }
 
-    fn finish(mut self) -> GaussianCloud {
+    /// The cloud, unless a value the model uses is not finite: NaN would spread through every
+    /// edit and render of the file without a word.
+    fn finish(mut self, path: &Path) -> Result<GaussianCloud, FileError> {
+        if let Some((v, role)) = self.first_non_finite {
+            let more = match self.non_finite - 1 {
+                0 => String::new(),
+                k => format!(" ({k} more non-finite values in the file)"),
+            };
+            return Err(invalid(path, format!("vertex {v}: {} is not a finite number{more}", role_name(role))));
+        }
         self.cloud.passthrough = self.passthrough;
-        self.cloud
+        Ok(self.cloud)
     }
 }
 
@@ -656,6 +686,19 @@ mod tests {
             assert_eq!(back, cloud, "degree {degree}, {c} channels");
             assert!(!path.with_extension("ply.tmp").exists());
         }
+    }
+
+    #[test]
+    fn non_finite_values_are_an_error_naming_the_first() {
+        let mut cloud = sample(5, 1, 16);
+        cloud.means[3][0] = f32::NAN;
+        cloud.extra[4 * 16 + 2] = f32::INFINITY;
+        let err = read_ply_bytes(&write_ply_bytes(&cloud).unwrap()).unwrap_err().to_string();
+        assert!(err.contains("vertex 3: x is not a finite number (1 more"), "{err}");
+        let mut cloud = sample(5, 1, 16);
+        cloud.extra[4 * 16 + 2] = f32::NAN;
+        let err = read_ply_bytes(&write_ply_bytes(&cloud).unwrap()).unwrap_err().to_string();
+        assert!(err.contains("vertex 4: obj_dc_2 is not a finite number") && !err.contains("more"), "{err}");
     }
 
     #[test]

@@ -418,10 +418,13 @@ impl Rasterizer {
         let tiles_y = cam.height.div_ceil(TILE);
         let tiles = (tiles_x * tiles_y) as u64;
         let c = self.extra_channels as u64;
-        self.splats.ensure(&ctx, n * 48)?;
-        self.rects.ensure(&ctx, n * 16)?;
+        // Room for one Gaussian at least: a binding must hold one whole element even when an
+        // empty model (an export of nothing) renders to the background.
+        let n_alloc = n.max(1);
+        self.splats.ensure(&ctx, n_alloc * 48)?;
+        self.rects.ensure(&ctx, n_alloc * 16)?;
         for s in [&mut self.depth_keys, &mut self.depth_vals, &mut self.tiles_touched, &mut self.counts, &mut self.offsets] {
-            s.ensure(&ctx, n * 4)?;
+            s.ensure(&ctx, n_alloc * 4)?;
         }
         self.total.ensure(&ctx, 16)?;
         self.ranges.ensure(&ctx, tiles * 8)?;

@@ -32,7 +32,9 @@ pub(crate) fn assign(
         let known: HashSet<&str> = views.iter().map(|v| v.stem.as_str()).collect();
         let unknown: Vec<String> = splits.train.iter().chain(&splits.test).filter(|s| !known.contains(s.as_str())).cloned().collect();
         if !unknown.is_empty() {
-            return Err(SceneError::invalid(&path, format!("names views the scene does not have: {}", list_some(&unknown))));
+            // The likely cause: a frame the camera file lists was skipped for a missing image.
+            let skipped = warnings.iter().find(|w| w.contains("whose image is missing")).map(|w| format!(" ({w})")).unwrap_or_default();
+            return Err(SceneError::invalid(&path, format!("names views the scene does not have: {}{skipped}", list_some(&unknown))));
         }
         let train_set: HashSet<&str> = splits.train.iter().map(String::as_str).collect();
         let test_set: HashSet<&str> = splits.test.iter().map(String::as_str).collect();

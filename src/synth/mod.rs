@@ -109,6 +109,7 @@ impl SynthConfig {
     }
 
     fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.objects >= 1, "--objects must be at least 1");
         anyhow::ensure!(self.objects <= 20_000, "--objects {} is too many (ids are 16-bit and parts count too)", self.objects);
         anyhow::ensure!(self.views >= 2, "--views must be at least 2 (one train and one test view)");
         anyhow::ensure!((16..=4096).contains(&self.width), "--res must be between 16 and 4096 pixels");
@@ -168,11 +169,22 @@ fn stream(seed: u64, purpose: u64, view: usize) -> SmallRng {
     SmallRng::seed_from_u64(splitmix(splitmix(seed) ^ splitmix(purpose << 32 | view as u64)))
 }
 
+/// Whether `dir` holds nothing but (nested) empty folders, as a failed run leaves it.
+fn holds_no_files(dir: &Path) -> std::io::Result<bool> {
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        if !path.is_dir() || !holds_no_files(&path)? {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
 /// Makes `out` ready: creates it, or clears the files of an earlier `unilift synth` run.
 fn prepare_out(out: &Path) -> anyhow::Result<()> {
     if out.exists() {
         anyhow::ensure!(out.is_dir(), "{}: exists and is not a folder", out.display());
-        let empty = std::fs::read_dir(out).with_context(|| format!("{}: cannot list", out.display()))?.next().is_none();
+        let empty = holds_no_files(out).with_context(|| format!("{}: cannot list", out.display()))?;
         if !empty {
             let meta = out.join("meta.json");
             let ours = std::fs::read_to_string(&meta)

@@ -33,6 +33,9 @@ pub struct Segmentation {
     filter: super::filter::NoisyLabelFilter,
     /// The last step's codebook gradients (level, gradient), for the trainer's guarded Adam step.
     pending_grads: Vec<(usize, wgpu::Buffer)>,
+    /// Masks already reported for holding more ids than a codebook has codes (once each).
+    overflow_reported: std::collections::HashSet<PathBuf>,
+    warnings: Vec<String>,
 }
 
 /// A level's work in flight within one step.
@@ -92,11 +95,16 @@ impl PendingLosses {
 impl Segmentation {
     pub fn new(ctx: &GpuContext, levels: Vec<MaskLevel>, config: &TrainConfig) -> Segmentation {
         let codebooks = (0..levels.len()).map(|l| Codebook::new(ctx, config.codebook_size, config.seed + l as u64)).collect();
-        Segmentation { ctx: ctx.clone(), levels, codebooks, contrastive: ContrastiveLoss::new(ctx), kernels: CodebookKernels::new(ctx), filter: super::filter::NoisyLabelFilter::new(ctx), pending_grads: Vec::new() }
+        Segmentation { ctx: ctx.clone(), levels, codebooks, contrastive: ContrastiveLoss::new(ctx), kernels: CodebookKernels::new(ctx), filter: super::filter::NoisyLabelFilter::new(ctx), pending_grads: Vec::new(), overflow_reported: Default::default(), warnings: Vec::new() }
     }
 
     pub fn channels(&self) -> usize {
         self.levels.len() * FEATURE_DIM
+    }
+
+    /// What the steps since the last call found worth telling the user (each once).
+    pub fn take_warnings(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.warnings)
     }
 
     /// Records every segmentation loss of one view into `v_extra` (cleared here): the work up to
@@ -150,6 +158,15 @@ impl Segmentation {
             let layout = MaskLayout::sampled(&mask, config.codebook_pixels, config.ignore_mask_zero.then_some(0), rng);
             if layout.pixels.is_empty() {
                 continue;
+            }
+            let masks = layout.areas.len();
+            if masks > config.codebook_size && self.overflow_reported.insert(path.clone()) {
+                self.warnings.push(format!(
+                    "{}: {masks} masks, more than the {} codes of a codebook: the {} with the highest ids all map to code 0 (train with a larger --codebook-size)",
+                    path.display(),
+                    config.codebook_size,
+                    masks - config.codebook_size
+                ));
             }
             let assoc = self.kernels.prepare(&layout, config.codebook_size);
             // The filter first: the association pass sums the kept pixels' gradient part.

@@ -40,7 +40,7 @@ pub enum TrainError {
 }
 
 /// What one iteration measured.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepStats {
     pub step: u32,
     pub loss: LossValues,
@@ -50,6 +50,8 @@ pub struct StepStats {
     pub segmentation: Option<SegmentationLosses>,
     /// The step's loss or gradients were not finite, so the guard skipped its update.
     pub skipped: bool,
+    /// Problems with the inputs that training works around (see `Segmentation::take_warnings`).
+    pub warnings: Vec<String>,
 }
 
 /// Consecutive skipped (non-finite) iterations after which training stops with an error.
@@ -311,7 +313,8 @@ impl Trainer {
             self.skipped_in_a_row = 0;
         }
         let densified = if skipped { None } else { self.maybe_densify()? };
-        Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified, segmentation, skipped })
+        let warnings = self.segmentation.as_mut().map(Segmentation::take_warnings).unwrap_or_default();
+        Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified, segmentation, skipped, warnings })
     }
 
     /// 3DGS's schedule, with `step` counted from 1 after the iteration that just ran.
