@@ -58,8 +58,33 @@ enum Command {
     Eval(unilift::eval::EvalArgs),
 }
 
+/// Headless commands on a machine without a login session (a server, CI): Mesa's Vulkan
+/// loader looks for the Wayland socket under XDG_RUNTIME_DIR and prints an alarming but harmless
+/// "error: XDG_RUNTIME_DIR is invalid or not set" when there is none. A private empty folder
+/// stands in for it. Runs before any thread starts.
+fn quiet_missing_runtime_dir() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return;
+    }
+    let user = std::env::var("USER").unwrap_or_else(|_| "user".into());
+    let dir = std::env::temp_dir().join(format!("unilift-runtime-{user}"));
+    let mut builder = std::fs::DirBuilder::new();
+    #[cfg(unix)]
+    std::os::unix::fs::DirBuilderExt::mode(&mut builder, 0o700);
+    if builder.create(&dir).is_ok() || dir.is_dir() {
+        std::env::set_var("XDG_RUNTIME_DIR", dir);
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    #[cfg(feature = "gui")]
+    let windowed = matches!(cli.command, None | Some(Command::View(_)));
+    #[cfg(not(feature = "gui"))]
+    let windowed = false;
+    if !windowed {
+        quiet_missing_runtime_dir();
+    }
     match cli.command {
         // Without arguments: the viewer on the demo scene (headless builds: a pointer to --help).
         #[cfg(feature = "gui")]

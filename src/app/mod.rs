@@ -48,7 +48,8 @@ const WANTED_FEATURES: wgpu::Features = wgpu::Features::SHADER_FLOAT32_ATOMIC
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct ViewArgs {
-    /// A scene folder (trained live), a run folder (its point_cloud.ply) or a PLY file.
+    /// A scene folder (trained live), a run folder (its point_cloud.ply) or a model file (PLY,
+    /// SPZ or .splat).
     pub path: PathBuf,
     /// Training iterations [default: 30000, or the config file's].
     #[arg(long)]
@@ -62,7 +63,9 @@ pub struct ViewArgs {
     /// Image folder inside the scene (e.g. `images_4`).
     #[arg(long)]
     pub images: Option<String>,
-    /// Test-view PSNR every N iterations (0 = never).
+    /// Test-view PSNR every N training iterations (0 = never). Unlike `train --eval-every`,
+    /// which holds out every N-th view, the test views here are `train`'s defaults
+    /// (`splits.json`, `transforms_test.json`, else every 8th view).
     #[arg(long, default_value_t = 200)]
     pub eval_every: u32,
     /// Load the scene but wait for Start.

@@ -13,8 +13,9 @@ use crate::cli::render::Mode;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct ScreenshotArgs {
-    /// Scene folder (trained first), run folder or PLY file [default: the demo scene].
+    /// Scene folder (trained first), run folder or model file [default: the demo scene].
     pub source: Option<PathBuf>,
+    /// The viewport's view.
     #[arg(long, value_enum, default_value_t = Mode::Rgb)]
     pub mode: Mode,
     /// Training iterations before the picture (scene folders).
@@ -35,7 +36,8 @@ pub struct ScreenshotArgs {
     /// With `--view`: the view's instance masks beside the render instead of the photo.
     #[arg(long, requires = "view")]
     pub masks: bool,
-    /// Longer side of the free-camera render in pixels.
+    /// Longer side of the free-camera render in pixels (as the viewer's viewport; the training
+    /// images are resized by `--image-max-side`).
     #[arg(long, default_value_t = 512)]
     pub max_side: u32,
     /// Resize training images so the longer side is at most this many pixels.
@@ -48,6 +50,7 @@ pub struct ScreenshotArgs {
     /// Select these object-level instance ids (highlighted) and show the Edit panel.
     #[arg(long, value_delimiter = ',')]
     pub select: Vec<u32>,
+    /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
     pub adapter: Option<String>,
 }

@@ -30,21 +30,26 @@ pub struct BenchArgs {
     /// Also time training on this scene (e.g. ../shared/data/fox).
     #[arg(long)]
     pub scene: Option<PathBuf>,
+    /// Longer image side while timing training on `--scene`.
     #[arg(long, default_value_t = 256)]
     pub train_max_side: u32,
+    /// Iterations while timing training on `--scene`.
     #[arg(long, default_value_t = 500)]
     pub train_iters: u32,
     /// Extra channels while timing training.
     #[arg(long, value_delimiter = ',', default_value = "0,16")]
     pub train_channels: Vec<usize>,
+    /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
     pub adapter: Option<String>,
     /// Only time the viewer's click ⇒ id ⇒ selection ⇒ highlighted frame (needs the `gui`
     /// feature), on a synthetic segmented model of `--click-gaussians` at `--click-size`.
     #[arg(long)]
     pub click: bool,
+    /// Gaussians of the `--click` model.
     #[arg(long, default_value_t = 100_000)]
     pub click_gaussians: usize,
+    /// Longer side of the `--click` viewport in pixels.
     #[arg(long, default_value_t = 512)]
     pub click_size: u32,
     /// Only time the viewport while training runs (needs the `gui` feature): the app trains the
@@ -52,8 +57,10 @@ pub struct BenchArgs {
     /// side `--navigate-size`; with training yielding to the viewport and without.
     #[arg(long)]
     pub navigate: bool,
+    /// Gaussians the `--navigate` training starts from (densification off, so it stays put).
     #[arg(long, default_value_t = 100_000)]
     pub navigate_gaussians: usize,
+    /// Longer side of the `--navigate` viewport in pixels (moving frames render at half).
     #[arg(long, default_value_t = 512)]
     pub navigate_size: u32,
     /// Seconds with the camera still, then as many orbiting.

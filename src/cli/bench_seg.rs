@@ -59,6 +59,7 @@ pub struct BenchSegArgs {
     /// Replace the bench-seg section of this Markdown file (e.g. BENCHMARKS.md).
     #[arg(long)]
     pub write: Option<PathBuf>,
+    /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
     pub adapter: Option<String>,
 }

@@ -28,6 +28,7 @@ pub struct DemoArgs {
     /// Where the generated scene is kept [default: ~/.cache/unilift/demo-<preset>].
     #[arg(long)]
     pub scene: Option<PathBuf>,
+    /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
     pub adapter: Option<String>,
 }

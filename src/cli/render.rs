@@ -24,14 +24,16 @@ pub enum Mode {
     Depth,
     /// Accumulated opacity.
     Alpha,
-    /// Codebook ids (argmax of the rendered feature against the level's codebook) as 16-bit
-    /// PNG; with `--colorize`, a palette image. Needs a run folder with codebook.json.
+    /// Codebook ids (argmax of the rendered feature against the level's codebook); `render`
+    /// writes them as 16-bit PNG (a palette image with `--colorize`) and needs a run folder
+    /// with codebook.json.
     Ids,
     /// First three principal components of the rendered features (fitted on the Gaussians'
     /// own features, so colours agree across views).
     Pca,
     /// The uncertainty W of each pixel's mask label (1 − softmax probability of its own mask's
-    /// feature centroid, METHOD.md §4) as grey, white = uncertain. Needs the view's masks.
+    /// feature centroid, as the noisy-label filter computes it) as grey, white = uncertain.
+    /// Needs the view's masks.
     Uncertainty,
 }
 
@@ -61,16 +63,18 @@ impl LevelArg {
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct RenderArgs {
-    /// A run folder (its point_cloud.ply) or a PLY file.
+    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ or .splat).
     pub model: PathBuf,
     /// Scene folder whose cameras to render from.
     #[arg(long)]
     pub scene: PathBuf,
+    /// Which of the scene's views to render.
     #[arg(long, value_enum, default_value_t = Split::Test)]
     pub split: Split,
     /// Output folder: one `<stem>.png` per view.
     #[arg(long)]
     pub out: PathBuf,
+    /// What to write per pixel.
     #[arg(long, value_enum, default_value_t = Mode::Rgb)]
     pub mode: Mode,
     /// Mask level for `ids` and `pca` (the levels the run was trained with).
@@ -90,6 +94,7 @@ pub struct RenderArgs {
     /// Background colour as r,g,b in 0..1.
     #[arg(long, value_delimiter = ',', default_value = "0,0,0")]
     pub background: Vec<f32>,
+    /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
     pub adapter: Option<String>,
 }

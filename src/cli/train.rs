@@ -578,6 +578,7 @@ pub struct ClusterArgs {
     /// HDBSCAN min-cluster size.
     #[arg(long, default_value_t = 50)]
     pub min_cluster_size: usize,
+    /// Seed of the random subsample HDBSCAN clusters on large models.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }

@@ -52,11 +52,12 @@ pub use presets::{NoiseParams, Preset};
 /// `meta.json` (objects, noise parameters and measured noise). `--list` shows the presets.
 #[derive(clap::Args, Debug, Clone)]
 pub struct SynthArgs {
-    /// Output scene folder. It must be empty or a scene written by `unilift synth` (whose files
-    /// are then replaced).
+    /// Output scene folder (required unless `--list`). It must be empty or a scene written by
+    /// `unilift synth` (whose files are then replaced).
     #[arg(required_unless_present = "list")]
     pub out: Option<PathBuf>,
-    /// Scene recipe: tiny, messy-25, messy-50, messy-100, messy-500, replica-like.
+    /// Scene recipe (required unless `--list`): tiny, messy-25, messy-50, messy-100, messy-500,
+    /// replica-like.
     #[arg(long, required_unless_present = "list")]
     pub preset: Option<String>,
     /// Random seed; the same preset, overrides and seed give byte-identical files
