@@ -327,6 +327,18 @@ fn decimate(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
     out
 }
 
+/// A training plot without the filled background. A software renderer (lavapipe) blends every
+/// pixel of a fill at each repaint, and the two plots' backgrounds cost about 5 ms of a
+/// 20 ms window paint there, where every new viewport frame means a repaint.
+fn plot(id: &str) -> Plot<'_> {
+    Plot::new(id).height(140.0).allow_scroll(false).show_background(false)
+}
+
+/// The frame the plot's background would have drawn, as a stroke only.
+fn outline(ui: &egui::Ui, rect: egui::Rect) {
+    ui.painter().rect_stroke(rect, 0.0, ui.visuals().widgets.noninteractive.bg_stroke, egui::StrokeKind::Inside);
+}
+
 pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
     let mut actions = Vec::new();
     egui::Panel::left("training").default_size(270.0).frame(unfilled_panel(ui)).show(ui, |ui| {
@@ -404,17 +416,19 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
             });
             ui.separator();
             ui.label("loss");
-            Plot::new("loss").height(140.0).allow_scroll(false).show(ui, |p| {
+            let loss = plot("loss").show(ui, |p| {
                 p.line(Line::new("loss", decimate(&session.loss_history)));
             });
+            outline(ui, loss.response.rect);
             ui.label("PSNR (dB)");
-            Plot::new("psnr").height(140.0).allow_scroll(false).legend(Legend::default().position(Corner::RightBottom)).show(ui, |p| {
+            let psnr = plot("psnr").legend(Legend::default().position(Corner::RightBottom)).show(ui, |p| {
                 p.line(Line::new("train view", decimate(&session.psnr_history)));
                 if !session.test_psnr.is_empty() {
                     p.line(Line::new("test views", session.test_psnr.clone()));
                     p.points(Points::new("test views", session.test_psnr.clone()).radius(3.0));
                 }
             });
+            outline(ui, psnr.response.rect);
         });
     });
     actions

@@ -218,9 +218,12 @@ fn copy_run(from: &Path, to: &Path) -> anyhow::Result<()> {
     for entry in std::fs::read_dir(from).with_context(|| format!("reading {}", from.display()))? {
         let path = entry?.path();
         if path.is_file() {
-            let target = to.join(path.file_name().context("a file without a name")?);
-            let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-            write_atomic(&target, &bytes).with_context(|| format!("writing {}", target.display()))?;
+            let name = path.file_name().context("a file without a name")?;
+            let target = to.join(name);
+            // Copied under another name, then renamed: a copy cut short is never taken for the file.
+            let partial = to.join(format!(".{}.partial", name.to_string_lossy()));
+            std::fs::copy(&path, &partial).with_context(|| format!("copying {} to {}", path.display(), partial.display()))?;
+            std::fs::rename(&partial, &target).with_context(|| format!("renaming {} to {}", partial.display(), target.display()))?;
         }
     }
     Ok(())
