@@ -389,6 +389,15 @@ fn bad_input_gives_clear_errors() {
     fails_with(&unilift(&["export", &s(&corrupt), "--out", &out]), &["corrupt.ply", "file too short"]);
     fails_with(&unilift(&["paste", &s(&corrupt), "--ids", "3", "--out", &out]), &["corrupt.ply"]);
     fails_with(&unilift(&["export", &s(&dir.join("missing")), "--out", &out]), &["missing", "no such model"]);
+    // The extension picks the format: an unknown one is not quietly written as a PLY.
+    fails_with(&unilift(&["export", &s(&input), "--out", &s(&dir.join("out.txt"))]), &["out.txt", ".ply, .spz or .splat"]);
+    assert!(!dir.join("out.txt").exists());
+    // NaN in a model file is named, not carried into every edit.
+    let mut nan = read_ply(&input).unwrap();
+    nan.means[2][1] = f32::NAN;
+    let nan_path = dir.join("nan.ply");
+    write_ply(&nan_path, &nan).unwrap();
+    fails_with(&unilift(&["move", &s(&nan_path), "--ids", "3", "--translate", "0.1,0,0", "--out", &out]), &["nan.ply", "vertex 2: y is not a finite number"]);
 
     // Unknown ids: the error lists what the file has.
     fails_with(&unilift(&["export", &s(&input), "--ids", "3,42", "--out", &out]), &["scene.ply", "42", "available ids: 0 (25 Gaussians), 3 (4 Gaussians), 5 (2 Gaussians), 7 (3 Gaussians)", "object-level"]);

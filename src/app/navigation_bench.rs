@@ -42,6 +42,37 @@ pub struct NavigationTiming {
     /// Paused runs only: median time to paint the window with nothing else on the GPU queue
     /// (the orbiting paint above includes waiting behind the render thread's frames).
     pub idle_paint_ms: Option<f64>,
+    /// While orbiting (Linux): the process's CPU time per viewport frame, every thread (the
+    /// CPU driver's included), and the share of the machine's CPU time the host stole. On a
+    /// shared VM the frame rate swings with the host's load; CPU time per frame far less.
+    pub cpu_ms_per_frame: Option<f64>,
+    pub steal_share: Option<f64>,
+}
+
+/// CPU seconds: this process's (user + system, every thread), and the whole machine's total
+/// and stolen time (`/proc/stat`). Linux only.
+#[derive(Clone, Copy)]
+struct CpuClock {
+    process: f64,
+    machine: f64,
+    steal: f64,
+}
+
+/// `/proc` counts in clock ticks of 1/100 s (USER_HZ) on every Linux architecture in use.
+const TICKS_PER_SECOND: f64 = 100.0;
+
+fn cpu_clock() -> Option<CpuClock> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which may hold spaces) start at the state, field 3.
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok());
+    let process = (ticks(11)? + ticks(12)?) / TICKS_PER_SECOND;
+    let all = std::fs::read_to_string("/proc/stat").ok()?;
+    let cpu: Vec<f64> = all.lines().next()?.split_whitespace().skip(1).take(8).filter_map(|v| v.parse().ok()).collect();
+    if cpu.len() < 8 {
+        return None;
+    }
+    Some(CpuClock { process, machine: cpu.iter().sum::<f64>() / TICKS_PER_SECOND, steal: cpu[7] / TICKS_PER_SECOND })
 }
 
 /// A copy of `scene` (links to its folders) whose sparse points are replicated with a small
@@ -173,6 +204,7 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, mode: crate::cli
     h.step_with(vec![egui::Event::PointerMoved(centre), button(centre, true)]);
     let full = h.app.viewport_info().map(|i| (i.width, i.height)).unwrap_or_default();
     let (t1, it1, f1) = (Instant::now(), iteration(&h), frames(&h));
+    let clock_before = cpu_clock();
     let (mut last_frames, mut last_frame_at) = (f1, Instant::now());
     let mut first_frame_ms = f64::NAN;
     let (mut intervals, mut reduced, mut sizes) = (Vec::new(), 0usize, std::collections::HashMap::new());
@@ -212,12 +244,16 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, mode: crate::cli
         }
     }
     let elapsed = t1.elapsed().as_secs_f64();
+    let clock_after = cpu_clock();
     if std::env::var_os("UNILIFT_NAV_DEBUG").is_some() {
         eprintln!("ui steps: {} median {:.1} ms p90 {:.1} ms; paints {} median {:.1} ms", steps.len(), percentile(steps.clone(), 0.5), percentile(steps, 0.9), paints.len(), percentile(paints.clone(), 0.5));
     }
     let paint_ms = percentile(paints, 0.5);
     let render_ms = h.app.viewport_info().map_or(f64::NAN, |i| i.frame_ms);
     let frame_count = frames(&h) - f1;
+    let cpu = clock_before.zip(clock_after).map(|(a, b)| (b.process - a.process, b.machine - a.machine, b.steal - a.steal));
+    let cpu_ms_per_frame = cpu.filter(|_| frame_count > 0).map(|(process, _, _)| process * 1e3 / frame_count as f64);
+    let steal_share = cpu.filter(|&(_, machine, _)| machine > 0.0).map(|(_, machine, steal)| steal / machine);
     let orbit_its = (iteration(&h) - it1) as f64 / elapsed;
     h.step_with(vec![button(centre, false)]);
     let ((width, height), _) = sizes.into_iter().max_by_key(|(_, n)| *n).unwrap_or((full, 0));
@@ -236,5 +272,7 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, mode: crate::cli
         paint_ms,
         render_ms,
         idle_paint_ms,
+        cpu_ms_per_frame,
+        steal_share,
     })
 }

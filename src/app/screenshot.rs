@@ -57,6 +57,9 @@ pub struct ScreenshotArgs {
 
 pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     let gpu = crate::cli::gpu(args.adapter.as_deref())?;
+    if !args.out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+        bail!("{}: screenshots are PNG files; name it .png", args.out.display());
+    }
     let largest = gpu.limits.max_texture_dimension_2d;
     if !(64..=largest).contains(&args.width) || !(64..=largest).contains(&args.height) {
         bail!("--width and --height must be between 64 and {largest} pixels on this GPU (got {}×{})", args.width, args.height);

@@ -240,11 +240,11 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     for training in [Training::Yields, Training::Competes, Training::Paused] {
         rows.push((training, time_navigation(ctx, args.navigate_gaussians, args.navigate_size, args.navigate_seconds, args.navigate_mode, training)?));
     }
-    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels; {:?} view) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | first frame after the motion starts, ms | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms |", args.navigate_mode);
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels; {:?} view) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | first frame after the motion starts, ms | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms | process CPU ms per frame | host steal |", args.navigate_mode);
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (training, t) in rows {
         println!(
-            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {:.0} | {} of {} | {:.2} | {:.0} | {:.0} | {} |",
+            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {:.0} | {} of {} | {:.2} | {:.0} | {:.0} | {} | {} | {} |",
             match training {
                 Training::Yields => "training waits while the camera moves (default)",
                 Training::Competes => "training never waits",
@@ -263,7 +263,9 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
             t.orbit_its,
             t.render_ms,
             t.paint_ms,
-            t.idle_paint_ms.map_or("–".to_string(), |ms| format!("{ms:.0}"))
+            t.idle_paint_ms.map_or("–".to_string(), |ms| format!("{ms:.0}")),
+            t.cpu_ms_per_frame.map_or("–".to_string(), |ms| format!("{ms:.0}")),
+            t.steal_share.map_or("–".to_string(), |s| format!("{:.0}%", 100.0 * s))
         );
     }
     Ok(())

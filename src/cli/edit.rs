@@ -248,6 +248,11 @@ fn select(cloud: &GaussianCloud, path: &Path, ids: &[u32], level: LevelArg) -> a
 /// ([`crate::edit::names::write_names`]: only a PLY keeps names; empty names remove a stale
 /// names file). Returns what the format left out, for the message ("" for PLY).
 fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyhow::Result<&'static str> {
+    // The extension picks the format: anything else would silently be a PLY.
+    let known = out.extension().and_then(|e| e.to_str()).is_some_and(|e| ["ply", "spz", "splat"].contains(&e.to_ascii_lowercase().as_str()));
+    if !known {
+        anyhow::bail!("{}: name the output .ply, .spz or .splat (the extension picks the format)", out.display());
+    }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

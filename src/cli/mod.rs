@@ -20,11 +20,11 @@ pub fn gpu(adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {
 /// How a scene folder is read: the flags `train`, `render` and friends share.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct SceneArgs {
-    /// Resize images so the longer side is at most this many pixels.
-    #[arg(long)]
+    /// Resize images so the longer side is at most this many pixels (at least 16).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(16..))]
     pub max_side: Option<u32>,
-    /// Divide image resolution by this factor.
-    #[arg(long)]
+    /// Divide image resolution by this factor (1 or more).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub downscale: Option<u32>,
     /// Image folder inside the scene (e.g. `images_4`).
     #[arg(long)]

@@ -139,6 +139,9 @@ pub(crate) struct Source {
 
 /// Loads a scene folder (COLMAP or transforms.json layout).
 pub fn load_scene(root: &Path, opts: &LoadOptions) -> Result<Scene, SceneError> {
+    if root.is_file() {
+        return Err(SceneError::invalid(root, "is a file, not a scene folder (render or view a model file instead)"));
+    }
     if !root.is_dir() {
         return Err(SceneError::invalid(root, "scene folder does not exist"));
     }
