@@ -274,6 +274,24 @@ impl TrainConfig {
         if !(0.0..=1.0).contains(&self.ssim_weight) {
             return Err("ssim_weight must be in [0, 1]".into());
         }
+        let rates = [
+            ("position_lr_init", self.position_lr_init),
+            ("position_lr_final", self.position_lr_final),
+            ("sh_dc_lr", self.sh_dc_lr),
+            ("sh_rest_lr", self.sh_rest_lr),
+            ("opacity_lr", self.opacity_lr),
+            ("scale_lr", self.scale_lr),
+            ("rotation_lr", self.rotation_lr),
+            ("feature_lr", self.feature_lr),
+            ("codebook_lr", self.codebook_lr),
+        ];
+        if let Some((name, v)) = rates.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
+            return Err(format!("{name} is {v}; learning rates must be finite and not negative"));
+        }
+        // The position rate decays log-linearly: both ends must be positive.
+        if !(self.position_lr_init > 0.0 && self.position_lr_final > 0.0) {
+            return Err("position_lr_init and position_lr_final must be positive (the rate decays log-linearly between them)".into());
+        }
         if self.codebook_size < 2 {
             return Err("codebook_size must be at least 2".into());
         }
@@ -287,6 +305,15 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn negative_or_nan_learning_rates_are_refused() {
+        assert!(TrainConfig::default().validate().is_ok());
+        let err = TrainConfig { opacity_lr: -0.05, ..Default::default() }.validate().unwrap_err();
+        assert!(err.contains("opacity_lr is -0.05"), "{err}");
+        assert!(TrainConfig { feature_lr: f32::NAN, ..Default::default() }.validate().unwrap_err().contains("feature_lr"));
+        assert!(TrainConfig { position_lr_final: 0.0, ..Default::default() }.validate().is_err());
+    }
 
     #[test]
     fn schedules() {
