@@ -340,6 +340,52 @@ fn resume_trains_on_the_edited_model() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Save run…, close, reopen the run folder: a paused training session at the checkpoint (the
+/// scene recorded beside it), which Resume trains on from there.
+#[test]
+fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("reopen");
+    let scene = tiny_scene(&dir);
+    let mut h = Harness::new(gpu, 640, 480, AppOptions { autostart: false, ..options(100_000) });
+    start_then_pause(&mut h, scene);
+    let saved_at = iterations_stop(&mut h).expect("training goes on while paused");
+    let run = dir.join("run");
+    h.app.send(Command::Save(run.clone()));
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
+    assert!(run.join("source.json").is_file());
+
+    h.app.open(Source::Model { path: run.clone() });
+    assert!(
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.snapshot.is_some())),
+        "{:?} {}",
+        state(&h),
+        h.app.status.0
+    );
+    let session = h.app.session.as_ref().unwrap();
+    assert_eq!(session.iteration(), saved_at, "the reopened run is not at its checkpoint");
+    assert_eq!(session.target_iterations, 100_000);
+    assert!(!session.views(false).is_empty(), "the reopened run has no training cameras");
+    h.app.send(Command::Resume);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > saved_at + 2)), "{:?}", state(&h));
+    h.app.send(Command::Stop);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Stopped)));
+
+    // The steps since reopening are not saved: opening something else asks first.
+    h.app.open(Source::Model { path: run.clone() });
+    h.step();
+    assert!(matches!(h.app.confirm, Some(Confirm::Open(_))), "opening over unsaved training did not ask");
+    h.app.confirm = None;
+    h.app.send(Command::Save(run.clone()));
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
+
+    // Without its scene the run is still shown, and says why it cannot train.
+    std::fs::remove_dir_all(dir.join("scene")).unwrap();
+    h.app.open(Source::Model { path: run });
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::ViewOnly && s.snapshot.is_some())), "{:?}", state(&h));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn malformed_scenes_and_models_give_an_error_state_not_a_crash() {
     let Some(gpu) = common::gpu::context() else { return };

@@ -48,8 +48,9 @@ const WANTED_FEATURES: wgpu::Features = wgpu::Features::SHADER_FLOAT32_ATOMIC
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct ViewArgs {
-    /// A scene folder (trained live), a run folder (its point_cloud.ply) or a model file (PLY,
-    /// SPZ or .splat).
+    /// A scene folder (trained live), a run folder (paused at its checkpoint, ready to train
+    /// on, when the scene it names is found; else its point_cloud.ply is shown) or a model file
+    /// (PLY, SPZ or .splat).
     pub path: PathBuf,
     /// Training iterations [default: 30000, or the config file's].
     #[arg(long)]

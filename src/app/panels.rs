@@ -42,7 +42,7 @@ pub fn unfilled_central_panel(ui: &egui::Ui) -> egui::Frame {
 
 pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
     let mut action = None;
-    let training = app.session.as_ref().is_some_and(|s| s.source.trains() && !matches!(s.state, RunState::Loading | RunState::Failed));
+    let training = app.session.as_ref().is_some_and(|s| s.trains() && !matches!(s.state, RunState::Loading | RunState::Failed));
     let has_model = app.session.as_ref().is_some_and(|s| s.snapshot.is_some());
     egui::Panel::top("menu").frame(unfilled_panel(ui)).show(ui, |ui| {
         egui::MenuBar::new().ui(ui, |ui| {
@@ -346,7 +346,7 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
             let name = session.loaded.as_ref().map(|l| l.name.clone()).unwrap_or_else(|| session.source.path().display().to_string());
             ui.heading(name);
             ui.label(format!("state: {}", state_text(session.state)));
-            if !session.source.trains() {
+            if !session.trains() {
                 if let Some(s) = &session.snapshot {
                     ui.label(format!("{} Gaussians", s.params.count));
                 }

@@ -81,7 +81,9 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     // before the snapshot: a picture then would show "loading…").
     let settled = h.run_until(Duration::from_secs(3600), Duration::from_millis(50), |app| {
         app.session.as_ref().is_some_and(|s| {
-            s.state == RunState::Failed || (matches!(s.state, RunState::Finished | RunState::ViewOnly | RunState::Stopped) && s.snapshot.is_some())
+            // A reopened run that was not finished waits, paused at its checkpoint.
+            let settled = matches!(s.state, RunState::Finished | RunState::ViewOnly | RunState::Stopped) || (!trains && s.state == RunState::Paused);
+            s.state == RunState::Failed || (settled && s.snapshot.is_some())
         })
     });
     let session = h.app.session.as_ref().context("nothing was opened")?;

@@ -28,7 +28,9 @@ const SNAPSHOT_INTERVAL: Duration = Duration::from_millis(500);
 pub enum Source {
     /// A scene folder: trained from scratch.
     Scene { path: PathBuf, options: LoadOptions, config: Box<TrainConfig> },
-    /// A PLY file or a run folder (its `point_cloud.ply`): shown, not trained.
+    /// A model file or a run folder (its `point_cloud.ply`): shown. A run folder with its
+    /// checkpoint and a scene that still loads (`RunSource`) opens as a paused training session
+    /// at the checkpoint instead, so that it can be trained further.
     Model { path: PathBuf },
 }
 
@@ -39,6 +41,7 @@ impl Source {
         }
     }
 
+    /// Whether opening it starts training (a reopened run waits for Resume).
     pub fn trains(&self) -> bool {
         matches!(self, Source::Scene { .. })
     }
@@ -276,7 +279,9 @@ impl Outbox {
 }
 
 enum Job {
-    Train { trainer: Box<Trainer>, test: Vec<ImageView>, config: TrainConfig },
+    /// `source`: the scene and how it was read, saved with the run so that it can be trained
+    /// further after reopening (`RunSource`).
+    Train { trainer: Box<Trainer>, test: Vec<ImageView>, config: TrainConfig, source: RunSource },
     View { cloud: GaussianCloud, segmentation: Option<Arc<SegmentationSnapshot>> },
 }
 
@@ -314,26 +319,99 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
             let cloud = initial_cloud(&scene, &config);
             let trainer = Trainer::new(gpu, &cloud, train.clone(), config.clone())?.with_segmentation(levels)?;
             let loaded = Loaded { name, train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings.clone() };
-            (Job::Train { trainer: Box::new(trainer), test, config }, loaded)
+            let source = RunSource { scene: path.clone(), options: options.clone() };
+            (Job::Train { trainer: Box::new(trainer), test, config, source }, loaded)
         }
-        Source::Model { path } => {
-            let cloud = crate::cli::render::load_model(path)?;
-            if cloud.is_empty() {
-                bail!("{}: the model has no Gaussians", path.display());
+        Source::Model { path } if path.join(CHECKPOINT).is_file() => match resume_run(gpu, path, &name) {
+            Ok(Some(resumed)) => resumed,
+            // Not resumable (no scene recorded, or it moved): shown as a model, saying why.
+            other => {
+                let (job, mut loaded) = view_model(path, name)?;
+                // A scene that did not load has been reported with the cameras already.
+                if let (Err(e), true) = (other, loaded.warnings.is_empty()) {
+                    loaded.warnings.push(format!("this run cannot be trained further here: {e:#}"));
+                }
+                (job, loaded)
             }
-            let (train, test, warnings) = run_scene_views(path);
-            let segmentation = model_segmentation(path, &cloud).map(Arc::new);
-            (Job::View { cloud, segmentation }, Loaded { name, train, test, iterations: 0, warnings })
-        }
+        },
+        Source::Model { path } => view_model(path, name)?,
     };
     out.send(Message::Loaded(Arc::new(loaded)));
-    let mut worker = Worker { gpu: gpu.clone(), job, state: RunState::Ready, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false, deferred: VecDeque::new() };
-    if matches!(worker.job, Job::View { .. }) {
-        worker.state = RunState::ViewOnly;
-    }
+    let state = match (&job, source) {
+        (Job::View { .. }, _) => RunState::ViewOnly,
+        // A reopened run waits, paused at its checkpoint (or finished: more iterations go on).
+        (Job::Train { trainer, .. }, Source::Model { .. }) if trainer.is_done() => RunState::Finished,
+        (Job::Train { .. }, Source::Model { .. }) => RunState::Paused,
+        (Job::Train { .. }, Source::Scene { .. }) => RunState::Ready,
+    };
+    let mut worker = Worker { gpu: gpu.clone(), job, state, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false, deferred: VecDeque::new() };
     out.send(Message::State(worker.state));
     worker.snapshot(out)?;
     Ok(worker)
+}
+
+/// A file or run folder shown as it is, not trained.
+fn view_model(path: &Path, name: String) -> anyhow::Result<(Job, Loaded)> {
+    let cloud = crate::cli::render::load_model(path)?;
+    if cloud.is_empty() {
+        bail!("{}: the model has no Gaussians", path.display());
+    }
+    let (train, test, warnings) = run_scene_views(path);
+    let segmentation = model_segmentation(path, &cloud).map(Arc::new);
+    Ok((Job::View { cloud, segmentation }, Loaded { name, train, test, iterations: 0, warnings }))
+}
+
+const CHECKPOINT: &str = "checkpoint.bin";
+/// Beside a run the app saves: the scene it trains on and how that was read.
+const RUN_SOURCE: &str = "source.json";
+
+/// The scene a run folder was trained on: `source.json` (the app's Save), else `metrics.json`
+/// (`unilift train`: the scene and the training resolution).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct RunSource {
+    pub scene: PathBuf,
+    pub options: LoadOptions,
+}
+
+impl RunSource {
+    fn of_run(run: &Path) -> anyhow::Result<Option<RunSource>> {
+        let source_path = run.join(RUN_SOURCE);
+        if let Ok(text) = std::fs::read_to_string(&source_path) {
+            return Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}: not a valid run source", source_path.display()))?));
+        }
+        let metrics_path = run.join("metrics.json");
+        let Ok(text) = std::fs::read_to_string(&metrics_path) else { return Ok(None) };
+        let metrics: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", metrics_path.display()))?;
+        let Some(scene) = metrics["scene"].as_str() else { return Ok(None) };
+        let max_side = metrics["resolution"].as_array().and_then(|r| r.iter().filter_map(|v| v.as_u64()).max()).map(|v| v as u32);
+        Ok(Some(RunSource { scene: PathBuf::from(scene), options: LoadOptions { max_side, ..LoadOptions::default() } }))
+    }
+}
+
+/// A saved run with its scene at hand, as a training session at its checkpoint (what
+/// `unilift train SCENE --resume RUN` continues from); `None` when the run names no scene.
+fn resume_run(gpu: &GpuContext, run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>> {
+    let Some(source) = RunSource::of_run(run)? else { return Ok(None) };
+    let mut config = crate::cli::train::read_config(&run.join("config.json"))?;
+    let scene = scene::load_scene(&source.scene, &source.options)?;
+    if scene.train.is_empty() {
+        bail!("{}: the scene has no training views", source.scene.display());
+    }
+    let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", source.scene.display()))? } else { Vec::new() };
+    if !levels.is_empty() {
+        config.extra_channels = levels.len() * FEATURE_DIM;
+    }
+    let train = load_images(&scene.train)?;
+    let test = load_images(&scene.test)?;
+    let mut trainer = Trainer::new(gpu, &initial_cloud(&scene, &config), train.clone(), config.clone())?.with_segmentation(levels.clone())?;
+    trainer.restore(&crate::cli::train::load_checkpoint(run)?)?;
+    if let Some(seg) = trainer.segmentation_mut() {
+        let (values, usage) = crate::cli::train::read_codebooks(run, &levels)?;
+        seg.set_codebooks(&values);
+        seg.set_usage(&usage);
+    }
+    let loaded = Loaded { name: name.to_string(), train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings.clone() };
+    Ok(Some((Job::Train { trainer: Box::new(trainer), test, config, source }, loaded)))
 }
 
 /// A run folder's `metrics.json` names the scene it was trained on: its cameras and photos make
@@ -343,13 +421,8 @@ fn run_scene_views(model: &Path) -> (Vec<ImageView>, Vec<ImageView>, Vec<String>
         if !model.is_dir() {
             return Ok((Vec::new(), Vec::new()));
         }
-        let metrics_path = model.join("metrics.json");
-        let Ok(text) = std::fs::read_to_string(&metrics_path) else { return Ok((Vec::new(), Vec::new())) };
-        let metrics: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", metrics_path.display()))?;
-        let Some(scene_path) = metrics["scene"].as_str() else { return Ok((Vec::new(), Vec::new())) };
-        let max_side = metrics["resolution"].as_array().and_then(|r| r.iter().filter_map(|v| v.as_u64()).max()).map(|v| v as u32);
-        let options = LoadOptions { max_side, ..LoadOptions::default() };
-        let scene = scene::load_scene(Path::new(scene_path), &options)?;
+        let Some(source) = RunSource::of_run(model)? else { return Ok((Vec::new(), Vec::new())) };
+        let scene = scene::load_scene(&source.scene, &source.options)?;
         Ok((load_images(&scene.train)?, load_images(&scene.test)?))
     };
     match attempt() {
@@ -431,13 +504,18 @@ impl Worker {
                 }
             }
             Command::Save(dir) => {
-                let Job::Train { trainer, config, .. } = &self.job else {
+                let Job::Train { trainer, config, source, .. } = &self.job else {
                     bail!("nothing to save: this model is not being trained (use Export PLY)");
                 };
                 std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
                 save_checkpoint(&dir, &trainer.checkpoint()?)?;
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
                     .with_context(|| format!("writing {}", dir.join("config.json").display()))?;
+                // An absolute scene path: the run opens from anywhere and trains on.
+                let scene = std::fs::canonicalize(&source.scene).unwrap_or_else(|_| source.scene.clone());
+                let record = RunSource { scene, options: source.options.clone() };
+                crate::cli::write_atomic(&dir.join(RUN_SOURCE), serde_json::to_string_pretty(&record)?.as_bytes())
+                    .with_context(|| format!("writing {}", dir.join(RUN_SOURCE).display()))?;
                 crate::cli::train::save_codebooks(&dir, trainer, config.min_code_usage)?;
                 ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer, config.min_code_usage)?)?;
                 out.send(Message::Saved(dir));

@@ -239,9 +239,15 @@ pub struct Session {
 }
 
 impl Session {
+    /// Whether this session trains: a scene, or a reopened run with its checkpoint and scene
+    /// (a model that is only shown stays `ViewOnly`).
+    pub fn trains(&self) -> bool {
+        self.source.trains() || !matches!(self.state, RunState::ViewOnly | RunState::Loading | RunState::Failed)
+    }
+
     pub fn send(&self, command: Command) {
         // Training resumes from the edited model: the edits go first.
-        if command == Command::Resume && self.source.trains() {
+        if command == Command::Resume && self.trains() {
             if let Some(editor) = self.editor.as_ref().filter(|e| e.has_edits()) {
                 self.training.send(Command::ReplaceModel(editor.flat()));
             }
@@ -273,7 +279,7 @@ impl Session {
 
     /// Training results or edits that no file holds.
     pub fn has_unsaved_work(&self) -> bool {
-        let training = self.source.trains() && self.unsaved && matches!(self.state, RunState::Running | RunState::Paused | RunState::Finished | RunState::Stopped);
+        let training = self.trains() && self.unsaved && matches!(self.state, RunState::Running | RunState::Paused | RunState::Finished | RunState::Stopped);
         training || self.has_unsaved_edits()
     }
 
@@ -376,7 +382,7 @@ impl Session {
         // Also when the state shown is Paused: it lags the commands, and a Resume sent just
         // before may still be on its way (the click must then pause the run it starts). The
         // training thread ignores a Pause when it is not running.
-        if self.source.trains() {
+        if self.trains() {
             self.send(Command::Pause);
         }
         self.side_tab = SideTab::Edit;
@@ -818,7 +824,8 @@ impl ViewerApp {
         for message in session.training.drain() {
             match message {
                 Message::Loaded(loaded) => {
-                    if session.source.trains() {
+                    // A scene, or a reopened run that trains on (0 for a model only shown).
+                    if loaded.iterations > 0 {
                         session.target_iterations = loaded.iterations;
                     }
                     if loaded.train.is_empty() && !loaded.test.is_empty() {
@@ -1078,7 +1085,7 @@ impl ViewerApp {
             ui.painter().text(render_rect.center(), egui::Align2::CENTER_CENTER, "rendering…", egui::FontId::proportional(16.0), ui.visuals().text_color());
         }
         if let (Some(rect), Some((r, _))) = (gt_rect, snapped) {
-            let label = if session.source.trains() { format!("render: iteration {}", session.iteration()) } else { "render".to_string() };
+            let label = if session.trains() { format!("render: iteration {}", session.iteration()) } else { "render".to_string() };
             ui.painter().text(render_rect.left_top() + egui::vec2(4.0, 4.0), egui::Align2::LEFT_TOP, label, egui::FontId::proportional(13.0), egui::Color32::WHITE);
             let stem = session.view(r).map(|v| v.stem.clone()).unwrap_or_default();
             let masks = if session.beside_masks { session.mask_image(&ctx, r) } else { None };

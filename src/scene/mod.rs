@@ -69,7 +69,8 @@ impl Scene {
     }
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct LoadOptions {
     /// Image folder name inside the scene (default `images`).
     pub images_dir: Option<String>,
