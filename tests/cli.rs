@@ -39,7 +39,7 @@ fn synth_train_resume_render() {
     ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
     let text = ok(&unilift(&["train", &s(&scene), "--out", &s(&run), "--iters", "40", "--save-every", "20", "--quiet"]));
     assert!(text.contains("test views: PSNR"), "{text}");
-    for f in ["config.json", "point_cloud.ply", "metrics.json", "checkpoint.bin"] {
+    for f in ["config.json", "point_cloud.ply", "metrics.json", "checkpoint.bin", "source.json"] {
         assert!(run.join(f).exists(), "{f} missing");
     }
     let m = metrics(&run);

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 
-use crate::cli::train::{initial_cloud, load_images, save_checkpoint};
+use crate::cli::train::{initial_cloud, load_images, restore_run, save_checkpoint, RunSource, CHECKPOINT_FILE};
 use crate::gpu::GpuContext;
 use crate::model::{ply, GaussianCloud};
 use crate::edit::selection::FEATURE_DIM;
@@ -322,7 +322,7 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
             let source = RunSource { scene: path.clone(), options: options.clone() };
             (Job::Train { trainer: Box::new(trainer), test, config, source }, loaded)
         }
-        Source::Model { path } if path.join(CHECKPOINT).is_file() => match resume_run(gpu, path, &name) {
+        Source::Model { path } if path.join(CHECKPOINT_FILE).is_file() => match resume_run(gpu, path, &name) {
             Ok(Some(resumed)) => resumed,
             // Not resumable (no scene recorded, or it moved): shown as a model, saying why.
             other => {
@@ -361,33 +361,6 @@ fn view_model(path: &Path, name: String) -> anyhow::Result<(Job, Loaded)> {
     Ok((Job::View { cloud, segmentation }, Loaded { name, train, test, iterations: 0, warnings }))
 }
 
-const CHECKPOINT: &str = "checkpoint.bin";
-/// Beside a run the app saves: the scene it trains on and how that was read.
-const RUN_SOURCE: &str = "source.json";
-
-/// The scene a run folder was trained on: `source.json` (the app's Save), else `metrics.json`
-/// (`unilift train`: the scene and the training resolution).
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-pub struct RunSource {
-    pub scene: PathBuf,
-    pub options: LoadOptions,
-}
-
-impl RunSource {
-    fn of_run(run: &Path) -> anyhow::Result<Option<RunSource>> {
-        let source_path = run.join(RUN_SOURCE);
-        if let Ok(text) = std::fs::read_to_string(&source_path) {
-            return Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}: not a valid run source", source_path.display()))?));
-        }
-        let metrics_path = run.join("metrics.json");
-        let Ok(text) = std::fs::read_to_string(&metrics_path) else { return Ok(None) };
-        let metrics: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", metrics_path.display()))?;
-        let Some(scene) = metrics["scene"].as_str() else { return Ok(None) };
-        let max_side = metrics["resolution"].as_array().and_then(|r| r.iter().filter_map(|v| v.as_u64()).max()).map(|v| v as u32);
-        Ok(Some(RunSource { scene: PathBuf::from(scene), options: LoadOptions { max_side, ..LoadOptions::default() } }))
-    }
-}
-
 /// A saved run with its scene at hand, as a training session at its checkpoint (what
 /// `unilift train SCENE --resume RUN` continues from); `None` when the run names no scene.
 fn resume_run(gpu: &GpuContext, run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>> {
@@ -404,17 +377,12 @@ fn resume_run(gpu: &GpuContext, run: &Path, name: &str) -> anyhow::Result<Option
     let train = load_images(&scene.train)?;
     let test = load_images(&scene.test)?;
     let mut trainer = Trainer::new(gpu, &initial_cloud(&scene, &config), train.clone(), config.clone())?.with_segmentation(levels.clone())?;
-    trainer.restore(&crate::cli::train::load_checkpoint(run)?)?;
-    if let Some(seg) = trainer.segmentation_mut() {
-        let (values, usage) = crate::cli::train::read_codebooks(run, &levels)?;
-        seg.set_codebooks(&values);
-        seg.set_usage(&usage);
-    }
+    restore_run(&mut trainer, run, &levels)?;
     let loaded = Loaded { name: name.to_string(), train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings.clone() };
     Ok(Some((Job::Train { trainer: Box::new(trainer), test, config, source }, loaded)))
 }
 
-/// A run folder's `metrics.json` names the scene it was trained on: its cameras and photos make
+/// A run folder names the scene it was trained on (`RunSource`): its cameras and photos make
 /// "snap to training camera" work for a finished run too. Any problem only costs the cameras.
 fn run_scene_views(model: &Path) -> (Vec<ImageView>, Vec<ImageView>, Vec<String>) {
     let attempt = || -> anyhow::Result<(Vec<ImageView>, Vec<ImageView>)> {
@@ -514,8 +482,7 @@ impl Worker {
                 // An absolute scene path: the run opens from anywhere and trains on.
                 let scene = std::fs::canonicalize(&source.scene).unwrap_or_else(|_| source.scene.clone());
                 let record = RunSource { scene, options: source.options.clone() };
-                crate::cli::write_atomic(&dir.join(RUN_SOURCE), serde_json::to_string_pretty(&record)?.as_bytes())
-                    .with_context(|| format!("writing {}", dir.join(RUN_SOURCE).display()))?;
+                record.write(&dir)?;
                 crate::cli::train::save_codebooks(&dir, trainer, config.min_code_usage)?;
                 ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer, config.min_code_usage)?)?;
                 out.send(Message::Saved(dir));

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use super::{write_atomic, SceneArgs};
 use crate::gpu::context::format_memory;
 use crate::model::{init, ply, GaussianCloud};
-use crate::scene::{self, Scene};
+use crate::scene::{self, LoadOptions, Scene};
 use crate::train::{Checkpoint, ImageView, TrainConfig, Trainer, ViewMetrics};
 
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -168,12 +168,62 @@ fn load_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     Ok(config)
 }
 
+/// Beside every run: the scene it trains on and how that was read.
+const RUN_SOURCE: &str = "source.json";
+
+/// The scene a run folder was trained on and how it was read: `source.json`, which `train` and
+/// the app's Save write; for older runs, `metrics.json` (the scene and the training
+/// resolution). The viewer reopens a run with it as a training session.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct RunSource {
+    pub scene: PathBuf,
+    pub options: LoadOptions,
+}
+
+impl RunSource {
+    /// Written with an absolute scene path, so that the run opens from anywhere.
+    pub fn write(&self, run: &Path) -> anyhow::Result<()> {
+        let scene = std::fs::canonicalize(&self.scene).unwrap_or_else(|_| self.scene.clone());
+        let record = RunSource { scene, options: self.options.clone() };
+        write_atomic(&run.join(RUN_SOURCE), serde_json::to_string_pretty(&record)?.as_bytes()).with_context(|| format!("writing {}", run.join(RUN_SOURCE).display()))
+    }
+
+    pub fn of_run(run: &Path) -> anyhow::Result<Option<RunSource>> {
+        let source_path = run.join(RUN_SOURCE);
+        if let Ok(text) = std::fs::read_to_string(&source_path) {
+            return Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}: not a valid run source", source_path.display()))?));
+        }
+        let metrics_path = run.join("metrics.json");
+        let Ok(text) = std::fs::read_to_string(&metrics_path) else { return Ok(None) };
+        let metrics: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", metrics_path.display()))?;
+        let Some(scene) = metrics["scene"].as_str() else { return Ok(None) };
+        let max_side = metrics["resolution"].as_array().and_then(|r| r.iter().filter_map(|v| v.as_u64()).max()).map(|v| v as u32);
+        Ok(Some(RunSource { scene: PathBuf::from(scene), options: LoadOptions { max_side, ..LoadOptions::default() } }))
+    }
+}
+
+/// Puts a run's checkpoint (parameters, Adam moments, iteration) and codebooks into a trainer
+/// built for its scene and configuration; the checkpoint's iteration.
+pub fn restore_run(trainer: &mut Trainer, run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow::Result<u32> {
+    let ckpt = load_checkpoint(run)?;
+    trainer.restore(&ckpt)?;
+    if let Some(seg) = trainer.segmentation_mut() {
+        let (values, usage) = read_codebooks(run, levels)?;
+        seg.set_codebooks(&values);
+        seg.set_usage(&usage);
+    }
+    Ok(ckpt.step)
+}
+
+/// The checkpoint's file in a run folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
+
 pub fn save_checkpoint(out: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
-    write_atomic(&out.join("checkpoint.bin"), &ckpt.to_bytes()).with_context(|| format!("writing {}", out.join("checkpoint.bin").display()))
+    write_atomic(&out.join(CHECKPOINT_FILE), &ckpt.to_bytes()).with_context(|| format!("writing {}", out.join(CHECKPOINT_FILE).display()))
 }
 
 pub fn load_checkpoint(run: &Path) -> anyhow::Result<Checkpoint> {
-    let path = run.join("checkpoint.bin");
+    let path = run.join(CHECKPOINT_FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
     Checkpoint::from_bytes(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
@@ -270,12 +320,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 ckpt.step
             );
         }
-        trainer.restore(&ckpt)?;
-        if let Some(seg) = trainer.segmentation_mut() {
-            let (values, usage) = read_codebooks(run, &levels)?;
-            seg.set_codebooks(&values);
-            seg.set_usage(&usage);
-        }
+        restore_run(&mut trainer, run, &levels)?;
         let into = if out != *run {
             copy_run(run, &out)?;
             format!(" from {}, into {} ({} stays as it was)", run.display(), out.display(), run.display())
@@ -286,6 +331,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes())?;
+    RunSource { scene: args.scene.clone(), options: args.scene_args.load_options() }.write(&out)?;
 
     let interrupted = Arc::new(AtomicBool::new(false));
     {
