@@ -313,15 +313,16 @@ fn parse_points_bin(data: &[u8], path: &Path) -> Result<PointCloud, SceneError> 
         let _error = r.f64(&what)?;
         let track = r.count(8, &format!("track entries of point {i}"))?;
         r.take(track * 8, &what)?;
-        push_point(&mut pc, p, c, path, i)?;
+        push_point(&mut pc, p, c, path, &what)?;
     }
     r.finish("points")?;
     Ok(pc)
 }
 
-fn push_point(pc: &mut PointCloud, p: [f64; 3], c: [u8; 3], path: &Path, i: usize) -> Result<(), SceneError> {
+/// `what`: where the point stands in the file (a point's index, or a text line).
+fn push_point(pc: &mut PointCloud, p: [f64; 3], c: [u8; 3], path: &Path, what: &str) -> Result<(), SceneError> {
     if !p.iter().all(|v| v.is_finite()) {
-        return Err(SceneError::invalid(path, format!("point {i} has a non-finite position {p:?}")));
+        return Err(SceneError::invalid(path, format!("{what}: a point with a non-finite position {p:?}")));
     }
     pc.positions.push(Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32));
     pc.colors.push(Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32) / 255.0);
@@ -397,12 +398,12 @@ fn parse_images_txt(text: &str, path: &Path) -> Result<Vec<RawImage>, SceneError
 
 fn parse_points_txt(text: &str, path: &Path) -> Result<PointCloud, SceneError> {
     let mut pc = PointCloud::default();
-    for (i, (line, l)) in data_lines(text).enumerate() {
+    for (line, l) in data_lines(text) {
         let mut t = l.split_whitespace();
         let _id: u64 = num(t.next(), path, line, "point id")?;
         let p = [num(t.next(), path, line, "x")?, num(t.next(), path, line, "y")?, num(t.next(), path, line, "z")?];
         let c = [num(t.next(), path, line, "r")?, num(t.next(), path, line, "g")?, num(t.next(), path, line, "b")?];
-        push_point(&mut pc, p, c, path, i)?;
+        push_point(&mut pc, p, c, path, &format!("line {line}"))?;
     }
     Ok(pc)
 }
@@ -538,6 +539,13 @@ mod tests {
             assert!(l.rotation.abs_diff_eq(c.rotation, 1e-6), "{:?} vs {:?}", l.rotation, c.rotation);
             assert!(l.translation.abs_diff_eq(c.translation, 1e-6));
         }
+    }
+
+    #[test]
+    fn a_non_finite_point_names_its_line() {
+        let text = "# POINT3D_ID X Y Z R G B ERROR TRACK[]\n1 0 0 0 10 20 30 0.5\n\n2 0 nan 1 10 20 30 0.5\n";
+        let err = parse_points_txt(text, Path::new("points3D.txt")).unwrap_err().to_string();
+        assert!(err.contains("points3D.txt") && err.contains("line 4") && err.contains("non-finite"), "{err}");
     }
 
     #[test]
