@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 
-use crate::cli::train::{initial_cloud, load_images, restore_run, save_checkpoint, RunSource, CHECKPOINT_FILE};
+use crate::cli::train::{load_checkpoint, load_images, restore_run, save_checkpoint, scene_training, RunSource, SceneTraining, CHECKPOINT_FILE};
 use crate::gpu::GpuContext;
 use crate::model::{ply, GaussianCloud};
 use crate::edit::selection::FEATURE_DIM;
@@ -303,25 +303,7 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
     out.send(Message::State(RunState::Loading));
     let name = source.path().file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| source.path().display().to_string());
     let (job, loaded) = match source {
-        Source::Scene { path, options, config } => {
-            let scene = scene::load_scene(path, options)?;
-            if scene.train.is_empty() {
-                bail!("{}: the scene has no training views", path.display());
-            }
-            let train = load_images(&scene.train)?;
-            let test = load_images(&scene.test)?;
-            let mut config = (**config).clone();
-            // As `unilift train`: segmentation whenever the scene has masks (every level it has).
-            let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))? } else { Vec::new() };
-            if !levels.is_empty() {
-                config.extra_channels = levels.len() * FEATURE_DIM;
-            }
-            let cloud = initial_cloud(&scene, &config);
-            let trainer = Trainer::new(gpu, &cloud, train.clone(), config.clone())?.with_segmentation(levels)?;
-            let loaded = Loaded { name, train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings.clone() };
-            let source = RunSource { scene: path.clone(), options: options.clone() };
-            (Job::Train { trainer: Box::new(trainer), test, config, source }, loaded)
-        }
+        Source::Scene { path, options, config } => training_job(gpu, RunSource { scene: path.clone(), options: options.clone() }, (**config).clone(), name)?,
         Source::Model { path } if path.join(CHECKPOINT_FILE).is_file() => match resume_run(gpu, path, &name) {
             Ok(Some(resumed)) => resumed,
             // Not resumable (no scene recorded, or it moved): shown as a model, saying why.
@@ -365,21 +347,19 @@ fn view_model(path: &Path, name: String) -> anyhow::Result<(Job, Loaded)> {
 /// `unilift train SCENE --resume RUN` continues from); `None` when the run names no scene.
 fn resume_run(gpu: &GpuContext, run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>> {
     let Some(source) = RunSource::of_run(run)? else { return Ok(None) };
-    let mut config = crate::cli::train::read_config(&run.join("config.json"))?;
-    let scene = scene::load_scene(&source.scene, &source.options)?;
-    if scene.train.is_empty() {
-        bail!("{}: the scene has no training views", source.scene.display());
+    let config = crate::cli::train::read_config(&run.join("config.json"))?;
+    let (mut job, loaded) = training_job(gpu, source, config, name.to_string())?;
+    if let Job::Train { trainer, .. } = &mut job {
+        restore_run(trainer, run, &load_checkpoint(run)?)?;
     }
-    let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", source.scene.display()))? } else { Vec::new() };
-    if !levels.is_empty() {
-        config.extra_channels = levels.len() * FEATURE_DIM;
-    }
-    let train = load_images(&scene.train)?;
-    let test = load_images(&scene.test)?;
-    let mut trainer = Trainer::new(gpu, &initial_cloud(&scene, &config), train.clone(), config.clone())?.with_segmentation(levels.clone())?;
-    restore_run(&mut trainer, run, &levels)?;
-    let loaded = Loaded { name: name.to_string(), train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings.clone() };
-    Ok(Some((Job::Train { trainer: Box::new(trainer), test, config, source }, loaded)))
+    Ok(Some((job, loaded)))
+}
+
+/// A training session on `source`'s scene from its initial cloud (`cli::train::scene_training`).
+fn training_job(gpu: &GpuContext, source: RunSource, config: TrainConfig, name: String) -> anyhow::Result<(Job, Loaded)> {
+    let SceneTraining { scene, config, train, test, trainer, .. } = scene_training(gpu, &source.scene, &source.options, config)?;
+    let loaded = Loaded { name, train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings };
+    Ok((Job::Train { trainer: Box::new(trainer), test, config, source }, loaded))
 }
 
 /// A run folder names the scene it was trained on (`RunSource`): its cameras and photos make
@@ -479,10 +459,7 @@ impl Worker {
                 save_checkpoint(&dir, &trainer.checkpoint()?)?;
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
                     .with_context(|| format!("writing {}", dir.join("config.json").display()))?;
-                // An absolute scene path: the run opens from anywhere and trains on.
-                let scene = std::fs::canonicalize(&source.scene).unwrap_or_else(|_| source.scene.clone());
-                let record = RunSource { scene, options: source.options.clone() };
-                record.write(&dir)?;
+                source.write(&dir)?;
                 crate::cli::train::save_codebooks(&dir, trainer, config.min_code_usage)?;
                 ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer, config.min_code_usage)?)?;
                 out.send(Message::Saved(dir));

@@ -121,6 +121,36 @@ pub fn initial_cloud(scene: &Scene, config: &TrainConfig) -> GaussianCloud {
     cloud
 }
 
+/// A scene read for training: its images and a trainer on its initial cloud, with segmentation
+/// on every mask level `config` asks for (16 feature channels each, set in `config`).
+pub struct SceneTraining {
+    pub scene: Scene,
+    pub config: TrainConfig,
+    pub levels: Vec<crate::scene::MaskLevel>,
+    pub train: Vec<ImageView>,
+    pub test: Vec<ImageView>,
+    pub trainer: Trainer,
+}
+
+/// Loads `scene_path` and builds the trainer that `train`, the viewer and a reopened run share.
+pub fn scene_training(ctx: &crate::gpu::GpuContext, scene_path: &Path, options: &LoadOptions, mut config: TrainConfig) -> anyhow::Result<SceneTraining> {
+    let scene = scene::load_scene(scene_path, options)?;
+    if scene.train.is_empty() {
+        // The scene's warnings (skipped frames...) usually say why.
+        let why: String = scene.warnings.iter().map(|w| format!("; {w}")).collect();
+        bail!("{}: the scene has no training views{why}", scene_path.display());
+    }
+    // Segmentation whenever the scene has masks (every level it has, unless narrowed).
+    let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", scene_path.display()))? } else { Vec::new() };
+    if !levels.is_empty() {
+        config.extra_channels = levels.len() * crate::train::contrastive::FEATURE_DIM;
+    }
+    let train = load_images(&scene.train)?;
+    let test = load_images(&scene.test)?;
+    let trainer = Trainer::new(ctx, &initial_cloud(&scene, &config), train.clone(), config.clone())?.with_segmentation(levels.clone())?;
+    Ok(SceneTraining { scene, config, levels, train, test, trainer })
+}
+
 /// Instance features start uniform in ±1.7725 (released Unified-Lift code).
 pub fn random_features(count: usize, seed: u64) -> Vec<f32> {
     use rand::{Rng, SeedableRng};
@@ -202,17 +232,17 @@ impl RunSource {
     }
 }
 
-/// Puts a run's checkpoint (parameters, Adam moments, iteration) and codebooks into a trainer
-/// built for its scene and configuration; the checkpoint's iteration.
-pub fn restore_run(trainer: &mut Trainer, run: &Path, levels: &[crate::scene::MaskLevel]) -> anyhow::Result<u32> {
-    let ckpt = load_checkpoint(run)?;
-    trainer.restore(&ckpt)?;
+/// Puts run `run`'s checkpoint `ckpt` (parameters, Adam moments, iteration; `load_checkpoint`)
+/// and the codebooks of the trainer's mask levels into a trainer built for its scene and
+/// configuration.
+pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
+    trainer.restore(ckpt)?;
     if let Some(seg) = trainer.segmentation_mut() {
-        let (values, usage) = read_codebooks(run, levels)?;
+        let (values, usage) = read_codebooks(run, &seg.levels)?;
         seg.set_codebooks(&values);
         seg.set_usage(&usage);
     }
-    Ok(ckpt.step)
+    Ok(())
 }
 
 /// The checkpoint's file in a run folder.
@@ -254,7 +284,7 @@ fn run_folder(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         if same {
             return Ok(run.clone());
         }
-        if out.join("checkpoint.bin").exists() || out.join("point_cloud.ply").exists() {
+        if out.join(CHECKPOINT_FILE).exists() || out.join("point_cloud.ply").exists() {
             bail!("{}: holds a run already; to continue {} into it, choose an empty or new folder (or resume {} itself)", out.display(), run.display(), out.display());
         }
     }
@@ -280,17 +310,14 @@ fn copy_run(from: &Path, to: &Path) -> anyhow::Result<()> {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
-    let mut config = load_config(args)?;
+    let config = load_config(args)?;
     let out = run_folder(args)?;
     // Nothing written before the inputs are known to load: a failed run leaves no empty folder.
     let ctx = super::gpu(args.adapter.as_deref())?;
 
-    let scene = scene::load_scene(&args.scene, &args.scene_args.load_options())?;
+    let SceneTraining { scene, config, levels, train: train_views, test: test_views, mut trainer } = scene_training(&ctx, &args.scene, &args.scene_args.load_options(), config)?;
     for w in &scene.warnings {
         eprintln!("warning: {w}");
-    }
-    if scene.train.is_empty() {
-        bail!("{}: the scene has no training views", args.scene.display());
     }
     let first = &scene.train[0].camera;
     eprintln!(
@@ -300,16 +327,9 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         first.width,
         first.height
     );
-    let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", args.scene.display()))? } else { Vec::new() };
     if !levels.is_empty() {
-        config.extra_channels = levels.len() * crate::train::contrastive::FEATURE_DIM;
         eprintln!("segmentation: masks {:?}, {} feature channels, codebooks of {}", levels, config.extra_channels, config.codebook_size);
     }
-    let train_views = load_images(&scene.train)?;
-    let test_views = load_images(&scene.test)?;
-
-    let cloud = initial_cloud(&scene, &config);
-    let mut trainer = Trainer::new(&ctx, &cloud, train_views.clone(), config.clone())?.with_segmentation(levels.clone())?;
     if let Some(run) = &args.resume {
         let ckpt = load_checkpoint(run)?;
         if ckpt.step >= config.iterations {
@@ -320,7 +340,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
                 ckpt.step
             );
         }
-        restore_run(&mut trainer, run, &levels)?;
+        restore_run(&mut trainer, run, &ckpt)?;
         let into = if out != *run {
             copy_run(run, &out)?;
             format!(" from {}, into {} ({} stays as it was)", run.display(), out.display(), run.display())
