@@ -235,17 +235,23 @@ fn a_step_breaks_between_its_phases_and_reports_the_segmentation_losses() {
     let config = TrainConfig { iterations: 10, extra_channels: 16, sh_degree: 0, ..TrainConfig::default() };
     let cloud = unilift::cli::train::initial_cloud(&scene, &config);
 
-    let mut segmented = Trainer::new(ctx, &cloud, views.clone(), config.clone()).unwrap().with_segmentation(levels).unwrap();
-    for _ in 0..3 {
-        let mut breaks = 0;
-        let stats = segmented.step_with_breaks(&mut || breaks += 1).unwrap();
-        assert_eq!(breaks, 3, "after the forward pass, the segmentation's readback and the backward pass");
-        let seg = stats.segmentation.expect("segmentation losses");
-        assert!(seg.contrastive.is_finite() && seg.contrastive != 0.0, "{seg:?}");
-        assert!(seg.sparsity > 0.0 && seg.sparsity.is_finite(), "{seg:?}");
-        assert!(seg.concentration > 0.0 && seg.concentration.is_finite(), "{seg:?}");
-        assert!(seg.kept_fraction > 0.0 && seg.kept_fraction <= 1.0, "{seg:?}");
-        assert!(!stats.skipped && stats.loss.loss.is_finite());
+    // Released default: the backward pass is queued before the CPU's assignment, so the step
+    // breaks after the forward and after the backward. With codebook gradients reaching the
+    // features the backward waits for the assignment: a break after its readback too.
+    for (grad_to_features, expected) in [(false, 2), (true, 3)] {
+        let config = TrainConfig { codebook_grad_to_features: grad_to_features, ..config.clone() };
+        let mut segmented = Trainer::new(ctx, &cloud, views.clone(), config).unwrap().with_segmentation(levels.clone()).unwrap();
+        for _ in 0..3 {
+            let mut breaks = 0;
+            let stats = segmented.step_with_breaks(&mut || breaks += 1).unwrap();
+            assert_eq!(breaks, expected, "codebook gradients to the features: {grad_to_features}");
+            let seg = stats.segmentation.expect("segmentation losses");
+            assert!(seg.contrastive.is_finite() && seg.contrastive != 0.0, "{seg:?}");
+            assert!(seg.sparsity > 0.0 && seg.sparsity.is_finite(), "{seg:?}");
+            assert!(seg.concentration > 0.0 && seg.concentration.is_finite(), "{seg:?}");
+            assert!(seg.kept_fraction > 0.0 && seg.kept_fraction <= 1.0, "{seg:?}");
+            assert!(!stats.skipped && stats.loss.loss.is_finite());
+        }
     }
 
     let config = TrainConfig { extra_channels: 0, ..config };

@@ -285,6 +285,13 @@ pub fn uniform_from<T: bytemuck::Pod>(ctx: &GpuContext, label: &str, value: &T) 
 
 /// Copies `bytes` bytes from the start of each buffer to the CPU in one submission.
 pub fn read_buffers(ctx: &GpuContext, encoder: wgpu::CommandEncoder, sources: &[(&wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>, super::GpuError> {
+    submit_readback(ctx, encoder, sources).wait(ctx)
+}
+
+/// Submits `encoder` with copies of the first `bytes` of each source into mappable buffers, and
+/// returns without waiting: the caller can queue more work behind it, then `wait` for this
+/// submission alone.
+pub fn submit_readback(ctx: &GpuContext, encoder: wgpu::CommandEncoder, sources: &[(&wgpu::Buffer, u64)]) -> PendingReadback {
     let mut encoder = encoder;
     let staging: Vec<(wgpu::Buffer, u64)> = sources
         .iter()
@@ -302,34 +309,55 @@ pub fn read_buffers(ctx: &GpuContext, encoder: wgpu::CommandEncoder, sources: &[
             (dst, bytes)
         })
         .collect();
-    read_mapped(ctx, encoder, &staging)
+    submit_mapped(ctx, encoder, staging)
 }
 
 /// Submits `encoder` and reads back the first `bytes` of each `MAP_READ` buffer it fills.
 pub fn read_mapped(ctx: &GpuContext, encoder: wgpu::CommandEncoder, staging: &[(wgpu::Buffer, u64)]) -> Result<Vec<Vec<u8>>, super::GpuError> {
-    ctx.queue.submit([encoder.finish()]);
-    let (tx, rx) = std::sync::mpsc::channel();
-    for (i, (dst, _)) in staging.iter().enumerate() {
+    submit_mapped(ctx, encoder, staging.to_vec()).wait(ctx)
+}
+
+fn submit_mapped(ctx: &GpuContext, encoder: wgpu::CommandEncoder, staging: Vec<(wgpu::Buffer, u64)>) -> PendingReadback {
+    let submission = ctx.queue.submit([encoder.finish()]);
+    let (tx, results) = std::sync::mpsc::channel();
+    for (dst, _) in &staging {
         let tx = tx.clone();
         dst.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send((i, r));
+            let _ = tx.send(r);
         });
     }
-    ctx.device
-        .poll(wgpu::PollType::wait_indefinitely())
-        .map_err(|e| super::GpuError::Readback(e.to_string()))?;
-    drop(tx);
-    for (_, r) in rx.iter() {
-        r.map_err(|e| super::GpuError::Readback(e.to_string()))?;
+    PendingReadback { staging, submission, results }
+}
+
+/// Buffers on their way back from a submission (`submit_readback`).
+pub struct PendingReadback {
+    staging: Vec<(wgpu::Buffer, u64)>,
+    submission: wgpu::SubmissionIndex,
+    results: std::sync::mpsc::Receiver<Result<(), wgpu::BufferAsyncError>>,
+}
+
+impl PendingReadback {
+    /// Waits for the submission that filled the buffers (not for work queued after it) and
+    /// returns their bytes.
+    pub fn wait(self, ctx: &GpuContext) -> Result<Vec<Vec<u8>>, super::GpuError> {
+        ctx.device
+            .poll(wgpu::PollType::Wait { submission_index: Some(self.submission), timeout: None })
+            .map_err(|e| super::GpuError::Readback(e.to_string()))?;
+        for _ in &self.staging {
+            self.results
+                .recv()
+                .map_err(|_| super::GpuError::Readback("a buffer was never mapped".into()))?
+                .map_err(|e| super::GpuError::Readback(e.to_string()))?;
+        }
+        let mut out = Vec::with_capacity(self.staging.len());
+        for (dst, bytes) in &self.staging {
+            let view = dst.slice(..).get_mapped_range().map_err(|e| super::GpuError::Readback(e.to_string()))?;
+            out.push(view[..*bytes as usize].to_vec());
+            drop(view);
+            dst.unmap();
+        }
+        Ok(out)
     }
-    let mut out = Vec::with_capacity(staging.len());
-    for (dst, bytes) in staging {
-        let view = dst.slice(..).get_mapped_range().map_err(|e| super::GpuError::Readback(e.to_string()))?;
-        out.push(view[..*bytes as usize].to_vec());
-        drop(view);
-        dst.unmap();
-    }
-    Ok(out)
 }
 
 pub fn read_f32(ctx: &GpuContext, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<f32>, super::GpuError> {
@@ -398,6 +426,11 @@ pub fn median_submit_ms(ctx: &GpuContext, runs: u32, mut record: impl FnMut(u32)
 impl StageTimer {
     pub fn from_env() -> StageTimer {
         StageTimer { enabled: std::env::var_os("UNILIFT_PROFILE").is_some(), last: std::time::Instant::now(), stages: Vec::new() }
+    }
+
+    /// Whether stages are timed (`UNILIFT_PROFILE` is set).
+    pub fn enabled(&self) -> bool {
+        self.enabled
     }
 
     pub fn mark(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, label: &'static str) {

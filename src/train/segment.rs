@@ -10,7 +10,7 @@ use super::adam::AdamJob;
 use super::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, LOSS_PARTS};
 use super::config::TrainConfig;
 use super::contrastive::{ContrastiveLoss, SampleSet, FEATURE_DIM};
-use crate::gpu::kernel::read_buffers;
+use crate::gpu::kernel::{read_buffers, submit_readback, PendingReadback, StageTimer};
 use crate::gpu::{GpuContext, GpuError};
 use crate::scene::MaskLevel;
 
@@ -43,6 +43,15 @@ struct LevelStep {
     level: usize,
     layout: MaskLayout,
     assoc: super::codebook::Association,
+}
+
+/// A step's segmentation work submitted up to the assignment (`Segmentation::associate`).
+pub struct Associated {
+    steps: Vec<LevelStep>,
+    /// The levels' association sums, then the contrastive partial sums.
+    readback: PendingReadback,
+    timer: StageTimer,
+    codes: usize,
 }
 
 /// A step's segmentation loss values, recorded on the GPU and read back with the caller's
@@ -107,15 +116,14 @@ impl Segmentation {
         std::mem::take(&mut self.warnings)
     }
 
-    /// Records every segmentation loss of one view into `v_extra` (cleared here): the work up to
-    /// the assignment runs on its own submission, whose one readback (the association sums)
-    /// the CPU's assignment needs; the loss terms after it are recorded into `encoder`, ahead
-    /// of the backward pass that reads `v_extra`. Their values come back with the caller's
-    /// readback of that encoder (`PendingLosses::sources`, then `finish`).
+    /// The first half of one view's segmentation losses: clears `v_extra` and records the
+    /// contrastive loss into it, then the noisy-label filter and the association, and submits
+    /// them with the readback of the association sums (which the CPU's assignment needs) without
+    /// waiting for it. Work queued after this submission (the backward pass) reads a complete
+    /// `v_extra` unless codebook gradients reach the features (`assign` adds those).
     #[allow(clippy::too_many_arguments)]
-    pub fn step(
+    pub fn associate(
         &mut self,
-        encoder: &mut wgpu::CommandEncoder,
         features: &wgpu::Buffer,
         v_extra: &wgpu::Buffer,
         masks: &[(MaskLevel, PathBuf)],
@@ -123,11 +131,11 @@ impl Segmentation {
         height: u32,
         config: &TrainConfig,
         rng: &mut SmallRng,
-    ) -> Result<PendingLosses, super::TrainError> {
+    ) -> Result<Associated, super::TrainError> {
         let ctx = self.ctx.clone();
         let channels = self.channels();
         let mut first = ctx.device.create_command_encoder(&Default::default());
-        let mut timer = crate::gpu::kernel::StageTimer::from_env();
+        let mut timer = StageTimer::from_env();
         timer.mark(&ctx, &mut first, "seg start");
         first.clear_buffer(v_extra, 0, None);
         self.pending_grads.clear();
@@ -178,15 +186,26 @@ impl Segmentation {
             timer.mark(&ctx, &mut first, "association");
             steps.push(LevelStep { level: l, layout, assoc });
         }
-        let codes = config.codebook_size;
         // One readback for every level: association sums (the assignment needs them) and the
         // contrastive partial sums (for the log).
+        let codes = config.codebook_size;
         let mut sources: Vec<(&wgpu::Buffer, u64)> =
             steps.iter().map(|s| (&s.assoc.chunk_sums, (s.layout.num_chunks() * codes * 4) as u64)).collect();
-        let contrastive_at = sources.len();
         sources.extend(contrastive_parts.iter().map(|c| (&c.buffer, (c.len * 4) as u64)));
-        let sums = read_buffers(&ctx, first, &sources)?;
-        let contrastive: f64 = sums[contrastive_at..]
+        let readback = submit_readback(&ctx, first, &sources);
+        Ok(Associated { steps, readback, timer, codes })
+    }
+
+    /// The second half: waits for the association sums, solves each level's assignment on the
+    /// CPU and records the codebook losses and gradients into `encoder` (ahead of the Adam step
+    /// that reads the gradients). Their values come back with the caller's readback of that
+    /// encoder (`PendingLosses::sources`, then `finish`).
+    pub fn assign(&mut self, associated: Associated, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, v_extra: &wgpu::Buffer, config: &TrainConfig) -> Result<PendingLosses, super::TrainError> {
+        let ctx = self.ctx.clone();
+        let channels = self.channels();
+        let Associated { steps, readback, mut timer, codes } = associated;
+        let sums = readback.wait(&ctx)?;
+        let contrastive: f64 = sums[steps.len()..]
             .iter()
             .flat_map(|b| bytemuck::pod_collect_to_vec::<u8, f32>(b))
             .map(|v| v as f64)

@@ -244,7 +244,8 @@ impl Trainer {
     }
 
     /// `step`, calling `between_phases` where the GPU queue holds no more than one phase of the
-    /// step (after the forward pass, after the segmentation's readback, after the backward pass).
+    /// step (after the forward pass; after the backward pass is queued, and before that after the
+    /// segmentation's readback where the backward pass has to wait for it).
     /// A viewer sharing the queue can block there to get its frames in without waiting for the
     /// whole step.
     pub fn step_with_breaks(&mut self, between_phases: &mut dyn FnMut()) -> Result<StepStats, TrainError> {
@@ -259,15 +260,22 @@ impl Trainer {
         let out = self.rasterizer.outputs();
         between_phases();
         let mut encoder = self.ctx.device.create_command_encoder(&Default::default());
-        let segmentation = match self.segmentation.as_mut() {
-            Some(seg) => {
-                let pending = seg.step(&mut encoder, &out.extra, &self.zero_extra_grad, &view.masks, cam.width, cam.height, &self.config, &mut self.rng)?;
-                between_phases();
-                Some(pending)
-            }
+        let mut associated = match self.segmentation.as_mut() {
+            Some(seg) => Some(seg.associate(&out.extra, &self.zero_extra_grad, &view.masks, cam.width, cam.height, &self.config, &mut self.rng)?),
             None => None,
         };
         let mut timer = StageTimer::from_env();
+        // The backward pass needs nothing of the assignment unless codebook gradients reach the
+        // features, so it is queued before the CPU solves it and the GPU never waits for the
+        // CPU there. (Profiled steps keep the stages in order, so each stage's time is its own.)
+        let assign_first = self.config.codebook_grad_to_features || timer.enabled();
+        let mut segmentation = None;
+        if assign_first {
+            if let (Some(seg), Some(a)) = (self.segmentation.as_mut(), associated.take()) {
+                segmentation = Some(seg.assign(a, &mut encoder, &out.extra, &self.zero_extra_grad, &self.config)?);
+                between_phases();
+            }
+        }
         timer.mark(&self.ctx, &mut encoder, "forward+seg losses");
         self.loss.record(&mut encoder, &out.rgb, &self.target, cam.width, cam.height, self.config.ssim_weight);
         timer.mark(&self.ctx, &mut encoder, "loss");
@@ -276,6 +284,11 @@ impl Trainer {
         // Submitted here, so a break before Adam leaves only the backward pass on the queue.
         let backward = std::mem::replace(&mut encoder, self.ctx.device.create_command_encoder(&Default::default()));
         self.ctx.queue.submit([backward.finish()]);
+        if !assign_first {
+            if let (Some(seg), Some(a)) = (self.segmentation.as_mut(), associated.take()) {
+                segmentation = Some(seg.assign(a, &mut encoder, &out.extra, &self.zero_extra_grad, &self.config)?);
+            }
+        }
         between_phases();
         let lrs = self.learning_rates();
         let mut jobs = self.adam.model_jobs(&self.model, &self.grads.params, &mut self.adam_state, &lrs, settings.sh_degree);
