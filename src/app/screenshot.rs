@@ -124,7 +124,7 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     h.settle(Duration::from_secs(60));
     let image = h.render()?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        crate::cli::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let mut png = Vec::new();
     image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;

@@ -52,7 +52,7 @@ pub fn segmented_tiles(objects: usize, per_object: usize) -> (GaussianCloud, Vec
 
 /// Writes a run folder the viewer opens: `point_cloud.ply` and `codebook.json`.
 pub fn write_run(dir: &Path, cloud: &GaussianCloud, codebook: &[f32]) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    crate::cli::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     ply::write_ply(&dir.join("point_cloud.ply"), cloud)?;
     CodebookFile::new(&[MaskLevel::Object], &[codebook.to_vec()]).write(dir)?;
     Ok(())

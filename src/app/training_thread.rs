@@ -455,7 +455,7 @@ impl Worker {
                 let Job::Train { trainer, config, source, .. } = &self.job else {
                     bail!("nothing to save: this model is not being trained (use Export PLY)");
                 };
-                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                crate::cli::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
                 save_checkpoint(&dir, &trainer.checkpoint()?)?;
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
                     .with_context(|| format!("writing {}", dir.join("config.json").display()))?;

@@ -165,7 +165,7 @@ fn path_arg(p: &Path) -> String {
 }
 
 fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, no_segment: bool, seed: u64) -> anyhow::Result<()> {
-    std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
+    super::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     let config = run.join("bench-config.json");
     // Object masks only: the tables score object ids. The pixel budget goes through a config file.
     let defaults = crate::train::TrainConfig::default();
@@ -231,7 +231,7 @@ fn write_object_codebook(run: &Path, values: &[f32]) -> anyhow::Result<()> {
 
 pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
     let methods: Vec<Method> = args.methods.clone().unwrap_or_else(|| ALL_METHODS.to_vec());
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    super::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let started = Instant::now();
     let mut tables = Vec::new();
     for preset in &args.presets {

@@ -254,7 +254,7 @@ fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyho
         anyhow::bail!("{}: name the output .ply, .spz or .splat (the extension picks the format)", out.display());
     }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        super::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     crate::model::write_model_file(out, cloud)?;
     crate::edit::names::write_names(out, names).map_err(anyhow::Error::msg)?;

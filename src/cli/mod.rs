@@ -8,7 +8,7 @@ pub mod edit;
 pub mod render;
 pub mod train;
 
-pub use crate::model::ply::write_atomic;
+pub use crate::model::ply::{create_dir_all, write_atomic};
 
 /// A GPU context with the adapter printed, or an error that says what to install.
 pub fn gpu(adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {

@@ -172,7 +172,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
         }
     }
     // Only now that the inputs are known to fit: a failed command leaves no empty folder.
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    super::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let bar = indicatif::ProgressBar::new(views.len() as u64);
     for view in views {
         rasterizer.forward(&model, &view.camera, &settings)?;

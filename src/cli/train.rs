@@ -294,7 +294,7 @@ fn run_folder(args: &TrainArgs) -> anyhow::Result<PathBuf> {
 /// Copies the files of run folder `from` (not its subfolders, such as renders) into `to`, so
 /// that a resumed run written there starts as a copy and `from` stays as it was.
 fn copy_run(from: &Path, to: &Path) -> anyhow::Result<()> {
-    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
+    super::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
     for entry in std::fs::read_dir(from).with_context(|| format!("reading {}", from.display()))? {
         let path = entry?.path();
         if path.is_file() {
@@ -349,7 +349,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         };
         eprintln!("resumed at iteration {} with {} Gaussians{into}", ckpt.step, ckpt.params.count);
     }
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    super::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes())?;
     RunSource { scene: args.scene.clone(), options: args.scene_args.load_options() }.write(&out)?;
 

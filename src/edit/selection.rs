@@ -84,11 +84,13 @@ pub fn describe_ids(counts: &BTreeMap<u32, usize>) -> String {
     if real > SHOWN {
         parts.push(format!("… and {} more", real - SHOWN));
     }
-    if parts.is_empty() {
-        "none".into()
-    } else {
-        parts.join(", ")
+    let mut text = if parts.is_empty() { "none".to_string() } else { parts.join(", ") };
+    // A float property with fractional values (or negative ones) reads as no id at all: say so,
+    // or "none" looks like a file without ids.
+    if let Some(&n) = counts.get(&NO_ID) {
+        text.push_str(&format!("; {n} Gaussian{} a negative or fractional id, which selects nothing", if n == 1 { " has" } else { "s have" }));
     }
+    text
 }
 
 /// A set of Gaussian indices, sorted and without repeats.
@@ -323,6 +325,15 @@ pub(crate) mod tests {
         }
         let err = Selection::by_ids(&cloud, MaskLevel::Coarse, &[1]).unwrap_err().to_string();
         assert!(err.contains("instance_id_coarse") && err.contains("levels present: object, fine"), "{err}");
+    }
+
+    #[test]
+    fn ids_that_are_not_whole_numbers_are_named_in_the_error() {
+        // A float property holding 0.5, 1.5: no valid id, which "none" alone would hide.
+        let mut cloud = cloud_with_ids(&[0, 0]);
+        cloud.passthrough[0] = PassthroughProperty { name: "instance_id".into(), scalar: PlyScalar::F32, data: [0.5f32, 1.5].iter().flat_map(|v| v.to_le_bytes()).collect() };
+        let msg = Selection::by_ids(&cloud, MaskLevel::Object, &[1]).unwrap_err().to_string();
+        assert!(msg.contains("available ids: none; 2 Gaussians have a negative or fractional id"), "{msg}");
     }
 
     #[test]

@@ -278,7 +278,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     print!("{}", format_table(&r));
     if let Some(out) = &args.out {
         if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            crate::model::ply::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
         write_atomic(out, &serde_json::to_vec_pretty(&r)?).with_context(|| format!("{}: cannot write", out.display()))?;
         println!("wrote {}", out.display());

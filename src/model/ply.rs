@@ -136,6 +136,15 @@ impl PassthroughProperty {
     }
 }
 
+/// `std::fs::create_dir_all`, whose error names the file in the way when the path runs through
+/// one (the OS says only "File exists").
+pub fn create_dir_all(dir: &Path) -> io::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| match dir.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir()) {
+        Some(file) => io::Error::new(e.kind(), format!("{} is a file, not a folder", file.display())),
+        None => e,
+    })
+}
+
 /// Writes `bytes` to `<path>.tmp` and renames it over `path`, so readers never see half a file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
@@ -520,6 +529,13 @@ fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, FileError> {
                 let have = data.len() / stride.max(1);
                 return Err(invalid(path, format!("file too short: header declares {} vertices, data holds {have}", sink.n)));
             }
+            // Whole vertices past the declared count, with no element after the vertices to own
+            // them: the header's count is wrong, and reading it would silently drop Gaussians.
+            // (A few stray bytes, such as a final newline, are tolerated.)
+            let extra = (data.len() - sink.n * stride) / stride.max(1);
+            if vi + 1 == elements.len() && extra > 0 {
+                return Err(invalid(path, format!("header declares {} vertices, but the data holds {} more whole vertices after them; the vertex count in the header looks wrong", sink.n, extra)));
+            }
             let mut tmp = [0u8; 8];
             for v in 0..sink.n {
                 let mut at = v * stride;
@@ -677,6 +693,17 @@ mod tests {
     }
 
     #[test]
+    fn a_folder_through_a_file_names_the_file() {
+        let file = temp_path("through-a-file");
+        std::fs::write(&file, b"not a folder").unwrap();
+        let err = create_dir_all(&file.join("run/renders")).unwrap_err().to_string();
+        assert_eq!(err, format!("{} is a file, not a folder", file.display()));
+        let dir = file.with_file_name("made/inside");
+        create_dir_all(&dir).unwrap();
+        assert!(dir.is_dir());
+    }
+
+    #[test]
     fn round_trip_degree_0_and_3_with_extra_channels() {
         for (degree, c) in [(0, 0), (3, 0), (0, 16), (3, 16)] {
             let cloud = sample(7, degree, c);
@@ -817,5 +844,14 @@ mod tests {
         assert_err(header("binary_little_endian", 0, &props, "").as_bytes(), "f_rest");
         // Empty file.
         assert_err(b"", "no end_header");
+        // A header that declares fewer vertices than the data holds (Gaussians would be
+        // dropped silently); a final newline after the data is fine.
+        let body = head_len + "end_header\n".len();
+        let mut short_count = text[..body].replacen("element vertex 4", "element vertex 3", 1).into_bytes();
+        short_count.extend_from_slice(&good[body..]);
+        assert_err(&short_count, "1 more whole vertices");
+        let mut newline = good.clone();
+        newline.push(b'\n');
+        assert_eq!(read_ply_bytes(&newline).unwrap().len(), 4);
     }
 }

@@ -211,9 +211,9 @@ fn prepare_out(out: &Path) -> anyhow::Result<()> {
     }
     for d in OUR_DIRS {
         let p = out.join(d);
-        std::fs::create_dir_all(&p).with_context(|| format!("{}: cannot create", p.display()))?;
+        crate::model::ply::create_dir_all(&p).with_context(|| format!("{}: cannot create", p.display()))?;
     }
-    std::fs::create_dir_all(out.join("sparse/0")).with_context(|| format!("{}: cannot create", out.join("sparse/0").display()))?;
+    crate::model::ply::create_dir_all(&out.join("sparse/0")).with_context(|| format!("{}: cannot create", out.join("sparse/0").display()))?;
     Ok(())
 }
 
