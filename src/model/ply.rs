@@ -510,6 +510,11 @@ fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, FileError> {
                     }
                 }
             }
+            // As for binary files below: values past the declared vertices that no element owns.
+            let extra = if vi + 1 == elements.len() { tokens.count() } else { 0 };
+            if extra > 0 {
+                return Err(invalid(path, format!("header declares {} vertices, but {extra} more values follow them; the vertex count in the header looks wrong", sink.n)));
+            }
         }
         Format::BinaryLe | Format::BinaryBe => {
             let mut offset = 0usize;
@@ -796,6 +801,10 @@ mod tests {
         assert_eq!(cloud.means[1], [4.0, 5.0, 6.0]);
         assert_eq!(cloud.sh[3..6], [0.1, 0.2, 0.3]);
         assert_eq!(cloud.passthrough[0].data, vec![7, 200]);
+        // Without the face element, its values are left over after the declared vertices.
+        let mut no_face = header("ascii", 2, &props, "");
+        no_face.push_str(&text[text.find("end_header\n").unwrap() + 11..]);
+        assert_err(no_face.as_bytes(), "but 4 more values follow them");
     }
 
     #[test]
