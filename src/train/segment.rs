@@ -51,7 +51,6 @@ pub struct Associated {
     /// The levels' association sums, then the contrastive partial sums.
     readback: PendingReadback,
     timer: StageTimer,
-    codes: usize,
 }
 
 /// A step's segmentation loss values, recorded on the GPU and read back with the caller's
@@ -193,7 +192,7 @@ impl Segmentation {
             steps.iter().map(|s| (&s.assoc.chunk_sums, (s.layout.num_chunks() * codes * 4) as u64)).collect();
         sources.extend(contrastive_parts.iter().map(|c| (&c.buffer, (c.len * 4) as u64)));
         let readback = submit_readback(&ctx, first, &sources);
-        Ok(Associated { steps, readback, timer, codes })
+        Ok(Associated { steps, readback, timer })
     }
 
     /// The second half: waits for the association sums, solves each level's assignment on the
@@ -203,7 +202,8 @@ impl Segmentation {
     pub fn assign(&mut self, associated: Associated, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer, v_extra: &wgpu::Buffer, config: &TrainConfig) -> Result<PendingLosses, super::TrainError> {
         let ctx = self.ctx.clone();
         let channels = self.channels();
-        let Associated { steps, readback, mut timer, codes } = associated;
+        let Associated { steps, readback, mut timer } = associated;
+        let codes = config.codebook_size;
         let sums = readback.wait(&ctx)?;
         let contrastive: f64 = sums[steps.len()..]
             .iter()

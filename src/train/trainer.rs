@@ -9,7 +9,7 @@ use super::adam::{Adam, AdamState};
 use super::config::TrainConfig;
 use super::densify::{densify_and_prune, reset_opacity, DensifyReport, DensifyStats};
 use super::loss::{LossValues, PhotometricLoss};
-use super::segment::{Segmentation, SegmentationLosses};
+use super::segment::{Associated, PendingLosses, Segmentation, SegmentationLosses};
 use crate::gpu::kernel::{read_buffers, storage_buffer, StageTimer};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::GaussianCloud;
@@ -243,6 +243,15 @@ impl Trainer {
         self.step_with_breaks(&mut || {})
     }
 
+    /// The segmentation's second half (`Segmentation::assign`) for the work `associate`
+    /// submitted, recorded into `encoder`; `None` without segmentation.
+    fn assign_segmentation(&mut self, associated: Option<Associated>, encoder: &mut wgpu::CommandEncoder, features: &wgpu::Buffer) -> Result<Option<PendingLosses>, TrainError> {
+        match (self.segmentation.as_mut(), associated) {
+            (Some(seg), Some(a)) => Ok(Some(seg.assign(a, encoder, features, &self.zero_extra_grad, &self.config)?)),
+            _ => Ok(None),
+        }
+    }
+
     /// `step`, calling `between_phases` where the GPU queue holds no more than one phase of the
     /// step (after the forward pass; after the backward pass is queued, and before that after the
     /// segmentation's readback where the backward pass has to wait for it).
@@ -271,8 +280,8 @@ impl Trainer {
         let assign_first = self.config.codebook_grad_to_features || timer.enabled();
         let mut segmentation = None;
         if assign_first {
-            if let (Some(seg), Some(a)) = (self.segmentation.as_mut(), associated.take()) {
-                segmentation = Some(seg.assign(a, &mut encoder, &out.extra, &self.zero_extra_grad, &self.config)?);
+            segmentation = self.assign_segmentation(associated.take(), &mut encoder, &out.extra)?;
+            if segmentation.is_some() {
                 between_phases();
             }
         }
@@ -285,9 +294,7 @@ impl Trainer {
         let backward = std::mem::replace(&mut encoder, self.ctx.device.create_command_encoder(&Default::default()));
         self.ctx.queue.submit([backward.finish()]);
         if !assign_first {
-            if let (Some(seg), Some(a)) = (self.segmentation.as_mut(), associated.take()) {
-                segmentation = Some(seg.assign(a, &mut encoder, &out.extra, &self.zero_extra_grad, &self.config)?);
-            }
+            segmentation = self.assign_segmentation(associated.take(), &mut encoder, &out.extra)?;
         }
         between_phases();
         let lrs = self.learning_rates();
