@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand};
         `demo` runs everything on a generated scene. Headless jobs: `train` a scene folder, `render` a trained model, `bench` the GPU kernels, \
         `bench-seg` every segmentation method against the others, `cluster` a run's features with HDBSCAN, \
         `synth` benchmark scenes with ground truth, `eval` segmentation metrics, \
-        `export` instances (or everything but them) to a PLY, SPZ or .splat file, `paste` a moved copy of instances into the scene, `move` instances, \
+        `export` instances (or everything but them) to a PLY, SPZ, SOG or .splat file, `paste` a moved copy of instances into the scene, `move` instances, \
         `recolour` instances. \
         GPU work runs through wgpu (Vulkan/Metal/DX12); without a GPU install lavapipe \
         (`apt-get install mesa-vulkan-drivers`)."
@@ -37,13 +37,13 @@ enum Command {
     Cluster(unilift::cli::train::ClusterArgs),
     /// The main job on a built-in scene: generate a synthetic room, train it, render test views.
     Demo(unilift::cli::demo::DemoArgs),
-    /// Open the viewer on a scene folder (trains it live), a run folder or a model file (PLY, SPZ, .splat).
+    /// Open the viewer on a scene folder (trains it live), a run folder or a model file (PLY, SPZ, .splat, SOG).
     #[cfg(feature = "gui")]
     View(unilift::app::ViewArgs),
     /// Render the viewer offscreen to a PNG (after training a scene for `--iters`).
     #[cfg(feature = "gui")]
     Screenshot(unilift::app::ScreenshotArgs),
-    /// Write the Gaussians of some instance ids (or all but them, or all) to a PLY, SPZ or .splat file.
+    /// Write the Gaussians of some instance ids (or all but them, or all) to a PLY, SPZ, SOG or .splat file.
     Export(unilift::cli::edit::ExportArgs),
     /// Copy the Gaussians of some instance ids, move/rotate/scale the copy, add it to the scene.
     Paste(unilift::cli::edit::PasteArgs),

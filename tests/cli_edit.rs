@@ -200,7 +200,7 @@ fn run_folder_input_and_reimport_of_an_export() {
 }
 
 #[test]
-fn spz_and_splat_exports_reimport_and_leave_a_ply_s_names_alone() {
+fn spz_sog_and_splat_exports_reimport_and_leave_a_ply_s_names_alone() {
     let dir = temp_dir("formats");
     let (input, cloud) = write_scene(&dir);
     let names: unilift::edit::names::ObjectNames = [((MaskLevel::Object, 7), "ball".to_string())].into();
@@ -208,22 +208,24 @@ fn spz_and_splat_exports_reimport_and_leave_a_ply_s_names_alone() {
     ok(&unilift(&["export", &s(&input), "--out", &s(&scene_ply)]));
     unilift::edit::names::write_names(&scene_ply, &names).unwrap();
     let n7 = count(&cloud, &[7]);
-    for name in ["copy.spz", "copy.splat"] {
+    for name in ["copy.spz", "copy.sog", "copy.splat"] {
         let out = dir.join(name);
         let t = ok(&unilift(&["export", &s(&input), "--ids", "7", "--out", &s(&out)]));
         assert!(t.contains("without features or instance ids"), "{t}");
         // copy.names.json belongs to copy.ply beside it.
         assert_eq!(unilift::edit::names::read_names(&scene_ply).unwrap(), names, "{name} touched the PLY's names");
-        // Read back through the binary: an SPZ or .splat input exports to PLY again.
+        // Read back through the binary: an SPZ, SOG or .splat input exports to PLY again.
         let back = dir.join(format!("{name}.ply"));
         ok(&unilift(&["export", &s(&out), "--out", &s(&back)]));
         let got = read_ply(&back).unwrap();
         assert_eq!(got.len(), n7, "{name}");
         assert_eq!((got.extra_channels, got.passthrough.len()), (0, 0), "{name}");
         let first = (0..cloud.len()).find(|&i| ids(&cloud)[i] == 7).unwrap();
-        let (a, b) = (Vec3::from(got.means[0]), Vec3::from(cloud.means[first]));
-        assert!((a - b).length() < 1e-3, "{name}: {a} vs {b}");
-        assert_eq!(got.sh_degree, if name.ends_with("spz") { 1 } else { 0 }, "{name}");
+        // SOG stores the Gaussians in Morton order: the first is somewhere in the file.
+        let b = Vec3::from(cloud.means[first]);
+        let nearest = got.means.iter().map(|&m| (Vec3::from(m) - b).length()).fold(f32::INFINITY, f32::min);
+        assert!(nearest < 1e-3, "{name}: nothing within {nearest} of {b}");
+        assert_eq!(got.sh_degree, if name.ends_with("splat") { 0 } else { 1 }, "{name}");
     }
     // A damaged file is an error naming it.
     let bad = dir.join("bad.spz");
@@ -390,7 +392,7 @@ fn bad_input_gives_clear_errors() {
     fails_with(&unilift(&["paste", &s(&corrupt), "--ids", "3", "--out", &out]), &["corrupt.ply"]);
     fails_with(&unilift(&["export", &s(&dir.join("missing")), "--out", &out]), &["missing", "no such model"]);
     // The extension picks the format: an unknown one is not quietly written as a PLY.
-    fails_with(&unilift(&["export", &s(&input), "--out", &s(&dir.join("out.txt"))]), &["out.txt", ".ply, .spz or .splat"]);
+    fails_with(&unilift(&["export", &s(&input), "--out", &s(&dir.join("out.txt"))]), &["out.txt", ".ply, .spz, .sog or .splat"]);
     assert!(!dir.join("out.txt").exists());
     // NaN in a model file is named, not carried into every edit.
     let mut nan = read_ply(&input).unwrap();

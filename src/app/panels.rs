@@ -53,7 +53,7 @@ pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
                 if ui.button("Open run folder…").clicked() {
                     action = Some(Action::Pick(Pick::OpenRun));
                 }
-                if ui.button("Open model (PLY, SPZ, .splat)…").clicked() {
+                if ui.button("Open model (PLY, SPZ, .splat, SOG)…").clicked() {
                     action = Some(Action::Pick(Pick::OpenPly));
                 }
                 ui.menu_button("Recent", |ui| {
@@ -81,7 +81,7 @@ pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
                 if ui.add_enabled(editing, egui::Button::new("Export clean PLY (standard 3DGS only)…")).clicked() {
                     action = Some(Action::Pick(Pick::Export(ExportKind::Clean)));
                 }
-                if ui.add_enabled(has_model, egui::Button::new("Export SPZ / .splat (web viewers)…")).clicked() {
+                if ui.add_enabled(has_model, egui::Button::new("Export SPZ / SOG / .splat (web viewers)…")).clicked() {
                     action = Some(Action::Pick(Pick::Export(ExportKind::Compact)));
                 }
                 ui.separator();

@@ -96,8 +96,8 @@ pub enum Pick {
 }
 
 /// What File ▸ Export writes from the editor (atomically, on a helper thread). The file name's
-/// extension picks the format (`crate::model::ModelFormat`): PLY keeps features and ids, SPZ and
-/// `.splat` do not.
+/// extension picks the format (`crate::model::ModelFormat`): PLY keeps features and ids, SPZ,
+/// SOG and `.splat` do not.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ExportKind {
     /// The edited scene: standard properties, features (`obj_dc_*`) and `instance_id*`.
@@ -106,7 +106,7 @@ pub enum ExportKind {
     Selection,
     /// The edited scene with the standard 3DGS properties only.
     Clean,
-    /// The edited scene as compressed SPZ or `.splat`, for web viewers (not a save: it keeps
+    /// The edited scene as compressed SPZ, SOG or `.splat`, for web viewers (not a save: it keeps
     /// no features or ids).
     Compact,
 }
@@ -743,7 +743,7 @@ impl ViewerApp {
             return;
         };
         // The names go with the scene or selection; a clean PLY has no ids to name (writing no
-        // names also removes a stale names file at the target; SPZ and .splat files get none).
+        // names also removes a stale names file at the target; SPZ, SOG and .splat files get none).
         let names = if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() };
         let cloud = match kind {
             ExportKind::Scene => editor.cloud().clone(),
@@ -796,7 +796,7 @@ impl ViewerApp {
                     let format = crate::model::ModelFormat::of(&path);
                     if let Some(s) = self.session.as_mut() {
                         // The whole edited scene is in a file now (if nothing changed since).
-                        // An SPZ or .splat (a name typed into the scene dialog) loses the ids: not a save.
+                        // An SPZ, SOG or .splat (a name typed into the scene dialog) loses the ids: not a save.
                         let same = s.editor_serial == serial && s.editor.as_ref().is_some_and(|e| e.cloud_generation == generation);
                         if kind == ExportKind::Scene && same && format.keeps_extensions() {
                             if let Some(e) = s.editor.as_mut() {
@@ -878,7 +878,7 @@ impl ViewerApp {
                     session.last_eval = Some((iteration, metrics));
                 }
                 Message::Saved(path) => {
-                    // A run folder or PLY holds the whole model; an SPZ or .splat lacks the
+                    // A run folder or PLY holds the whole model; an SPZ, SOG or .splat lacks the
                     // features and ids, so it saves nothing.
                     let format = crate::model::ModelFormat::of(&crate::model::model_path(&path));
                     if format.keeps_extensions() {
@@ -1231,7 +1231,7 @@ impl ViewerApp {
             let path = match pick {
                 Pick::OpenScene => d.set_title("Open a scene folder").pick_folder(),
                 Pick::OpenRun => d.set_title("Open a run folder").pick_folder(),
-                Pick::OpenPly => d.set_title("Open a model (PLY, SPZ or .splat)").add_filter("Splat models", &["ply", "spz", "splat"]).pick_file(),
+                Pick::OpenPly => d.set_title("Open a model (PLY, SPZ, .splat or SOG)").add_filter("Splat models", &crate::model::ModelFormat::EXTENSIONS).add_filter("SOG folder (meta.json)", &["json"]).pick_file(),
                 Pick::SaveRun => d.set_title("Save the run into a folder").pick_folder(),
                 Pick::ExportPly => d.set_title("Export PLY").add_filter("PLY", &["ply"]).set_file_name("point_cloud.ply").save_file(),
                 Pick::Export(ExportKind::Scene) => d.set_title("Export the edited scene").add_filter("PLY", &["ply"]).set_file_name("edited.ply").save_file(),
@@ -1239,12 +1239,14 @@ impl ViewerApp {
                     .set_title("Export the selection")
                     .add_filter("PLY (features + ids)", &["ply"])
                     .add_filter("SPZ (compressed)", &["spz"])
+                    .add_filter("SOG (PlayCanvas, SuperSplat)", &["sog"])
                     .add_filter(".splat (web viewers)", &["splat"])
                     .set_file_name("selection.ply")
                     .save_file(),
                 Pick::Export(ExportKind::Compact) => d
                     .set_title("Export the scene for web viewers")
                     .add_filter("SPZ (compressed)", &["spz"])
+                    .add_filter("SOG (PlayCanvas, SuperSplat)", &["sog"])
                     .add_filter(".splat", &["splat"])
                     .set_file_name("scene.spz")
                     .save_file(),

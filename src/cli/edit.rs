@@ -17,12 +17,13 @@ use crate::model::{GaussianCloud, ModelFormat};
     unilift export run --ids 3 --invert --out rest.ply    everything but instance 3 (deletes it)\n  \
     unilift export run --clean --out plain.ply            the whole model, standard 3DGS properties only\n  \
     unilift export run --ids 3 --out chair.spz            instance 3 as compressed SPZ (~15x smaller than a PLY)\n  \
+    unilift export run --out scene.sog                    the whole model as PlayCanvas SOG (SuperSplat, PlayCanvas viewers)\n  \
     unilift export run --each-object --out parts/obj.ply  every object in its own file: parts/obj_0.ply, parts/obj_3.ply ...")]
 pub struct ExportArgs {
-    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).
+    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat, SOG).
     pub model: PathBuf,
-    /// File to write: PLY, or by its extension SPZ (`.spz`, compressed) or `.splat` (both keep no
-    /// features or ids). Written to a temporary file first, then renamed.
+    /// File to write: PLY, or by its extension SPZ (`.spz`, compressed), SOG (`.sog`, PlayCanvas's
+    /// compressed bundle) or `.splat` (these keep no features or ids). Written to a temporary file first, then renamed.
     #[arg(long)]
     pub out: PathBuf,
     /// Instance ids to export, comma separated (e.g. `3,7`), as `unilift train` wrote them
@@ -49,9 +50,9 @@ pub struct ExportArgs {
 /// scene goes.
 #[derive(clap::Args, Debug, Clone)]
 pub struct InstanceEditArgs {
-    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat).
+    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat, SOG).
     pub model: PathBuf,
-    /// File to write: the whole edited scene (PLY, or SPZ / .splat by extension).
+    /// File to write: the whole edited scene (PLY, or SPZ / SOG / .splat by extension).
     #[arg(long)]
     pub out: PathBuf,
     /// Instance ids to edit, comma separated (e.g. `3` or `3,7`).
@@ -249,9 +250,9 @@ fn select(cloud: &GaussianCloud, path: &Path, ids: &[u32], level: LevelArg) -> a
 /// names file). Returns what the format left out, for the message ("" for PLY).
 fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyhow::Result<&'static str> {
     // The extension picks the format: anything else would silently be a PLY.
-    let known = out.extension().and_then(|e| e.to_str()).is_some_and(|e| ["ply", "spz", "splat"].contains(&e.to_ascii_lowercase().as_str()));
+    let known = out.extension().and_then(|e| e.to_str()).is_some_and(|e| ModelFormat::EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()));
     if !known {
-        anyhow::bail!("{}: name the output .ply, .spz or .splat (the extension picks the format)", out.display());
+        anyhow::bail!("{}: name the output .ply, .spz, .sog or .splat (the extension picks the format)", out.display());
     }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         super::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

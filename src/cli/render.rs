@@ -63,7 +63,7 @@ impl LevelArg {
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct RenderArgs {
-    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ or .splat).
+    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat or SOG).
     pub model: PathBuf,
     /// Scene folder whose cameras to render from.
     #[arg(long)]
@@ -104,7 +104,7 @@ pub use crate::model::model_path;
 pub fn load_model(model: &Path) -> anyhow::Result<GaussianCloud> {
     let path = model_path(model);
     if !path.exists() {
-        bail!("{}: no such model (expected a PLY, SPZ or .splat file, or a run folder with point_cloud.ply)", path.display());
+        bail!("{}: no such model (expected a PLY, SPZ, .splat or SOG file, or a run folder with point_cloud.ply)", path.display());
     }
     Ok(crate::model::read_model_file(&path)?)
 }

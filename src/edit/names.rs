@@ -39,7 +39,7 @@ pub fn read_names(model: &Path) -> Result<ObjectNames, String> {
 }
 
 /// Writes the names beside `model` (atomically); with no names, removes an old names file so
-/// that it cannot name the objects of a different model. An SPZ or `.splat` model holds no ids
+/// that it cannot name the objects of a different model. An SPZ, `.splat` or SOG model holds no ids
 /// to name: nothing is written, and the names file of a PLY beside it (`X.ply` and `X.spz`
 /// share `X.names.json`) stays.
 pub fn write_names(model: &Path, names: &ObjectNames) -> Result<(), String> {
@@ -74,9 +74,9 @@ mod tests {
         let names: ObjectNames = [((MaskLevel::Object, 3), "lamp".to_string()), ((MaskLevel::Fine, 7), "lamp shade".to_string())].into();
         write_names(&ply, &names).unwrap();
         assert_eq!(read_names(&ply).unwrap(), names);
-        // An SPZ or .splat beside the PLY shares its names file but holds no ids: it writes
+        // An SPZ, .splat or SOG beside the PLY shares its names file but holds no ids: it writes
         // nothing and removes nothing.
-        for other in ["edited.spz", "edited.splat"] {
+        for other in ["edited.spz", "edited.splat", "edited.sog"] {
             write_names(&dir.join(other), &[((MaskLevel::Object, 1), "other".to_string())].into()).unwrap();
             write_names(&dir.join(other), &ObjectNames::new()).unwrap();
             assert_eq!(read_names(&ply).unwrap(), names, "{other} touched the PLY's names");

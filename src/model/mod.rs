@@ -3,6 +3,7 @@
 pub mod gaussians;
 pub mod init;
 pub mod ply;
+pub mod sog;
 pub mod splat;
 pub mod spz;
 
@@ -42,13 +43,23 @@ pub enum ModelFormat {
     Spz,
     /// The web viewers' `.splat`: no view-dependent colour, no extra properties.
     Splat,
+    /// PlayCanvas's SOG: a `.sog` bundle (a folder's `meta.json` reads too); quantised, no extra
+    /// properties.
+    Sog,
 }
 
 impl ModelFormat {
+    /// The extensions a model file may have (the first is the default, PLY).
+    pub const EXTENSIONS: [&str; 4] = ["ply", "spz", "splat", "sog"];
+
     pub fn of(path: &Path) -> ModelFormat {
+        if path.file_name().is_some_and(|n| n == "meta.json") {
+            return ModelFormat::Sog;
+        }
         match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
             Some("spz") => ModelFormat::Spz,
             Some("splat") => ModelFormat::Splat,
+            Some("sog") => ModelFormat::Sog,
             _ => ModelFormat::Ply,
         }
     }
@@ -64,19 +75,24 @@ impl ModelFormat {
             ModelFormat::Ply => "",
             ModelFormat::Spz => " (SPZ: quantised, without features or instance ids)",
             ModelFormat::Splat => " (.splat: base colour only (no view-dependent SH), without features or instance ids)",
+            ModelFormat::Sog => " (SOG: quantised, without features or instance ids)",
         }
     }
 }
 
-/// Reads a PLY, SPZ or `.splat` file (by extension).
+/// Reads a PLY, SPZ, `.splat` or SOG file (by extension; a `meta.json` is a SOG folder's).
 pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
     let format = ModelFormat::of(path);
     if format == ModelFormat::Ply {
         return ply::read_ply(path);
     }
+    if path.file_name().is_some_and(|n| n == "meta.json") {
+        return sog::decode_folder(path).map_err(|m| invalid(path, m));
+    }
     let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
     let decoded = match format {
         ModelFormat::Spz => spz::decode(&bytes),
+        ModelFormat::Sog => sog::decode(&bytes),
         _ => splat::decode(&bytes),
     };
     decoded.map_err(|m| invalid(path, m))
@@ -84,10 +100,14 @@ pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
 
 /// Writes `cloud` atomically in the format of `path`'s extension (see [`ModelFormat`]).
 pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileError> {
+    if path.file_name().is_some_and(|n| n == "meta.json") {
+        return Err(invalid(path, "SOG is written as one bundled .sog file, not as a folder's meta.json"));
+    }
     let bytes = match ModelFormat::of(path) {
         ModelFormat::Ply => return ply::write_ply(path, cloud),
         ModelFormat::Spz => spz::encode(cloud),
         ModelFormat::Splat => splat::encode(cloud),
+        ModelFormat::Sog => sog::encode(cloud),
     };
     let bytes = bytes.map_err(|m| invalid(path, m))?;
     ply::write_atomic(path, &bytes).map_err(|source| FileError::Io { path: path.to_path_buf(), source })
@@ -103,15 +123,18 @@ mod tests {
         assert_eq!(ModelFormat::of(Path::new("b.splat")), ModelFormat::Splat);
         assert_eq!(ModelFormat::of(Path::new("b.ply")), ModelFormat::Ply);
         assert_eq!(ModelFormat::of(Path::new("run")), ModelFormat::Ply);
+        assert_eq!(ModelFormat::of(Path::new("x.sog")), ModelFormat::Sog);
+        assert_eq!(ModelFormat::of(Path::new("scene/meta.json")), ModelFormat::Sog);
         let dir = std::env::temp_dir().join(format!("unilift-formats-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let cloud = spz::tests::varied(20);
-        for name in ["m.ply", "m.spz", "m.splat"] {
+        for name in ["m.ply", "m.spz", "m.splat", "m.sog"] {
             let path = dir.join(name);
             write_model_file(&path, &cloud).unwrap();
             let back = read_model_file(&path).unwrap();
             assert_eq!(back.len(), 20, "{name}");
-            assert!((back.means[7][2] - cloud.means[7][2]).abs() < 1e-3, "{name}");
+            // SOG stores the Gaussians in Morton order.
+            assert!(back.means.iter().any(|m| (0..3).all(|a| (m[a] - cloud.means[7][a]).abs() < 1e-3)), "{name}");
         }
         std::fs::write(dir.join("bad.spz"), b"garbage").unwrap();
         let err = read_model_file(&dir.join("bad.spz")).unwrap_err().to_string();
