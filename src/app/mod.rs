@@ -77,12 +77,12 @@ pub struct ViewArgs {
     pub adapter: Option<String>,
 }
 
-/// A run folder or PLY file is shown; any other folder is a scene to train.
+/// A run folder, SOG folder or model file is shown; any other folder is a scene to train.
 pub fn classify(path: &Path, options: &AppOptions) -> anyhow::Result<Source> {
     if !path.exists() {
         bail!("{}: no such file or folder", path.display());
     }
-    if path.is_file() || path.join("point_cloud.ply").is_file() {
+    if path.is_file() || path.join("point_cloud.ply").is_file() || crate::model::is_sog_folder(path) {
         return Ok(Source::Model { path: path.to_path_buf() });
     }
     Ok(Source::Scene { path: path.to_path_buf(), options: options.load.clone(), config: Box::new(options.config.clone()) })

@@ -12,13 +12,23 @@ use std::path::{Path, PathBuf};
 
 pub use gaussians::GaussianCloud;
 
-/// `point_cloud.ply` inside a run folder, or the file itself.
+/// `point_cloud.ply` inside a run folder, the `meta.json` of a SOG folder, or the file itself.
 pub fn model_path(model: &Path) -> PathBuf {
-    if model.is_dir() {
+    if is_sog_folder(model) {
+        model.join("meta.json")
+    } else if model.is_dir() {
         model.join("point_cloud.ply")
     } else {
         model.to_path_buf()
     }
+}
+
+/// A folder holding an unbundled SOG: a `meta.json` beside WebP images, and no run's
+/// `point_cloud.ply`.
+pub fn is_sog_folder(dir: &Path) -> bool {
+    dir.join("meta.json").is_file()
+        && !dir.join("point_cloud.ply").exists()
+        && std::fs::read_dir(dir).is_ok_and(|entries| entries.flatten().any(|e| e.path().extension().is_some_and(|x| x.eq_ignore_ascii_case("webp"))))
 }
 
 /// A model file that could not be read or written; both name the file.

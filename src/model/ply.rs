@@ -691,15 +691,16 @@ mod tests {
         }
     }
 
-    fn temp_path(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("unilift-ply-{}-{name}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        dir.join("cloud.ply")
+    /// `cloud.ply` in a fresh folder that goes when the guard does.
+    fn temp_path(name: &str) -> (crate::scene::test_util::TempDir, PathBuf) {
+        let dir = crate::scene::test_util::temp_dir(&format!("ply-{name}"));
+        let path = dir.join("cloud.ply");
+        (dir, path)
     }
 
     #[test]
     fn a_folder_through_a_file_names_the_file() {
-        let file = temp_path("through-a-file");
+        let (_dir, file) = temp_path("through-a-file");
         std::fs::write(&file, b"not a folder").unwrap();
         let err = create_dir_all(&file.join("run/renders")).unwrap_err().to_string();
         assert_eq!(err, format!("{} is a file, not a folder", file.display()));
@@ -712,7 +713,7 @@ mod tests {
     fn round_trip_degree_0_and_3_with_extra_channels() {
         for (degree, c) in [(0, 0), (3, 0), (0, 16), (3, 16)] {
             let cloud = sample(7, degree, c);
-            let path = temp_path(&format!("rt{degree}-{c}"));
+            let (_dir, path) = temp_path(&format!("rt{degree}-{c}"));
             write_ply(&path, &cloud).unwrap();
             let back = read_ply(&path).unwrap();
             assert_eq!(back, cloud, "degree {degree}, {c} channels");
@@ -820,7 +821,7 @@ mod tests {
     }
 
     fn assert_err(bytes: &[u8], needle: &str) {
-        let path = temp_path(&format!("bad-{}", needle.replace(' ', "_")));
+        let (_dir, path) = temp_path(&format!("bad-{}", needle.replace(' ', "_")));
         std::fs::write(&path, bytes).unwrap();
         let err = read_ply(&path).unwrap_err().to_string();
         assert!(err.contains("cloud.ply"), "error does not name the file: {err}");

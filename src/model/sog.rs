@@ -797,6 +797,27 @@ mod tests {
     }
 
     #[test]
+    fn a_folder_of_the_bundle_s_files_reads_the_same() {
+        let cloud = varied(50).with_sh_degree(1);
+        let bytes = encode(&cloud).unwrap();
+        let dir = std::env::temp_dir().join(format!("unilift-sog-folder-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert!(!crate::model::is_sog_folder(&dir));
+        for (name, data) in unzip(&bytes).unwrap() {
+            std::fs::write(dir.join(name), data).unwrap();
+        }
+        // The folder, or its meta.json, is the model.
+        assert!(crate::model::is_sog_folder(&dir));
+        assert_eq!(crate::model::model_path(&dir), dir.join("meta.json"));
+        let from_folder = crate::model::read_model_file(&crate::model::model_path(&dir)).unwrap();
+        assert_eq!(from_folder, decode(&bytes).unwrap());
+        std::fs::remove_file(dir.join("sh0.webp")).unwrap();
+        let err = crate::model::read_model_file(&dir.join("meta.json")).unwrap_err().to_string();
+        assert!(err.contains("meta.json") && err.contains("sh0.webp"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn the_bundle_is_a_stored_zip_with_meta_json_last_and_no_comment() {
         let cloud = varied(40).with_sh_degree(0);
         let bytes = encode(&cloud).unwrap();

@@ -512,7 +512,7 @@ mod tests {
             .collect()
     }
 
-    fn fixture(name: &str, binary: bool, n: usize) -> (PathBuf, Vec<(String, Camera)>) {
+    fn fixture(name: &str, binary: bool, n: usize) -> (TempDir, Vec<(String, Camera)>) {
         let root = temp_dir(name);
         let views = cameras(n);
         let pts = PointCloud { positions: vec![Vec3::new(1.0, 2.0, 3.0), Vec3::splat(-0.25)], colors: vec![Vec3::new(1.0, 0.0, 0.5), Vec3::ZERO] };

@@ -175,7 +175,7 @@ mod tests {
     use super::*;
     use glam::{Mat3, Vec3};
 
-    fn scene_with_masks(name: &str, mask_size: (u32, u32)) -> std::path::PathBuf {
+    fn scene_with_masks(name: &str, mask_size: (u32, u32)) -> TempDir {
         let root = temp_dir(name);
         let views: Vec<(String, Camera)> = (0..3)
             .map(|i| {

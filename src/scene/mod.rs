@@ -341,14 +341,36 @@ fn to_rgb_f32(img: image::DynamicImage) -> RgbImage {
 pub(crate) mod test_util {
     use std::path::PathBuf;
 
-    /// A fresh, empty directory under the system temp dir.
-    pub fn temp_dir(name: &str) -> PathBuf {
+    /// A fresh, empty directory under the system temp dir, removed with everything in it when
+    /// the guard is dropped (at the end of the test, passed or failed).
+    pub fn temp_dir(name: &str) -> TempDir {
         static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
         let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let dir = std::env::temp_dir().join(format!("unilift-scene-{}-{n}-{name}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("unilift-test-{}-{n}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        dir
+        TempDir(dir)
+    }
+
+    pub struct TempDir(PathBuf);
+
+    impl std::ops::Deref for TempDir {
+        type Target = std::path::Path;
+        fn deref(&self) -> &std::path::Path {
+            &self.0
+        }
+    }
+
+    impl AsRef<std::path::Path> for TempDir {
+        fn as_ref(&self) -> &std::path::Path {
+            &self.0
+        }
+    }
+
+    impl Drop for TempDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
     }
 
     /// Writes a small RGB PNG (a gradient, so resizes are checkable).

@@ -86,7 +86,7 @@ mod tests {
     use super::*;
     use glam::{Mat3, Vec3};
 
-    fn scene(name: &str, n: usize) -> std::path::PathBuf {
+    fn scene(name: &str, n: usize) -> TempDir {
         let root = temp_dir(name);
         let views: Vec<(String, Camera)> = (0..n)
             .map(|i| {
