@@ -182,6 +182,10 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     h.app.send(Command::Export(spz.clone()));
     assert!(h.run_until(TIMEOUT, TICK, |app| spz.exists() && app.status.0.contains("export.spz")), "{:?}", h.app.status);
     assert!(h.app.session.as_ref().unwrap().has_unsaved_work(), "an SPZ export counted as a save");
+    // PlayCanvas's SOG the same way (opened again below).
+    let sog = dir.join("export.sog");
+    h.app.send(Command::Export(sog.clone()));
+    assert!(h.run_until(TIMEOUT, TICK, |app| sog.exists() && app.status.0.contains("export.sog")), "{:?}", h.app.status);
     let run = dir.join("run");
     let ply = dir.join("export.ply");
     h.app.send(Command::Save(run.clone()));
@@ -196,10 +200,12 @@ fn trains_live_and_every_render_mode_shows_the_scene() {
     let n = h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap().params.count;
     assert_eq!(unilift::model::ply::read_ply(&ply).unwrap().len(), n);
 
-    h.app.open(Source::Model { path: ply });
-    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::ViewOnly && s.snapshot.is_some())));
-    h.settle(TIMEOUT);
-    assert!(spread(&h.viewport_pixels().unwrap()).0 > 8.0);
+    for model in [ply, sog] {
+        h.app.open(Source::Model { path: model.clone() });
+        assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::ViewOnly && s.snapshot.is_some())), "{}", model.display());
+        h.settle(TIMEOUT);
+        assert!(spread(&h.viewport_pixels().unwrap()).0 > 8.0, "{}", model.display());
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -395,11 +401,13 @@ fn malformed_scenes_and_models_give_an_error_state_not_a_crash() {
     std::fs::write(bad_scene.join("transforms.json"), b"{ this is not json").unwrap();
     let bad_ply = dir.join("bad.ply");
     std::fs::write(&bad_ply, b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\nend_header\n\x00\x01").unwrap();
+    let bad_sog = dir.join("bad.sog");
+    std::fs::write(&bad_sog, b"PK\x03\x04 not really a zip").unwrap();
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
 
     let mut h = Harness::new(gpu, 640, 480, options(10));
-    for source in [h.app.scene_source(bad_scene), Source::Model { path: bad_ply.clone() }, h.app.scene_source(empty)] {
+    for source in [h.app.scene_source(bad_scene), Source::Model { path: bad_ply.clone() }, Source::Model { path: bad_sog.clone() }, h.app.scene_source(empty)] {
         let name = source.path().file_name().unwrap().to_string_lossy().into_owned();
         h.app.open(source);
         assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Failed)), "{name}: {:?}", state(&h));
