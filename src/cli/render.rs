@@ -104,7 +104,7 @@ pub use crate::model::model_path;
 pub fn load_model(model: &Path) -> anyhow::Result<GaussianCloud> {
     let path = model_path(model);
     if !path.exists() {
-        bail!("{}: no such model (expected a PLY, SPZ, .splat or SOG file, or a run folder with point_cloud.ply)", path.display());
+        bail!("{}: no such model (expected a PLY, SPZ, .splat or SOG file, a run folder with point_cloud.ply, or a SOG folder)", path.display());
     }
     Ok(crate::model::read_model_file(&path)?)
 }

@@ -1,6 +1,6 @@
 //! PlayCanvas's SOG ("spatially ordered Gaussians"): per-Gaussian values quantised into lossless
-//! WebP images plus a `meta.json`, bundled as one ZIP (`.sog`) or kept as a folder; about a
-//! fifteenth of a standard PLY. SuperSplat and the PlayCanvas viewers open it.
+//! WebP images plus a `meta.json`, bundled as one ZIP (`.sog`) or kept as a folder; 5–15 times
+//! smaller than a standard PLY (BENCHMARKS.md). SuperSplat and the PlayCanvas viewers open it.
 //!
 //! Writes version 2, which every PlayCanvas engine release and SuperSplat read (version 3 files
 //! break the engines before it); reads versions 2 and 3, bundled or through a folder's
