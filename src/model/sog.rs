@@ -175,6 +175,9 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
         let vectors: Vec<f32> = order.iter().flat_map(|&g| (0..3).flat_map(move |c| (0..coeffs).map(move |j| cloud.sh[(g * k + 1 + j) * 3 + c]))).collect();
         let (values, labels) = palette(&vectors, dim, sh_palette_size(n));
         let entries = values.len() / dim;
+        if entries > 1 << 16 {
+            return Err(format!("{entries} SH palette entries, more than the 65536 a version 2 label can name"));
+        }
         let book = Codebook1d::fit(values.clone());
         let rows = entries.div_ceil(CENTROIDS_PER_ROW);
         let mut centroids = vec![0u8; CENTROIDS_PER_ROW * coeffs * rows * 4];
@@ -530,21 +533,8 @@ fn palette(vectors: &[f32], dim: usize, k: usize) -> (Vec<f32>, Vec<u32>) {
     for (i, &c) in cells.iter().enumerate() {
         members[c as usize].push(i);
     }
-    // Each cell's share of the k entries (largest remainders), at least one for a cell in use.
-    let shares: Vec<(usize, f64)> = members.iter().map(|m| (m.len(), k as f64 * m.len() as f64 / n as f64)).collect();
-    let mut counts: Vec<usize> = shares.iter().map(|&(len, share)| if len == 0 { 0 } else { (share.floor() as usize).clamp(1, len) }).collect();
-    let mut left = k.saturating_sub(counts.iter().sum());
-    let mut by_remainder: Vec<usize> = (0..coarse).collect();
-    by_remainder.sort_by(|&a, &b| (shares[b].1 - shares[b].1.floor()).total_cmp(&(shares[a].1 - shares[a].1.floor())));
-    for &c in by_remainder.iter().cycle().take(coarse * 4) {
-        if left == 0 {
-            break;
-        }
-        if counts[c] < shares[c].0 {
-            counts[c] += 1;
-            left -= 1;
-        }
-    }
+    let sizes: Vec<usize> = members.iter().map(Vec::len).collect();
+    let counts = entries_per_cell(&sizes, k);
     let mut entries = Vec::with_capacity(k * dim);
     let mut labels = vec![0u32; n];
     for (cell, idx) in members.iter().enumerate() {
@@ -560,6 +550,39 @@ fn palette(vectors: &[f32], dim: usize, k: usize) -> (Vec<f32>, Vec<u32>) {
         }
     }
     (entries, labels)
+}
+
+/// Each cell's share of `k` entries by its size (largest remainders): at least one for a cell in
+/// use, never more than its size, and no more than `k` in all where there are no more cells
+/// in use than `k`.
+fn entries_per_cell(sizes: &[usize], k: usize) -> Vec<usize> {
+    let n: usize = sizes.iter().sum();
+    let shares: Vec<f64> = sizes.iter().map(|&len| k as f64 * len as f64 / n.max(1) as f64).collect();
+    let mut counts: Vec<usize> = sizes.iter().zip(&shares).map(|(&len, &share)| if len == 0 { 0 } else { (share.floor() as usize).clamp(1, len) }).collect();
+    // Cells given one entry for less than a share can push the sum past k: take those back
+    // from the largest (v2 labels have 16 bits).
+    while counts.iter().sum::<usize>() > k {
+        match (0..sizes.len()).filter(|&c| counts[c] > 1).max_by_key(|&c| counts[c]) {
+            Some(c) => counts[c] -= 1,
+            None => break,
+        }
+    }
+    let mut by_remainder: Vec<usize> = (0..sizes.len()).collect();
+    by_remainder.sort_by(|&a, &b| (shares[b] - shares[b].floor()).total_cmp(&(shares[a] - shares[a].floor())));
+    let mut left = k.saturating_sub(counts.iter().sum());
+    while left > 0 {
+        let before = left;
+        for &c in &by_remainder {
+            if left > 0 && counts[c] < sizes[c] {
+                counts[c] += 1;
+                left -= 1;
+            }
+        }
+        if left == before {
+            break;
+        }
+    }
+    counts
 }
 
 /// k-means of `dim`-vectors into `k` entries (each vector its own where there are no more than
@@ -855,6 +878,29 @@ mod tests {
         let want = in_file_order(&cloud);
         assert_eq!(back.sh_degree, 1);
         assert!(max_abs_diff(&back.sh, &want.sh) < 0.02, "SH differ by {}", max_abs_diff(&back.sh, &want.sh));
+    }
+
+    #[test]
+    fn palette_entries_are_shared_by_cell_size_and_never_exceed_k() {
+        // One large cell and many single vectors: each single one keeps its entry, the large
+        // cell gives up what they take.
+        let mut sizes = vec![1000];
+        sizes.extend([1; 40]);
+        sizes.push(0);
+        let counts = entries_per_cell(&sizes, 64);
+        assert_eq!(counts.iter().sum::<usize>(), 64);
+        assert_eq!((counts[0], counts[1], counts[41]), (24, 1, 0));
+        // Exactly by size where the shares are whole; never more than a cell holds.
+        assert_eq!(entries_per_cell(&[300, 100, 0, 600], 10), vec![3, 1, 0, 6]);
+        assert_eq!(entries_per_cell(&[2, 3], 100), vec![2, 3]);
+        // A palette of a skewed set keeps to its size and every label names an entry.
+        let mut vectors: Vec<f32> = (0..2900).flat_map(|i| [(i % 7) as f32 * 1e-3, (i % 11) as f32 * 1e-3, (i % 13) as f32 * 1e-3]).collect();
+        vectors.extend((0..100).flat_map(|i| [10.0 * (i as f32 * 0.7).cos(), 10.0 * (i as f32 * 0.7).sin(), i as f32]));
+        for k in [64, 1024] {
+            let (entries, labels) = palette(&vectors, 3, k);
+            assert!(entries.len() / 3 <= k, "{} entries for k = {k}", entries.len() / 3);
+            assert!(labels.iter().all(|&l| (l as usize) < entries.len() / 3));
+        }
     }
 
     #[test]
