@@ -257,6 +257,10 @@ fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyho
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         super::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
+    if ModelFormat::of(out) == ModelFormat::Sog && cloud.len() > 100_000 {
+        // Its SH palette is a k-means fit: about 5 s per 100k Gaussians on two cores.
+        eprintln!("encoding {} Gaussians as SOG (fitting the SH palette)…", cloud.len());
+    }
     crate::model::write_model_file(out, cloud)?;
     crate::edit::names::write_names(out, names).map_err(anyhow::Error::msg)?;
     Ok(ModelFormat::of(out).losses_note())
