@@ -50,7 +50,7 @@ const WANTED_FEATURES: wgpu::Features = wgpu::Features::SHADER_FLOAT32_ATOMIC
 pub struct ViewArgs {
     /// A scene folder (trained live), a run folder (paused at its checkpoint, ready to train
     /// on, when the scene it names is found; else its point_cloud.ply is shown) or a model file
-    /// (PLY, SPZ, .splat, SOG or a SOG folder's meta.json).
+    /// (PLY, SPZ, .splat or SOG; a SOG folder, or its meta.json).
     pub path: PathBuf,
     /// Training iterations [default: 30000, or the config file's].
     #[arg(long)]

@@ -20,7 +20,7 @@ use crate::model::{GaussianCloud, ModelFormat};
     unilift export run --out scene.sog                    the whole model as PlayCanvas SOG (SuperSplat, PlayCanvas viewers)\n  \
     unilift export run --each-object --out parts/obj.ply  every object in its own file: parts/obj_0.ply, parts/obj_3.ply ...")]
 pub struct ExportArgs {
-    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat, SOG).
+    /// A run folder (its point_cloud.ply), a SOG folder or a model file (PLY, SPZ, .splat, SOG).
     pub model: PathBuf,
     /// File to write: PLY, or by its extension SPZ (`.spz`, compressed), SOG (`.sog`, PlayCanvas's
     /// compressed bundle) or `.splat` (these keep no features or ids). Written to a temporary file first, then renamed.
@@ -50,7 +50,7 @@ pub struct ExportArgs {
 /// scene goes.
 #[derive(clap::Args, Debug, Clone)]
 pub struct InstanceEditArgs {
-    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat, SOG).
+    /// A run folder (its point_cloud.ply), a SOG folder or a model file (PLY, SPZ, .splat, SOG).
     pub model: PathBuf,
     /// File to write: the whole edited scene (PLY, or SPZ / SOG / .splat by extension).
     #[arg(long)]

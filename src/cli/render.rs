@@ -63,7 +63,7 @@ impl LevelArg {
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct RenderArgs {
-    /// A run folder (its point_cloud.ply) or a model file (PLY, SPZ, .splat or SOG).
+    /// A run folder (its point_cloud.ply), a SOG folder or a model file (PLY, SPZ, .splat or SOG).
     pub model: PathBuf,
     /// Scene folder whose cameras to render from.
     #[arg(long)]
