@@ -258,7 +258,7 @@ fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyho
         super::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     if ModelFormat::of(out) == ModelFormat::Sog && cloud.len() > 100_000 {
-        // Its SH palette is a k-means fit: about 5 s per 100k Gaussians on two cores.
+        // Its SH palette is a k-means fit: about 16 s per million Gaussians on two cores.
         eprintln!("encoding {} Gaussians as SOG (fitting the SH palette)…", cloud.len());
     }
     crate::model::write_model_file(out, cloud)?;

@@ -628,7 +628,7 @@ fn nearest(vectors: &[f32], centroids: &[f32], dim: usize) -> Vec<u32> {
         .map(|v| {
             let mut best = (f32::INFINITY, 0u32);
             for (c, centre) in centroids.chunks_exact(dim).enumerate() {
-                let d: f32 = v.iter().zip(centre).map(|(a, b)| (a - b) * (a - b)).sum();
+                let d = squared_distance(v, centre);
                 if d < best.0 {
                     best = (d, c as u32);
                 }
@@ -636,6 +636,21 @@ fn nearest(vectors: &[f32], centroids: &[f32], dim: usize) -> Vec<u32> {
             best.1
         })
         .collect()
+}
+
+/// Σ (a − b)², summed in eight independent lanes: a single running sum is a chain of dependent
+/// adds that the compiler may not reorder, and it made labelling 100k Gaussians take seconds.
+fn squared_distance(a: &[f32], b: &[f32]) -> f32 {
+    let (a8, a_rest) = a.as_chunks::<8>();
+    let (b8, b_rest) = b.as_chunks::<8>();
+    let mut lanes = [0.0f32; 8];
+    for (x, y) in a8.iter().zip(b8) {
+        for i in 0..8 {
+            let d = x[i] - y[i];
+            lanes[i] += d * d;
+        }
+    }
+    lanes.iter().sum::<f32>() + a_rest.iter().zip(b_rest).map(|(x, y)| (x - y) * (x - y)).sum::<f32>()
 }
 
 fn encode_webp(rgba: &[u8], width: usize, height: usize) -> Result<Vec<u8>, String> {
