@@ -97,6 +97,12 @@ impl GaussianCloud {
     }
 }
 
+/// `x` rounded to the nearest byte value, saturating at 0 and 255 (the 8-bit fields of the
+/// compressed formats).
+pub fn to_u8(x: f32) -> u8 {
+    x.round().clamp(0.0, 255.0) as u8
+}
+
 pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }

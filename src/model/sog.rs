@@ -24,7 +24,7 @@ use std::io::Read;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::gaussians::{inverse_sigmoid, sh_coeffs, sigmoid, GaussianCloud};
+use super::gaussians::{inverse_sigmoid, sh_coeffs, sigmoid, to_u8, GaussianCloud};
 
 const WRITE_VERSION: u32 = 2;
 const CODEBOOK_SIZE: usize = 256;
@@ -162,7 +162,7 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
         for c in 0..3 {
             sh0[slot * 4 + c] = dc_book.index(dc(g, c));
         }
-        sh0[slot * 4 + 3] = (sigmoid(cloud.opacity_logits[g]) * 255.0).round().clamp(0.0, 255.0) as u8;
+        sh0[slot * 4 + 3] = to_u8(sigmoid(cloud.opacity_logits[g]) * 255.0);
     }
     webp(NAMES[4], &sh0, width, height)?;
 
@@ -397,7 +397,7 @@ fn pack_rotation(q: [f32; 4]) -> [u8; 4] {
     let scale = if v[largest] < 0.0 { -std::f32::consts::SQRT_2 } else { std::f32::consts::SQRT_2 };
     let mut out = [0u8; 4];
     for (o, i) in (0..4).filter(|&i| i != largest).enumerate() {
-        out[o] = ((v[i] * scale * 0.5 + 0.5) * 255.0).round().clamp(0.0, 255.0) as u8;
+        out[o] = to_u8((v[i] * scale * 0.5 + 0.5) * 255.0);
     }
     out[3] = 252 + largest as u8;
     out

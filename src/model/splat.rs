@@ -3,7 +3,7 @@
 //! activated opacity), the normalised (w, x, y, z) rotation as 4 × u8 (`q · 128 + 128`).
 //! It has no view-dependent colour (SH degree 0) and no extra properties.
 
-use super::gaussians::{inverse_sigmoid, sh_coeffs, sigmoid, GaussianCloud, SH_C0};
+use super::gaussians::{inverse_sigmoid, sh_coeffs, sigmoid, to_u8, GaussianCloud, SH_C0};
 
 const BYTES_PER_SPLAT: usize = 32;
 
@@ -59,10 +59,6 @@ pub fn decode(bytes: &[u8]) -> Result<GaussianCloud, String> {
         cloud.rotations.push(if q.iter().all(|&c| c == 0.0) { [1.0, 0.0, 0.0, 0.0] } else { q });
     }
     Ok(cloud)
-}
-
-fn to_u8(x: f32) -> u8 {
-    x.round().clamp(0.0, 255.0) as u8
 }
 
 #[cfg(test)]

@@ -10,7 +10,7 @@
 
 use std::io::{Read, Write};
 
-use super::gaussians::{inverse_sigmoid, sh_coeffs, sigmoid, GaussianCloud};
+use super::gaussians::{inverse_sigmoid, sh_coeffs, sigmoid, to_u8, GaussianCloud};
 
 const MAGIC: u32 = 0x5053_474e; // "NGSP"
 const VERSION: u32 = 3;
@@ -225,10 +225,6 @@ fn read_extensions(bytes: &[u8]) -> Result<(f32, f32), String> {
         return Err(format!("the SH quantisation range [{}, {}] is empty", range.0, range.1));
     }
     Ok(range)
-}
-
-fn to_u8(x: f32) -> u8 {
-    x.round().clamp(0.0, 255.0) as u8
 }
 
 fn quantize_sh(x: f32, bucket: i32) -> u8 {
