@@ -440,8 +440,10 @@ const HISTOGRAM_BINS: usize = 2048;
 impl Codebook1d {
     fn fit(mut values: Vec<f32>) -> Codebook1d {
         values.sort_by(f32::total_cmp);
-        values.dedup();
-        if values.len() <= CODEBOOK_SIZE {
+        // The histogram weighs every occurrence, so only a set of few distinct values is
+        // deduplicated (it is its own codebook).
+        if values.windows(2).filter(|w| w[0] != w[1]).count() < CODEBOOK_SIZE {
+            values.dedup();
             let last = *values.last().unwrap_or(&0.0);
             values.resize(CODEBOOK_SIZE, last);
             return Codebook1d { centres: values };
@@ -916,6 +918,18 @@ mod tests {
             assert!(entries.len() / 3 <= k, "{} entries for k = {k}", entries.len() / 3);
             assert!(labels.iter().all(|&l| (l as usize) < entries.len() / 3));
         }
+    }
+
+    #[test]
+    fn a_codebook_weighs_every_occurrence_of_a_value() {
+        // 1000 values spread evenly over [0, 1) and 100,000 copies of one value between them:
+        // weighed by its occurrences, that value gets an entry of its own (counted once, it
+        // would share an entry with its neighbours, about 0.004 wide).
+        let mut values: Vec<f32> = (0..1000).map(|i| i as f32 / 1000.0).collect();
+        values.extend(std::iter::repeat_n(0.5017f32, 100_000));
+        let book = Codebook1d::fit(values);
+        let err = (book.centres[book.index(0.5017) as usize] - 0.5017).abs();
+        assert!(err < 1e-4, "the repeated value is {err} from its entry");
     }
 
     #[test]
