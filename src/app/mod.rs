@@ -82,7 +82,8 @@ pub fn classify(path: &Path, options: &AppOptions) -> anyhow::Result<Source> {
     if !path.exists() {
         bail!("{}: no such file or folder", path.display());
     }
-    if path.is_file() || path.join("point_cloud.ply").is_file() || crate::model::is_sog_folder(path) {
+    // A folder's model file: a run's point_cloud.ply or a SOG folder's meta.json.
+    if path.is_file() || crate::model::model_path(path).is_file() {
         return Ok(Source::Model { path: path.to_path_buf() });
     }
     Ok(Source::Scene { path: path.to_path_buf(), options: options.load.clone(), config: Box::new(options.config.clone()) })

@@ -12,10 +12,15 @@ use std::path::{Path, PathBuf};
 
 pub use gaussians::GaussianCloud;
 
+/// Whether `path` names a SOG folder's description (read as SOG whatever its extension).
+fn is_sog_meta(path: &Path) -> bool {
+    path.file_name().is_some_and(|n| n == sog::META)
+}
+
 /// `point_cloud.ply` inside a run folder, the `meta.json` of a SOG folder, or the file itself.
 pub fn model_path(model: &Path) -> PathBuf {
     if is_sog_folder(model) {
-        model.join("meta.json")
+        model.join(sog::META)
     } else if model.is_dir() {
         model.join("point_cloud.ply")
     } else {
@@ -26,7 +31,7 @@ pub fn model_path(model: &Path) -> PathBuf {
 /// A folder holding an unbundled SOG: a `meta.json` beside WebP images, and no run's
 /// `point_cloud.ply`.
 pub fn is_sog_folder(dir: &Path) -> bool {
-    dir.join("meta.json").is_file()
+    dir.join(sog::META).is_file()
         && !dir.join("point_cloud.ply").exists()
         && std::fs::read_dir(dir).is_ok_and(|entries| entries.flatten().any(|e| e.path().extension().is_some_and(|x| x.eq_ignore_ascii_case("webp"))))
 }
@@ -63,7 +68,7 @@ impl ModelFormat {
     pub const EXTENSIONS: [&str; 4] = ["ply", "spz", "splat", "sog"];
 
     pub fn of(path: &Path) -> ModelFormat {
-        if path.file_name().is_some_and(|n| n == "meta.json") {
+        if is_sog_meta(path) {
             return ModelFormat::Sog;
         }
         match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
@@ -96,7 +101,7 @@ pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
     if format == ModelFormat::Ply {
         return ply::read_ply(path);
     }
-    if path.file_name().is_some_and(|n| n == "meta.json") {
+    if is_sog_meta(path) {
         return sog::decode_folder(path).map_err(|m| invalid(path, m));
     }
     let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
@@ -110,7 +115,7 @@ pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
 
 /// Writes `cloud` atomically in the format of `path`'s extension (see [`ModelFormat`]).
 pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileError> {
-    if path.file_name().is_some_and(|n| n == "meta.json") {
+    if is_sog_meta(path) {
         return Err(invalid(path, "SOG is written as one bundled .sog file, not as a folder's meta.json"));
     }
     let bytes = match ModelFormat::of(path) {

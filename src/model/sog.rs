@@ -49,6 +49,9 @@ const MAX_SIDE: usize = 16383;
 /// bands from its width, 64 × coefficients per channel).
 const CENTROIDS_PER_ROW: usize = 64;
 
+/// The description beside the images: at the root of a bundle, or in a SOG folder.
+pub const META: &str = "meta.json";
+
 const NAMES: [&str; 7] = ["means_l.webp", "means_u.webp", "quats.webp", "scales.webp", "sh0.webp", "shN_centroids.webp", "shN_labels.webp"];
 
 #[derive(Serialize, Deserialize)]
@@ -213,7 +216,7 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
         sh0: Coded { codebook: dc_book.as_json(), files: vec![NAMES[4].into()] },
         sh_rest,
     };
-    files.push(("meta.json".into(), serde_json::to_vec(&meta).map_err(|e| e.to_string())?));
+    files.push((META.into(), serde_json::to_vec(&meta).map_err(|e| e.to_string())?));
     Ok(zip_stored(&files))
 }
 
@@ -221,7 +224,7 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
 pub fn decode(bytes: &[u8]) -> Result<GaussianCloud, String> {
     let entries = unzip(bytes)?;
     let find = |name: &str| entries.iter().find(|(n, _)| n == name).map(|(_, b)| b.as_slice());
-    let meta = find("meta.json").ok_or("no meta.json at the root of the archive (not a bundled SOG)")?;
+    let meta = find(META).ok_or("no meta.json at the root of the archive (not a bundled SOG)")?;
     decode_with(meta, |name| find(name).map(<[u8]>::to_vec).ok_or_else(|| format!("the archive has no {name}, which meta.json names")))
 }
 
