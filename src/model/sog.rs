@@ -251,8 +251,7 @@ fn decode_with(meta: &[u8], load: impl Fn(&str) -> Result<Vec<u8>, String>) -> R
     }
     let image = |files: &[String], i: usize, what: &str| -> Result<(usize, usize, Vec<u8>), String> {
         let name = files.get(i).ok_or_else(|| format!("meta.json: {what} names no file {}", i + 1))?;
-        let (w, h, pixels) = decode_image(&load(name)?).map_err(|e| format!("{name}: {e}"))?;
-        Ok((w, h, pixels))
+        decode_image(&load(name)?).map_err(|e| format!("{name}: {e}"))
     };
     let per_gaussian = |files: &[String], i: usize, what: &str| -> Result<Vec<u8>, String> {
         let (w, h, pixels) = image(files, i, what)?;
@@ -778,12 +777,7 @@ fn unzip(bytes: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::spz::tests::varied;
-    use glam::Quat;
-
-    fn quat(q: [f32; 4]) -> Quat {
-        Quat::from_xyzw(q[1], q[2], q[3], q[0]).normalize()
-    }
+    use crate::model::spz::tests::{quat, varied};
 
     /// The original Gaussians in the file's order.
     fn in_file_order(cloud: &GaussianCloud) -> GaussianCloud {

@@ -312,7 +312,8 @@ pub(crate) mod tests {
         }
     }
 
-    fn quat(q: [f32; 4]) -> Quat {
+    /// A file's (w, x, y, z) rotation as a unit quaternion, for comparing rotations.
+    pub(crate) fn quat(q: [f32; 4]) -> Quat {
         Quat::from_xyzw(q[1], q[2], q[3], q[0]).normalize()
     }
 
