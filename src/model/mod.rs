@@ -140,8 +140,7 @@ mod tests {
         assert_eq!(ModelFormat::of(Path::new("run")), ModelFormat::Ply);
         assert_eq!(ModelFormat::of(Path::new("x.sog")), ModelFormat::Sog);
         assert_eq!(ModelFormat::of(Path::new("scene/meta.json")), ModelFormat::Sog);
-        let dir = std::env::temp_dir().join(format!("unilift-formats-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = crate::scene::test_util::temp_dir("formats");
         let cloud = spz::tests::varied(20);
         for name in ["m.ply", "m.spz", "m.splat", "m.sog"] {
             let path = dir.join(name);
@@ -154,6 +153,5 @@ mod tests {
         std::fs::write(dir.join("bad.spz"), b"garbage").unwrap();
         let err = read_model_file(&dir.join("bad.spz")).unwrap_err().to_string();
         assert!(err.contains("bad.spz") && err.contains("gzip"), "{err}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

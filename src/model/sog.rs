@@ -837,8 +837,7 @@ mod tests {
     fn a_folder_of_the_bundle_s_files_reads_the_same() {
         let cloud = varied(50).with_sh_degree(1);
         let bytes = encode(&cloud).unwrap();
-        let dir = std::env::temp_dir().join(format!("unilift-sog-folder-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = crate::scene::test_util::temp_dir("sog-folder");
         assert!(!crate::model::is_sog_folder(&dir));
         for (name, data) in unzip(&bytes).unwrap() {
             std::fs::write(dir.join(name), data).unwrap();
@@ -851,7 +850,6 @@ mod tests {
         std::fs::remove_file(dir.join("sh0.webp")).unwrap();
         let err = crate::model::read_model_file(&dir.join("meta.json")).unwrap_err().to_string();
         assert!(err.contains("meta.json") && err.contains("sh0.webp"), "{err}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
