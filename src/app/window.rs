@@ -560,9 +560,18 @@ fn run_edit(editor: &mut Editor, action: EditAction, up: glam::Vec3) -> String {
         EditAction::Transform => editor.transform_selection(),
         EditAction::PlaceOnSurface => editor.place_on_surface(up),
         EditAction::Recolour => editor.recolour(),
-        EditAction::SelectAll => Ok(editor.select_all()).map(|_| format!("{} selected", editor.selection.len())),
-        EditAction::SelectNone => Ok(editor.select_none()).map(|_| "selection cleared".into()),
-        EditAction::Invert => Ok(editor.invert()).map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::SelectAll => {
+            editor.select_all();
+            Ok(format!("{} selected", editor.selection.len()))
+        }
+        EditAction::SelectNone => {
+            editor.select_none();
+            Ok("selection cleared".into())
+        }
+        EditAction::Invert => {
+            editor.invert();
+            Ok(format!("{} selected", editor.selection.len()))
+        }
         EditAction::GrowSimilar => editor.grow_similar().map(|_| format!("{} selected", editor.selection.len())),
         EditAction::SelectObject(id, mode) => {
             let object = editor.select_ids(id);

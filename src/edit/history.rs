@@ -114,7 +114,7 @@ impl EditHistory {
     }
 
     fn checkpoint(&mut self) {
-        if self.applied % CHECKPOINT_EVERY == 0 && !self.checkpoints.iter().any(|(n, _)| *n == self.applied) {
+        if self.applied.is_multiple_of(CHECKPOINT_EVERY) && !self.checkpoints.iter().any(|(n, _)| *n == self.applied) {
             self.checkpoints.push((self.applied, self.current.clone()));
             while self.checkpoints.len() > MAX_CHECKPOINTS || self.checkpoints.iter().map(|(_, c)| cloud_bytes(c)).sum::<usize>() > CHECKPOINT_BYTES {
                 self.checkpoints.remove(0);

@@ -198,7 +198,7 @@ impl Kernel {
 
     /// Records one dispatch of `groups` workgroups (x, y, z as given).
     pub fn dispatch(&self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, buffers: &[&wgpu::Buffer], groups: [u32; 3]) {
-        if groups.iter().any(|&g| g == 0) {
+        if groups.contains(&0) {
             return;
         }
         let bind_group = self.bind(ctx, buffers);
@@ -372,30 +372,6 @@ pub fn read_u32(ctx: &GpuContext, buffer: &wgpu::Buffer, count: usize) -> Result
     Ok(bytemuck::pod_collect_to_vec(&bytes[0]))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn preprocess_flags_and_values() {
-        let src = "a\n//#if X\nb {{N}}\n//#else\nc\n//#endif\n//#if Y\nd\n//#endif\n";
-        assert_eq!(preprocess(src, &["X"], &[("N", "3".into())]), "a\nb 3\n");
-        assert_eq!(preprocess(src, &["Y"], &[]), "a\nc\nd\n");
-        // A comment that names a key keeps it.
-        assert_eq!(preprocess("// see {{N}}\nx {{N}}\n", &[], &[("N", "a\nb".into())]), "// see {{N}}\nx a\nb\n");
-        let negated = "//#if !X\nn\n//#endif\n";
-        assert_eq!(preprocess(negated, &[], &[]), "n\n");
-        assert_eq!(preprocess(negated, &["X"], &[]), "");
-    }
-
-    #[test]
-    fn groups_fold_into_2d() {
-        assert_eq!(groups_1d(1), [1, 1, 1]);
-        assert_eq!(groups_1d(256 * 65_535), [65_535, 1, 1]);
-        assert_eq!(groups_1d(256 * 65_536), [65_535, 2, 1]);
-    }
-}
-
 /// Per-stage wall-clock timing for development (`UNILIFT_PROFILE=1`): each mark submits the
 /// encoder so far, waits for the GPU and records the time since the previous mark. Disabled, it
 /// costs nothing and changes nothing.
@@ -450,5 +426,29 @@ impl StageTimer {
             let parts: Vec<String> = self.stages.iter().map(|(l, ms)| format!("{l} {ms:.1}")).collect();
             eprintln!("profile ms: {}", parts.join(", "));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preprocess_flags_and_values() {
+        let src = "a\n//#if X\nb {{N}}\n//#else\nc\n//#endif\n//#if Y\nd\n//#endif\n";
+        assert_eq!(preprocess(src, &["X"], &[("N", "3".into())]), "a\nb 3\n");
+        assert_eq!(preprocess(src, &["Y"], &[]), "a\nc\nd\n");
+        // A comment that names a key keeps it.
+        assert_eq!(preprocess("// see {{N}}\nx {{N}}\n", &[], &[("N", "a\nb".into())]), "// see {{N}}\nx a\nb\n");
+        let negated = "//#if !X\nn\n//#endif\n";
+        assert_eq!(preprocess(negated, &[], &[]), "n\n");
+        assert_eq!(preprocess(negated, &["X"], &[]), "");
+    }
+
+    #[test]
+    fn groups_fold_into_2d() {
+        assert_eq!(groups_1d(1), [1, 1, 1]);
+        assert_eq!(groups_1d(256 * 65_535), [65_535, 1, 1]);
+        assert_eq!(groups_1d(256 * 65_536), [65_535, 2, 1]);
     }
 }

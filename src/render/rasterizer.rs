@@ -351,7 +351,7 @@ pub struct Rasterizer {
 impl Rasterizer {
     /// A rasterizer for models with `extra_channels` channels per Gaussian.
     pub fn new(ctx: &GpuContext, extra_channels: usize) -> Rasterizer {
-        assert!(extra_channels % 4 == 0, "extra channels must be a multiple of 4 (got {extra_channels})");
+        assert!(extra_channels.is_multiple_of(4), "extra channels must be a multiple of 4 (got {extra_channels})");
         Rasterizer {
             ctx: ctx.clone(),
             extra_channels,

@@ -345,8 +345,8 @@ impl Trainer {
         if it >= c.densify_until || it >= c.iterations {
             return Ok(None);
         }
-        let densify = it > c.densify_from && it % c.densify_interval == 0;
-        let reset = it % c.opacity_reset_interval == 0;
+        let densify = it > c.densify_from && it.is_multiple_of(c.densify_interval);
+        let reset = it.is_multiple_of(c.opacity_reset_interval);
         if !densify && !reset {
             return Ok(None);
         }
