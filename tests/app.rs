@@ -385,6 +385,24 @@ fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
     h.app.send(Command::Save(run.clone()));
     assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
 
+    // A run is shown from its model file until it trains on, but only where that file is the
+    // checkpoint's model: here it holds half the Gaussians, so the run opens at its checkpoint.
+    let model = run.join("point_cloud.ply");
+    let full = unilift::model::ply::read_ply(&model).unwrap();
+    let half: Vec<usize> = (0..full.len() / 2).collect();
+    unilift::model::ply::write_ply(&model, &full.gather(&half)).unwrap();
+    h.app.open(Source::Model { path: run.clone() });
+    assert!(
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.snapshot.is_some())),
+        "{:?} {}",
+        state(&h),
+        h.app.status.0
+    );
+    assert_eq!(h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap().params.count, full.len(), "the stale model file was shown");
+    h.app.send(Command::Save(run.clone()));
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
+    assert_eq!(unilift::model::ply::read_ply(&model).unwrap().len(), full.len());
+
     // Without its scene the run is still shown, and says why it cannot train.
     std::fs::remove_dir_all(dir.join("scene")).unwrap();
     h.app.open(Source::Model { path: run });

@@ -282,6 +282,11 @@ enum Job {
     /// `source`: the scene and how it was read, saved with the run so that it can be trained
     /// further after reopening (`RunSource`).
     Train { trainer: Box<Trainer>, test: Vec<ImageView>, config: TrainConfig, source: RunSource },
+    /// A saved run whose model file matches its checkpoint, shown from its files. Its trainer
+    /// (pipelines, GPU buffers, the checkpoint's Adam moments) is built only when a command
+    /// needs it (`Worker::ensure_trainer`), so a run opened to look at, select and export opens
+    /// as fast as its PLY and holds no training state.
+    Resumable { cloud: GaussianCloud, segmentation: Option<Arc<SegmentationSnapshot>>, run: PathBuf, name: String, config: TrainConfig, step: u32 },
     View { cloud: GaussianCloud, segmentation: Option<Arc<SegmentationSnapshot>> },
 }
 
@@ -304,7 +309,10 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
     let name = source.path().file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| source.path().display().to_string());
     let (job, loaded) = match source {
         Source::Scene { path, options, config } => training_job(gpu, RunSource { scene: path.clone(), options: options.clone() }, (**config).clone(), name)?,
-        Source::Model { path } if path.join(CHECKPOINT_FILE).is_file() => match resume_run(gpu, path, &name) {
+        Source::Model { path } if path.join(CHECKPOINT_FILE).is_file() => match resumable_run(path, &name).and_then(|lazy| match lazy {
+            Some(job) => Ok(Some(job)),
+            None => resume_run(gpu, path, &name, None),
+        }) {
             Ok(Some(resumed)) => resumed,
             // Not resumable (no scene recorded, or it moved): shown as a model, saying why.
             other => {
@@ -322,6 +330,8 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
     let state = match (&job, source) {
         (Job::View { .. }, _) => RunState::ViewOnly,
         // A reopened run waits, paused at its checkpoint (or finished: more iterations go on).
+        (Job::Resumable { config, step, .. }, _) if *step >= config.iterations => RunState::Finished,
+        (Job::Resumable { .. }, _) => RunState::Paused,
         (Job::Train { trainer, .. }, Source::Model { .. }) if trainer.is_done() => RunState::Finished,
         (Job::Train { .. }, Source::Model { .. }) => RunState::Paused,
         (Job::Train { .. }, Source::Scene { .. }) => RunState::Ready,
@@ -343,11 +353,42 @@ fn view_model(path: &Path, name: String) -> anyhow::Result<(Job, Loaded)> {
     Ok((Job::View { cloud, segmentation }, Loaded { name, train, test, iterations: 0, warnings }))
 }
 
-/// A saved run with its scene at hand, as a training session at its checkpoint (what
-/// `unilift train SCENE --resume RUN` continues from); `None` when the run names no scene.
-fn resume_run(gpu: &GpuContext, run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>> {
+/// A saved run shown from its model file until it trains on (`Job::Resumable`), when that file
+/// is the checkpoint's model: written after it and with its Gaussian count (a run stopped with
+/// Ctrl-C or saved with `--save-every` has a newer checkpoint than model file, and is resumed
+/// at once instead). `None` then, and when the run names no scene; an error when its scene
+/// does not load.
+fn resumable_run(run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>> {
     let Some(source) = RunSource::of_run(run)? else { return Ok(None) };
+    let checkpoint = run.join(CHECKPOINT_FILE);
+    let model = run.join("point_cloud.ply");
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let header = crate::train::Checkpoint::read_header(&checkpoint).map_err(|e| anyhow::anyhow!("{}: {e}", checkpoint.display()))?;
+    match (modified(&model), modified(&checkpoint)) {
+        (Some(m), Some(c)) if m >= c => {}
+        _ => return Ok(None),
+    }
+    let cloud = crate::cli::render::load_model(&model)?;
+    if cloud.len() != header.count || cloud.extra_channels != header.extra_channels {
+        return Ok(None);
+    }
     let config = crate::cli::train::read_config(&run.join("config.json"))?;
+    let scene = scene::load_scene(&source.scene, &source.options)?;
+    let (train, test) = (load_images(&scene.train)?, load_images(&scene.test)?);
+    let segmentation = model_segmentation(run, &cloud).map(Arc::new);
+    let loaded = Loaded { name: name.to_string(), train, test, iterations: config.iterations, warnings: scene.warnings };
+    Ok(Some((Job::Resumable { cloud, segmentation, run: run.to_path_buf(), name: name.to_string(), config, step: header.step }, loaded)))
+}
+
+/// A saved run with its scene at hand, as a training session at its checkpoint (what
+/// `unilift train SCENE --resume RUN` continues from), with the run's own configuration or
+/// `config`; `None` when the run names no scene.
+fn resume_run(gpu: &GpuContext, run: &Path, name: &str, config: Option<TrainConfig>) -> anyhow::Result<Option<(Job, Loaded)>> {
+    let Some(source) = RunSource::of_run(run)? else { return Ok(None) };
+    let config = match config {
+        Some(c) => c,
+        None => crate::cli::train::read_config(&run.join("config.json"))?,
+    };
     let (mut job, loaded) = training_job(gpu, source, config, name.to_string())?;
     if let Job::Train { trainer, .. } = &mut job {
         restore_run(trainer, run, &load_checkpoint(run)?)?;
@@ -417,8 +458,27 @@ impl Worker {
         }
     }
 
+    /// A `Job::Resumable` becomes the training session it stands for (what the commands that
+    /// train or save need). The run's files were read when it was opened; they are read again.
+    fn ensure_trainer(&mut self) -> anyhow::Result<()> {
+        let Job::Resumable { run, name, config, .. } = &self.job else { return Ok(()) };
+        let Some((job, _)) = resume_run(&self.gpu, run, name, Some(config.clone()))? else {
+            bail!("{}: the run no longer names its scene (source.json)", run.display());
+        };
+        self.job = job;
+        Ok(())
+    }
+
     fn handle(&mut self, command: Command, out: &Outbox) -> anyhow::Result<()> {
-        let trains = matches!(self.job, Job::Train { .. });
+        let trains = matches!(self.job, Job::Train { .. } | Job::Resumable { .. });
+        let needs_trainer = match &command {
+            Command::Start | Command::Resume => self.state == RunState::Paused,
+            Command::ReplaceModel(_) | Command::Save(_) => true,
+            _ => false,
+        };
+        if needs_trainer {
+            self.ensure_trainer()?;
+        }
         match command {
             Command::Start | Command::Resume if trains && matches!(self.state, RunState::Ready | RunState::Paused) => {
                 self.rate = RateMeter::default();
@@ -441,8 +501,8 @@ impl Worker {
                 self.snapshot(out)?;
             }
             Command::YieldToViewer(on) => set_yielding(&mut self.yielding, &mut self.rate, on),
-            Command::SetIterations(n) => {
-                if let Job::Train { trainer, config, .. } = &mut self.job {
+            Command::SetIterations(n) => match &mut self.job {
+                Job::Train { trainer, config, .. } => {
                     let n = n.max(trainer.step_count()).max(1);
                     trainer.config.iterations = n;
                     config.iterations = n;
@@ -450,7 +510,14 @@ impl Worker {
                         self.set_state(RunState::Paused, out);
                     }
                 }
-            }
+                Job::Resumable { config, step, .. } => {
+                    config.iterations = n.max(*step).max(1);
+                    if self.state == RunState::Finished && *step < config.iterations {
+                        self.set_state(RunState::Paused, out);
+                    }
+                }
+                Job::View { .. } => {}
+            },
             Command::Save(dir) => {
                 let Job::Train { trainer, config, source, .. } = &self.job else {
                     bail!("nothing to save: this model is not being trained (use Export PLY)");
@@ -467,7 +534,7 @@ impl Worker {
             Command::Export(path) => {
                 match &self.job {
                     Job::Train { trainer, config, .. } => crate::model::write_model_file(&path, &trained_cloud(trainer, config.min_code_usage)?)?,
-                    Job::View { cloud, .. } => crate::model::write_model_file(&path, cloud)?,
+                    Job::Resumable { cloud, .. } | Job::View { cloud, .. } => crate::model::write_model_file(&path, cloud)?,
                 }
                 out.send(Message::Saved(path));
             }
@@ -552,6 +619,13 @@ impl Worker {
                     segmentation,
                 }
             }
+            Job::Resumable { cloud, segmentation, config, step, .. } => Snapshot {
+                iteration: *step,
+                params: Arc::new(FlatParams::from_cloud(cloud)),
+                sh_degree: config.active_sh_degree(*step),
+                background: config.background,
+                segmentation: segmentation.clone(),
+            },
             Job::View { cloud, segmentation } => Snapshot {
                 iteration: 0,
                 params: Arc::new(FlatParams::from_cloud(cloud)),

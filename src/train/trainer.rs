@@ -467,6 +467,14 @@ pub struct Checkpoint {
     pub v: FlatParams,
 }
 
+/// A checkpoint file's iteration and size (`Checkpoint::read_header`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CheckpointHeader {
+    pub step: u32,
+    pub count: usize,
+    pub extra_channels: usize,
+}
+
 const CHECKPOINT_MAGIC: &[u8; 8] = b"ULCKPT01";
 
 impl Checkpoint {
@@ -484,14 +492,39 @@ impl Checkpoint {
         out
     }
 
+    /// What a checkpoint file holds (its iteration and Gaussian count), from its first bytes
+    /// and its length, without reading it all.
+    pub fn read_header(path: &std::path::Path) -> Result<CheckpointHeader, String> {
+        use std::io::Read;
+        let mut head = [0u8; 24];
+        let mut file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+        file.read_exact(&mut head).map_err(|_| "not a unilift checkpoint (too short)".to_string())?;
+        if &head[..8] != CHECKPOINT_MAGIC {
+            return Err("not a unilift checkpoint (bad magic)".into());
+        }
+        let word = |i: usize| u32::from_le_bytes([head[8 + 4 * i], head[9 + 4 * i], head[10 + 4 * i], head[11 + 4 * i]]);
+        let (step, count, extra_channels) = (word(0), word(2) as usize, word(3) as usize);
+        let expected = Checkpoint::file_len(count, extra_channels);
+        let len = file.metadata().map_err(|e| e.to_string())?.len();
+        if len != expected as u64 {
+            return Err(format!("checkpoint is {len} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)"));
+        }
+        Ok(CheckpointHeader { step, count, extra_channels })
+    }
+
+    /// Bytes of a checkpoint of `count` Gaussians with `extra_channels` channels.
+    fn file_len(count: usize, extra_channels: usize) -> usize {
+        let per: usize = ParamGroup::ALL.iter().map(|g| g.width(extra_channels)).sum();
+        24 + 3 * count * per * 4
+    }
+
     pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
         if bytes.len() < 24 || &bytes[..8] != CHECKPOINT_MAGIC {
             return Err("not a unilift checkpoint (bad magic)".into());
         }
         let word = |i: usize| u32::from_le_bytes([bytes[8 + 4 * i], bytes[9 + 4 * i], bytes[10 + 4 * i], bytes[11 + 4 * i]]);
         let (step, adam_step, count, c) = (word(0), word(1), word(2) as usize, word(3) as usize);
-        let per: usize = ParamGroup::ALL.iter().map(|g| g.width(c)).sum();
-        let expected = 24 + 3 * count * per * 4;
+        let expected = Checkpoint::file_len(count, c);
         if bytes.len() != expected {
             return Err(format!("checkpoint is {} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)", bytes.len()));
         }
@@ -525,6 +558,15 @@ mod tests {
         assert_eq!(Checkpoint::from_bytes(&bytes).unwrap(), ck);
         assert!(Checkpoint::from_bytes(&bytes[..bytes.len() - 4]).is_err());
         assert!(Checkpoint::from_bytes(b"nope").is_err());
+
+        let dir = crate::scene::test_util::temp_dir("checkpoint-header");
+        let path = dir.join("checkpoint.bin");
+        std::fs::write(&path, &bytes).unwrap();
+        assert_eq!(Checkpoint::read_header(&path), Ok(CheckpointHeader { step: 7, count: 3, extra_channels: 2 }));
+        std::fs::write(&path, &bytes[..bytes.len() - 4]).unwrap();
+        assert!(Checkpoint::read_header(&path).unwrap_err().contains("truncated"));
+        std::fs::write(&path, b"nope").unwrap();
+        assert!(Checkpoint::read_header(&path).is_err());
     }
 
     #[test]
