@@ -73,10 +73,12 @@ pub(crate) fn attach(root: &Path, views: &mut [View], sizes: &[ViewSizes], warni
                 let near = |(w, h): (u32, u32)| w.abs_diff(mask.0) <= SIZE_SLACK && h.abs_diff(mask.1) <= SIZE_SLACK;
                 if !candidates.iter().any(|&c| near(c)) {
                     let (ow, oh) = size.originals[1];
-                    return Err(SceneError::invalid(
-                        &path,
-                        format!("mask is {}×{}, expected {ow}×{oh} (the image) or {}×{} (the training size)", mask.0, mask.1, train.0, train.1),
-                    ));
+                    let expected = if (ow, oh) == train {
+                        format!("{ow}×{oh} (the image's size)")
+                    } else {
+                        format!("{ow}×{oh} (the image) or {}×{} (the training size)", train.0, train.1)
+                    };
+                    return Err(SceneError::invalid(&path, format!("mask is {}×{}, expected {expected}", mask.0, mask.1)));
                 }
                 off.push(view.stem.clone());
             }
@@ -226,6 +228,9 @@ mod tests {
         let root = scene_with_masks("masks-bad", (20, 30));
         let err = load_scene(&root, &LoadOptions::default()).unwrap_err().to_string();
         assert!(err.contains("v0.png") && err.contains("20×30") && err.contains("40×30"), "{err}");
+        assert!(!err.contains("training size"), "the one expected size is named twice: {err}");
+        let err = load_scene(&root, &LoadOptions { downscale: Some(4), ..LoadOptions::default() }).unwrap_err().to_string();
+        assert!(err.contains("40×30 (the image) or 10×8 (the training size)"), "{err}");
 
         let root = scene_with_masks("masks-missing", (40, 30));
         std::fs::remove_file(root.join("object_mask/v1.png")).unwrap();
