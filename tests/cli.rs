@@ -108,6 +108,15 @@ fn synth_train_resume_render() {
             assert!(hi > lo + 20, "{mode} render of {stem} is flat ({lo}..{hi})");
         }
     }
+    // Ids through the run folder and through its model file (codebook.json beside it) agree.
+    let (by_run, by_file) = (dir.join("ids-run"), dir.join("ids-file"));
+    ok(&unilift(&["render", &s(&run), "--scene", &s(&scene), "--split", "test", "--mode", "ids", "--out", &s(&by_run)]));
+    ok(&unilift(&["render", &s(&run.join("point_cloud.ply")), "--scene", &s(&scene), "--split", "test", "--mode", "ids", "--out", &s(&by_file)]));
+    for stem in &test_stems {
+        let a = image::open(by_run.join(format!("{stem}.png"))).unwrap().to_luma16();
+        assert_eq!(a, image::open(by_file.join(format!("{stem}.png"))).unwrap().to_luma16(), "{stem}");
+        assert!(a.pixels().any(|p| p.0 != a.get_pixel(0, 0).0), "the ids of {stem} are one id");
+    }
     for stem in &test_stems {
         let img = image::open(out_dir.join(format!("{stem}.png"))).unwrap().to_rgb8();
         assert!(img.pixels().all(|p| p.0 == [255, 0, 0]), "the empty model's render of {stem} is not the background");

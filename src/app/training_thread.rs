@@ -175,8 +175,7 @@ fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<Segmentation
         return None;
     }
     let ids: Vec<Vec<u32>> = levels.iter().map(|&l| crate::edit::instance_ids(cloud, l).unwrap_or_default()).collect();
-    let dir = if path.is_dir() { Some(path.to_path_buf()) } else { path.parent().map(Path::to_path_buf) };
-    let from_file = dir.and_then(|d| crate::cli::train::read_inference_codebooks(&d, &levels, None).ok());
+    let from_file = crate::cli::train::read_inference_codebooks(&crate::model::run_folder_of(path), &levels, None).ok();
     let codebooks = from_file.unwrap_or_else(|| {
         levels
             .iter()

@@ -26,7 +26,7 @@ pub enum Mode {
     Alpha,
     /// Codebook ids (argmax of the rendered feature against the level's codebook); `render`
     /// writes them as 16-bit PNG (a palette image with `--colorize`) and needs a run folder
-    /// with codebook.json.
+    /// (or its model file) with codebook.json.
     Ids,
     /// First three principal components of the rendered features (fitted on the Gaussians'
     /// own features, so colours agree across views).
@@ -234,9 +234,11 @@ pub struct FeatureLevel {
 }
 
 impl FeatureLevel {
-    pub fn load(ctx: &crate::gpu::GpuContext, run: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel, min_usage: Option<f32>) -> anyhow::Result<FeatureLevel> {
+    /// `model`: a run folder, or a model file with the run's codebook.json beside it.
+    pub fn load(ctx: &crate::gpu::GpuContext, model: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel, min_usage: Option<f32>) -> anyhow::Result<FeatureLevel> {
+        let run = &crate::model::run_folder_of(model);
         let path = run.join("codebook.json");
-        let file = super::train::CodebookFile::read(run).context("feature modes need a run folder trained with masks")?;
+        let file = super::train::CodebookFile::read(run).context("feature modes need a run trained with masks (a run folder, or its model file beside codebook.json)")?;
         let index = file.levels.iter().position(|l| l.level == level).ok_or_else(|| anyhow::anyhow!("{}: the run has no {level:?} level", path.display()))?;
         let offset = index * 16;
         let book = file.inference(run, level, min_usage)?;

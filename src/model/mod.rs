@@ -28,6 +28,16 @@ pub fn model_path(model: &Path) -> PathBuf {
     }
 }
 
+/// The folder of a model's run files (codebook.json, source.json): the run folder itself, or
+/// the folder a model file is in.
+pub fn run_folder_of(model: &Path) -> PathBuf {
+    if model.is_dir() {
+        model.to_path_buf()
+    } else {
+        model.parent().map(Path::to_path_buf).unwrap_or_default()
+    }
+}
+
 /// A folder holding an unbundled SOG: a `meta.json` beside WebP images, and no run's
 /// `point_cloud.ply`.
 pub fn is_sog_folder(dir: &Path) -> bool {
