@@ -121,6 +121,17 @@ fn synth_train_resume_render() {
         let img = image::open(out_dir.join(format!("{stem}.png"))).unwrap().to_rgb8();
         assert!(img.pixels().all(|p| p.0 == [255, 0, 0]), "the empty model's render of {stem} is not the background");
     }
+
+    // `cluster` replaces the trained codebooks by HDBSCAN's (named through the model file too),
+    // and ids render from them.
+    let text = ok(&unilift(&["cluster", &s(&run.join("point_cloud.ply")), "--min-cluster-size", "10"]));
+    assert!(text.contains("Object: ") && text.contains("clusters"), "{text}");
+    let book: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("codebook.json")).unwrap()).unwrap();
+    let object = book["levels"].as_array().unwrap().iter().find(|l| l["level"] == "Object").unwrap();
+    assert!(object["codes"].as_u64().unwrap() >= 1 && book["min_usage"] == 0.0, "{book}");
+    let clustered = dir.join("ids-clustered");
+    ok(&unilift(&["render", &s(&run), "--scene", &s(&scene), "--split", "test", "--mode", "ids", "--out", &s(&clustered)]));
+    assert_eq!(std::fs::read_dir(&clustered).unwrap().count(), test_stems.len());
     let _ = std::fs::remove_dir_all(&dir);
 }
 

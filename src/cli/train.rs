@@ -642,7 +642,8 @@ pub fn direction_codes(sums: &[f64]) -> Vec<f32> {
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct ClusterArgs {
-    /// A run folder (point_cloud.ply with feature channels, codebook.json naming its levels).
+    /// A run folder (point_cloud.ply with feature channels, codebook.json naming its levels), or
+    /// a model file with the run's codebook.json beside it.
     pub run: PathBuf,
     /// HDBSCAN min-cluster size.
     #[arg(long, default_value_t = 50)]
@@ -657,7 +658,8 @@ pub struct ClusterArgs {
 /// size without retraining. Rewrites codebook.json; render with `--mode ids` afterwards.
 pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
     let cloud = super::render::load_model(&args.run)?;
-    let file = CodebookFile::read(&args.run).context("the run's codebook.json names its trained levels")?;
+    let run = crate::model::run_folder_of(&args.run);
+    let file = CodebookFile::read(&run).context("the run's codebook.json names its trained levels")?;
     let levels: Vec<crate::scene::MaskLevel> = file.levels.iter().map(|l| l.level).collect();
     if cloud.extra_channels < levels.len() * 16 {
         bail!("{}: {} feature channels, too few for {} levels", super::render::model_path(&args.run).display(), cloud.extra_channels, levels.len());
@@ -667,7 +669,7 @@ pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
     for l in &file.levels {
         eprintln!("{:?}: {} clusters", l.level, l.codes);
     }
-    file.write(&args.run)
+    file.write(&run)
 }
 
 #[cfg(test)]
