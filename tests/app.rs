@@ -348,6 +348,17 @@ fn resume_trains_on_the_edited_model() {
 
 /// Save run…, close, reopen the run folder: a paused training session at the checkpoint (the
 /// scene recorded beside it), which Resume trains on from there.
+/// Opens a saved run and waits until it shows, paused at its checkpoint.
+fn open_paused(h: &mut Harness, run: &Path) {
+    h.app.open(Source::Model { path: run.to_path_buf() });
+    assert!(
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.snapshot.is_some())),
+        "{:?} {}",
+        state(h),
+        h.app.status.0
+    );
+}
+
 #[test]
 fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
     let Some(gpu) = common::gpu::context() else { return };
@@ -361,13 +372,7 @@ fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
     assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
     assert!(run.join("source.json").is_file());
 
-    h.app.open(Source::Model { path: run.clone() });
-    assert!(
-        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.snapshot.is_some())),
-        "{:?} {}",
-        state(&h),
-        h.app.status.0
-    );
+    open_paused(&mut h, &run);
     let session = h.app.session.as_ref().unwrap();
     assert_eq!(session.iteration(), saved_at, "the reopened run is not at its checkpoint");
     assert_eq!(session.target_iterations, 100_000);
@@ -391,13 +396,7 @@ fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
     let full = unilift::model::ply::read_ply(&model).unwrap();
     let half: Vec<usize> = (0..full.len() / 2).collect();
     unilift::model::ply::write_ply(&model, &full.gather(&half)).unwrap();
-    h.app.open(Source::Model { path: run.clone() });
-    assert!(
-        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.snapshot.is_some())),
-        "{:?} {}",
-        state(&h),
-        h.app.status.0
-    );
+    open_paused(&mut h, &run);
     assert_eq!(h.app.session.as_ref().unwrap().snapshot.as_ref().unwrap().params.count, full.len(), "the stale model file was shown");
     h.app.send(Command::Save(run.clone()));
     assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
