@@ -360,6 +360,39 @@ fn open_paused(h: &mut Harness, run: &Path) {
 }
 
 #[test]
+fn a_finished_run_reopens_finished_and_trains_on_to_a_raised_count() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("finished");
+    let scene = tiny_scene(&dir);
+    let run = dir.join("run");
+    let trained = std::process::Command::new(env!("CARGO_BIN_EXE_unilift"))
+        .args(["train", scene.to_str().unwrap(), "--out", run.to_str().unwrap(), "--iters", "12", "--max-side", "48", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(trained.status.success(), "{}", String::from_utf8_lossy(&trained.stderr));
+    let mut h = Harness::new(gpu, 640, 480, AppOptions { autostart: false, ..options(100) });
+    h.app.open(Source::Model { path: run.clone() });
+    assert!(
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Finished && s.snapshot.is_some())),
+        "{:?} {}",
+        state(&h),
+        h.app.status.0
+    );
+    let session = h.app.session.as_mut().unwrap();
+    assert_eq!((session.iteration(), session.target_iterations), (12, 12));
+    assert!(session.snapshot.as_ref().unwrap().segmentation.as_ref().is_some_and(|s| s.has_ids()), "the finished run shows no instance ids");
+    session.set_iterations(20);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused)), "{:?}", state(&h));
+    h.app.send(Command::Resume);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Finished)), "{:?} {}", state(&h), h.app.status.0);
+    assert_eq!(h.app.session.as_ref().unwrap().iteration(), 20, "training did not go on to the raised count");
+    h.app.send(Command::Save(run.clone()));
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
+    assert_eq!(unilift::train::Checkpoint::read_header(&run.join("checkpoint.bin")).unwrap().step, 20);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
     let Some(gpu) = common::gpu::context() else { return };
     let dir = temp_dir("reopen");
