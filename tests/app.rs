@@ -380,6 +380,8 @@ fn a_finished_run_reopens_finished_and_trains_on_to_a_raised_count() {
     );
     let session = h.app.session.as_mut().unwrap();
     assert_eq!((session.iteration(), session.target_iterations), (12, 12));
+    assert_eq!(session.last_eval.map(|(i, _)| i), Some(12), "the run's recorded test PSNR is not shown");
+    assert!(session.stats.is_none(), "a reopened run has no step of this session to show");
     assert!(session.snapshot.as_ref().unwrap().segmentation.as_ref().is_some_and(|s| s.has_ids()), "the finished run shows no instance ids");
     session.set_iterations(20);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused)), "{:?}", state(&h));

@@ -366,18 +366,20 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                 }
             });
             egui::Grid::new("stats").num_columns(2).show(ui, |ui| {
-                let stats = session.stats.unwrap_or_default();
                 let row = |ui: &mut egui::Ui, k: &str, v: String| {
                     ui.label(k);
                     ui.label(v);
                     ui.end_row();
                 };
-                let rate = if session.yielding { "waiting while the camera moves".to_string() } else { format!("{:.2}", stats.iterations_per_second) };
+                // Before the first step of this session (a reopened run) there is nothing to show.
+                let measured = |f: &dyn Fn(&super::training_thread::Stats) -> String| session.stats.as_ref().map_or_else(|| "–".to_string(), f);
+                let rate = if session.yielding { "waiting while the camera moves".to_string() } else { measured(&|s| format!("{:.2}", s.iterations_per_second)) };
                 row(ui, "it/s", rate);
+                let stats = session.stats.unwrap_or_default();
                 let gaussians = session.snapshot.as_ref().map(|s| s.params.count).unwrap_or(0).max(stats.num_gaussians);
                 row(ui, "Gaussians", gaussians.to_string());
-                row(ui, "loss", format!("{:.4}", stats.loss));
-                row(ui, "train PSNR", format!("{:.2} dB", stats.psnr));
+                row(ui, "loss", measured(&|s| format!("{:.4}", s.loss)));
+                row(ui, "train PSNR", measured(&|s| format!("{:.2} dB", s.psnr)));
                 let test = session.last_eval.map(|(i, m)| format!("{:.2} dB (it {i})", m.psnr)).unwrap_or_else(|| "–".into());
                 row(ui, "test PSNR", test);
                 if stats.gpu_memory > 0 {

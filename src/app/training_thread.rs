@@ -326,6 +326,12 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
         Source::Model { path } => view_model(path, name)?,
     };
     out.send(Message::Loaded(Arc::new(loaded)));
+    if let (Source::Model { path }, Some(step)) = (source, job_step(&job)) {
+        // A reopened run shows the test metrics `train` recorded at its checkpoint's iteration.
+        if let Some(metrics) = recorded_test_metrics(path, step) {
+            out.send(Message::Eval { iteration: step, metrics });
+        }
+    }
     let state = match (&job, source) {
         (Job::View { .. }, _) => RunState::ViewOnly,
         // A reopened run waits, paused at its checkpoint (or finished: more iterations go on).
@@ -339,6 +345,24 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
     out.send(Message::State(worker.state));
     worker.snapshot(out)?;
     Ok(worker)
+}
+
+/// The iteration a training job is at (`None` for a model only shown).
+fn job_step(job: &Job) -> Option<u32> {
+    match job {
+        Job::Train { trainer, .. } => Some(trainer.step_count()),
+        Job::Resumable { step, .. } => Some(*step),
+        Job::View { .. } => None,
+    }
+}
+
+/// The test-view metrics in a run's metrics.json, if they were measured at iteration `step`.
+fn recorded_test_metrics(run: &Path, step: u32) -> Option<ViewMetrics> {
+    let metrics: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json")).ok()?).ok()?;
+    if metrics.get("iterations")?.as_u64()? != step as u64 {
+        return None;
+    }
+    serde_json::from_value(metrics.get("test")?.clone()).ok()
 }
 
 /// A file or run folder shown as it is, not trained.

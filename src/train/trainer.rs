@@ -58,7 +58,7 @@ pub struct StepStats {
 pub const MAX_SKIPPED_IN_A_ROW: u32 = 20;
 
 /// Image quality over a set of views.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ViewMetrics {
     pub psnr: f64,
     pub ssim: f64,
