@@ -288,6 +288,49 @@ fn each_object_export_writes_one_file_per_id() {
 }
 
 #[test]
+fn drop_strays_leaves_an_object_s_far_gaussians_out_of_its_export_and_its_move() {
+    let dir = temp_dir("strays");
+    // Object 4: a 10 × 10 grid of centres in the unit square, and three of its Gaussians
+    // strayed across the room; the floor (id 0) is the scene's first 25 Gaussians.
+    let scene = scene();
+    let first = scene.len();
+    let copies: Vec<usize> = (0..first).chain(std::iter::repeat_n(KNOWN, 103)).collect();
+    let mut cloud = scene.gather(&copies);
+    for i in 0..103 {
+        cloud.means[first + i] = match i {
+            100 => [6.0, 6.0, 1.0],
+            101 => [-6.0, 5.0, 2.0],
+            102 => [0.0, -7.0, 0.5],
+            _ => [(i % 10) as f32 / 9.0, (i / 10) as f32 / 9.0, 1.0],
+        };
+        let id = &mut cloud.passthrough.iter_mut().find(|p| p.name == "instance_id").unwrap().data;
+        id[(first + i) * 4..(first + i + 1) * 4].copy_from_slice(&4i32.to_le_bytes());
+    }
+    let input = dir.join("scene.ply");
+    write_ply(&input, &cloud).unwrap();
+
+    let out = dir.join("object.ply");
+    let t = ok(&unilift(&["export", &s(&input), "--ids", "4", "--drop-strays", "--out", &s(&out)]));
+    assert!(t.contains("3 of 103 Gaussians are strays") && t.contains("wrote 100 Gaussians"), "{t}");
+    let got = read_ply(&out).unwrap();
+    assert!(got.means.iter().all(|m| m[0] <= 1.0 && m[1] >= 0.0 && m[1] <= 1.0), "a stray was exported");
+    // Without the flag the strays go along.
+    let t = ok(&unilift(&["export", &s(&input), "--ids", "4", "--out", &s(&out)]));
+    assert!(t.contains("wrote 103 Gaussians"), "{t}");
+
+    // Moving the object without its strays leaves them where they were.
+    let moved = dir.join("moved.ply");
+    ok(&unilift(&["move", &s(&input), "--ids", "4", "--drop-strays", "--translate", "0,0,1", "--out", &s(&moved)]));
+    let got = read_ply(&moved).unwrap();
+    for i in first..cloud.len() {
+        let lift = if i - first < 100 { 1.0 } else { 0.0 };
+        assert!((got.means[i][2] - cloud.means[i][2] - lift).abs() < 1e-5, "Gaussian {i}");
+    }
+    fails_with(&unilift(&["export", &s(&input), "--ids", "4", "--invert", "--drop-strays", "--out", &s(&out)]), &["cannot be used with"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn move_shifts_only_those_instances_and_can_land_them_on_the_floor() {
     let dir = temp_dir("move");
     let (input, cloud) = write_scene(&dir);

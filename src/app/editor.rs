@@ -266,6 +266,15 @@ impl Editor {
         Ok(())
     }
 
+    /// Leaves the selection's strays out (Gaussians apart from its main parts); returns how many.
+    pub fn drop_strays(&mut self) -> Result<usize, String> {
+        self.need_selection("clean up")?;
+        let kept = self.selection.without_strays(&self.cloud().means);
+        let dropped = self.selection.len() - kept.len();
+        self.set_selection(kept);
+        Ok(dropped)
+    }
+
     fn changed_cloud(&mut self) {
         self.cloud_generation += 1;
         self.display_generation += 1;
@@ -571,6 +580,22 @@ mod tests {
         assert_eq!(e.selection.len(), 10);
         e.click(&pick(0, 0.1), ClickMode::Replace);
         assert!(e.selection.is_empty());
+    }
+
+    #[test]
+    fn dropping_strays_is_an_undoable_selection_change() {
+        let (mut cloud, codebook) = crate::app::synthetic::segmented_tiles(1, 300);
+        for g in [7, 70, 170] {
+            cloud.means[g] = [100.0 + g as f32, -50.0, 0.5];
+        }
+        let mut e = editor_of(&cloud, codebook);
+        assert!(e.drop_strays().is_err(), "nothing selected: nothing to clean up");
+        e.select_all();
+        assert_eq!(e.drop_strays(), Ok(3));
+        assert_eq!(e.selection.len(), 297);
+        assert!(![7, 70, 170].iter().any(|&g| e.selection.contains(g)));
+        e.undo().unwrap();
+        assert_eq!(e.selection.len(), 300);
     }
 
     #[test]

@@ -98,6 +98,7 @@ pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
                     (true, "Select all", EditAction::SelectAll),
                     (true, "Select none", EditAction::SelectNone),
                     (true, "Invert selection", EditAction::Invert),
+                    (true, "Drop the selection's strays", EditAction::DropStrays),
                     (true, "Delete selection (Del)", EditAction::Delete),
                     (true, "Isolate selection", EditAction::Isolate),
                     (true, "Copy (Ctrl+C)", EditAction::Copy),
@@ -192,6 +193,10 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                     if ui.button(label).clicked() {
                         actions.push(a);
                     }
+                }
+                let hint = "leave out the selected Gaussians apart from the selection's main parts (a segmentation gives some Gaussians elsewhere an object's id)";
+                if ui.button("Drop strays").on_hover_text(hint).clicked() {
+                    actions.push(EditAction::DropStrays);
                 }
             });
             ui.horizontal(|ui| {

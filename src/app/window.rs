@@ -137,6 +137,8 @@ pub enum EditAction {
     SelectNone,
     Invert,
     GrowSimilar,
+    /// Leave the selection's strays out (`Selection::without_strays`).
+    DropStrays,
     /// An object-list click: that object alone, added or removed.
     SelectObject(u32, ClickMode),
 }
@@ -573,6 +575,7 @@ fn run_edit(editor: &mut Editor, action: EditAction, up: glam::Vec3) -> String {
             Ok(format!("{} selected", editor.selection.len()))
         }
         EditAction::GrowSimilar => editor.grow_similar().map(|_| format!("{} selected", editor.selection.len())),
+        EditAction::DropStrays => editor.drop_strays().map(|dropped| format!("{dropped} strays left out, {} selected", editor.selection.len())),
         EditAction::SelectObject(id, mode) => {
             let object = editor.select_ids(id);
             let sel = match mode {

@@ -44,6 +44,10 @@ pub struct ExportArgs {
     /// extra properties), for viewers that reject unknown properties.
     #[arg(long)]
     pub clean: bool,
+    /// With `--ids`: leave out the objects' strays, Gaussians with their id apart from their
+    /// main parts (small clusters elsewhere in the scene; see the README).
+    #[arg(long, requires = "ids", conflicts_with = "invert")]
+    pub drop_strays: bool,
 }
 
 /// What `paste` and `recolour` share: the model, the instances they edit, where the whole edited
@@ -61,6 +65,10 @@ pub struct InstanceEditArgs {
     /// Mask level the ids refer to (property instance_id, instance_id_fine or instance_id_coarse).
     #[arg(long, value_enum, default_value_t = LevelArg::Object)]
     pub level: LevelArg,
+    /// Edit the instances without their strays, Gaussians with their id apart from their main
+    /// parts (small clusters elsewhere in the scene), which stay as they are.
+    #[arg(long)]
+    pub drop_strays: bool,
 }
 
 impl InstanceEditArgs {
@@ -71,7 +79,10 @@ impl InstanceEditArgs {
         }
         let path = model_path(&self.model);
         let cloud = load_model(&self.model)?;
-        let selection = select(&cloud, &path, &self.ids, self.level)?;
+        let mut selection = select(&cloud, &path, &self.ids, self.level)?;
+        if self.drop_strays {
+            selection = without_strays(&cloud, selection, &format!("{}-level id {}", level_name(self.level), ids_text(&self.ids)));
+        }
         Ok((path, cloud, selection))
     }
 
@@ -245,6 +256,13 @@ fn select(cloud: &GaussianCloud, path: &Path, ids: &[u32], level: LevelArg) -> a
     Selection::by_ids(cloud, level.level(), ids).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
+/// `--drop-strays`: the selection without its strays, saying how many it left out.
+fn without_strays(cloud: &GaussianCloud, selection: Selection, what: &str) -> Selection {
+    let kept = selection.without_strays(&cloud.means);
+    println!("{what}: {} of {} Gaussians are strays apart from its main parts, left out", selection.len() - kept.len(), selection.len());
+    kept
+}
+
 /// Writes `cloud` to `out` in the format of its extension, and `names` beside it
 /// ([`crate::edit::names::write_names`]: only a PLY keeps names; empty names remove a stale
 /// names file). Returns what the format left out, for the message ("" for PLY).
@@ -278,7 +296,11 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
         return export_each_object(args, &path, &cloud);
     }
     let selected = if args.ids.is_empty() { Selection::all(cloud.len()) } else { select(&cloud, &path, &args.ids, args.level)? };
-    let kept = if args.invert { selected.invert(cloud.len()) } else { selected.clone() };
+    let kept = match (args.invert, args.drop_strays) {
+        (true, _) => selected.invert(cloud.len()),
+        (false, true) => without_strays(&cloud, selected.clone(), &format!("{}-level id {}", level_name(args.level), ids_text(&args.ids))),
+        (false, false) => selected.clone(),
+    };
     let mut out = ops::extract(&cloud, &kept)?;
     if args.clean {
         out = ops::strip_extensions(&out);
@@ -317,6 +339,7 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
     let dir = args.out.parent().unwrap_or(Path::new(""));
     let names = input_names(&args.model)?;
     for (id, selection) in &objects {
+        let selection = &if args.drop_strays { without_strays(cloud, selection.clone(), &format!("{}-level id {id}", level_name(args.level))) } else { selection.clone() };
         let mut part = ops::extract(cloud, selection)?;
         if args.clean {
             part = ops::strip_extensions(&part);

@@ -5,7 +5,7 @@
 //! restricted to the levels the scene had: a run with object and coarse masks keeps the coarse
 //! features at channels 16..32.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap, HashSet};
 
 use super::EditError;
 use crate::model::GaussianCloud;
@@ -92,6 +92,13 @@ pub fn describe_ids(counts: &BTreeMap<u32, usize>) -> String {
     }
     text
 }
+
+/// `Selection::without_strays` keeps clusters of at least this share of the selection.
+pub const STRAY_CLUSTER_SHARE: f64 = 0.02;
+/// `Selection::without_strays` leaves smaller selections alone (too few to tell strays apart).
+pub const STRAY_MIN_SELECTION: usize = 50;
+/// Cubes per side of the selection's bulk in `Selection::without_strays`.
+const STRAY_CELLS_PER_SIDE: f32 = 16.0;
 
 /// A set of Gaussian indices, sorted and without repeats.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
@@ -194,6 +201,63 @@ impl Selection {
             Some(mean) => Ok(self.union(&Selection::similar(cloud, level, &mean, threshold)?)),
             None => Ok(self.clone()),
         }
+    }
+
+    /// The selection without its strays: Gaussians apart from the selection's main parts (a
+    /// segmentation gives some Gaussians elsewhere in the scene an object's id, and an extracted
+    /// object should not take them along). The centres `means[i]` are binned into cubes of 1/16
+    /// of the longest side of the selection's bulk (the box from the 5th to the 95th percentile
+    /// per axis), or larger for a sparse selection (twice the spacing of its centres spread over
+    /// a face of the bulk); touching cubes (26-neighbours) form clusters, and clusters holding less than
+    /// `STRAY_CLUSTER_SHARE` of the selection are left out. Selections of fewer than
+    /// `STRAY_MIN_SELECTION` Gaussians stay as they are.
+    pub fn without_strays(&self, means: &[[f32; 3]]) -> Selection {
+        let n = self.len();
+        if n < STRAY_MIN_SELECTION {
+            return self.clone();
+        }
+        let points: Vec<[f32; 3]> = self.indices.iter().map(|&i| means[i]).collect();
+        let bulk = |axis: usize| {
+            let mut v: Vec<f32> = points.iter().map(|p| p[axis]).collect();
+            let lo = *v.select_nth_unstable_by(n * 5 / 100, f32::total_cmp).1;
+            let hi = *v.select_nth_unstable_by(n * 95 / 100, f32::total_cmp).1;
+            (lo, hi)
+        };
+        let spans = [bulk(0), bulk(1), bulk(2)];
+        let side = spans.iter().map(|(lo, hi)| hi - lo).fold(0.0f32, f32::max);
+        if !(side.is_finite() && side > 0.0) {
+            return self.clone();
+        }
+        // At least twice the spacing of n centres spread over a bulk's face, so that a sparse
+        // object's cubes still touch.
+        let cell = (side / STRAY_CELLS_PER_SIDE).max(2.0 * side / (n as f32).sqrt());
+        let key = |p: &[f32; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - spans[a].0) / cell).floor() as i64) };
+        let mut cells: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+        for (k, p) in points.iter().enumerate() {
+            cells.entry(key(p)).or_default().push(k);
+        }
+        let min_cluster = ((STRAY_CLUSTER_SHARE * n as f64).ceil() as usize).max(1);
+        let mut visited: HashSet<[i64; 3]> = HashSet::with_capacity(cells.len());
+        let mut kept = Vec::with_capacity(n);
+        for &start in cells.keys() {
+            if !visited.insert(start) {
+                continue;
+            }
+            let (mut queue, mut members) = (vec![start], Vec::new());
+            while let Some(c) = queue.pop() {
+                members.extend_from_slice(&cells[&c]);
+                for d in 0..27 {
+                    let next = [c[0] + d % 3 - 1, c[1] + d / 3 % 3 - 1, c[2] + d / 9 - 1];
+                    if cells.contains_key(&next) && visited.insert(next) {
+                        queue.push(next);
+                    }
+                }
+            }
+            if members.len() >= min_cluster {
+                kept.extend(members.into_iter().map(|k| self.indices[k]));
+            }
+        }
+        Selection::from_indices(kept)
     }
 
     pub fn indices(&self) -> &[usize] {
@@ -373,5 +437,36 @@ pub(crate) mod tests {
         let grown = Selection::from_indices([0]).grow_similar(&cloud, MaskLevel::Fine, 0.99).unwrap();
         assert_eq!(grown.indices(), &[0, 1]);
         assert!(matches!(Selection::similar(&cloud, MaskLevel::Coarse, &target, 0.9), Err(EditError::NoFeatures { .. })));
+    }
+
+    /// A 20 × 20 grid of centres in the unit square at height `z`, offset by `x0`.
+    fn tile(x0: f32, z: f32) -> Vec<[f32; 3]> {
+        (0..400).map(|i| [x0 + (i % 20) as f32 / 19.0, (i / 20) as f32 / 19.0, z]).collect()
+    }
+
+    #[test]
+    fn strays_far_from_the_selection_s_parts_are_dropped() {
+        // An object of two tiles a little apart (its parts), plus five strays across the room.
+        let mut means = tile(0.0, 0.0);
+        means.extend(tile(1.3, 0.0));
+        let strays = [[9.0, 9.0, 0.0], [-7.0, 2.0, 1.0], [4.0, -6.0, 2.0], [3.0, 3.0, 3.0], [0.5, 0.5, 4.0]];
+        means.extend(strays);
+        // An unselected Gaussian in the middle of nothing changes nothing.
+        means.push([50.0, 50.0, 50.0]);
+        let selected = Selection::range(0, 805);
+        let kept = selected.without_strays(&means);
+        assert_eq!(kept, Selection::range(0, 800), "the strays went, both parts stayed");
+        // A cluster of strays larger than the share stays (it may be a part).
+        let mut means = tile(0.0, 0.0);
+        means.extend(tile(5.0, 0.0).into_iter().take(40));
+        assert_eq!(Selection::range(0, 440).without_strays(&means).len(), 440);
+        // A sparse object (64 centres 0.14 apart) is not cut into pieces.
+        let sparse: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 / 7.0, (i / 8) as f32 / 7.0, 0.0]).collect();
+        assert_eq!(Selection::range(0, 64).without_strays(&sparse).len(), 64);
+        // Small selections and degenerate bulks are left alone.
+        let few = Selection::range(0, STRAY_MIN_SELECTION - 1);
+        assert_eq!(few.without_strays(&vec![[0.0; 3]; 100]), few);
+        let flat = Selection::range(0, 100);
+        assert_eq!(flat.without_strays(&vec![[1.0, 2.0, 3.0]; 100]), flat);
     }
 }
