@@ -76,6 +76,17 @@ fn quiet_missing_runtime_dir() {
     }
 }
 
+/// A headless command whose output goes to a pipe that closes (`unilift export … | head`) ends
+/// quietly, as Unix tools do: Rust ignores SIGPIPE, so the next `println!` would panic on the
+/// broken pipe instead. (The viewer keeps Rust's default: its display connection may be a socket.)
+fn end_quietly_on_a_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any thread starts; SIG_DFL is a valid action.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     #[cfg(feature = "gui")]
@@ -83,6 +94,7 @@ fn main() -> anyhow::Result<()> {
     #[cfg(not(feature = "gui"))]
     let windowed = false;
     if !windowed {
+        end_quietly_on_a_closed_pipe();
         quiet_missing_runtime_dir();
     }
     match cli.command {

@@ -136,6 +136,26 @@ fn synth_train_resume_render() {
 }
 
 #[test]
+#[cfg(unix)]
+fn output_into_a_closed_pipe_ends_the_command_without_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = temp_dir("closed-pipe");
+    // The reader goes away before synth prints its summary (`unilift synth … | head -0`).
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_unilift"))
+        .args(["synth", dir.join("scene").to_str().unwrap(), "--preset", "tiny"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(out.status.success() || out.status.signal() == Some(13), "{:?}: {err}", out.status);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_input_gives_clear_errors() {
     let dir = temp_dir("errors");
     let s = |p: &Path| p.to_str().unwrap().to_string();
