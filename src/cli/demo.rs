@@ -1,6 +1,7 @@
 //! `unilift demo`: the main job on a built-in scene. Generates a synthetic room (cached), trains
-//! it (colour only unless `--segment`), renders the held-out views and reports their PSNR.
-//! Needs nothing but a GPU (or lavapipe).
+//! it with its object masks (colour only with `--no-segment`), renders the held-out views'
+//! colour and instance ids and scores both against the scene's ground truth. Needs nothing but
+//! a GPU (or lavapipe).
 
 use std::path::PathBuf;
 
@@ -16,12 +17,14 @@ pub struct DemoArgs {
     #[arg(long, default_value = "messy-25")]
     pub preset: String,
     /// Training iterations.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 1000)]
     pub iters: u32,
-    /// Also learn instance features and codebooks from the scene's masks (on lavapipe about
-    /// 3× the time per iteration of colour-only training with the three mask levels).
+    /// Train at this longer image side (the renders and scores are at the scene's own size).
+    #[arg(long, default_value_t = 160)]
+    pub max_side: u32,
+    /// Colour only: no instance features, codebook or ids.
     #[arg(long)]
-    pub segment: bool,
+    pub no_segment: bool,
     /// Run folder.
     #[arg(long, default_value = "demo-run")]
     pub out: PathBuf,
@@ -61,27 +64,55 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         scene: scene.clone(),
         out: Some(args.out.clone()),
         iters: Some(args.iters),
-        scene_args: SceneArgs { eval_every: 8, ..Default::default() },
-        no_segment: !args.segment,
+        scene_args: SceneArgs { max_side: Some(args.max_side), eval_every: 8, ..Default::default() },
+        no_segment: args.no_segment,
+        // One mask level: the object masks the scores are about (each level costs a pass).
+        levels: Some(vec![super::render::LevelArg::Object]),
         save_every: 500,
         adapter: args.adapter.clone(),
         ..Default::default()
     };
     super::train::run(&train)?;
     let renders = args.out.join("renders");
-    super::render::run(&RenderArgs {
-        model: args.out.clone(),
-        scene,
-        split: Split::Test,
-        out: renders.clone(),
-        mode: Mode::Rgb,
-        level: super::render::LevelArg::Object,
-        colorize: false,
-        min_usage: None,
-        scene_args: SceneArgs { eval_every: 8, ..Default::default() },
-        background: vec![0.0, 0.0, 0.0],
-        adapter: args.adapter.clone(),
-    })?;
-    eprintln!("demo done: model {}, test renders in {}", args.out.join("point_cloud.ply").display(), renders.display());
+    let render = |mode: Mode, colorize: bool, out: PathBuf| {
+        super::render::run(&RenderArgs {
+            model: args.out.clone(),
+            scene: scene.clone(),
+            split: Split::Test,
+            out,
+            mode,
+            level: super::render::LevelArg::Object,
+            colorize,
+            min_usage: None,
+            scene_args: SceneArgs { eval_every: 8, ..Default::default() },
+            background: vec![0.0, 0.0, 0.0],
+            adapter: args.adapter.clone(),
+        })
+    };
+    render(Mode::Rgb, false, renders.clone())?;
+    let mut summary = format!("test renders in {}", renders.display());
+    if !args.no_segment {
+        // 16-bit ids to score, and the same in the viewer's palette to look at.
+        let ids = renders.join("ids");
+        render(Mode::Ids, false, ids.clone())?;
+        let coloured = renders.join("ids-coloured");
+        render(Mode::Ids, true, coloured.clone())?;
+        let opts = crate::eval::EvalOptions { gt_dir: "gt_instance".into(), rgb_dir: Some(renders.clone()) };
+        let report = crate::eval::evaluate(&ids, &scene, &opts)?;
+        let (r, p) = (&report.replica, &report.panoptic);
+        let psnr = report.image.map(|m| format!(" (PSNR {:.2} dB)", m.psnr)).unwrap_or_default();
+        summary = format!(
+            "{summary}{psnr}, their instance ids in {} ({} in colour): against the ground truth's {} objects, {} ids predicted, mIoU {:.1}, F-score {:.1}, PQ^scene {:.1}",
+            ids.display(),
+            coloured.display(),
+            r.gt_ids,
+            r.pred_ids,
+            100.0 * r.miou,
+            100.0 * r.f_score,
+            100.0 * p.pq
+        );
+    }
+    eprintln!("demo done: model {}; {summary}", args.out.join("point_cloud.ply").display());
+    eprintln!("open it in the viewer with `unilift view {}` (click an object to select it)", args.out.display());
     Ok(())
 }
