@@ -266,10 +266,11 @@ impl Editor {
         Ok(())
     }
 
-    /// Leaves the selection's strays out (Gaussians apart from its main parts); returns how many.
+    /// Leaves the strays of each selected object (at the editor's level) out of the selection:
+    /// Gaussians apart from the object's main parts. Returns how many.
     pub fn drop_strays(&mut self) -> Result<usize, String> {
         self.need_selection("clean up")?;
-        let kept = self.selection.without_strays(&self.cloud().means);
+        let kept = self.selection.without_strays_per_object(self.cloud(), self.level);
         let dropped = self.selection.len() - kept.len();
         self.set_selection(kept);
         Ok(dropped)

@@ -81,7 +81,7 @@ impl InstanceEditArgs {
         let cloud = load_model(&self.model)?;
         let mut selection = select(&cloud, &path, &self.ids, self.level)?;
         if self.drop_strays {
-            selection = without_strays(&cloud, selection, &format!("{}-level id {}", level_name(self.level), ids_text(&self.ids)));
+            selection = without_strays(&cloud, selection, self.level, &self.describe_ids());
         }
         Ok((path, cloud, selection))
     }
@@ -94,7 +94,7 @@ impl InstanceEditArgs {
 
     /// `object-level id 3,7`, for messages.
     fn describe_ids(&self) -> String {
-        format!("{}-level id {}", level_name(self.level), ids_text(&self.ids))
+        describe_ids(self.level, &self.ids)
     }
 }
 
@@ -256,9 +256,14 @@ fn select(cloud: &GaussianCloud, path: &Path, ids: &[u32], level: LevelArg) -> a
     Selection::by_ids(cloud, level.level(), ids).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
-/// `--drop-strays`: the selection without its strays, saying how many it left out.
-fn without_strays(cloud: &GaussianCloud, selection: Selection, what: &str) -> Selection {
-    let kept = selection.without_strays(&cloud.means);
+/// `object-level id 3,7`, for messages.
+fn describe_ids(level: LevelArg, ids: &[u32]) -> String {
+    format!("{}-level id {}", level_name(level), ids_text(ids))
+}
+
+/// `--drop-strays`: the selection without each object's strays, saying how many it left out.
+fn without_strays(cloud: &GaussianCloud, selection: Selection, level: LevelArg, what: &str) -> Selection {
+    let kept = selection.without_strays_per_object(cloud, level.level());
     println!("{what}: {} of {} Gaussians are strays apart from its main parts, left out", selection.len() - kept.len(), selection.len());
     kept
 }
@@ -298,7 +303,7 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     let selected = if args.ids.is_empty() { Selection::all(cloud.len()) } else { select(&cloud, &path, &args.ids, args.level)? };
     let kept = match (args.invert, args.drop_strays) {
         (true, _) => selected.invert(cloud.len()),
-        (false, true) => without_strays(&cloud, selected.clone(), &format!("{}-level id {}", level_name(args.level), ids_text(&args.ids))),
+        (false, true) => without_strays(&cloud, selected.clone(), args.level, &describe_ids(args.level, &args.ids)),
         (false, false) => selected.clone(),
     };
     let mut out = ops::extract(&cloud, &kept)?;
@@ -339,7 +344,13 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
     let dir = args.out.parent().unwrap_or(Path::new(""));
     let names = input_names(&args.model)?;
     for (id, selection) in &objects {
-        let selection = &if args.drop_strays { without_strays(cloud, selection.clone(), &format!("{}-level id {id}", level_name(args.level))) } else { selection.clone() };
+        let cleaned;
+        let selection = if args.drop_strays {
+            cleaned = without_strays(cloud, selection.clone(), args.level, &describe_ids(args.level, &[*id]));
+            &cleaned
+        } else {
+            selection
+        };
         let mut part = ops::extract(cloud, selection)?;
         if args.clean {
             part = ops::strip_extensions(&part);

@@ -260,6 +260,19 @@ impl Selection {
         Selection::from_indices(kept)
     }
 
+    /// [`Selection::without_strays`] object by object: the selected Gaussians grouped by their
+    /// instance id at `level` (one group where the cloud has no ids), so that a small object
+    /// selected beside a large one is not taken for the large one's strays.
+    pub fn without_strays_per_object(&self, cloud: &GaussianCloud, level: MaskLevel) -> Selection {
+        let Some(ids) = instance_ids(cloud, level) else { return self.without_strays(&cloud.means) };
+        let mut objects: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+        for &i in &self.indices {
+            objects.entry(ids[i]).or_default().push(i);
+        }
+        let kept = objects.into_values().flat_map(|members| Selection { indices: members }.without_strays(&cloud.means).indices);
+        Selection::from_indices(kept)
+    }
+
     pub fn indices(&self) -> &[usize] {
         &self.indices
     }
@@ -463,6 +476,15 @@ pub(crate) mod tests {
         // A sparse object (64 centres 0.14 apart) is not cut into pieces.
         let sparse: Vec<[f32; 3]> = (0..64).map(|i| [(i % 8) as f32 / 7.0, (i / 8) as f32 / 7.0, 0.0]).collect();
         assert_eq!(Selection::range(0, 64).without_strays(&sparse).len(), 64);
+        // Object by object: a small object (60 Gaussians) selected with a large one (2000)
+        // far away is under 2% of the two together, but not of itself.
+        let big: Vec<[f32; 3]> = (0..2000).map(|i| [(i % 45) as f32 / 44.0, (i / 45) as f32 / 44.0, 0.0]).collect();
+        let small: Vec<[f32; 3]> = (0..60).map(|i| [20.0 + (i % 8) as f32 / 7.0, (i / 8) as f32 / 7.0, 0.0]).collect();
+        let mut two = cloud_with_ids(&[[1; 2000].as_slice(), &[2; 60]].concat());
+        two.means = [big, small].concat();
+        let both = Selection::all(2060);
+        assert_eq!(both.without_strays(&two.means).len(), 2000, "together, the small object counts as strays");
+        assert_eq!(both.without_strays_per_object(&two, MaskLevel::Object), both);
         // Small selections and degenerate bulks are left alone.
         let few = Selection::range(0, STRAY_MIN_SELECTION - 1);
         assert_eq!(few.without_strays(&vec![[0.0; 3]; 100]), few);
