@@ -13,6 +13,10 @@ pub enum GpuError {
     Readback(String),
     #[error("{0}")]
     Limit(String),
+    /// An error wgpu reported outside any error scope (out of memory, a failed validation),
+    /// surfaced at the next readback instead of wgpu's default panic.
+    #[error("GPU error: {0}")]
+    Uncaptured(String),
 }
 
 /// Optional capabilities the kernels use when present.
@@ -55,6 +59,23 @@ pub struct GpuContext {
     pub limits: wgpu::Limits,
     /// Pipelines compiled so far, shared by everyone holding this context.
     pub(crate) kernel_cache: Arc<std::sync::Mutex<std::collections::HashMap<String, Arc<super::kernel::Kernel>>>>,
+    /// The first uncaptured device error since the last readback (`take_uncaptured_error`).
+    uncaptured: Arc<std::sync::Mutex<Option<String>>>,
+}
+
+/// Keeps the device's uncaptured errors (the first of them, until taken) instead of letting wgpu
+/// panic, so that a failed allocation or a bad dispatch ends the command or training with an
+/// error message.
+fn catch_uncaptured_errors(device: &wgpu::Device) -> Arc<std::sync::Mutex<Option<String>>> {
+    let slot: Arc<std::sync::Mutex<Option<String>>> = Default::default();
+    let keep = slot.clone();
+    device.on_uncaptured_error(Arc::new(move |error: wgpu::Error| {
+        let mut first = keep.lock().unwrap_or_else(|e| e.into_inner());
+        if first.is_none() {
+            *first = Some(error.to_string());
+        }
+    }));
+    slot
 }
 
 fn type_rank(t: wgpu::DeviceType) -> u32 {
@@ -149,6 +170,7 @@ impl GpuContext {
             })
             .await
             .map_err(|e| GpuError::Device { adapter: describe(&info), message: e.to_string() })?;
+        let uncaptured = catch_uncaptured_errors(&device);
         let mut ctx = GpuContext {
             device,
             queue,
@@ -156,6 +178,7 @@ impl GpuContext {
             caps,
             limits,
             kernel_cache: Default::default(),
+            uncaptured,
         };
         ctx.confirm_fixed_subgroup_size();
         Ok(ctx)
@@ -174,7 +197,8 @@ impl GpuContext {
         }
         let caps = GpuCaps::new(features, &info);
         let limits = device.limits();
-        let mut ctx = GpuContext { device, queue, info, caps, limits, kernel_cache: Default::default() };
+        let uncaptured = catch_uncaptured_errors(&device);
+        let mut ctx = GpuContext { device, queue, info, caps, limits, kernel_cache: Default::default(), uncaptured };
         ctx.confirm_fixed_subgroup_size();
         Ok(ctx)
     }
@@ -208,6 +232,15 @@ impl GpuContext {
         describe(&self.info)
     }
 
+    /// The device error nothing captured since the last call, as an error (readbacks check it:
+    /// results computed after such an error cannot be trusted).
+    pub fn take_uncaptured_error(&self) -> Result<(), GpuError> {
+        match self.uncaptured.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            Some(message) => Err(GpuError::Uncaptured(message)),
+            None => Ok(()),
+        }
+    }
+
     /// Device memory held by this device's buffers and textures right now, in bytes (wgpu's
     /// allocation counters: what was allocated for them, not what the driver reserves besides).
     pub fn memory_in_use(&self) -> u64 {
@@ -219,5 +252,27 @@ impl GpuContext {
     /// some drivers, so buffer growth checks against it.
     pub fn max_binding_bytes(&self) -> u64 {
         self.limits.max_storage_buffer_binding_size.min(self.limits.max_buffer_size)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::kernel::{read_u32, storage_from};
+
+    #[test]
+    fn an_uncaptured_device_error_is_an_error_at_the_next_readback() {
+        if crate::gpu::test_context().is_none() {
+            return;
+        }
+        // A device of its own, so that the error reaches none of the other tests' readbacks.
+        let ctx = GpuContext::new(None).unwrap();
+        let small = storage_from(&ctx, "small", &[7u32; 4]);
+        let too_big = wgpu::BufferDescriptor { label: Some("too big"), size: ctx.limits.max_buffer_size + 4, usage: wgpu::BufferUsages::STORAGE, mapped_at_creation: false };
+        let _ = ctx.device.create_buffer(&too_big);
+        let err = read_u32(&ctx, &small, 4).unwrap_err();
+        assert!(matches!(err, GpuError::Uncaptured(_)) && err.to_string().starts_with("GPU error: "), "{err}");
+        // Reported once; the device goes on.
+        assert_eq!(read_u32(&ctx, &small, 4).unwrap(), vec![7; 4]);
     }
 }

@@ -340,9 +340,10 @@ impl PendingReadback {
     /// Waits for the submission that filled the buffers (not for work queued after it) and
     /// returns their bytes.
     pub fn wait(self, ctx: &GpuContext) -> Result<Vec<Vec<u8>>, super::GpuError> {
-        ctx.device
-            .poll(wgpu::PollType::Wait { submission_index: Some(self.submission), timeout: None })
-            .map_err(|e| super::GpuError::Readback(e.to_string()))?;
+        let polled = ctx.device.poll(wgpu::PollType::Wait { submission_index: Some(self.submission), timeout: None });
+        // The device's own message first: it names what failed (a later map error would not).
+        ctx.take_uncaptured_error()?;
+        polled.map_err(|e| super::GpuError::Readback(e.to_string()))?;
         for _ in &self.staging {
             self.results
                 .recv()
