@@ -499,17 +499,22 @@ impl Checkpoint {
         let mut head = [0u8; 24];
         let mut file = std::fs::File::open(path).map_err(|e| e.to_string())?;
         file.read_exact(&mut head).map_err(|_| "not a unilift checkpoint (too short)".to_string())?;
-        if &head[..8] != CHECKPOINT_MAGIC {
-            return Err("not a unilift checkpoint (bad magic)".into());
-        }
-        let word = |i: usize| u32::from_le_bytes([head[8 + 4 * i], head[9 + 4 * i], head[10 + 4 * i], head[11 + 4 * i]]);
-        let (step, count, extra_channels) = (word(0), word(2) as usize, word(3) as usize);
+        let (step, _, count, extra_channels) = Checkpoint::header_words(&head)?;
         let expected = Checkpoint::file_len(count, extra_channels);
         let len = file.metadata().map_err(|e| e.to_string())?.len();
         if len != expected as u64 {
             return Err(format!("checkpoint is {len} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)"));
         }
         Ok(CheckpointHeader { step, count, extra_channels })
+    }
+
+    /// (step, Adam step, Gaussians, extra channels) from a checkpoint's first 24 bytes.
+    fn header_words(bytes: &[u8]) -> Result<(u32, u32, usize, usize), String> {
+        if bytes.len() < 24 || &bytes[..8] != CHECKPOINT_MAGIC {
+            return Err("not a unilift checkpoint (bad magic)".into());
+        }
+        let word = |i: usize| u32::from_le_bytes([bytes[8 + 4 * i], bytes[9 + 4 * i], bytes[10 + 4 * i], bytes[11 + 4 * i]]);
+        Ok((word(0), word(1), word(2) as usize, word(3) as usize))
     }
 
     /// Bytes of a checkpoint of `count` Gaussians with `extra_channels` channels.
@@ -519,11 +524,7 @@ impl Checkpoint {
     }
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
-        if bytes.len() < 24 || &bytes[..8] != CHECKPOINT_MAGIC {
-            return Err("not a unilift checkpoint (bad magic)".into());
-        }
-        let word = |i: usize| u32::from_le_bytes([bytes[8 + 4 * i], bytes[9 + 4 * i], bytes[10 + 4 * i], bytes[11 + 4 * i]]);
-        let (step, adam_step, count, c) = (word(0), word(1), word(2) as usize, word(3) as usize);
+        let (step, adam_step, count, c) = Checkpoint::header_words(bytes)?;
         let expected = Checkpoint::file_len(count, c);
         if bytes.len() != expected {
             return Err(format!("checkpoint is {} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)", bytes.len()));
