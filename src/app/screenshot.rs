@@ -50,6 +50,9 @@ pub struct ScreenshotArgs {
     /// Select these object-level instance ids (highlighted) and show the Edit panel.
     #[arg(long, value_delimiter = ',')]
     pub select: Vec<u32>,
+    /// With `--select`: then "Drop strays" (the Edit panel's button).
+    #[arg(long, requires = "select")]
+    pub drop_strays: bool,
     /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
     pub adapter: Option<String>,
@@ -118,6 +121,9 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
         for (i, &id) in args.select.iter().enumerate() {
             let mode = if i == 0 { super::editor::ClickMode::Replace } else { super::editor::ClickMode::Add };
             h.app.edit_with_status(super::window::EditAction::SelectObject(id, mode));
+        }
+        if args.drop_strays {
+            h.app.edit_with_status(super::window::EditAction::DropStrays);
         }
         h.step();
     }
