@@ -35,7 +35,7 @@ enum Command {
     /// Recompute a run's codebooks by HDBSCAN on its per-Gaussian features (the clustering
     /// baseline's post-processing).
     Cluster(unilift::cli::train::ClusterArgs),
-    /// The main job on a built-in scene: generate a synthetic room, train it, render test views.
+    /// The main job on a built-in scene: generate a synthetic room, train it segmented, render and score its test views.
     Demo(unilift::cli::demo::DemoArgs),
     /// Open the viewer on a scene folder (trains it live), a run folder or a model file (PLY, SPZ, .splat, SOG).
     #[cfg(feature = "gui")]

@@ -308,15 +308,9 @@ impl Editor {
         let cloud = self.history.current();
         let pivot = ops::centroid(cloud, &self.selection).ok().flatten();
         let b = pivot.map(|pivot| {
-            let range = |axis: usize| {
-                let mut v: Vec<f32> = self.selection.indices().iter().map(|&g| cloud.means[g][axis]).collect();
-                let cut = v.len() / 100;
-                let hi_at = v.len() - 1 - cut;
-                let hi = *v.select_nth_unstable_by(hi_at, f32::total_cmp).1;
-                let lo = *v.select_nth_unstable_by(cut, f32::total_cmp).1;
-                (lo, hi)
-            };
-            let [x, y, z] = [range(0), range(1), range(2)];
+            let n = self.selection.len();
+            let cut = n / 100;
+            let [x, y, z] = self.selection.axis_ranks(&cloud.means, cut, n - 1 - cut);
             (pivot, Vec3::new(x.0, y.0, z.0), Vec3::new(x.1, y.1, z.1))
         });
         self.box_cache = Some((key, b));

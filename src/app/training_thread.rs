@@ -384,7 +384,7 @@ fn view_model(path: &Path, name: String) -> anyhow::Result<(Job, Loaded)> {
 fn resumable_run(run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>> {
     let Some(source) = RunSource::of_run(run)? else { return Ok(None) };
     let checkpoint = run.join(CHECKPOINT_FILE);
-    let model = run.join("point_cloud.ply");
+    let model = crate::model::model_path(run);
     let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
     let header = crate::train::Checkpoint::read_header(&checkpoint).map_err(|e| anyhow::anyhow!("{}: {e}", checkpoint.display()))?;
     match (modified(&model), modified(&checkpoint)) {
@@ -396,10 +396,9 @@ fn resumable_run(run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>
         return Ok(None);
     }
     let config = crate::cli::train::read_config(&run.join("config.json"))?;
-    let scene = scene::load_scene(&source.scene, &source.options)?;
-    let (train, test) = (load_images(&scene.train)?, load_images(&scene.test)?);
+    let (train, test, warnings) = source_views(&source)?;
     let segmentation = model_segmentation(run, &cloud).map(Arc::new);
-    let loaded = Loaded { name: name.to_string(), train, test, iterations: config.iterations, warnings: scene.warnings };
+    let loaded = Loaded { name: name.to_string(), train, test, iterations: config.iterations, warnings };
     Ok(Some((Job::Resumable { cloud, segmentation, run: run.to_path_buf(), name: name.to_string(), config, step: header.step }, loaded)))
 }
 
@@ -434,13 +433,19 @@ fn run_scene_views(model: &Path) -> (Vec<ImageView>, Vec<ImageView>, Vec<String>
             return Ok((Vec::new(), Vec::new()));
         }
         let Some(source) = RunSource::of_run(model)? else { return Ok((Vec::new(), Vec::new())) };
-        let scene = scene::load_scene(&source.scene, &source.options)?;
-        Ok((load_images(&scene.train)?, load_images(&scene.test)?))
+        let (train, test, _) = source_views(&source)?;
+        Ok((train, test))
     };
     match attempt() {
         Ok((train, test)) => (train, test, Vec::new()),
         Err(e) => (Vec::new(), Vec::new(), vec![format!("no cameras for this run: {e:#}")]),
     }
+}
+
+/// The training and test views of the scene a run was trained on, and the scene's warnings.
+fn source_views(source: &RunSource) -> anyhow::Result<(Vec<ImageView>, Vec<ImageView>, Vec<String>)> {
+    let scene = scene::load_scene(&source.scene, &source.options)?;
+    Ok((load_images(&scene.train)?, load_images(&scene.test)?, scene.warnings))
 }
 
 impl Worker {

@@ -97,7 +97,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         render(Mode::Ids, false, ids.clone())?;
         let coloured = renders.join("ids-coloured");
         render(Mode::Ids, true, coloured.clone())?;
-        let opts = crate::eval::EvalOptions { gt_dir: "gt_instance".into(), rgb_dir: Some(renders.clone()) };
+        let opts = crate::eval::EvalOptions { rgb_dir: Some(renders.clone()), ..Default::default() };
         let report = crate::eval::evaluate(&ids, &scene, &opts)?;
         let (r, p) = (&report.replica, &report.panoptic);
         let psnr = report.image.map(|m| format!(" (PSNR {:.2} dB)", m.psnr)).unwrap_or_default();

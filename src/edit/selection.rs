@@ -216,14 +216,7 @@ impl Selection {
         if n < STRAY_MIN_SELECTION {
             return self.clone();
         }
-        let points: Vec<[f32; 3]> = self.indices.iter().map(|&i| means[i]).collect();
-        let bulk = |axis: usize| {
-            let mut v: Vec<f32> = points.iter().map(|p| p[axis]).collect();
-            let lo = *v.select_nth_unstable_by(n * 5 / 100, f32::total_cmp).1;
-            let hi = *v.select_nth_unstable_by(n * 95 / 100, f32::total_cmp).1;
-            (lo, hi)
-        };
-        let spans = [bulk(0), bulk(1), bulk(2)];
+        let spans = self.axis_ranks(means, n * 5 / 100, n * 95 / 100);
         let side = spans.iter().map(|(lo, hi)| hi - lo).fold(0.0f32, f32::max);
         if !(side.is_finite() && side > 0.0) {
             return self.clone();
@@ -233,8 +226,8 @@ impl Selection {
         let cell = (side / STRAY_CELLS_PER_SIDE).max(2.0 * side / (n as f32).sqrt());
         let key = |p: &[f32; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - spans[a].0) / cell).floor() as i64) };
         let mut cells: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
-        for (k, p) in points.iter().enumerate() {
-            cells.entry(key(p)).or_default().push(k);
+        for (k, &i) in self.indices.iter().enumerate() {
+            cells.entry(key(&means[i])).or_default().push(k);
         }
         let min_cluster = ((STRAY_CLUSTER_SHARE * n as f64).ceil() as usize).max(1);
         let mut visited: HashSet<[i64; 3]> = HashSet::with_capacity(cells.len());
@@ -258,6 +251,17 @@ impl Selection {
             }
         }
         Selection::from_indices(kept)
+    }
+
+    /// Per axis, the selected centres' values at ranks `lo` and `hi` (0-based, ascending; both
+    /// below `len()`): a box that a few outlying Gaussians do not stretch.
+    pub fn axis_ranks(&self, means: &[[f32; 3]], lo: usize, hi: usize) -> [(f32, f32); 3] {
+        std::array::from_fn(|axis| {
+            let mut v: Vec<f32> = self.indices.iter().map(|&i| means[i][axis]).collect();
+            let high = *v.select_nth_unstable_by(hi, f32::total_cmp).1;
+            let low = *v.select_nth_unstable_by(lo, f32::total_cmp).1;
+            (low, high)
+        })
     }
 
     /// [`Selection::without_strays`] object by object: the selected Gaussians grouped by their
