@@ -7,6 +7,11 @@
 //         [x0, y0, x1, y1) the splat is binned into; not written when culled).
 // The rect is 3DGS's 3σ square intersected with the bounding box of the ellipse where α ≥ 1/255:
 // tiles outside it receive nothing in either case, so the output is the same with fewer pairs.
+// Variants for the viewer's moving frames, which blend in the depth order of the last frame that
+// sorted (RenderSettings::reuse_sorted_frame): KEEP_COLOURS also writes every Gaussian's
+// view-dependent colour, culled or not, to kept_colours[N] (binding 12); REUSE_COLOURS reads it
+// there instead of evaluating the SH (about two thirds of the kernel's loads), so those frames'
+// colours lag the camera like their order does.
 // Layout: one thread per Gaussian, 256 per workgroup, 2-D folded dispatch.
 
 @group(0) @binding(0) var<storage, read> u: RenderUniforms;
@@ -15,6 +20,19 @@
 @group(0) @binding(9) var<storage, read_write> depth_vals: array<u32>;
 @group(0) @binding(10) var<storage, read_write> tiles_touched: array<u32>;
 @group(0) @binding(11) var<storage, read_write> rects: array<vec4<u32>>;
+//#if KEEP_COLOURS
+@group(0) @binding(12) var<storage, read_write> kept_colours: array<vec4<f32>>;
+//#endif
+//#if REUSE_COLOURS
+@group(0) @binding(12) var<storage, read> kept_colours: array<vec4<f32>>;
+//#endif
+
+// The colour of Gaussian i (mean p) seen from the camera centre, clamped at 0 as in 3DGS.
+fn view_colour(i: u32, p: vec3<f32>) -> vec3<f32> {
+    let dir = normalize(p - u.center.xyz);
+    let y = sh_basis(dir, u.counts.y);
+    return max(sh_colour(y, gaussian_sh_dc(i), gaussian_sh_rest(i, u.counts.y)) + 0.5, vec3<f32>(0.0));
+}
 
 // A culled Gaussian touches no tile, so only its radius (0: project_backward skips it), sort key
 // and tile count are read again; its rect and the rest of its splat are left as they were.
@@ -33,6 +51,11 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         return;
     }
     let p = gaussian_mean(i);
+//#if KEEP_COLOURS
+    // Before any culling: a Gaussian culled here may be seen in a frame that reuses the colours.
+    let kept = view_colour(i, p);
+    kept_colours[i] = vec4<f32>(kept, 0.0);
+//#endif
     let R = view_rotation(u);
     let t = R * p + vec3<f32>(u.view0.w, u.view1.w, u.view2.w);
     if !(t.z > NEAR) {
@@ -86,10 +109,15 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     }
     let touched = (rect.z - rect.x) * (rect.w - rect.y);
 
-    // View-dependent colour.
-    let dir = normalize(p - u.center.xyz);
-    let y = sh_basis(dir, u.counts.y);
-    let rgb = max(sh_colour(y, gaussian_sh_dc(i), gaussian_sh_rest(i, u.counts.y)) + 0.5, vec3<f32>(0.0));
+//#if KEEP_COLOURS
+    let rgb = kept;
+//#else
+//#if REUSE_COLOURS
+    let rgb = kept_colours[i].xyz;
+//#else
+    let rgb = view_colour(i, p);
+//#endif
+//#endif
 
     splats[i] = Splat2D(vec4<f32>(xy, t.z, radius), vec4<f32>(conic, opacity), vec4<f32>(rgb, -0.5 * tau));
     // Positive floats order like their bits: the sort key is the bits above NEAR's, less the 8

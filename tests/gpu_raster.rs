@@ -337,7 +337,7 @@ fn colour_frames_and_one_tile_reblend_match_the_full_forward() {
 }
 
 /// Frames that may reuse the last sorted depth order (the viewer's moving frames) blend in that
-/// order for at most `reuse_depth_order` frames in a row, then sort again; a model of another
+/// order for at most `reuse_sorted_frame` frames in a row, then sort again; a model of another
 /// Gaussian count always sorts; a frame that reuses nothing equals the exact frame.
 #[test]
 fn frames_reuse_the_kept_depth_order_only_as_allowed() {
@@ -347,7 +347,7 @@ fn frames_reuse_the_kept_depth_order_only_as_allowed() {
     // The same box seen from the other side: the kept order is about reversed there.
     let behind = common::scenes::look_at_camera(glam::Vec3::new(-0.3, 4.0, 1.2), glam::Vec3::ZERO, 77, 61, 60.0);
     let exact = common::gpu::settings(3, scene.background, false);
-    let moving = unilift::render::RenderSettings { reuse_depth_order: 2, ..exact };
+    let moving = unilift::render::RenderSettings { reuse_sorted_frame: 2, ..exact };
     let model = GpuGaussians::upload(ctx, &scene.cloud).expect("upload");
     let mut r = Rasterizer::new(ctx, 0);
     let mut frame = |model: &GpuGaussians, cam: &unilift::scene::Camera, settings| {
@@ -368,4 +368,51 @@ fn frames_reuse_the_kept_depth_order_only_as_allowed() {
     let exact_fewer = common::gpu::render(ctx, &fewer, &scene.camera, &exact).rgb;
     assert_eq!(frame(&fewer_model, &scene.camera, &moving), exact_fewer, "a model of another count sorts");
     assert_eq!(frame(&model, &behind, &exact), exact_behind, "reuse 0 always sorts");
+}
+
+/// Frames that reuse the kept depth order also reuse that frame's view-dependent colours: one
+/// round Gaussian whose red channel depends on the view direction, seen from two opposite
+/// cameras at the same distance (the same footprint in both images), shows the first camera's
+/// colour in the second camera's reused frame. `forget_sorted_frame` and another SH degree make
+/// the frame exact again.
+#[test]
+fn frames_that_reuse_the_order_reuse_its_colours() {
+    use unilift::model::gaussians::GaussianCloud;
+    use unilift::render::{GpuGaussians, Rasterizer, RenderSettings};
+    let Some(ctx) = common::gpu::context() else { return };
+    // Degree 1, coefficient-major rgb: coefficient 3 (the x band) drives red only.
+    let mut sh = vec![0.0f32; 4 * 3];
+    sh[3 * 3] = 0.8;
+    let cloud = GaussianCloud {
+        means: vec![[0.0; 3]],
+        log_scales: vec![[0.3f32.ln(); 3]],
+        rotations: vec![[1.0, 0.0, 0.0, 0.0]],
+        opacity_logits: vec![2.0],
+        sh_degree: 1,
+        sh,
+        ..Default::default()
+    };
+    let front = common::scenes::look_at_camera(glam::Vec3::new(4.0, 0.0, 0.0), glam::Vec3::ZERO, 48, 40, 50.0);
+    let back = common::scenes::look_at_camera(glam::Vec3::new(-4.0, 0.0, 0.0), glam::Vec3::ZERO, 48, 40, 50.0);
+    let exact = RenderSettings { sh_degree: 1, ..Default::default() };
+    let moving = RenderSettings { reuse_sorted_frame: 2, ..exact };
+    let model = GpuGaussians::upload(ctx, &cloud).expect("upload");
+    let mut r = Rasterizer::new(ctx, 0);
+    let frame = |r: &mut Rasterizer, cam: &unilift::scene::Camera, settings: &RenderSettings| {
+        r.forward(&model, cam, settings).expect("forward");
+        r.read_frame().expect("readback").rgb
+    };
+    let exact_front = frame(&mut r, &front, &exact);
+    let exact_back = frame(&mut r, &back, &exact);
+    let centre = (20 * 48 + 24) * 3;
+    assert!(exact_front[centre] - exact_back[centre] > 0.3, "the test needs a view-dependent red: {} vs {}", exact_front[centre], exact_back[centre]);
+    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-5);
+
+    assert!(close(&frame(&mut r, &front, &moving), &exact_front), "a frame that keeps its colours is exact");
+    assert!(close(&frame(&mut r, &back, &moving), &exact_front), "the next frame shows the kept (front) colours");
+    r.forget_sorted_frame();
+    assert!(close(&frame(&mut r, &back, &moving), &exact_back), "after forget_sorted_frame the frame is exact");
+    let degree_0 = RenderSettings { sh_degree: 0, ..moving };
+    let flat = frame(&mut r, &front, &degree_0);
+    assert!((flat[centre] - exact_front[centre]).abs() > 0.1, "colours kept at SH degree 1 must not serve a degree-0 frame");
 }

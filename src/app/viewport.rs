@@ -289,6 +289,9 @@ impl Worker {
         let mut selection = SelectionTint::default();
         // The model's display buffers hold a tinted overlay (no display-pass tint on top).
         let mut overlay_tinted = false;
+        // The model's values changed since the last frame: moving frames must not reuse the
+        // colours kept from before (`RenderSettings::reuse_sorted_frame`).
+        let mut values_changed = false;
         // The mode of the frame in the texture (a selection change presents it again).
         let mut presented: Option<Mode> = None;
         // Size of the frame in the rasterizer's outputs (what a pick reads).
@@ -343,6 +346,7 @@ impl Worker {
                         model = Some((generation, m));
                         params = Some(p);
                         overlay_tinted = false;
+                        values_changed = true;
                     }
                     Err(e) => self.fail(e),
                 }
@@ -357,6 +361,7 @@ impl Worker {
                     self.gpu.queue.write_buffer(m.buffer(ParamGroup::ShDc), 0, bytemuck::cast_slice(dc));
                     self.gpu.queue.write_buffer(m.buffer(ParamGroup::Opacity), 0, bytemuck::cast_slice(opacity));
                     overlay_tinted = overlay.as_deref().is_some_and(|o| o.tinted && o.sh_dc.len() == m.count * 3);
+                    values_changed = true;
                 }
                 *model_gen = generation;
             }
@@ -402,6 +407,9 @@ impl Worker {
                 rendered_size = None;
             }
             let Some(r) = rasterizer.as_mut() else { continue };
+            if std::mem::take(&mut values_changed) {
+                r.forget_sorted_frame();
+            }
             let started = Instant::now();
             let mut note = None;
             let tint = if overlay_tinted { None } else { selection.bits_for(m.count) };

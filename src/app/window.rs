@@ -61,9 +61,10 @@ impl Default for AppOptions {
 /// `TrainConfig::codebook_pixels` of scenes the viewer trains.
 pub const APP_CODEBOOK_PIXELS: usize = 16384;
 
-/// While the camera moves, one frame in this many sorts the Gaussians by depth; the others blend
-/// in the last sorted order (`RenderSettings::reuse_depth_order`), which lags the camera by at
-/// most this many frames less one. The frame after the motion stops sorts.
+/// While the camera moves, one frame in this many sorts the Gaussians by depth and evaluates their
+/// view-dependent colours; the others blend in the last sorted order with those colours
+/// (`RenderSettings::reuse_sorted_frame`), which lag the camera by at most this many frames less
+/// one. The frame after the motion stops is exact.
 const MOVING_FRAMES_PER_DEPTH_SORT: u32 = 3;
 
 /// How long after the last camera motion counts as moving (interactive frames).
@@ -978,7 +979,7 @@ impl ViewerApp {
             ui.centered_and_justified(|ui| ui.label(text));
             return;
         };
-        let settings = RenderSettings { background: snapshot.background, sh_degree: snapshot.sh_degree, feature_geometry: false, blend_extra: mode.needs_features(), reuse_depth_order: 0 };
+        let settings = RenderSettings { background: snapshot.background, sh_degree: snapshot.sh_degree, feature_geometry: false, blend_extra: mode.needs_features(), reuse_sorted_frame: 0 };
         let avail = ui.available_rect_before_wrap();
         let response = ui.allocate_rect(avail, egui::Sense::click_and_drag());
         let now = ui.input(|i| i.time);
@@ -1037,7 +1038,7 @@ impl ViewerApp {
         };
         let features = session.feature_view();
         let mask = if mode == Mode::Uncertainty { session.mask_path() } else { None };
-        let settings = RenderSettings { reuse_depth_order: if moving { MOVING_FRAMES_PER_DEPTH_SORT - 1 } else { 0 }, ..settings };
+        let settings = RenderSettings { reuse_sorted_frame: if moving { MOVING_FRAMES_PER_DEPTH_SORT - 1 } else { 0 }, ..settings };
         session.viewport.request(RenderRequest { camera, mode, settings, features, mask });
 
         let info = session.viewport.info();

@@ -159,7 +159,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
         sh_degree: cloud.sh_degree,
         feature_geometry: false,
         blend_extra: args.mode.needs_features(),
-        reuse_depth_order: 0,
+        reuse_sorted_frame: 0,
     };
     let features = match args.mode {
         m if m.needs_features() => Some(FeatureLevel::load(&ctx, &args.model, &cloud, args.level.level(), args.min_usage)?),

@@ -62,17 +62,19 @@ pub struct RenderSettings {
     /// only, about half the blending work; the extra image is then stale). The viewer turns it
     /// off for colour frames and re-blends one tile when it needs a pixel's features.
     pub blend_extra: bool,
-    /// Up to this many frames in a row may blend in the depth order of the last sorted frame
-    /// instead of sorting again (0: every frame sorts, the exact order). The order must be of
-    /// the same Gaussian count, else the frame sorts. The viewer allows a few while the camera
-    /// moves: the depth sort is then left out of most moving frames, their blending order lags
-    /// the camera by a frame or two, and the frame after the motion sorts again.
-    pub reuse_depth_order: u32,
+    /// Up to this many frames in a row may blend in the depth order of the last sorted frame,
+    /// with that frame's view-dependent colours, instead of sorting and evaluating the SH again
+    /// (0: every frame is exact). The kept frame must be of the same Gaussian count and SH
+    /// degree, else the frame sorts; `Rasterizer::forget_sorted_frame` drops it when the model's
+    /// values change. The viewer allows a few while the camera moves: the depth sort and most of
+    /// the projection's loads are then left out of most moving frames, their order and colours
+    /// lag the camera by a frame or two, and the frame after the motion is exact again.
+    pub reuse_sorted_frame: u32,
 }
 
 impl Default for RenderSettings {
     fn default() -> Self {
-        RenderSettings { background: [0.0; 3], sh_degree: 3, feature_geometry: false, blend_extra: true, reuse_depth_order: 0 }
+        RenderSettings { background: [0.0; 3], sh_degree: 3, feature_geometry: false, blend_extra: true, reuse_sorted_frame: 0 }
     }
 }
 
@@ -250,7 +252,7 @@ impl Kernels {
         use Binding::{Read as R, ReadWrite as W, Uniform as U};
         // The camera block (`RenderUniforms`) is read as storage: see shaders/common.wgsl.
         let cam = R;
-        let project_src = with_gaussian_params(include_str!("../../shaders/project.wgsl"));
+        let project_src = preprocess(&with_gaussian_params(include_str!("../../shaders/project.wgsl")), &[], &[]);
         let tiles_src = with_common(include_str!("../../shaders/tiles.wgsl"));
         // Kernel names carry every template value (the cache is keyed by name).
         let sg = ctx.caps.fixed_subgroup_size;
@@ -321,12 +323,17 @@ pub struct Rasterizer {
     splats: Scratch,
     depth_keys: Scratch,
     depth_vals: Scratch,
-    /// The last sorted depth order, kept for frames that reuse it
-    /// (`RenderSettings::reuse_depth_order`), and for how many Gaussians it is.
+    /// The last sorted depth order and that frame's view-dependent colours, kept for frames that
+    /// reuse them (`RenderSettings::reuse_sorted_frame`), and the (Gaussian count, SH degree)
+    /// they are for.
     depth_order: Scratch,
-    depth_order_of: Option<u64>,
+    kept_colours: Scratch,
+    depth_order_of: Option<(u64, u32)>,
     /// Frames blended in `depth_order` since it was sorted.
     depth_order_age: u32,
+    /// The projection variants that keep and reuse colours (`project.wgsl`'s KEEP_COLOURS,
+    /// REUSE_COLOURS), built on first use: training never needs them.
+    colour_projections: Option<[Arc<Kernel>; 2]>,
     tiles_touched: Scratch,
     rects: Scratch,
     counts: Scratch,
@@ -366,8 +373,10 @@ impl Rasterizer {
             depth_keys: Scratch::new(ctx, "depth keys"),
             depth_vals: Scratch::new(ctx, "depth values"),
             depth_order: Scratch::new(ctx, "kept depth order"),
+            kept_colours: Scratch::new(ctx, "kept colours"),
             depth_order_of: None,
             depth_order_age: 0,
+            colour_projections: None,
             tiles_touched: Scratch::new(ctx, "tiles touched"),
             rects: Scratch::new(ctx, "tile rects"),
             counts: Scratch::new(ctx, "tile counts"),
@@ -390,6 +399,28 @@ impl Rasterizer {
 
     pub fn extra_channels(&self) -> usize {
         self.extra_channels
+    }
+
+    /// Drops the kept sorted frame (`RenderSettings::reuse_sorted_frame`): call when the model's
+    /// values change under the same Gaussian count, so no frame blends stale colours.
+    pub fn forget_sorted_frame(&mut self) {
+        self.depth_order_of = None;
+    }
+
+    /// The projection that keeps (`false`) or reuses (`true`) the view-dependent colours.
+    fn colour_projection(&mut self, reuse: bool) -> Arc<Kernel> {
+        let ctx = &self.ctx;
+        let kernels = self.colour_projections.get_or_insert_with(|| {
+            use Binding::{Read as R, ReadWrite as W};
+            let src = with_gaussian_params(include_str!("../../shaders/project.wgsl"));
+            let outputs = [R, R, R, R, R, R, R, W, W, W, W, W];
+            let variant = |flag: &str, colours: Binding| {
+                let bindings: Vec<Binding> = outputs.iter().copied().chain([colours]).collect();
+                Kernel::get(ctx, &format!("project_{flag}"), &preprocess(&src, &[flag], &[]), "project", &bindings)
+            };
+            [variant("KEEP_COLOURS", W), variant("REUSE_COLOURS", R)]
+        });
+        kernels[reuse as usize].clone()
     }
 
     pub fn last_frame(&self) -> FrameStats {
@@ -438,39 +469,44 @@ impl Rasterizer {
         let mut bin = BinParams { num_gaussians: n as u32, num_intersections: 0, tiles_x, tiles_y };
         ctx.queue.write_buffer(&self.bin_params, 0, bytemuck::bytes_of(&bin));
 
+        let kept_for = (n, settings.sh_degree.min(3));
+        let reuse = self.depth_order_of == Some(kept_for) && self.depth_order_age < settings.reuse_sorted_frame;
+        // A frame that sorts while reuse is allowed keeps its order and colours for the next.
+        let keep = !reuse && settings.reuse_sorted_frame > 0 && n > 0;
+        if keep {
+            self.kept_colours.ensure(&ctx, n * 16)?;
+        }
+        let project = if reuse || keep { self.colour_projection(reuse) } else { self.kernels.project.clone() };
+        let mut project_buffers: Vec<wgpu::Buffer> = [
+            std::slice::from_ref(&self.uniforms),
+            model.projection_inputs(),
+            &[
+                self.splats.buffer.clone(),
+                self.depth_keys.buffer.clone(),
+                self.depth_vals.buffer.clone(),
+                self.tiles_touched.buffer.clone(),
+                self.rects.buffer.clone(),
+            ],
+        ]
+        .concat();
+        if reuse || keep {
+            project_buffers.push(self.kept_colours.buffer.clone());
+        }
+
         let mut timer = StageTimer::from_env();
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         timer.mark(&ctx, &mut encoder, "start");
-        self.kernels.project.dispatch_1d(
-            &ctx,
-            &mut encoder,
-            &[
-                std::slice::from_ref(&self.uniforms),
-                model.projection_inputs(),
-                &[
-                    self.splats.buffer.clone(),
-                    self.depth_keys.buffer.clone(),
-                    self.depth_vals.buffer.clone(),
-                    self.tiles_touched.buffer.clone(),
-                    self.rects.buffer.clone(),
-                ],
-            ]
-            .concat()
-            .iter()
-            .collect::<Vec<_>>(),
-            n as u32,
-        );
+        project.dispatch_1d(&ctx, &mut encoder, &project_buffers.iter().collect::<Vec<_>>(), n as u32);
         timer.mark(&ctx, &mut encoder, "project");
-        let reuse_order = self.depth_order_of == Some(n) && self.depth_order_age < settings.reuse_depth_order;
-        let order = if reuse_order {
+        let order = if reuse {
             self.depth_order_age += 1;
             self.depth_order.buffer.clone()
         } else {
             self.depth_sort.sort(&ctx, &mut encoder, &self.depth_keys.buffer, &self.depth_vals.buffer, n as u32, DEPTH_KEY_BITS)?;
-            if settings.reuse_depth_order > 0 && n > 0 {
+            if keep {
                 self.depth_order.ensure(&ctx, n * 4)?;
                 encoder.copy_buffer_to_buffer(&self.depth_vals.buffer, 0, &self.depth_order.buffer, 0, n * 4);
-                self.depth_order_of = Some(n);
+                self.depth_order_of = Some(kept_for);
                 self.depth_order_age = 0;
             } else {
                 self.depth_order_of = None;

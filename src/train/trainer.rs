@@ -196,7 +196,7 @@ impl Trainer {
             sh_degree: self.config.active_sh_degree(self.step),
             feature_geometry: self.config.feature_geometry,
             blend_extra: true,
-            reuse_depth_order: 0,
+            reuse_sorted_frame: 0,
         }
     }
 

@@ -43,7 +43,7 @@ pub fn loop_variants(ctx: &GpuContext) -> Vec<GpuContext> {
 }
 
 pub fn settings(sh_degree: u32, background: [f64; 3], feature_geometry: bool) -> RenderSettings {
-    RenderSettings { background: background.map(|v| v as f32), sh_degree, feature_geometry, blend_extra: true, reuse_depth_order: 0 }
+    RenderSettings { background: background.map(|v| v as f32), sh_degree, feature_geometry, blend_extra: true, reuse_sorted_frame: 0 }
 }
 
 pub fn render(ctx: &GpuContext, cloud: &GaussianCloud, cam: &Camera, settings: &RenderSettings) -> FrameImages {
