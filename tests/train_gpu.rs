@@ -19,7 +19,7 @@ fn three_hundred_iterations_reach_25_db_on_held_out_views() {
         .map(|(i, cam)| ImageView {
             stem: format!("{i:02}"),
             camera: cam.clone(),
-            image: RgbImage { width: cam.width, height: cam.height, data: scene.image_f32(i) },
+            image: std::sync::Arc::new(RgbImage { width: cam.width, height: cam.height, data: scene.image_f32(i) }),
             masks: Vec::new(),
         })
         .collect();
@@ -68,7 +68,7 @@ fn a_non_finite_step_is_skipped_and_changes_nothing() {
     let mut poisoned = scene.image_f32(0);
     // One NaN pixel makes the loss and every gradient it reaches NaN.
     poisoned[7] = f32::NAN;
-    let view = |data: Vec<f32>| ImageView { stem: "00".into(), camera: cam.clone(), image: RgbImage { width: cam.width, height: cam.height, data }, masks: Vec::new() };
+    let view = |data: Vec<f32>| ImageView { stem: "00".into(), camera: cam.clone(), image: std::sync::Arc::new(RgbImage { width: cam.width, height: cam.height, data }), masks: Vec::new() };
     let mut points = PointCloud::default();
     for m in &scene.cloud.means {
         points.positions.push(glam::Vec3::from_array(*m));

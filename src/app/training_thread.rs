@@ -12,12 +12,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 
-use crate::cli::train::{load_checkpoint, load_images, restore_run, save_checkpoint, scene_training, RunSource, SceneTraining, CHECKPOINT_FILE};
+use crate::cli::train::{load_checkpoint, load_scene_views, restore_run, save_checkpoint, scene_training_with, RunSource, SceneTraining, SceneViews, CHECKPOINT_FILE};
 use crate::gpu::GpuContext;
 use crate::model::{ply, GaussianCloud};
 use crate::edit::selection::FEATURE_DIM;
 use crate::render::{FlatParams, ParamGroup};
-use crate::scene::{self, LoadOptions, MaskLevel};
+use crate::scene::{LoadOptions, MaskLevel};
 use crate::train::{ImageView, TrainConfig, Trainer, ViewMetrics};
 
 /// How often the model is copied to the viewer while training runs.
@@ -284,8 +284,9 @@ enum Job {
     /// A saved run whose model file matches its checkpoint, shown from its files. Its trainer
     /// (pipelines, GPU buffers, the checkpoint's Adam moments) is built only when a command
     /// needs it (`Worker::ensure_trainer`), so a run opened to look at, select and export opens
-    /// as fast as its PLY and holds no training state.
-    Resumable { cloud: GaussianCloud, segmentation: Option<Arc<SegmentationSnapshot>>, run: PathBuf, name: String, config: TrainConfig, step: u32 },
+    /// as fast as its PLY and holds no training state. `views`: its scene as read for display,
+    /// which the trainer then takes over.
+    Resumable { cloud: GaussianCloud, segmentation: Option<Arc<SegmentationSnapshot>>, run: PathBuf, name: String, config: TrainConfig, step: u32, views: Box<Option<SceneViews>> },
     View { cloud: GaussianCloud, segmentation: Option<Arc<SegmentationSnapshot>> },
 }
 
@@ -307,10 +308,10 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
     out.send(Message::State(RunState::Loading));
     let name = source.path().file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| source.path().display().to_string());
     let (job, loaded) = match source {
-        Source::Scene { path, options, config } => training_job(gpu, RunSource { scene: path.clone(), options: options.clone() }, (**config).clone(), name)?,
+        Source::Scene { path, options, config } => training_job(gpu, RunSource { scene: path.clone(), options: options.clone() }, (**config).clone(), name, None)?,
         Source::Model { path } if path.join(CHECKPOINT_FILE).is_file() => match resumable_run(path, &name).and_then(|lazy| match lazy {
             Some(job) => Ok(Some(job)),
-            None => resume_run(gpu, path, &name, None),
+            None => resume_run(gpu, path, &name, None, None),
         }) {
             Ok(Some(resumed)) => resumed,
             // Not resumable (no scene recorded, or it moved): shown as a model, saying why.
@@ -396,31 +397,38 @@ fn resumable_run(run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>
         return Ok(None);
     }
     let config = crate::cli::train::read_config(&run.join("config.json"))?;
-    let (train, test, warnings) = source_views(&source)?;
+    let views = load_scene_views(&source.scene, &source.options)?;
     let segmentation = model_segmentation(run, &cloud).map(Arc::new);
-    let loaded = Loaded { name: name.to_string(), train, test, iterations: config.iterations, warnings };
-    Ok(Some((Job::Resumable { cloud, segmentation, run: run.to_path_buf(), name: name.to_string(), config, step: header.step }, loaded)))
+    let loaded = Loaded { name: name.to_string(), train: views.train.clone(), test: views.test.clone(), iterations: config.iterations, warnings: views.scene.warnings.clone() };
+    let job = Job::Resumable { cloud, segmentation, run: run.to_path_buf(), name: name.to_string(), config, step: header.step, views: Box::new(Some(views)) };
+    Ok(Some((job, loaded)))
 }
 
 /// A saved run with its scene at hand, as a training session at its checkpoint (what
 /// `unilift train SCENE --resume RUN` continues from), with the run's own configuration or
-/// `config`; `None` when the run names no scene.
-fn resume_run(gpu: &GpuContext, run: &Path, name: &str, config: Option<TrainConfig>) -> anyhow::Result<Option<(Job, Loaded)>> {
+/// `config`, on its scene as already read (`views`) or read now; `None` when the run names no
+/// scene.
+fn resume_run(gpu: &GpuContext, run: &Path, name: &str, config: Option<TrainConfig>, views: Option<SceneViews>) -> anyhow::Result<Option<(Job, Loaded)>> {
     let Some(source) = RunSource::of_run(run)? else { return Ok(None) };
     let config = match config {
         Some(c) => c,
         None => crate::cli::train::read_config(&run.join("config.json"))?,
     };
-    let (mut job, loaded) = training_job(gpu, source, config, name.to_string())?;
+    let (mut job, loaded) = training_job(gpu, source, config, name.to_string(), views)?;
     if let Job::Train { trainer, .. } = &mut job {
         restore_run(trainer, run, &load_checkpoint(run)?)?;
     }
     Ok(Some((job, loaded)))
 }
 
-/// A training session on `source`'s scene from its initial cloud (`cli::train::scene_training`).
-fn training_job(gpu: &GpuContext, source: RunSource, config: TrainConfig, name: String) -> anyhow::Result<(Job, Loaded)> {
-    let SceneTraining { scene, config, train, test, trainer, .. } = scene_training(gpu, &source.scene, &source.options, config)?;
+/// A training session on `source`'s scene (as already read, or read now) from its initial cloud
+/// (`cli::train::scene_training`).
+fn training_job(gpu: &GpuContext, source: RunSource, config: TrainConfig, name: String, views: Option<SceneViews>) -> anyhow::Result<(Job, Loaded)> {
+    let views = match views {
+        Some(v) => v,
+        None => load_scene_views(&source.scene, &source.options)?,
+    };
+    let SceneTraining { scene, config, train, test, trainer, .. } = scene_training_with(gpu, &source.scene, views, config)?;
     let loaded = Loaded { name, train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings };
     Ok((Job::Train { trainer: Box::new(trainer), test, config, source }, loaded))
 }
@@ -433,19 +441,13 @@ fn run_scene_views(model: &Path) -> (Vec<ImageView>, Vec<ImageView>, Vec<String>
             return Ok((Vec::new(), Vec::new()));
         }
         let Some(source) = RunSource::of_run(model)? else { return Ok((Vec::new(), Vec::new())) };
-        let (train, test, _) = source_views(&source)?;
-        Ok((train, test))
+        let views = load_scene_views(&source.scene, &source.options)?;
+        Ok((views.train, views.test))
     };
     match attempt() {
         Ok((train, test)) => (train, test, Vec::new()),
         Err(e) => (Vec::new(), Vec::new(), vec![format!("no cameras for this run: {e:#}")]),
     }
-}
-
-/// The training and test views of the scene a run was trained on, and the scene's warnings.
-fn source_views(source: &RunSource) -> anyhow::Result<(Vec<ImageView>, Vec<ImageView>, Vec<String>)> {
-    let scene = scene::load_scene(&source.scene, &source.options)?;
-    Ok((load_images(&scene.train)?, load_images(&scene.test)?, scene.warnings))
 }
 
 impl Worker {
@@ -487,10 +489,12 @@ impl Worker {
     }
 
     /// A `Job::Resumable` becomes the training session it stands for (what the commands that
-    /// train or save need). The run's files were read when it was opened; they are read again.
+    /// train or save need), on the scene and photos read when it was opened; its checkpoint is
+    /// read now.
     fn ensure_trainer(&mut self) -> anyhow::Result<()> {
-        let Job::Resumable { run, name, config, .. } = &self.job else { return Ok(()) };
-        let Some((job, _)) = resume_run(&self.gpu, run, name, Some(config.clone()))? else {
+        let Job::Resumable { run, name, config, views, .. } = &mut self.job else { return Ok(()) };
+        let views = views.take();
+        let Some((job, _)) = resume_run(&self.gpu, run, name, Some(config.clone()), views)? else {
             bail!("{}: the run no longer names its scene (source.json)", run.display());
         };
         self.job = job;

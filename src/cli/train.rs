@@ -98,7 +98,7 @@ pub fn load_images(views: &[scene::View]) -> anyhow::Result<Vec<ImageView>> {
         .par_iter()
         .map(|v| {
             let image = scene::load_image(v)?;
-            Ok(ImageView { stem: v.stem.clone(), camera: v.camera.clone(), image, masks: v.masks.clone() })
+            Ok(ImageView { stem: v.stem.clone(), camera: v.camera.clone(), image: Arc::new(image), masks: v.masks.clone() })
         })
         .collect()
 }
@@ -132,9 +132,31 @@ pub struct SceneTraining {
     pub trainer: Trainer,
 }
 
-/// Loads `scene_path` and builds the trainer that `train`, the viewer and a reopened run share.
-pub fn scene_training(ctx: &crate::gpu::GpuContext, scene_path: &Path, options: &LoadOptions, mut config: TrainConfig) -> anyhow::Result<SceneTraining> {
+/// A scene folder read with its photos (the masks stay on disk).
+pub struct SceneViews {
+    pub scene: Scene,
+    pub train: Vec<ImageView>,
+    pub test: Vec<ImageView>,
+}
+
+/// Reads `scene_path` and its photos (in parallel); the views share their pixels (`Arc`) with
+/// the trainer and the viewer.
+pub fn load_scene_views(scene_path: &Path, options: &LoadOptions) -> anyhow::Result<SceneViews> {
     let scene = scene::load_scene(scene_path, options)?;
+    let train = load_images(&scene.train)?;
+    let test = load_images(&scene.test)?;
+    Ok(SceneViews { scene, train, test })
+}
+
+/// Loads `scene_path` and builds the trainer that `train`, the viewer and a reopened run share.
+pub fn scene_training(ctx: &crate::gpu::GpuContext, scene_path: &Path, options: &LoadOptions, config: TrainConfig) -> anyhow::Result<SceneTraining> {
+    scene_training_with(ctx, scene_path, load_scene_views(scene_path, options)?, config)
+}
+
+/// `scene_training` on a scene already read from `scene_path` (a reopened run shown before it
+/// trains on).
+pub fn scene_training_with(ctx: &crate::gpu::GpuContext, scene_path: &Path, views: SceneViews, mut config: TrainConfig) -> anyhow::Result<SceneTraining> {
+    let SceneViews { scene, train, test } = views;
     if scene.train.is_empty() {
         // The scene's warnings (skipped frames...) usually say why.
         let why: String = scene.warnings.iter().map(|w| format!("; {w}")).collect();
@@ -145,8 +167,6 @@ pub fn scene_training(ctx: &crate::gpu::GpuContext, scene_path: &Path, options: 
     if !levels.is_empty() {
         config.extra_channels = levels.len() * crate::train::contrastive::FEATURE_DIM;
     }
-    let train = load_images(&scene.train)?;
-    let test = load_images(&scene.test)?;
     let trainer = Trainer::new(ctx, &initial_cloud(&scene, &config), train.clone(), config.clone())?.with_segmentation(levels.clone())?;
     Ok(SceneTraining { scene, config, levels, train, test, trainer })
 }

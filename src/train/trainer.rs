@@ -1,6 +1,8 @@
 //! One training run on the GPU: view sampling, forward, loss, backward, Adam, densification.
 //! Owns every GPU buffer of the run; talks to nobody (callers poll `step` and read stats).
 
+use std::sync::Arc;
+
 use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -22,7 +24,8 @@ use crate::scene::{Camera, MaskLevel, RgbImage};
 pub struct ImageView {
     pub stem: String,
     pub camera: Camera,
-    pub image: RgbImage,
+    /// Shared: the trainer, the viewer's photo panel and a reopened run hold the same pixels.
+    pub image: Arc<RgbImage>,
     /// Instance mask files per level (read from disk when the view is trained).
     pub masks: Vec<(crate::scene::MaskLevel, std::path::PathBuf)>,
 }
