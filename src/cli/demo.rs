@@ -72,10 +72,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         adapter: args.adapter.clone(),
         ..Default::default()
     };
-    super::train::run(&train)?;
+    // One GPU context for the training and the renders.
+    let mut gpu = super::SharedGpu::default();
+    super::train::run_on(&train, &mut gpu)?;
     let renders = args.out.join("renders");
-    let render = |mode: Mode, colorize: bool, out: PathBuf| {
-        super::render::run(&RenderArgs {
+    let mut render = |mode: Mode, colorize: bool, out: PathBuf| {
+        let args = RenderArgs {
             model: args.out.clone(),
             scene: scene.clone(),
             split: Split::Test,
@@ -87,7 +89,8 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             scene_args: SceneArgs { eval_every: 8, ..Default::default() },
             background: vec![0.0, 0.0, 0.0],
             adapter: args.adapter.clone(),
-        })
+        };
+        super::render::run_on(&args, &mut gpu)
     };
     render(Mode::Rgb, false, renders.clone())?;
     let mut summary = format!("test renders in {}", renders.display());

@@ -17,6 +17,22 @@ pub fn gpu(adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {
     Ok(ctx)
 }
 
+/// A GPU context made on first use and then shared, for a command that runs others in turn
+/// (`demo`): one device, its kernels compiled once, the adapter printed once.
+#[derive(Default)]
+pub struct SharedGpu(Option<crate::gpu::GpuContext>);
+
+impl SharedGpu {
+    pub fn get(&mut self, adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {
+        if let Some(ctx) = &self.0 {
+            return Ok(ctx.clone());
+        }
+        let ctx = gpu(adapter)?;
+        self.0 = Some(ctx.clone());
+        Ok(ctx)
+    }
+}
+
 /// How a scene folder is read: the flags `train`, `render` and friends share.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct SceneArgs {

@@ -135,6 +135,11 @@ pub fn encode_png_rgb8(width: u32, height: u32, rgb: Vec<u8>) -> anyhow::Result<
 }
 
 pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
+    run_on(args, &mut super::SharedGpu::default())
+}
+
+/// `run` on `gpu`'s context (made here if it has none yet).
+pub fn run_on(args: &RenderArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()> {
     let cloud = load_model(&args.model)?;
     let scene = scene::load_scene(&args.scene, &args.scene_args.load_options())?;
     let views: Vec<&scene::View> = match args.split {
@@ -151,7 +156,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     if cloud.is_empty() {
         eprintln!("warning: {} has no Gaussians: every image is the background", model_path(&args.model).display());
     }
-    let ctx = super::gpu(args.adapter.as_deref())?;
+    let ctx = gpu.get(args.adapter.as_deref())?;
     let model = GpuGaussians::upload(&ctx, &cloud)?;
     let mut rasterizer = Rasterizer::new(&ctx, cloud.extra_channels);
     let settings = RenderSettings {

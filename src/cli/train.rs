@@ -330,10 +330,15 @@ fn copy_run(from: &Path, to: &Path) -> anyhow::Result<()> {
 }
 
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    run_on(args, &mut super::SharedGpu::default())
+}
+
+/// `run` on `gpu`'s context (made here if it has none yet).
+pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()> {
     let config = load_config(args)?;
     let out = run_folder(args)?;
     // Nothing written before the inputs are known to load: a failed run leaves no empty folder.
-    let ctx = super::gpu(args.adapter.as_deref())?;
+    let ctx = gpu.get(args.adapter.as_deref())?;
 
     let SceneTraining { scene, config, levels, train: train_views, test: test_views, mut trainer } = scene_training(&ctx, &args.scene, &args.scene_args.load_options(), config)?;
     for w in &scene.warnings {
