@@ -88,6 +88,30 @@ fn synth_train_resume_render() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("holds a run already"), "{err}");
     assert_eq!(metrics(&fork)["iterations"], 70);
+    // Nor does a fresh run replace one, unless asked to.
+    let out = unilift(&["train", &s(&scene), "--out", &s(&fork), "--iters", "3", "--quiet"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("holds a run already") && err.contains("--overwrite"), "{err}");
+    assert_eq!(metrics(&fork)["iterations"], 70);
+    // A resumed run keeps its codebooks' size.
+    let out = unilift(&["train", &s(&scene), "--resume", &s(&fork), "--iters", "80", "--codebook-size", "16", "--quiet"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("codebook.json") && err.contains("256 codes"), "{err}");
+    // A damaged checkpoint is refused before anything is written.
+    let ckpt_path = fork.join("checkpoint.bin");
+    let mut damaged = std::fs::read(&ckpt_path).unwrap();
+    let mid = damaged.len() / 2;
+    damaged[mid] ^= 0xff;
+    std::fs::write(&ckpt_path, &damaged).unwrap();
+    let model_before = std::fs::read(fork.join("point_cloud.ply")).unwrap();
+    let out = unilift(&["train", &s(&scene), "--resume", &s(&fork), "--iters", "80", "--quiet"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("checkpoint.bin") && err.contains("corrupt"), "{err}");
+    assert!(std::fs::read(fork.join("point_cloud.ply")).unwrap() == model_before, "the refused resume wrote the model");
+    let text = ok(&unilift(&["train", &s(&scene), "--out", &s(&fork), "--iters", "3", "--no-segment", "--overwrite", "--quiet"]));
+    assert!(text.contains("wrote"), "{text}");
+    assert_eq!(metrics(&fork)["iterations"], 3);
+    assert!(!fork.join("codebook.json").exists(), "a colour-only run over a segmented one keeps its stale codebooks");
 
     // A model without Gaussians (an export of nothing) renders the background, with a warning.
     let empty_model = dir.join("empty.ply");
@@ -132,6 +156,11 @@ fn synth_train_resume_render() {
     let clustered = dir.join("ids-clustered");
     ok(&unilift(&["render", &s(&run), "--scene", &s(&scene), "--split", "test", "--mode", "ids", "--out", &s(&clustered)]));
     assert_eq!(std::fs::read_dir(&clustered).unwrap().count(), test_stems.len());
+    // ... and the model's per-Gaussian ids (what export selects by) are those of the clusters.
+    let model = unilift::model::ply::read_ply(&run.join("point_cloud.ply")).unwrap();
+    let ids = unilift::edit::instance_ids(&model, unilift::scene::MaskLevel::Object).unwrap();
+    let codes = object["codes"].as_u64().unwrap() as u32;
+    assert!(ids.iter().all(|&i| i < codes), "ids beyond the {codes} clusters: {:?}", ids.iter().max());
     let _ = std::fs::remove_dir_all(&dir);
 }
 

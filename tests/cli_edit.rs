@@ -438,10 +438,8 @@ fn bad_input_gives_clear_errors() {
     fails_with(&unilift(&["export", &s(&input), "--out", &s(&dir.join("out.txt"))]), &["out.txt", ".ply, .spz, .sog or .splat"]);
     assert!(!dir.join("out.txt").exists());
     // NaN in a model file is named, not carried into every edit.
-    let mut nan = read_ply(&input).unwrap();
-    nan.means[2][1] = f32::NAN;
     let nan_path = dir.join("nan.ply");
-    write_ply(&nan_path, &nan).unwrap();
+    std::fs::write(&nan_path, with_vertex_float(&std::fs::read(&input).unwrap(), 2, "y", f32::NAN)).unwrap();
     fails_with(&unilift(&["move", &s(&nan_path), "--ids", "3", "--translate", "0.1,0,0", "--out", &out]), &["nan.ply", "vertex 2: y is not a finite number"]);
 
     // Unknown ids: the error lists what the file has.
@@ -469,4 +467,17 @@ fn bad_input_gives_clear_errors() {
         fails_with(&o, &[flag]);
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A binary little-endian PLY (4-byte properties only, as `write_ply` writes them) with property
+/// `name` of `vertex` set to `value`: a file no writer of ours would produce.
+fn with_vertex_float(ply: &[u8], vertex: usize, name: &str, value: f32) -> Vec<u8> {
+    let end = b"end_header\n";
+    let header_len = ply.windows(end.len()).position(|w| w == end).unwrap() + end.len();
+    let header = std::str::from_utf8(&ply[..header_len]).unwrap();
+    let properties: Vec<&str> = header.lines().filter_map(|l| l.strip_prefix("property ")).map(|p| p.split_whitespace().last().unwrap()).collect();
+    let at = header_len + 4 * (vertex * properties.len() + properties.iter().position(|p| *p == name).unwrap());
+    let mut out = ply.to_vec();
+    out[at..at + 4].copy_from_slice(&value.to_le_bytes());
+    out
 }

@@ -26,12 +26,11 @@ pub mod window;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{bail, Context};
+use anyhow::bail;
 use eframe::egui;
 use eframe::egui_wgpu;
 
 use crate::gpu::GpuContext;
-use crate::train::TrainConfig;
 use training_thread::Source;
 use window::{AppOptions, ViewerApp};
 
@@ -91,11 +90,14 @@ pub fn classify(path: &Path, options: &AppOptions) -> anyhow::Result<Source> {
 
 /// `unilift view PATH`.
 pub fn run_view(args: &ViewArgs) -> anyhow::Result<()> {
+    // A wrong path is the first thing to say, display or not.
+    if !args.path.exists() {
+        bail!("{}: no such file or folder", args.path.display());
+    }
     check_display()?;
     let mut options = AppOptions { eval_every: args.eval_every, autostart: !args.paused, ..AppOptions::default() };
     if let Some(p) = &args.config {
-        let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        options.config = serde_json::from_str::<TrainConfig>(&text).with_context(|| format!("{}: not a valid training configuration", p.display()))?;
+        options.config = crate::cli::train::read_config(p)?;
     }
     if let Some(i) = args.iters {
         options.config.iterations = i;

@@ -42,7 +42,7 @@ pub fn segmented_tiles(objects: usize, per_object: usize) -> (GaussianCloud, Vec
             ids.push(k as u32);
         }
     }
-    super::training_thread::add_id_properties(&mut cloud, &[MaskLevel::Object], &[ids]);
+    crate::edit::set_instance_ids(&mut cloud, &[MaskLevel::Object], &[ids]);
     let mut codebook = vec![0.0f32; objects * FEATURE_DIM];
     for k in 0..objects {
         codebook[k * FEATURE_DIM + k] = 10.0;

@@ -147,24 +147,12 @@ impl Snapshot {
     pub fn cloud(&self) -> GaussianCloud {
         let mut cloud = self.params.to_cloud(self.sh_degree);
         if let Some(seg) = self.segmentation.as_deref().filter(|s| s.has_ids()) {
-            add_id_properties(&mut cloud, &seg.levels, &seg.ids);
+            crate::edit::set_instance_ids(&mut cloud, &seg.levels, &seg.ids);
         }
         cloud
     }
 }
 
-/// Writes per-level ids as the `instance_id*` PLY properties, replacing existing ones.
-pub fn add_id_properties(cloud: &mut GaussianCloud, levels: &[MaskLevel], ids: &[Vec<u32>]) {
-    for (level, ids) in levels.iter().zip(ids) {
-        let name = crate::edit::instance_property(*level);
-        cloud.passthrough.retain(|p| p.name != name);
-        cloud.passthrough.push(ply::PassthroughProperty {
-            name: name.to_string(),
-            scalar: ply::PlyScalar::I32,
-            data: ids.iter().flat_map(|&i| (i as i32).to_le_bytes()).collect(),
-        });
-    }
-}
 
 /// Codebooks of a model opened from a file: the run folder's `codebook.json` when there is one,
 /// else one code per instance id, the unit mean feature of that id's Gaussians (`direction_codes`,
@@ -706,7 +694,7 @@ fn trained_cloud(trainer: &Trainer, min_usage: f32) -> anyhow::Result<GaussianCl
     let mut cloud = trainer.cloud()?;
     if let Some(seg) = trainer.segmentation() {
         let ids = seg.ids(trainer.model().buffer(ParamGroup::Extra), cloud.len(), cloud.extra_channels, min_usage)?;
-        add_id_properties(&mut cloud, &seg.levels, &ids);
+        crate::edit::set_instance_ids(&mut cloud, &seg.levels, &ids);
     }
     Ok(cloud)
 }

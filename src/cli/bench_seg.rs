@@ -178,7 +178,7 @@ fn train(args: &BenchSegArgs, scene: &Path, run: &Path, method: Option<Method>, 
         ..defaults
     };
     super::write_atomic(&config, serde_json::to_string_pretty(&cfg)?.as_bytes())?;
-    let mut a: Vec<String> = vec!["train".into(), path_arg(scene), "--out".into(), path_arg(run), "--iters".into(), args.iters.to_string(), "--config".into(), path_arg(&config), "--quiet".into()];
+    let mut a: Vec<String> = vec!["train".into(), path_arg(scene), "--out".into(), path_arg(run), "--iters".into(), args.iters.to_string(), "--config".into(), path_arg(&config), "--quiet".into(), "--overwrite".into()];
     if let Some(m) = method {
         a.extend(["--method".into(), method_name(m)]);
     }

@@ -69,12 +69,20 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         // One mask level: the object masks the scores are about (each level costs a pass).
         levels: Some(vec![super::render::LevelArg::Object]),
         save_every: 500,
+        // The demo's own folder: a second demo replaces the first.
+        overwrite: true,
         adapter: args.adapter.clone(),
         ..Default::default()
     };
     // One GPU context for the training and the renders.
     let mut gpu = super::SharedGpu::default();
-    super::train::run_on(&train, &mut gpu)?;
+    if let Err(e) = super::train::run_on(&train, &mut gpu) {
+        // A damaged cached scene (a file deleted or cut short) is generated again once removed.
+        if args.scene.is_none() && format!("{e:#}").contains(&scene.display().to_string()) {
+            return Err(e.context(format!("reading the cached demo scene {}: if it is damaged, delete that folder and the demo generates it again", scene.display())));
+        }
+        return Err(e);
+    }
     let renders = args.out.join("renders");
     let mut render = |mode: Mode, colorize: bool, out: PathBuf| {
         let args = RenderArgs {

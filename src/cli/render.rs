@@ -86,7 +86,7 @@ pub struct RenderArgs {
     /// With `--mode ids`, leave out codes whose training usage (share of pixels assigned to
     /// them) is below this; default: the run's own (`min_code_usage`, saved in codebook.json);
     /// 0 = every code, as released.
-    #[arg(long)]
+    #[arg(long, value_parser = parse_share)]
     pub min_usage: Option<f32>,
     /// Read the scene as training did (same `--max-side` etc.).
     #[command(flatten)]
@@ -134,6 +134,14 @@ pub fn encode_png_rgb8(width: u32, height: u32, rgb: Vec<u8>) -> anyhow::Result<
     Ok(bytes)
 }
 
+/// A share in [0, 1] (clap value parser).
+pub fn parse_share(text: &str) -> Result<f32, String> {
+    match text.parse::<f32>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("{text} is not a share between 0 and 1")),
+    }
+}
+
 pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     run_on(args, &mut super::SharedGpu::default())
 }
@@ -150,8 +158,8 @@ pub fn run_on(args: &RenderArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<(
     if views.is_empty() {
         bail!("{}: the {:?} split has no views", args.scene.display(), args.split);
     }
-    if args.background.len() != 3 {
-        bail!("--background takes three numbers r,g,b");
+    if args.background.len() != 3 || args.background.iter().any(|v| !(0.0..=1.0).contains(v)) {
+        bail!("--background takes three numbers r,g,b in 0..1");
     }
     if cloud.is_empty() {
         eprintln!("warning: {} has no Gaussians: every image is the background", model_path(&args.model).display());
@@ -243,12 +251,18 @@ impl FeatureLevel {
     pub fn load(ctx: &crate::gpu::GpuContext, model: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel, min_usage: Option<f32>) -> anyhow::Result<FeatureLevel> {
         let run = &crate::model::run_folder_of(model);
         let path = run.join("codebook.json");
-        let file = super::train::CodebookFile::read(run).context("feature modes need a run trained with masks (a run folder, or its model file beside codebook.json)")?;
+        if !path.exists() {
+            bail!("{}: no codebook.json beside the model; feature modes need a run trained with masks (a run folder, or its model file beside its codebook.json)", run.display());
+        }
+        let file = super::train::CodebookFile::read(run)?;
         let index = file.levels.iter().position(|l| l.level == level).ok_or_else(|| anyhow::anyhow!("{}: the run has no {level:?} level", path.display()))?;
         let offset = index * 16;
         let book = file.inference(run, level, min_usage)?;
+        if book.codes() > 1 && book.active_codes() == 1 {
+            eprintln!("warning: every code but the most used one has a usage below the minimum ({}), so every pixel gets the same id", path.display());
+        }
         if cloud.extra_channels < offset + 16 {
-            bail!("the model has {} feature channels, too few for level {level:?}", cloud.extra_channels);
+            bail!("{}: the model has {} feature channels, too few for level {level:?} (trained colour only, or written without its features?)", model_path(model).display(), cloud.extra_channels);
         }
         let feats: Vec<[f32; 16]> = cloud.extra.chunks_exact(cloud.extra_channels).map(|f| std::array::from_fn(|c| f[offset + c])).collect();
         let (mean, basis) = crate::eval::pca::principal_components(&feats);

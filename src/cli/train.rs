@@ -62,6 +62,10 @@ pub struct TrainArgs {
     /// `--iters` is the total count, so it must exceed the checkpoint's iteration.
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Train from scratch into `--out` even when it holds a run already, replacing it (without
+    /// this, train refuses to write over a run).
+    #[arg(long)]
+    pub overwrite: bool,
     /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
     pub adapter: Option<String>,
@@ -166,9 +170,22 @@ pub fn scene_training_with(ctx: &crate::gpu::GpuContext, scene_path: &Path, view
     let levels = if config.segment { config.levels_of(&scene.mask_levels).map_err(|e| anyhow::anyhow!("{}: {e}", scene_path.display()))? } else { Vec::new() };
     if !levels.is_empty() {
         config.extra_channels = levels.len() * crate::train::contrastive::FEATURE_DIM;
+        check_masks_decode(&train, &levels)?;
     }
     let trainer = Trainer::new(ctx, &initial_cloud(&scene, &config), train.clone(), config.clone())?.with_segmentation(levels.clone())?;
     Ok(SceneTraining { scene, config, levels, train, test, trainer })
+}
+
+/// Decodes every mask training will read (in parallel; they stay on disk): loading checked only
+/// their headers, and a damaged one should stop training before it starts, not when its view
+/// first comes up.
+fn check_masks_decode(views: &[ImageView], levels: &[crate::scene::MaskLevel]) -> anyhow::Result<()> {
+    let masks: Vec<(&Path, u32, u32)> = views
+        .iter()
+        .flat_map(|v| v.masks.iter().filter(|(l, _)| levels.contains(l)).map(move |(_, p)| (p.as_path(), v.camera.width, v.camera.height)))
+        .collect();
+    masks.par_iter().try_for_each(|&(path, w, h)| crate::scene::masks::load_mask(path, w, h).map(drop))?;
+    Ok(())
 }
 
 /// Instance features start uniform in ±1.7725 (released Unified-Lift code).
@@ -181,7 +198,12 @@ pub fn random_features(count: usize, seed: u64) -> Vec<f32> {
 /// A training configuration file (a run's `config.json`, or `--config`).
 pub fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not a valid training configuration", path.display()))
+    // serde would also read a JSON array into the struct, field by field in order.
+    let value: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))?;
+    if !value.is_object() {
+        bail!("{}: a training configuration is a JSON object of `TrainConfig` fields", path.display());
+    }
+    serde_json::from_value(value).with_context(|| format!("{}: not a valid training configuration", path.display()))
 }
 
 fn load_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
@@ -256,12 +278,28 @@ impl RunSource {
 /// and the codebooks of the trainer's mask levels into a trainer built for its scene and
 /// configuration.
 pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
-    trainer.restore(ckpt)?;
-    if let Some(seg) = trainer.segmentation_mut() {
-        let (values, usage) = read_codebooks(run, &seg.levels)?;
-        seg.set_codebooks(&values);
-        seg.set_usage(&usage);
+    let codes = trainer.config().codebook_size;
+    let Some(seg) = trainer.segmentation_mut() else {
+        // Going on without its masks would train the features of nothing and drop its ids.
+        if run.join("codebook.json").exists() {
+            bail!(
+                "{}: the run was trained with instance masks (it has codebook.json), but it would resume without segmentation (no object_mask* folders in the scene, or --no-segment); resume it on its scene with its masks",
+                run.display()
+            );
+        }
+        return trainer.restore(ckpt).map_err(Into::into);
+    };
+    let (values, usage) = read_codebooks(run, &seg.levels)?;
+    if let Some(v) = values.iter().find(|v| v.len() != codes * crate::train::contrastive::FEATURE_DIM) {
+        bail!(
+            "{}: its codebooks have {} codes, the configuration {codes}; a resumed run keeps its codebook size",
+            run.join("codebook.json").display(),
+            v.len() / crate::train::contrastive::FEATURE_DIM
+        );
     }
+    seg.set_codebooks(&values);
+    seg.set_usage(&usage);
+    trainer.restore(ckpt)?;
     Ok(())
 }
 
@@ -288,25 +326,35 @@ fn print_line(bar: &indicatif::ProgressBar, line: &str) {
     }
 }
 
-/// Where the run is written: `--out`, else the resumed run, else `run`. A different folder to
-/// resume into must not hold a run already (its files would be overwritten).
+/// Where the run is written: `--out`, else the resumed run, else `run`. A fresh run goes into
+/// a folder holding a run only with `--overwrite`; a different folder to resume into must not
+/// hold one at all.
 fn run_folder(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     let out = match (&args.out, &args.resume) {
         (Some(out), _) => out.clone(),
         (None, Some(run)) => run.clone(),
         (None, None) => PathBuf::from("run"),
     };
-    if let Some(run) = &args.resume {
-        let same = match (std::fs::canonicalize(run), std::fs::canonicalize(&out)) {
-            (Ok(a), Ok(b)) => a == b,
-            _ => *run == out,
-        };
-        if same {
-            return Ok(run.clone());
+    let holds_run = out.join(CHECKPOINT_FILE).exists() || out.join("point_cloud.ply").exists();
+    let Some(run) = &args.resume else {
+        if holds_run && !args.overwrite {
+            bail!(
+                "{}: holds a run already; continue it with `--resume {}`, pass `--overwrite` to replace it, or choose another --out",
+                out.display(),
+                out.display()
+            );
         }
-        if out.join(CHECKPOINT_FILE).exists() || out.join("point_cloud.ply").exists() {
-            bail!("{}: holds a run already; to continue {} into it, choose an empty or new folder (or resume {} itself)", out.display(), run.display(), out.display());
-        }
+        return Ok(out);
+    };
+    let same = match (std::fs::canonicalize(run), std::fs::canonicalize(&out)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => *run == out,
+    };
+    if same {
+        return Ok(run.clone());
+    }
+    if holds_run {
+        bail!("{}: holds a run already; to continue {} into it, choose an empty or new folder (or resume {} itself)", out.display(), run.display(), out.display());
     }
     Ok(out)
 }
@@ -356,6 +404,15 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
         eprintln!("segmentation: masks {:?}, {} feature channels, codebooks of {}", levels, config.extra_channels, config.codebook_size);
     }
     if let Some(run) = &args.resume {
+        if let Ok(Some(source)) = RunSource::of_run(run) {
+            let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+                (Ok(a), Ok(b)) => a == b,
+                _ => a == b,
+            };
+            if !same(&source.scene, &args.scene) {
+                eprintln!("warning: {} was trained on {}; it goes on on {}", run.display(), source.scene.display(), args.scene.display());
+            }
+        }
         let ckpt = load_checkpoint(run)?;
         if ckpt.step >= config.iterations {
             bail!(
@@ -405,7 +462,27 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
                 trainer.step_count(), args.scene.display(), out.display());
             return Ok(());
         }
-        let stats = trainer.step()?;
+        let stats = match trainer.step() {
+            Ok(stats) => stats,
+            Err(e) => {
+                bar.abandon_with_message("stopped");
+                // A step that fails has updated nothing (its inputs are read, and non-finite
+                // steps skipped, before Adam), so what was trained so far is kept.
+                if trainer.step_count() > start_step {
+                    if let Ok(ckpt) = trainer.checkpoint() {
+                        if save_checkpoint(&out, &ckpt).is_ok() && save_codebooks(&out, &trainer, config.min_code_usage).is_ok() {
+                            return Err(anyhow::Error::new(e).context(format!(
+                                "training stopped at iteration {}; its checkpoint is saved: fix the cause, then continue with `unilift train {} --resume {}`",
+                                trainer.step_count(),
+                                args.scene.display(),
+                                out.display()
+                            )));
+                        }
+                    }
+                }
+                return Err(e.into());
+            }
+        };
         step_ends.push(started.elapsed().as_secs_f64());
         for w in &stats.warnings {
             print_line(&bar, &format!("warning: {w}"));
@@ -454,13 +531,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     let mut model = trainer.cloud()?;
     if let Some(seg) = trainer.segmentation() {
         let ids = seg.ids(trainer.model().buffer(crate::render::ParamGroup::Extra), model.len(), model.extra_channels, config.min_code_usage)?;
-        for (level, ids) in seg.levels.iter().zip(ids) {
-            model.passthrough.push(ply::PassthroughProperty {
-                name: instance_property(*level).to_string(),
-                scalar: ply::PlyScalar::I32,
-                data: ids.iter().flat_map(|&i| (i as i32).to_le_bytes()).collect(),
-            });
-        }
+        crate::edit::set_instance_ids(&mut model, &seg.levels, &ids);
     }
     ply::write_ply(&out.join("point_cloud.ply"), &model)?;
     let test = if test_views.is_empty() { None } else { Some(trainer.evaluate(&test_views)?) };
@@ -588,7 +659,15 @@ impl CodebookFile {
 /// Writes the trainer's codebooks with their usage (when the assignment recorded any) and the
 /// inference threshold `min_usage`.
 pub fn save_codebooks(out: &Path, trainer: &Trainer, min_usage: f32) -> anyhow::Result<()> {
-    let Some(seg) = trainer.segmentation() else { return Ok(()) };
+    let Some(seg) = trainer.segmentation() else {
+        // A colour-only run written over a segmented one: its codebooks would describe features
+        // the new model does not have.
+        let stale = out.join("codebook.json");
+        if stale.exists() {
+            std::fs::remove_file(&stale).with_context(|| format!("removing the stale {}", stale.display()))?;
+        }
+        return Ok(());
+    };
     let file = CodebookFile::new(&seg.levels, &seg.codebook_values()?);
     let usage = seg.usage();
     let file = if usage.iter().flatten().any(|&u| u > 0.0) { file.with_usage(&usage, min_usage) } else { file };
@@ -684,7 +763,10 @@ pub struct ClusterArgs {
 pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
     let cloud = super::render::load_model(&args.run)?;
     let run = crate::model::run_folder_of(&args.run);
-    let file = CodebookFile::read(&run).context("the run's codebook.json names its trained levels")?;
+    if !run.join("codebook.json").exists() {
+        bail!("{}: no codebook.json; cluster needs a run trained with instance masks (this one was trained colour only, or is not a run folder)", run.display());
+    }
+    let file = CodebookFile::read(&run)?;
     let levels: Vec<crate::scene::MaskLevel> = file.levels.iter().map(|l| l.level).collect();
     if cloud.extra_channels < levels.len() * 16 {
         bail!("{}: {} feature channels, too few for {} levels", super::render::model_path(&args.run).display(), cloud.extra_channels, levels.len());
@@ -694,7 +776,24 @@ pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
     for l in &file.levels {
         eprintln!("{:?}: {} clusters", l.level, l.codes);
     }
-    file.write(&run)
+    // The model's per-Gaussian ids follow the new codebooks (what export and the viewer select
+    // by), so they are rewritten with them: the argmax of each Gaussian's feature.
+    let mut model = cloud;
+    let ids: Vec<Vec<u32>> = books
+        .iter()
+        .enumerate()
+        .map(|(l, book)| {
+            let book = crate::segment::InferenceCodebook::new(book.clone());
+            const D: usize = crate::train::contrastive::FEATURE_DIM;
+            (0..model.len()).map(|g| book.argmax(&model.extra[g * model.extra_channels + l * D..][..D]).unwrap_or(0)).collect()
+        })
+        .collect();
+    crate::edit::set_instance_ids(&mut model, &levels, &ids);
+    let model_file = super::render::model_path(&args.run);
+    ply::write_ply(&model_file, &model)?;
+    file.write(&run)?;
+    eprintln!("wrote {} and the instance ids of {}", run.join("codebook.json").display(), model_file.display());
+    Ok(())
 }
 
 #[cfg(test)]

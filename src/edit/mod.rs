@@ -20,7 +20,7 @@ pub mod sh_rotation;
 pub use history::{Edit, EditHistory};
 pub use ops::RigidTransform;
 pub use raycast::{GaussianBvh, Hit, RaycastOptions};
-pub use selection::{feature_offset, instance_ids, instance_property, present_levels, Selection};
+pub use selection::{feature_offset, instance_ids, instance_property, present_levels, set_instance_ids, Selection};
 
 use crate::scene::MaskLevel;
 

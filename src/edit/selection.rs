@@ -26,6 +26,19 @@ pub fn instance_property(level: MaskLevel) -> &'static str {
     }
 }
 
+/// Writes per-level ids as the `instance_id*` PLY properties, replacing existing ones.
+pub fn set_instance_ids(cloud: &mut GaussianCloud, levels: &[MaskLevel], ids: &[Vec<u32>]) {
+    for (level, ids) in levels.iter().zip(ids) {
+        let name = instance_property(*level);
+        cloud.passthrough.retain(|p| p.name != name);
+        cloud.passthrough.push(crate::model::ply::PassthroughProperty {
+            name: name.to_string(),
+            scalar: crate::model::ply::PlyScalar::I32,
+            data: ids.iter().flat_map(|&i| (i as i32).to_le_bytes()).collect(),
+        });
+    }
+}
+
 /// Levels that have an instance id property, in [`MaskLevel::ALL`] order.
 pub fn present_levels(cloud: &GaussianCloud) -> Vec<MaskLevel> {
     MaskLevel::ALL.into_iter().filter(|&l| cloud.passthrough.iter().any(|p| p.name == instance_property(l))).collect()

@@ -122,11 +122,12 @@ impl GpuContext {
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let mut adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
         if adapters.is_empty() {
-            return Err(GpuError::NoAdapter(
-                "wgpu found no Vulkan/Metal/DX12 adapter. On Debian/Ubuntu without a GPU install lavapipe: \
+            // The environment may have narrowed the search to a backend this machine lacks.
+            let narrowed = std::env::var("WGPU_BACKEND").map(|b| format!(" (WGPU_BACKEND={b} limits the search to that backend; unset it or set it to vulkan)")).unwrap_or_default();
+            return Err(GpuError::NoAdapter(format!(
+                "wgpu found no Vulkan/Metal/DX12 adapter{narrowed}. On Debian/Ubuntu without a GPU install lavapipe: \
                  `apt-get install mesa-vulkan-drivers libvulkan1`"
-                    .into(),
-            ));
+            )));
         }
         let adapter = match wanted {
             Some(w) => {

@@ -64,6 +64,27 @@ impl GaussianCloud {
         Ok(())
     }
 
+    /// The first Gaussian holding a NaN or an infinity, with what it is, as a message: no file
+    /// format is written with one (the readers refuse them too).
+    pub fn check_finite(&self) -> Result<(), String> {
+        let k = self.sh_per_gaussian();
+        let c = self.extra_channels;
+        for g in 0..self.len() {
+            let parts: [(&str, &[f32]); 6] = [
+                ("position", &self.means[g]),
+                ("log-scale", &self.log_scales[g]),
+                ("rotation", &self.rotations[g]),
+                ("opacity", std::slice::from_ref(&self.opacity_logits[g])),
+                ("colour (SH)", &self.sh[g * k..(g + 1) * k]),
+                ("feature", &self.extra[g * c..(g + 1) * c]),
+            ];
+            if let Some((what, values)) = parts.iter().find(|(_, v)| v.iter().any(|x| !x.is_finite())) {
+                return Err(format!("Gaussian {g} has a non-finite {what} {values:?}"));
+            }
+        }
+        Ok(())
+    }
+
     /// The Gaussians at `indices`, in that order (indices may repeat).
     pub fn gather(&self, indices: &[usize]) -> GaussianCloud {
         let k = self.sh_per_gaussian();

@@ -205,6 +205,7 @@ fn known_names(cloud: &GaussianCloud) -> Vec<String> {
 
 fn check_writable(cloud: &GaussianCloud) -> Result<(), String> {
     cloud.validate()?;
+    cloud.check_finite()?;
     let known = known_names(cloud);
     let mut seen: std::collections::HashSet<&str> = known.iter().map(String::as_str).collect();
     for p in &cloud.passthrough {
@@ -723,15 +724,30 @@ mod tests {
 
     #[test]
     fn non_finite_values_are_an_error_naming_the_first() {
+        // Files from elsewhere: the writer itself refuses such a cloud (below).
+        let unchecked = |cloud: &GaussianCloud| {
+            let mut out = Vec::new();
+            write_to(&mut out, cloud).unwrap();
+            out
+        };
         let mut cloud = sample(5, 1, 16);
         cloud.means[3][0] = f32::NAN;
         cloud.extra[4 * 16 + 2] = f32::INFINITY;
-        let err = read_ply_bytes(&write_ply_bytes(&cloud).unwrap()).unwrap_err().to_string();
+        let err = read_ply_bytes(&unchecked(&cloud)).unwrap_err().to_string();
         assert!(err.contains("vertex 3: x is not a finite number (1 more"), "{err}");
+        let err = write_ply_bytes(&cloud).unwrap_err().to_string();
+        assert!(err.contains("Gaussian 3 has a non-finite position"), "{err}");
         let mut cloud = sample(5, 1, 16);
         cloud.extra[4 * 16 + 2] = f32::NAN;
-        let err = read_ply_bytes(&write_ply_bytes(&cloud).unwrap()).unwrap_err().to_string();
+        let err = read_ply_bytes(&unchecked(&cloud)).unwrap_err().to_string();
         assert!(err.contains("vertex 4: obj_dc_2 is not a finite number") && !err.contains("more"), "{err}");
+        let dir = std::env::temp_dir().join(format!("unilift-ply-nan-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("nan.ply");
+        let err = write_ply(&path, &cloud).unwrap_err().to_string();
+        assert!(err.contains("nan.ply") && err.contains("Gaussian 4 has a non-finite feature"), "{err}");
+        assert!(!path.exists(), "nothing is written");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

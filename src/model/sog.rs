@@ -328,12 +328,8 @@ fn decode_with(meta: &[u8], load: impl Fn(&str) -> Result<Vec<u8>, String>) -> R
 }
 
 fn check_finite(cloud: &GaussianCloud) -> Result<(), String> {
-    let k = cloud.sh_per_gaussian();
+    cloud.check_finite()?;
     for g in 0..cloud.len() {
-        let values = cloud.means[g].iter().chain(&cloud.log_scales[g]).chain(&cloud.rotations[g]).chain(std::iter::once(&cloud.opacity_logits[g])).chain(&cloud.sh[g * k..(g + 1) * k]);
-        if let Some(v) = values.clone().find(|v| !v.is_finite()) {
-            return Err(format!("Gaussian {g} has a non-finite value ({v})"));
-        }
         if cloud.rotations[g].iter().all(|&c| c == 0.0) {
             return Err(format!("Gaussian {g} has a zero rotation"));
         }

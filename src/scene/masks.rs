@@ -62,7 +62,9 @@ pub(crate) fn attach(root: &Path, views: &mut [View], sizes: &[ViewSizes], warni
         for (view, size) in views.iter_mut().zip(sizes) {
             let path = dir.join(format!("{}.png", view.stem));
             if !path.is_file() {
-                return Err(SceneError::invalid(&path, format!("mask is missing ({} exists, so every view needs one)", level.folder())));
+                let other = ["jpg", "jpeg", "tif", "tiff", "bmp", "webp"].iter().map(|e| dir.join(format!("{}.{e}", view.stem))).find(|p| p.is_file());
+                let hint = other.map(|p| format!("; {} is there, but masks must be lossless PNG", p.display())).unwrap_or_default();
+                return Err(SceneError::invalid(&path, format!("mask is missing ({} exists, so every view needs one){hint}", level.folder())));
             }
             let h = png_header(&path)?;
             check_single_channel(&h, &path)?;

@@ -171,6 +171,9 @@ impl Default for TrainConfig {
     }
 }
 
+/// The most codes a codebook may have: ids are written as 16-bit PNGs (`render --mode ids`).
+pub const MAX_CODEBOOK_SIZE: usize = 65_536;
+
 /// Segmentation methods and ablations (`--method`), as changes to the configuration.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -292,8 +295,37 @@ impl TrainConfig {
         if !(self.position_lr_init > 0.0 && self.position_lr_final > 0.0) {
             return Err("position_lr_init and position_lr_final must be positive (the rate decays log-linearly between them)".into());
         }
-        if self.codebook_size < 2 {
-            return Err("codebook_size must be at least 2".into());
+        if !(2..=MAX_CODEBOOK_SIZE).contains(&self.codebook_size) {
+            return Err(format!("codebook_size is {}; it must be 2 to {MAX_CODEBOOK_SIZE} (ids are written as 16-bit images)", self.codebook_size));
+        }
+        // Adam divides by sqrt(v) + eps and by 1 - beta^t: outside these ranges a step is
+        // non-finite even with finite gradients.
+        if !(self.adam_eps > 0.0 && self.adam_eps.is_finite()) {
+            return Err(format!("adam_eps is {}; it must be positive", self.adam_eps));
+        }
+        if let Some((name, v)) = [("adam_beta1", self.adam_beta1), ("adam_beta2", self.adam_beta2)].into_iter().find(|(_, v)| !(0.0..1.0).contains(v)) {
+            return Err(format!("{name} is {v}; it must be at least 0 and below 1"));
+        }
+        let non_negative = [
+            ("densify_grad_threshold", self.densify_grad_threshold),
+            ("percent_dense", self.percent_dense),
+            ("prune_opacity", self.prune_opacity),
+            ("prune_screen_size", self.prune_screen_size),
+            ("prune_world_size", self.prune_world_size),
+            ("contrastive_weight", self.contrastive_weight),
+            ("norm_weight", self.norm_weight),
+            ("sparsity_weight", self.sparsity_weight),
+            ("concentration_weight", self.concentration_weight),
+        ];
+        if let Some((name, v)) = non_negative.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
+            return Err(format!("{name} is {v}; it must be finite and not negative"));
+        }
+        let unit = [("opacity_reset_value", self.opacity_reset_value), ("noisy_label_tau", self.noisy_label_tau), ("min_code_usage", self.min_code_usage)];
+        if let Some((name, v)) = unit.iter().find(|(_, v)| !(0.0..=1.0).contains(v)) {
+            return Err(format!("{name} is {v}; it must be in [0, 1]"));
+        }
+        if self.background.iter().any(|v| !v.is_finite()) {
+            return Err(format!("background {:?} is not finite", self.background));
         }
         if self.densify_interval == 0 || self.opacity_reset_interval == 0 {
             return Err("densify_interval and opacity_reset_interval must be positive".into());
@@ -313,6 +345,23 @@ mod tests {
         assert!(err.contains("opacity_lr is -0.05"), "{err}");
         assert!(TrainConfig { feature_lr: f32::NAN, ..Default::default() }.validate().unwrap_err().contains("feature_lr"));
         assert!(TrainConfig { position_lr_final: 0.0, ..Default::default() }.validate().is_err());
+    }
+
+    #[test]
+    fn settings_that_make_a_step_non_finite_or_ids_overflow_are_refused() {
+        for (config, named) in [
+            (TrainConfig { adam_eps: 0.0, ..Default::default() }, "adam_eps"),
+            (TrainConfig { adam_beta1: 1.0, ..Default::default() }, "adam_beta1"),
+            (TrainConfig { adam_beta2: 1.5, ..Default::default() }, "adam_beta2"),
+            (TrainConfig { percent_dense: -5.0, ..Default::default() }, "percent_dense"),
+            (TrainConfig { noisy_label_tau: f32::NAN, ..Default::default() }, "noisy_label_tau"),
+            (TrainConfig { codebook_size: MAX_CODEBOOK_SIZE + 1, ..Default::default() }, "codebook_size"),
+            (TrainConfig { background: [f32::INFINITY, 0.0, 0.0], ..Default::default() }, "background"),
+        ] {
+            let err = config.validate().unwrap_err();
+            assert!(err.contains(named), "{named}: {err}");
+        }
+        assert!(TrainConfig { codebook_size: MAX_CODEBOOK_SIZE, adam_beta1: 0.0, ..Default::default() }.validate().is_ok());
     }
 
     #[test]

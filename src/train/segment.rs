@@ -175,6 +175,18 @@ impl Segmentation {
                     masks - config.codebook_size
                 ));
             }
+            // The association keeps a 16-d sum per (pixel chunk, code).
+            let sums_bytes = (layout.num_chunks() * config.codebook_size * FEATURE_DIM * 4) as u64;
+            if sums_bytes > ctx.max_binding_bytes() {
+                return Err(super::TrainError::Input(format!(
+                    "{}: codebooks of {} codes over this view's {} pixel chunks need {} MiB for the association's sums, more than this GPU's {} MiB storage binding; train with a smaller --codebook-size or fewer --codebook-pixels",
+                    path.display(),
+                    config.codebook_size,
+                    layout.num_chunks(),
+                    sums_bytes >> 20,
+                    ctx.max_binding_bytes() >> 20
+                )));
+            }
             let assoc = self.kernels.prepare(&layout, config.codebook_size);
             // The filter first: the association pass sums the kept pixels' gradient part.
             if config.noisy_label_filter {

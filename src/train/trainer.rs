@@ -173,6 +173,10 @@ impl Trainer {
         self.segmentation.as_ref()
     }
 
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
     pub fn segmentation_mut(&mut self) -> Option<&mut Segmentation> {
         self.segmentation.as_mut()
     }
@@ -478,7 +482,18 @@ pub struct CheckpointHeader {
     pub extra_channels: usize,
 }
 
-const CHECKPOINT_MAGIC: &[u8; 8] = b"ULCKPT01";
+/// Checkpoint files: the magic, four header words, the three parameter sets, and (from version
+/// 2) a CRC-32 of everything before it, so a damaged file is refused before it replaces a run.
+const CHECKPOINT_MAGIC: &[u8; 8] = b"ULCKPT02";
+/// Version 1: the same without the checksum (still read).
+const CHECKPOINT_MAGIC_V1: &[u8; 8] = b"ULCKPT01";
+const CHECKSUM_BYTES: usize = 4;
+
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = flate2::Crc::new();
+    crc.update(bytes);
+    crc.sum()
+}
 
 impl Checkpoint {
     pub fn to_bytes(&self) -> Vec<u8> {
@@ -492,18 +507,20 @@ impl Checkpoint {
                 out.extend_from_slice(bytemuck::cast_slice(g));
             }
         }
+        let sum = crc32(&out);
+        out.extend_from_slice(&sum.to_le_bytes());
         out
     }
 
     /// What a checkpoint file holds (its iteration and Gaussian count), from its first bytes
-    /// and its length, without reading it all.
+    /// and its length, without reading it all (so without checking its checksum).
     pub fn read_header(path: &std::path::Path) -> Result<CheckpointHeader, String> {
         use std::io::Read;
         let mut head = [0u8; 24];
         let mut file = std::fs::File::open(path).map_err(|e| e.to_string())?;
         file.read_exact(&mut head).map_err(|_| "not a unilift checkpoint (too short)".to_string())?;
-        let (step, _, count, extra_channels) = Checkpoint::header_words(&head)?;
-        let expected = Checkpoint::file_len(count, extra_channels);
+        let (step, _, count, extra_channels, checksummed) = Checkpoint::header_words(&head)?;
+        let expected = Checkpoint::file_len(count, extra_channels, checksummed);
         let len = file.metadata().map_err(|e| e.to_string())?.len();
         if len != expected as u64 {
             return Err(format!("checkpoint is {len} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)"));
@@ -511,26 +528,38 @@ impl Checkpoint {
         Ok(CheckpointHeader { step, count, extra_channels })
     }
 
-    /// (step, Adam step, Gaussians, extra channels) from a checkpoint's first 24 bytes.
-    fn header_words(bytes: &[u8]) -> Result<(u32, u32, usize, usize), String> {
-        if bytes.len() < 24 || &bytes[..8] != CHECKPOINT_MAGIC {
-            return Err("not a unilift checkpoint (bad magic)".into());
+    /// (step, Adam step, Gaussians, extra channels, whether a checksum follows) from a
+    /// checkpoint's first 24 bytes.
+    fn header_words(bytes: &[u8]) -> Result<(u32, u32, usize, usize, bool), String> {
+        let checksummed = match bytes.get(..8) {
+            Some(m) if m == CHECKPOINT_MAGIC => true,
+            Some(m) if m == CHECKPOINT_MAGIC_V1 => false,
+            _ => return Err("not a unilift checkpoint (bad magic)".into()),
+        };
+        if bytes.len() < 24 {
+            return Err("not a unilift checkpoint (too short)".into());
         }
         let word = |i: usize| u32::from_le_bytes([bytes[8 + 4 * i], bytes[9 + 4 * i], bytes[10 + 4 * i], bytes[11 + 4 * i]]);
-        Ok((word(0), word(1), word(2) as usize, word(3) as usize))
+        Ok((word(0), word(1), word(2) as usize, word(3) as usize, checksummed))
     }
 
     /// Bytes of a checkpoint of `count` Gaussians with `extra_channels` channels.
-    fn file_len(count: usize, extra_channels: usize) -> usize {
+    fn file_len(count: usize, extra_channels: usize, checksummed: bool) -> usize {
         let per: usize = ParamGroup::ALL.iter().map(|g| g.width(extra_channels)).sum();
-        24 + 3 * count * per * 4
+        24 + 3 * count * per * 4 + if checksummed { CHECKSUM_BYTES } else { 0 }
     }
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
-        let (step, adam_step, count, c) = Checkpoint::header_words(bytes)?;
-        let expected = Checkpoint::file_len(count, c);
+        let (step, adam_step, count, c, checksummed) = Checkpoint::header_words(bytes)?;
+        let expected = Checkpoint::file_len(count, c, checksummed);
         if bytes.len() != expected {
             return Err(format!("checkpoint is {} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)", bytes.len()));
+        }
+        if checksummed {
+            let (body, sum) = bytes.split_at(expected - CHECKSUM_BYTES);
+            if crc32(body) != u32::from_le_bytes([sum[0], sum[1], sum[2], sum[3]]) {
+                return Err("checkpoint is corrupt (its checksum does not match its contents)".into());
+            }
         }
         let mut offset = 24;
         let mut read_flat = || {
@@ -545,6 +574,10 @@ impl Checkpoint {
         let params = read_flat();
         let m = read_flat();
         let v = read_flat();
+        // A version 1 file has no checksum: a damaged one shows as values no step writes.
+        if let Some(i) = [&params, &m, &v].iter().flat_map(|f| f.groups.iter()).position(|g| g.iter().any(|x| !x.is_finite())) {
+            return Err(format!("checkpoint is corrupt (a non-finite value in parameter set {})", i / ParamGroup::ALL.len()));
+        }
         Ok(Checkpoint { step, adam_step, params, m, v })
     }
 }
@@ -571,6 +604,21 @@ mod tests {
         assert!(Checkpoint::read_header(&path).unwrap_err().contains("truncated"));
         std::fs::write(&path, b"nope").unwrap();
         assert!(Checkpoint::read_header(&path).is_err());
+
+        // A flipped byte anywhere fails the checksum.
+        for at in [8, 30, bytes.len() / 2, bytes.len() - 1] {
+            let mut damaged = bytes.clone();
+            damaged[at] ^= 0x10;
+            assert!(Checkpoint::from_bytes(&damaged).is_err(), "byte {at}");
+        }
+        // Version 1 files (no checksum) still read, and refuse non-finite values.
+        let mut v1 = bytes[..bytes.len() - CHECKSUM_BYTES].to_vec();
+        v1[..8].copy_from_slice(CHECKPOINT_MAGIC_V1);
+        assert_eq!(Checkpoint::from_bytes(&v1).unwrap(), ck);
+        std::fs::write(&path, &v1).unwrap();
+        assert_eq!(Checkpoint::read_header(&path).unwrap().step, 7);
+        v1[24..28].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(Checkpoint::from_bytes(&v1).unwrap_err().contains("non-finite"));
     }
 
     #[test]
