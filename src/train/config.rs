@@ -274,10 +274,7 @@ impl TrainConfig {
         if self.sh_degree > 3 {
             return Err(format!("sh_degree {} is above 3", self.sh_degree));
         }
-        if !(0.0..=1.0).contains(&self.ssim_weight) {
-            return Err("ssim_weight must be in [0, 1]".into());
-        }
-        let rates = [
+        let non_negative = [
             ("position_lr_init", self.position_lr_init),
             ("position_lr_final", self.position_lr_final),
             ("sh_dc_lr", self.sh_dc_lr),
@@ -287,9 +284,18 @@ impl TrainConfig {
             ("rotation_lr", self.rotation_lr),
             ("feature_lr", self.feature_lr),
             ("codebook_lr", self.codebook_lr),
+            ("densify_grad_threshold", self.densify_grad_threshold),
+            ("percent_dense", self.percent_dense),
+            ("prune_opacity", self.prune_opacity),
+            ("prune_screen_size", self.prune_screen_size),
+            ("prune_world_size", self.prune_world_size),
+            ("contrastive_weight", self.contrastive_weight),
+            ("norm_weight", self.norm_weight),
+            ("sparsity_weight", self.sparsity_weight),
+            ("concentration_weight", self.concentration_weight),
         ];
-        if let Some((name, v)) = rates.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
-            return Err(format!("{name} is {v}; learning rates must be finite and not negative"));
+        if let Some((name, v)) = non_negative.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
+            return Err(format!("{name} is {v}; it must be finite and not negative"));
         }
         // The position rate decays log-linearly: both ends must be positive.
         if !(self.position_lr_init > 0.0 && self.position_lr_final > 0.0) {
@@ -306,21 +312,7 @@ impl TrainConfig {
         if let Some((name, v)) = [("adam_beta1", self.adam_beta1), ("adam_beta2", self.adam_beta2)].into_iter().find(|(_, v)| !(0.0..1.0).contains(v)) {
             return Err(format!("{name} is {v}; it must be at least 0 and below 1"));
         }
-        let non_negative = [
-            ("densify_grad_threshold", self.densify_grad_threshold),
-            ("percent_dense", self.percent_dense),
-            ("prune_opacity", self.prune_opacity),
-            ("prune_screen_size", self.prune_screen_size),
-            ("prune_world_size", self.prune_world_size),
-            ("contrastive_weight", self.contrastive_weight),
-            ("norm_weight", self.norm_weight),
-            ("sparsity_weight", self.sparsity_weight),
-            ("concentration_weight", self.concentration_weight),
-        ];
-        if let Some((name, v)) = non_negative.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
-            return Err(format!("{name} is {v}; it must be finite and not negative"));
-        }
-        let unit = [("opacity_reset_value", self.opacity_reset_value), ("noisy_label_tau", self.noisy_label_tau), ("min_code_usage", self.min_code_usage)];
+        let unit = [("ssim_weight", self.ssim_weight), ("opacity_reset_value", self.opacity_reset_value), ("noisy_label_tau", self.noisy_label_tau), ("min_code_usage", self.min_code_usage)];
         if let Some((name, v)) = unit.iter().find(|(_, v)| !(0.0..=1.0).contains(v)) {
             return Err(format!("{name} is {v}; it must be in [0, 1]"));
         }
