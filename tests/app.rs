@@ -406,6 +406,15 @@ fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
     h.app.send(Command::Save(run.clone()));
     assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
     assert!(run.join("source.json").is_file());
+    // Saving into a folder that holds another run is refused, and changes nothing there.
+    let other = dir.join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("checkpoint.bin"), b"someone else's run").unwrap();
+    h.app.send(Command::Save(other.clone()));
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.status.1 && app.status.0.contains("holds another run")), "{:?}", h.app.status);
+    assert_eq!(std::fs::read(other.join("checkpoint.bin")).unwrap(), b"someone else's run");
+    assert!(!other.join("point_cloud.ply").exists());
+    h.app.error_popup = None;
 
     open_paused(&mut h, &run);
     let session = h.app.session.as_ref().unwrap();

@@ -289,6 +289,9 @@ struct Worker {
     yielding: bool,
     /// Commands that arrived while a step was between its phases, handled after the step.
     deferred: VecDeque<Command>,
+    /// The run folder this session was opened from or last saved into: Save writes over a run
+    /// only there.
+    home: Option<PathBuf>,
 }
 
 /// Loads the source, reports what it found, and sends the first snapshot.
@@ -330,7 +333,11 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
         (Job::Train { .. }, Source::Model { .. }) => RunState::Paused,
         (Job::Train { .. }, Source::Scene { .. }) => RunState::Ready,
     };
-    let mut worker = Worker { gpu: gpu.clone(), job, state, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false, deferred: VecDeque::new() };
+    let home = match source {
+        Source::Model { path } if path.is_dir() => Some(path.clone()),
+        _ => None,
+    };
+    let mut worker = Worker { gpu: gpu.clone(), job, state, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false, deferred: VecDeque::new(), home };
     out.send(Message::State(worker.state));
     worker.snapshot(out)?;
     Ok(worker)
@@ -542,6 +549,11 @@ impl Worker {
                 let Job::Train { trainer, config, source, .. } = &self.job else {
                     bail!("nothing to save: this model is not being trained (use Export PLY)");
                 };
+                let holds_run = dir.join(CHECKPOINT_FILE).exists() || dir.join("point_cloud.ply").exists();
+                let same = |a: &Path, b: &Path| std::fs::canonicalize(a).ok().zip(std::fs::canonicalize(b).ok()).is_some_and(|(a, b)| a == b);
+                if holds_run && !self.home.as_deref().is_some_and(|home| same(home, &dir)) {
+                    bail!("{}: holds another run; save into an empty folder, or into this run's own folder", dir.display());
+                }
                 crate::cli::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
                 save_checkpoint(&dir, &trainer.checkpoint()?)?;
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
@@ -549,6 +561,7 @@ impl Worker {
                 source.write(&dir)?;
                 crate::cli::train::save_codebooks(&dir, trainer, config.min_code_usage)?;
                 ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer, config.min_code_usage)?)?;
+                self.home = Some(dir.clone());
                 out.send(Message::Saved(dir));
             }
             Command::Export(path) => {
