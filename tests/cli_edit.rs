@@ -284,6 +284,9 @@ fn each_object_export_writes_one_file_per_id() {
     assert!(t.contains("wrote 2 objects") && t.contains("\"ball\""), "{t}");
     assert!(dir.join("spz/o_3.spz").exists() && dir.join("spz/o_7.spz").exists() && !dir.join("spz/o_5.spz").exists());
     fails_with(&unilift(&["export", &s(&input), "--each-object", "--ids", "9", "--out", &s(&template)]), &["9"]);
+    // An existing folder as --out: the files go into it.
+    let t = ok(&unilift(&["export", &s(&input), "--each-object", "--ids", "5", "--out", &s(&dir.join("parts"))]));
+    assert!(t.contains("wrote 1 object") && dir.join("parts/object_5.ply").exists() && !dir.join("parts_5.ply").exists(), "{t}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -230,7 +230,7 @@ fn a_step_breaks_between_its_phases_and_reports_the_segmentation_losses() {
     let _ = std::fs::remove_dir_all(&dir);
     unilift::synth::generate(&unilift::synth::SynthConfig::from_preset("tiny", 0).unwrap(), &dir).unwrap();
     let scene = unilift::scene::load_scene(&dir, &unilift::scene::LoadOptions { max_side: Some(64), ..Default::default() }).unwrap();
-    let views = unilift::cli::train::load_images(&scene.train).unwrap();
+    let views = unilift::cli::train::load_images(&scene.train, [0.0; 3]).unwrap();
     let levels = vec![unilift::scene::MaskLevel::Object];
     let config = TrainConfig { iterations: 10, extra_channels: 16, sh_degree: 0, ..TrainConfig::default() };
     let cloud = unilift::cli::train::initial_cloud(&scene, &config);

@@ -76,13 +76,15 @@ pub struct ViewArgs {
     pub adapter: Option<String>,
 }
 
-/// A run folder, SOG folder or model file is shown; any other folder is a scene to train.
+/// A run folder (with a model file or a checkpoint), SOG folder or model file is shown; any
+/// other folder is a scene to train.
 pub fn classify(path: &Path, options: &AppOptions) -> anyhow::Result<Source> {
     if !path.exists() {
         bail!("{}: no such file or folder", path.display());
     }
-    // A folder's model file: a run's point_cloud.ply or a SOG folder's meta.json.
-    if path.is_file() || crate::model::model_path(path).is_file() {
+    // A folder's model file (a run's point_cloud.ply or a SOG folder's meta.json), or a run
+    // stopped before it wrote one (its checkpoint only).
+    if path.is_file() || crate::model::model_path(path).is_file() || path.join(crate::cli::train::CHECKPOINT_FILE).is_file() {
         return Ok(Source::Model { path: path.to_path_buf() });
     }
     Ok(Source::Scene { path: path.to_path_buf(), options: options.load.clone(), config: Box::new(options.config.clone()) })

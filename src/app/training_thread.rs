@@ -418,7 +418,9 @@ fn resume_run(gpu: &GpuContext, run: &Path, name: &str, config: Option<TrainConf
 
 /// A training session on `source`'s scene (as already read, or read now) from its initial cloud
 /// (`cli::train::scene_training`).
-fn training_job(gpu: &GpuContext, source: RunSource, config: TrainConfig, name: String, views: Option<SceneViews>) -> anyhow::Result<(Job, Loaded)> {
+fn training_job(gpu: &GpuContext, mut source: RunSource, config: TrainConfig, name: String, views: Option<SceneViews>) -> anyhow::Result<(Job, Loaded)> {
+    // Transparent photos are composited over the background the renders have.
+    source.options.background = config.background;
     let views = match views {
         Some(v) => v,
         None => load_scene_views(&source.scene, &source.options)?,

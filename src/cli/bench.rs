@@ -292,8 +292,8 @@ pub struct TrainingTiming {
 pub fn time_training(ctx: &GpuContext, scene_dir: &std::path::Path, max_side: u32, iters: u32, channels: usize) -> anyhow::Result<TrainingTiming> {
     let opts = crate::scene::LoadOptions { max_side: Some(max_side), ..Default::default() };
     let scene = crate::scene::load_scene(scene_dir, &opts)?;
-    let views = super::train::load_images(&scene.train)?;
-    let test = super::train::load_images(&scene.test)?;
+    let views = super::train::load_images(&scene.train, [0.0; 3])?;
+    let test = super::train::load_images(&scene.test, [0.0; 3])?;
     let config = crate::train::TrainConfig { iterations: iters, extra_channels: channels, ..Default::default() };
     let cloud = super::train::initial_cloud(&scene, &config);
     let mut trainer = crate::train::Trainer::new(ctx, &cloud, views, config)?;

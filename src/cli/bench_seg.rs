@@ -296,7 +296,8 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
     println!("{markdown}");
     if let Some(path) = &args.write {
         let old = std::fs::read_to_string(path).unwrap_or_default();
-        super::write_atomic(path, replace_section(&old, &markdown).as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+        let updated = replace_section(&old, &markdown).map_err(|e| anyhow::anyhow!("{}: {e} (the table is in {})", path.display(), table_path.display()))?;
+        super::write_atomic(path, updated.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
         eprintln!("updated {}", path.display());
     }
     Ok(())
@@ -322,10 +323,11 @@ const BEGIN: &str = "<!-- bench-seg:begin -->";
 const END: &str = "<!-- bench-seg:end -->";
 
 /// `old` with its bench-seg section replaced by `section` (appended when absent).
-pub fn replace_section(old: &str, section: &str) -> String {
-    match (old.find(BEGIN), old.find(END)) {
-        (Some(a), Some(b)) if b > a => format!("{}{}{}", &old[..a], section.trim_end(), &old[b + END.len()..]),
-        _ => format!("{}\n{}", old.trim_end(), section),
+pub fn replace_section(old: &str, section: &str) -> Result<String, String> {
+    match (old.matches(BEGIN).count(), old.matches(END).count(), old.find(BEGIN), old.find(END)) {
+        (0, 0, _, _) => Ok(format!("{}\n\n{}", old.trim_end(), section)),
+        (1, 1, Some(a), Some(b)) if b > a => Ok(format!("{}{}{}", &old[..a], section.trim_end(), &old[b + END.len()..])),
+        (begins, ends, _, _) => Err(format!("its bench-seg markers are broken ({begins} `{BEGIN}` and {ends} `{END}`, which must be one pair in that order); mend them, then write again")),
     }
 }
 
@@ -389,10 +391,14 @@ mod tests {
     #[test]
     fn section_is_replaced_or_appended() {
         let section = format!("{BEGIN}\nnew\n{END}\n");
-        let appended = replace_section("# Bench\n", &section);
-        assert!(appended.starts_with("# Bench\n") && appended.contains("new"));
-        let replaced = replace_section(&format!("a\n{BEGIN}\nold\n{END}\nb\n"), &section);
+        let appended = replace_section("# Bench\n", &section).unwrap();
+        assert!(appended.starts_with("# Bench\n\n") && appended.contains("new"));
+        let replaced = replace_section(&format!("a\n{BEGIN}\nold\n{END}\nb\n"), &section).unwrap();
         assert_eq!(replaced, format!("a\n{BEGIN}\nnew\n{END}\nb\n"));
+        // Broken markers are refused, not patched around.
+        for broken in [format!("a\n{BEGIN}\nold\n"), format!("{END}\n{BEGIN}\n"), format!("{BEGIN}\n{END}\n{BEGIN}\n{END}\n")] {
+            assert!(replace_section(&broken, &section).unwrap_err().contains("markers are broken"), "{broken}");
+        }
     }
 
     #[test]

@@ -339,9 +339,11 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
         select(cloud, path, &args.ids, args.level)?;
         objects.retain(|id, _| args.ids.contains(id));
     }
-    let stem = args.out.file_stem().and_then(|s| s.to_str()).filter(|s| !s.is_empty()).unwrap_or("object");
-    let ext = args.out.extension().and_then(|e| e.to_str()).unwrap_or("ply");
-    let dir = args.out.parent().unwrap_or(Path::new(""));
+    // An existing folder means its files (`DIR/object_<id>.ply`), not `DIR_<id>.ply` beside it.
+    let pattern = if args.out.is_dir() { args.out.join("object.ply") } else { args.out.clone() };
+    let stem = pattern.file_stem().and_then(|s| s.to_str()).filter(|s| !s.is_empty()).unwrap_or("object");
+    let ext = pattern.extension().and_then(|e| e.to_str()).unwrap_or("ply");
+    let dir = pattern.parent().unwrap_or(Path::new(""));
     let names = input_names(&args.model)?;
     for (id, selection) in &objects {
         let cleaned;

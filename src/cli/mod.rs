@@ -52,6 +52,6 @@ pub struct SceneArgs {
 
 impl SceneArgs {
     pub fn load_options(&self) -> crate::scene::LoadOptions {
-        crate::scene::LoadOptions { images_dir: self.images.clone(), max_side: self.max_side, downscale: self.downscale, eval_every: self.eval_every }
+        crate::scene::LoadOptions { images_dir: self.images.clone(), max_side: self.max_side, downscale: self.downscale, eval_every: self.eval_every, ..Default::default() }
     }
 }

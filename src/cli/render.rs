@@ -104,6 +104,13 @@ pub use crate::model::model_path;
 pub fn load_model(model: &Path) -> anyhow::Result<GaussianCloud> {
     let path = model_path(model);
     if !path.exists() {
+        if model.join(super::train::CHECKPOINT_FILE).is_file() {
+            bail!(
+                "{}: the run has a checkpoint but no model file yet (it stopped before its end); continue it with `unilift train SCENE --resume {}`, or open it in `unilift view`, which trains on from the checkpoint",
+                model.display(),
+                model.display()
+            );
+        }
         bail!("{}: no such model (expected a PLY, SPZ, .splat or SOG file, a run folder with point_cloud.ply, or a SOG folder)", path.display());
     }
     Ok(crate::model::read_model_file(&path)?)

@@ -97,11 +97,11 @@ pub struct RunMetrics {
     pub skipped_iterations: u32,
 }
 
-pub fn load_images(views: &[scene::View]) -> anyhow::Result<Vec<ImageView>> {
+pub fn load_images(views: &[scene::View], background: [f32; 3]) -> anyhow::Result<Vec<ImageView>> {
     views
         .par_iter()
         .map(|v| {
-            let image = scene::load_image(v)?;
+            let image = scene::load_image(v, background)?;
             Ok(ImageView { stem: v.stem.clone(), camera: v.camera.clone(), image: Arc::new(image), masks: v.masks.clone() })
         })
         .collect()
@@ -147,8 +147,8 @@ pub struct SceneViews {
 /// the trainer and the viewer.
 pub fn load_scene_views(scene_path: &Path, options: &LoadOptions) -> anyhow::Result<SceneViews> {
     let scene = scene::load_scene(scene_path, options)?;
-    let train = load_images(&scene.train)?;
-    let test = load_images(&scene.test)?;
+    let train = load_images(&scene.train, options.background)?;
+    let test = load_images(&scene.test, options.background)?;
     Ok(SceneViews { scene, train, test })
 }
 
@@ -186,6 +186,24 @@ fn check_masks_decode(views: &[ImageView], levels: &[crate::scene::MaskLevel]) -
         .collect();
     masks.par_iter().try_for_each(|&(path, w, h)| crate::scene::masks::load_mask(path, w, h).map(drop))?;
     Ok(())
+}
+
+/// The views' training sizes: "64x48", or the most common first and then the others with
+/// their counts ("64x48 (3 views at 32x24)").
+fn view_sizes(scene: &Scene) -> String {
+    let mut counts: std::collections::BTreeMap<(u32, u32), usize> = Default::default();
+    for v in scene.all_views() {
+        *counts.entry((v.camera.width, v.camera.height)).or_default() += 1;
+    }
+    let mut sizes: Vec<((u32, u32), usize)> = counts.into_iter().collect();
+    sizes.sort_by_key(|&(_, n)| std::cmp::Reverse(n));
+    let Some((((w, h), _), others)) = sizes.split_first() else { return "no size".into() };
+    let others: Vec<String> = others.iter().map(|((w, h), n)| format!("{n} view{} at {w}x{h}", if *n == 1 { "" } else { "s" })).collect();
+    if others.is_empty() {
+        format!("{w}x{h}")
+    } else {
+        format!("{w}x{h} ({})", others.join(", "))
+    }
 }
 
 /// Instance features start uniform in ±1.7725 (released Unified-Lift code).
@@ -278,6 +296,15 @@ impl RunSource {
 /// and the codebooks of the trainer's mask levels into a trainer built for its scene and
 /// configuration.
 pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
+    let channels = trainer.config().extra_channels;
+    if ckpt.params.extra_channels != channels {
+        let levels = trainer.segmentation().map(|s| format!(" ({:?})", s.levels)).unwrap_or_default();
+        bail!(
+            "{}: the checkpoint has {} feature channels per Gaussian, this scene and these flags give {channels}{levels}; resume it with the mask levels it was trained with",
+            run.join(CHECKPOINT_FILE).display(),
+            ckpt.params.extra_channels
+        );
+    }
     let codes = trainer.config().codebook_size;
     let Some(seg) = trainer.segmentation_mut() else {
         // Going on without its masks would train the features of nothing and drop its ids.
@@ -388,18 +415,14 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     // Nothing written before the inputs are known to load: a failed run leaves no empty folder.
     let ctx = gpu.get(args.adapter.as_deref())?;
 
-    let SceneTraining { scene, config, levels, train: train_views, test: test_views, mut trainer } = scene_training(&ctx, &args.scene, &args.scene_args.load_options(), config)?;
+    // Transparent photos are composited over the background the renders have.
+    let load_options = LoadOptions { background: config.background, ..args.scene_args.load_options() };
+    let SceneTraining { scene, config, levels, train: train_views, test: test_views, mut trainer } = scene_training(&ctx, &args.scene, &load_options, config)?;
     for w in &scene.warnings {
         eprintln!("warning: {w}");
     }
     let first = &scene.train[0].camera;
-    eprintln!(
-        "scene: {} training and {} test views at {}x{}",
-        scene.train.len(),
-        scene.test.len(),
-        first.width,
-        first.height
-    );
+    eprintln!("scene: {} training and {} test views at {}", scene.train.len(), scene.test.len(), view_sizes(&scene));
     if !levels.is_empty() {
         eprintln!("segmentation: masks {:?}, {} feature channels, codebooks of {}", levels, config.extra_channels, config.codebook_size);
     }
@@ -433,7 +456,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     }
     super::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes())?;
-    RunSource { scene: args.scene.clone(), options: args.scene_args.load_options() }.write(&out)?;
+    RunSource { scene: args.scene.clone(), options: load_options }.write(&out)?;
 
     let interrupted = Arc::new(AtomicBool::new(false));
     {
@@ -460,7 +483,8 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
             save_codebooks(&out, &trainer, config.min_code_usage)?;
             eprintln!("interrupted at iteration {}: checkpoint saved; continue with `unilift train {} --resume {}`",
                 trainer.step_count(), args.scene.display(), out.display());
-            return Ok(());
+            // Unfinished: a script's `train && render` must stop here (130 = ended by SIGINT).
+            std::process::exit(130);
         }
         let stats = match trainer.step() {
             Ok(stats) => stats,

@@ -109,6 +109,10 @@ pub(crate) fn load(root: &Path, sparse: &Path, images_dir: Option<&str>) -> Resu
     }
 
     let image_root = root.join(images_dir.unwrap_or("images"));
+    if !image_root.is_dir() {
+        let flag = images_dir.map(|d| format!(" (--images {d})")).unwrap_or_default();
+        return Err(SceneError::invalid(&image_root, format!("the image folder is missing{flag}")));
+    }
     let mut views = Vec::with_capacity(images.len());
     let mut names = std::collections::HashSet::new();
     for img in images {

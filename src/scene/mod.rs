@@ -80,11 +80,14 @@ pub struct LoadOptions {
     pub downscale: Option<u32>,
     /// Without `splits.json` / `transforms_test.json`, every N-th image is a test view.
     pub eval_every: usize,
+    /// Photos with transparency are composited over this colour (training sets it to its
+    /// render background, so that a transparent pixel's target is what the render shows there).
+    pub background: [f32; 3],
 }
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        LoadOptions { images_dir: None, max_side: None, downscale: None, eval_every: 8 }
+        LoadOptions { images_dir: None, max_side: None, downscale: None, eval_every: 8, background: [0.0; 3] }
     }
 }
 
@@ -266,6 +269,10 @@ pub(crate) fn list_some(items: &[String]) -> String {
 
 /// An integer k ≥ 2 with `actual ≈ declared / k` (within a pixel, either rounding), if any.
 fn downscale_factor(declared: (u32, u32), actual: (u32, u32)) -> Option<u32> {
+    // Within a pixel of every size is anything of a few pixels: not a photo's copy.
+    if actual.0.min(actual.1) < 8 {
+        return None;
+    }
     (2..=64).find(|&k| {
         let close = |d: u32, a: u32| (d as f64 / k as f64 - a as f64).abs() <= 1.0;
         close(declared.0, actual.0) && close(declared.1, actual.1)
@@ -305,8 +312,9 @@ pub(crate) fn image_dims(path: &Path) -> Result<(u32, u32), SceneError> {
     Ok((w, h))
 }
 
-/// Decodes a view's photo, resized (area filter) to the view's camera resolution.
-pub fn load_image(view: &View) -> Result<RgbImage, SceneError> {
+/// Decodes a view's photo, resized (area filter) to the view's camera resolution; transparent
+/// pixels are composited over `background`.
+pub fn load_image(view: &View, background: [f32; 3]) -> Result<RgbImage, SceneError> {
     let path = &view.image_path;
     let img = image::ImageReader::open(path)
         .map_err(|e| SceneError::io(path, e))?
@@ -314,12 +322,12 @@ pub fn load_image(view: &View) -> Result<RgbImage, SceneError> {
         .map_err(|e| SceneError::io(path, e))?
         .decode()
         .map_err(|e| SceneError::invalid(path, format!("cannot decode image: {e}")))?;
-    let rgb = to_rgb_f32(img);
+    let rgb = to_rgb_f32(img, background);
     Ok(resize::resize(rgb, view.camera.width, view.camera.height))
 }
 
 /// Interleaved RGB in 0..1; transparent pixels are composited over black.
-fn to_rgb_f32(img: image::DynamicImage) -> RgbImage {
+fn to_rgb_f32(img: image::DynamicImage, background: [f32; 3]) -> RgbImage {
     let (width, height) = (img.width(), img.height());
     let data = match img {
         image::DynamicImage::ImageRgb8(b) => b.into_raw().into_iter().map(|v| v as f32 / 255.0).collect(),
@@ -329,7 +337,7 @@ fn to_rgb_f32(img: image::DynamicImage) -> RgbImage {
             let mut data = Vec::with_capacity(width as usize * height as usize * 3);
             for p in rgba.pixels() {
                 let a = if has_alpha { p[3] } else { 1.0 };
-                data.extend_from_slice(&[p[0] * a, p[1] * a, p[2] * a]);
+                data.extend_from_slice(&[p[0] * a + (1.0 - a) * background[0], p[1] * a + (1.0 - a) * background[1], p[2] * a + (1.0 - a) * background[2]]);
             }
             data
         }
@@ -403,6 +411,9 @@ mod tests {
         assert_eq!(target_size(3, 1, &o(Some(1), None)), (1, 1));
         assert_eq!(downscale_factor((1000, 667), (500, 334)), Some(2));
         assert_eq!(downscale_factor((1000, 667), (500, 400)), None);
+        assert_eq!(downscale_factor((64, 48), (1, 1)), None, "a 1×1 image is no copy of a 64×48 one");
+        assert_eq!(downscale_factor((64, 48), (8, 6)), None);
+        assert_eq!(downscale_factor((64, 48), (16, 12)), Some(4));
     }
 
     #[test]
@@ -414,18 +425,21 @@ mod tests {
         img.save(&path).unwrap();
         let camera = Camera { width: 2, height: 1, fx: 1.0, fy: 1.0, cx: 1.0, cy: 0.5, rotation: Mat3::IDENTITY, translation: Vec3::ZERO };
         let view = View { stem: "a".into(), image_path: path.clone(), camera, masks: vec![] };
-        let out = load_image(&view).unwrap();
+        let out = load_image(&view, [0.0; 3]).unwrap();
         assert_eq!((out.width, out.height), (2, 1));
         assert_eq!(out.data, vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+        // Over another background the transparent half takes its colour.
+        let out = load_image(&view, [0.25, 0.5, 1.0]).unwrap();
+        assert_eq!(out.data, vec![1.0, 1.0, 1.0, 0.25, 0.5, 1.0]);
 
         // 16-bit grayscale decodes too.
         let g16 = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(3, 3, image::Luma([65535]));
         g16.save(&path).unwrap();
         let view = View { camera: Camera { width: 3, height: 3, ..view.camera.clone() }, ..view };
-        assert!(load_image(&view).unwrap().data.iter().all(|&v| (v - 1.0).abs() < 1e-6));
+        assert!(load_image(&view, [0.0; 3]).unwrap().data.iter().all(|&v| (v - 1.0).abs() < 1e-6));
 
         std::fs::write(&path, b"not a png").unwrap();
-        let err = load_image(&view).unwrap_err().to_string();
+        let err = load_image(&view, [0.0; 3]).unwrap_err().to_string();
         assert!(err.contains("a.png"), "{err}");
     }
 

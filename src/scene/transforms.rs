@@ -28,6 +28,14 @@ pub(crate) fn load(root: &Path, images_dir: Option<&str>) -> Result<Source, Scen
     let mut warnings = Vec::new();
     let mut distortion = false;
     let mut views = read_file(&main, root, images_dir, &mut warnings, &mut distortion)?;
+    let unused = ["transforms_train.json", "transforms_test.json"].map(|f| root.join(f)).into_iter().filter(|p| *p != main && test.as_ref() != Some(p) && p.is_file());
+    for p in unused {
+        warnings.push(format!(
+            "{} is not read: {} is there, and it holds every view (put the test views in splits.json, or use transforms_train.json with transforms_test.json)",
+            file_name(&p),
+            file_name(&main)
+        ));
+    }
     let mut test_names = None;
     if let Some(test) = test {
         let test_views = read_file(&test, root, images_dir, &mut warnings, &mut distortion)?;
@@ -273,7 +281,7 @@ mod tests {
         // Camera at z = 4 looking down -z (OpenGL): the origin is straight ahead.
         let uv = c.project(Vec3::ZERO).unwrap();
         assert!((uv.x - 10.0).abs() < 1e-4 && (uv.y - 5.0).abs() < 1e-4);
-        let img = load_image(&scene.train[0]).unwrap();
+        let img = load_image(&scene.train[0], [0.0; 3]).unwrap();
         assert!((img.data[0] - 128.0 / 255.0).abs() < 1e-6 && img.data[1] == 0.0);
     }
 
@@ -309,7 +317,7 @@ mod tests {
         let small = load_scene(root, &LoadOptions { max_side: Some(256), ..LoadOptions::default() }).unwrap();
         let v = &small.train[0];
         assert_eq!((v.camera.width, v.camera.height), (144, 256));
-        let img = load_image(v).unwrap();
+        let img = load_image(v, [0.0; 3]).unwrap();
         assert_eq!(img.data.len(), 144 * 256 * 3);
         assert!(img.data.iter().all(|x| (0.0..=1.0).contains(x)));
     }
