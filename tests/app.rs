@@ -391,6 +391,19 @@ fn a_finished_run_reopens_finished_and_trains_on_to_a_raised_count() {
     h.app.send(Command::Save(run.clone()));
     assert!(h.run_until(TIMEOUT, TICK, |app| app.status.0.starts_with("saved")), "{}", h.app.status.0);
     assert_eq!(unilift::train::Checkpoint::read_header(&run.join("checkpoint.bin")).unwrap().step, 20);
+
+    // A run stopped before it wrote its model file (Ctrl-C or --save-every early on) is a run
+    // all the same: it opens at its checkpoint.
+    std::fs::remove_file(run.join("point_cloud.ply")).unwrap();
+    assert!(matches!(unilift::app::classify(&run, &AppOptions::default()), Ok(Source::Model { .. })), "a checkpoint-only run was taken for a scene");
+    h.app.open(Source::Model { path: run.clone() });
+    assert!(
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Finished && s.snapshot.is_some())),
+        "{:?} {}",
+        state(&h),
+        h.app.status.0
+    );
+    assert_eq!(h.app.session.as_ref().unwrap().iteration(), 20);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
