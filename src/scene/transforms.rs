@@ -134,11 +134,17 @@ fn read_file(path: &Path, root: &Path, images_dir: Option<&str>, warnings: &mut 
             _ => image_dims(&image_path)?,
         };
         let (w, h) = (width as f64, height as f64);
+        // The frame's own intrinsics (focal or angle) before the file's shared ones.
         let focal = |fl: &str, angle: &str, extent: f64| -> Result<Option<f64>, SceneError> {
-            if let Some(f) = number(frame, top, fl, path, &what)? {
-                return Ok(Some(f));
+            for scope in [frame, top] {
+                if let Some(f) = number(scope, scope, fl, path, &what)? {
+                    return Ok(Some(f));
+                }
+                if let Some(a) = number(scope, scope, angle, path, &what)? {
+                    return Ok(Some(0.5 * extent / (0.5 * a).tan()));
+                }
             }
-            Ok(number(frame, top, angle, path, &what)?.map(|a| 0.5 * extent / (0.5 * a).tan()))
+            Ok(None)
         };
         let fx = focal("fl_x", "camera_angle_x", w)?
             .ok_or_else(|| SceneError::invalid(path, format!("{what}: no focal length (fl_x or camera_angle_x)")))?;
@@ -283,6 +289,12 @@ mod tests {
         assert!((uv.x - 10.0).abs() < 1e-4 && (uv.y - 5.0).abs() < 1e-4);
         let img = load_image(&scene.train[0], [0.0; 3]).unwrap();
         assert!((img.data[0] - 128.0 / 255.0).abs() < 1e-6 && img.data[1] == 0.0);
+
+        // A frame's own angle wins over a focal length the file shares.
+        let frames: Vec<Value> = (0..3).map(|i| json!({"file_path": format!("./train/r_{i}"), "transform_matrix": mat, "camera_angle_x": 1.0})).collect();
+        std::fs::write(root.join("transforms_train.json"), json!({"fl_x": 5.0, "frames": frames}).to_string()).unwrap();
+        let c = load_scene(&root, &LoadOptions::default()).unwrap().train[0].camera.clone();
+        assert!((c.fx - 10.0 / 0.5f32.tan()).abs() < 1e-3, "fx {}", c.fx);
     }
 
     #[test]
