@@ -552,8 +552,7 @@ impl Worker {
                     bail!("nothing to save: this model is not being trained (use Export PLY)");
                 };
                 let holds_run = dir.join(CHECKPOINT_FILE).exists() || dir.join("point_cloud.ply").exists();
-                let same = |a: &Path, b: &Path| std::fs::canonicalize(a).ok().zip(std::fs::canonicalize(b).ok()).is_some_and(|(a, b)| a == b);
-                if holds_run && !self.home.as_deref().is_some_and(|home| same(home, &dir)) {
+                if holds_run && !self.home.as_deref().is_some_and(|home| crate::cli::same_path(home, &dir)) {
                     bail!("{}: holds another run; save into an empty folder, or into this run's own folder", dir.display());
                 }
                 crate::cli::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;

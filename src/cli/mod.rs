@@ -17,6 +17,14 @@ pub fn gpu(adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {
     Ok(ctx)
 }
 
+/// Whether two paths name the same file or folder (as given, when either does not exist).
+pub fn same_path(a: &std::path::Path, b: &std::path::Path) -> bool {
+    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    }
+}
+
 /// A GPU context made on first use and then shared, for a command that runs others in turn
 /// (`demo`): one device, its kernels compiled once, the adapter printed once.
 #[derive(Default)]

@@ -373,11 +373,7 @@ fn run_folder(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         }
         return Ok(out);
     };
-    let same = match (std::fs::canonicalize(run), std::fs::canonicalize(&out)) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => *run == out,
-    };
-    if same {
+    if super::same_path(run, &out) {
         return Ok(run.clone());
     }
     if holds_run {
@@ -428,11 +424,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     }
     if let Some(run) = &args.resume {
         if let Ok(Some(source)) = RunSource::of_run(run) {
-            let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
-                (Ok(a), Ok(b)) => a == b,
-                _ => a == b,
-            };
-            if !same(&source.scene, &args.scene) {
+            if !super::same_path(&source.scene, &args.scene) {
                 eprintln!("warning: {} was trained on {}; it goes on on {}", run.display(), source.scene.display(), args.scene.display());
             }
         }
@@ -814,7 +806,7 @@ pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
         .collect();
     crate::edit::set_instance_ids(&mut model, &levels, &ids);
     let model_file = super::render::model_path(&args.run);
-    ply::write_ply(&model_file, &model)?;
+    crate::model::write_model_file(&model_file, &model)?;
     file.write(&run)?;
     eprintln!("wrote {} and the instance ids of {}", run.join("codebook.json").display(), model_file.display());
     Ok(())
