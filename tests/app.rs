@@ -350,9 +350,14 @@ fn resume_trains_on_the_edited_model() {
 /// scene recorded beside it), which Resume trains on from there.
 /// Opens a saved run and waits until it shows, paused at its checkpoint.
 fn open_paused(h: &mut Harness, run: &Path) {
+    open_in_state(h, run, RunState::Paused);
+}
+
+/// Opens `run` and waits until it shows its model in `wanted` state.
+fn open_in_state(h: &mut Harness, run: &Path, wanted: RunState) {
     h.app.open(Source::Model { path: run.to_path_buf() });
     assert!(
-        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.snapshot.is_some())),
+        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == wanted && s.snapshot.is_some())),
         "{:?} {}",
         state(h),
         h.app.status.0
@@ -371,13 +376,7 @@ fn a_finished_run_reopens_finished_and_trains_on_to_a_raised_count() {
         .unwrap();
     assert!(trained.status.success(), "{}", String::from_utf8_lossy(&trained.stderr));
     let mut h = Harness::new(gpu, 640, 480, AppOptions { autostart: false, ..options(100) });
-    h.app.open(Source::Model { path: run.clone() });
-    assert!(
-        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Finished && s.snapshot.is_some())),
-        "{:?} {}",
-        state(&h),
-        h.app.status.0
-    );
+    open_in_state(&mut h, &run, RunState::Finished);
     let session = h.app.session.as_mut().unwrap();
     assert_eq!((session.iteration(), session.target_iterations), (12, 12));
     assert_eq!(session.last_eval.map(|(i, _)| i), Some(12), "the run's recorded test PSNR is not shown");
@@ -396,13 +395,7 @@ fn a_finished_run_reopens_finished_and_trains_on_to_a_raised_count() {
     // all the same: it opens at its checkpoint.
     std::fs::remove_file(run.join("point_cloud.ply")).unwrap();
     assert!(matches!(unilift::app::classify(&run, &AppOptions::default()), Ok(Source::Model { .. })), "a checkpoint-only run was taken for a scene");
-    h.app.open(Source::Model { path: run.clone() });
-    assert!(
-        h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Finished && s.snapshot.is_some())),
-        "{:?} {}",
-        state(&h),
-        h.app.status.0
-    );
+    open_in_state(&mut h, &run, RunState::Finished);
     assert_eq!(h.app.session.as_ref().unwrap().iteration(), 20);
     let _ = std::fs::remove_dir_all(&dir);
 }
