@@ -19,7 +19,7 @@ pub struct ScreenshotArgs {
     #[arg(long, value_enum, default_value_t = Mode::Rgb)]
     pub mode: Mode,
     /// Training iterations before the picture (scene folders).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
     pub iters: u32,
     /// The PNG to write (missing folders are created).
     #[arg(long, default_value = "screenshots/app.png")]

@@ -231,8 +231,11 @@ mod tests {
         let err = load_scene(&root, &LoadOptions::default()).unwrap_err().to_string();
         assert!(err.contains("v0.png") && err.contains("20×30") && err.contains("40×30"), "{err}");
         assert!(!err.contains("training size"), "the one expected size is named twice: {err}");
+        let err = load_scene(&root, &LoadOptions { downscale: Some(2), ..LoadOptions::default() }).unwrap_err().to_string();
+        assert!(err.contains("40×30 (the image) or 20×15 (the training size)"), "{err}");
+        // Downscaled below 16 px the images are refused before their masks are looked at.
         let err = load_scene(&root, &LoadOptions { downscale: Some(4), ..LoadOptions::default() }).unwrap_err().to_string();
-        assert!(err.contains("40×30 (the image) or 10×8 (the training size)"), "{err}");
+        assert!(err.contains("--downscale 4") && err.contains("10×8"), "{err}");
 
         let root = scene_with_masks("masks-missing", (40, 30));
         std::fs::remove_file(root.join("object_mask/v1.png")).unwrap();

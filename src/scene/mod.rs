@@ -201,6 +201,12 @@ fn finish(root: &Path, mut source: Source, opts: &LoadOptions) -> Result<Scene, 
             ));
         };
         let (fw, fh) = target_size(aw, ah, opts);
+        if fw.max(fh) < MIN_TRAINING_SIDE && (fw, fh) != (aw, ah) {
+            return Err(SceneError::invalid(
+                &sv.image_path,
+                format!("--downscale {} makes this {aw}×{ah} image {fw}×{fh}; the longer side must stay at least {MIN_TRAINING_SIDE} px", opts.downscale.unwrap_or(1)),
+            ));
+        }
         let camera = if (fw, fh) == (aw, ah) { camera } else { camera.resized(fw, fh) };
         views.push(View { stem, image_path: sv.image_path, camera, masks: Vec::new() });
         sizes.push(ViewSizes { originals: [declared, (aw, ah)] });
@@ -278,6 +284,9 @@ fn downscale_factor(declared: (u32, u32), actual: (u32, u32)) -> Option<u32> {
         close(declared.0, actual.0) && close(declared.1, actual.1)
     })
 }
+
+/// The smallest longer side `--downscale` may leave (`--max-side` has the same floor).
+const MIN_TRAINING_SIDE: u32 = 16;
 
 /// Training size for an image of `width × height`: `downscale` divides, then `max_side` caps the
 /// longer side, keeping the aspect ratio.
