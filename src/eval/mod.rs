@@ -277,6 +277,9 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     }
     print!("{}", format_table(&r));
     if let Some(out) = &args.out {
+        if out.is_dir() {
+            bail!("{}: --out is a folder; name the JSON file to write (e.g. {})", out.display(), out.join("metrics.json").display());
+        }
         if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
             crate::model::ply::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
