@@ -524,8 +524,13 @@ impl Codebook1d {
 /// labelling a vector compares it with about 2√k entries instead of `k`.
 fn palette(vectors: &[f32], dim: usize, k: usize) -> (Vec<f32>, Vec<u32>) {
     let n = vectors.len() / dim;
-    if n <= k {
-        return (vectors.to_vec(), (0..n as u32).collect());
+    // Few distinct vectors (copies, pastes, constant bands) are their own palette, exactly; and
+    // no cell is given more entries than it has distinct vectors, which k-means could not use
+    // and would pay for on every member.
+    let (distinct, copy_of) = distinct_vectors(vectors, dim);
+    if distinct.len() <= k {
+        let entries = distinct.iter().flat_map(|&i| vectors[i as usize * dim..(i as usize + 1) * dim].iter().copied()).collect();
+        return (entries, copy_of);
     }
     let coarse = ((k as f64).sqrt().ceil() as usize).max(1);
     let (_, cells) = kmeans(vectors, dim, coarse, KMEANS_SAMPLE);
@@ -534,7 +539,11 @@ fn palette(vectors: &[f32], dim: usize, k: usize) -> (Vec<f32>, Vec<u32>) {
         members[c as usize].push(i);
     }
     let sizes: Vec<usize> = members.iter().map(Vec::len).collect();
-    let counts = entries_per_cell(&sizes, k);
+    let mut counts = entries_per_cell(&sizes, k);
+    for (count, idx) in counts.iter_mut().zip(&members) {
+        let distinct_here: std::collections::HashSet<u32> = idx.iter().map(|&i| copy_of[i]).collect();
+        *count = (*count).min(distinct_here.len());
+    }
     let mut entries = Vec::with_capacity(k * dim);
     let mut labels = vec![0u32; n];
     for (cell, idx) in members.iter().enumerate() {
@@ -550,6 +559,32 @@ fn palette(vectors: &[f32], dim: usize, k: usize) -> (Vec<f32>, Vec<u32>) {
         }
     }
     (entries, labels)
+}
+
+/// The distinct vectors (the index of each one's first occurrence) and, per vector, which of
+/// them it equals (bit for bit).
+fn distinct_vectors(vectors: &[f32], dim: usize) -> (Vec<u32>, Vec<u32>) {
+    use std::hash::{Hash, Hasher};
+    let n = vectors.len() / dim;
+    let bits = |i: usize| vectors[i * dim..(i + 1) * dim].iter().map(|v| v.to_bits());
+    let mut buckets: std::collections::HashMap<u64, Vec<u32>> = Default::default();
+    let mut distinct: Vec<u32> = Vec::new();
+    let mut copy_of = Vec::with_capacity(n);
+    for i in 0..n {
+        let mut hasher = std::collections::hash_map::DefaultHasher::new();
+        bits(i).for_each(|b| b.hash(&mut hasher));
+        let bucket = buckets.entry(hasher.finish()).or_default();
+        let label = match bucket.iter().find(|&&d| bits(distinct[d as usize] as usize).eq(bits(i))) {
+            Some(&d) => d,
+            None => {
+                distinct.push(i as u32);
+                bucket.push(distinct.len() as u32 - 1);
+                distinct.len() as u32 - 1
+            }
+        };
+        copy_of.push(label);
+    }
+    (distinct, copy_of)
 }
 
 /// Each cell's share of `k` entries by its size (largest remainders): at least one for a cell in
@@ -909,6 +944,26 @@ mod tests {
             assert!(entries.len() / 3 <= k, "{} entries for k = {k}", entries.len() / 3);
             assert!(labels.iter().all(|&l| (l as usize) < entries.len() / 3));
         }
+    }
+
+    #[test]
+    fn few_distinct_vectors_are_their_own_palette() {
+        // 20,000 vectors, three distinct: exact entries, at once (k-means over the copies used
+        // to take minutes).
+        let three = [[0.1f32, 0.2, 0.3], [0.5, -0.5, 0.0], [1.0, 1.0, 1.0]];
+        let vectors: Vec<f32> = (0..20_000).flat_map(|i| three[(i * 7) % 3]).collect();
+        let (entries, labels) = palette(&vectors, 3, 4096);
+        assert_eq!(entries.len(), 9);
+        for (i, &l) in labels.iter().enumerate() {
+            assert_eq!(&entries[l as usize * 3..l as usize * 3 + 3], &three[(i * 7) % 3]);
+        }
+        // More distinct vectors than entries, most of them copies of one: every label is valid
+        // and the copies' entry is exact.
+        let mut skewed: Vec<f32> = (0..5000).flat_map(|_| three[0]).collect();
+        skewed.extend((0..300).flat_map(|i| [i as f32, (i * i) as f32 * 1e-3, -(i as f32)]));
+        let (entries, labels) = palette(&skewed, 3, 64);
+        assert!(entries.len() / 3 <= 64);
+        assert_eq!(&entries[labels[0] as usize * 3..labels[0] as usize * 3 + 3], &three[0]);
     }
 
     #[test]
