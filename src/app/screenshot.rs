@@ -128,6 +128,10 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
         h.step();
     }
     h.settle(Duration::from_secs(60));
+    // A viewport that could not draw the model (a GPU limit) would picture only a placeholder.
+    if let Some(err) = h.app.session.as_ref().and_then(|s| s.viewport.info().error) {
+        bail!("{}: {err}", path.display());
+    }
     let image = h.render()?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         crate::cli::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

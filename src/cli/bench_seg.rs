@@ -234,6 +234,7 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
     super::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let started = Instant::now();
     let mut tables = Vec::new();
+    let mut warmed = false;
     for preset in &args.presets {
         let scene = super::demo::demo_scene(preset, Some(super::demo::cache_dir().join(format!("bench-{preset}"))))?;
         let dir = args.out.join(preset);
@@ -252,6 +253,15 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
                 if args.reuse_runs && run_iterations(&run) == Some(args.iters) && run_seed(&run) == Some(seed) {
                     eprintln!("   reusing the finished run in {}", run.display());
                 } else {
+                    if !warmed {
+                        // The first run of a fresh machine compiles every pipeline into the
+                        // driver's shader cache; a short throw-away run pays that, not the table.
+                        eprintln!("   warming the driver's shader cache (2 iterations, not timed)");
+                        let warm_up = args.out.join(".warm-up");
+                        train(&BenchSegArgs { iters: 2, ..args.clone() }, &scene, &warm_up, Some(method), false, seed)?;
+                        let _ = std::fs::remove_dir_all(&warm_up);
+                        warmed = true;
+                    }
                     train(args, &scene, &run, Some(method), false, seed)?;
                 }
                 let speed = run_speed(&run)?;

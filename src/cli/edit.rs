@@ -339,8 +339,10 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
         select(cloud, path, &args.ids, args.level)?;
         objects.retain(|id, _| args.ids.contains(id));
     }
-    // An existing folder means its files (`DIR/object_<id>.ply`), not `DIR_<id>.ply` beside it.
-    let pattern = if args.out.is_dir() { args.out.join("object.ply") } else { args.out.clone() };
+    // A folder (existing, or named with a trailing slash) means its files (`DIR/object_<id>.ply`),
+    // not `DIR_<id>.ply` beside it.
+    let folder = args.out.is_dir() || args.out.as_os_str().to_string_lossy().ends_with(std::path::MAIN_SEPARATOR);
+    let pattern = if folder { args.out.join("object.ply") } else { args.out.clone() };
     let stem = pattern.file_stem().and_then(|s| s.to_str()).filter(|s| !s.is_empty()).unwrap_or("object");
     let ext = pattern.extension().and_then(|e| e.to_str()).unwrap_or("ply");
     let dir = pattern.parent().unwrap_or(Path::new(""));

@@ -447,7 +447,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
         eprintln!("resumed at iteration {} with {} Gaussians{into}", ckpt.step, ckpt.params.count);
     }
     super::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes())?;
+    write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes()).with_context(|| format!("writing {}", out.join("config.json").display()))?;
     RunSource { scene: args.scene.clone(), options: load_options }.write(&out)?;
 
     let interrupted = Arc::new(AtomicBool::new(false));
@@ -569,7 +569,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
         resolution: [first.width, first.height],
         skipped_iterations: trainer.skipped_total,
     };
-    write_atomic(&out.join("metrics.json"), serde_json::to_string_pretty(&metrics)?.as_bytes())?;
+    write_atomic(&out.join("metrics.json"), serde_json::to_string_pretty(&metrics)?.as_bytes()).with_context(|| format!("writing {}", out.join("metrics.json").display()))?;
     match test {
         Some(t) => eprintln!("test views: PSNR {:.2} dB, SSIM {:.4} ({} views)", t.psnr, t.ssim, t.views),
         None => eprintln!("no test views; training views: PSNR {:.2} dB", train.psnr),

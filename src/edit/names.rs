@@ -48,8 +48,9 @@ pub fn write_names(model: &Path, names: &ObjectNames) -> Result<(), String> {
     }
     let path = names_path(model);
     if names.is_empty() {
+        // A name too long to exist has no stale file to remove.
         return match std::fs::remove_file(&path) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(format!("{}: {e}", path.display())),
+            Err(e) if !matches!(e.kind(), std::io::ErrorKind::NotFound | std::io::ErrorKind::InvalidFilename) => Err(format!("{}: {e}", path.display())),
             _ => Ok(()),
         };
     }

@@ -152,9 +152,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
 
 /// Like [`write_atomic`], streaming through a buffered writer (for outputs too big to build in memory).
 pub fn write_atomic_with(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> io::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
+    // Beside the target, so the rename stays on one file system; a name near the 255-byte limit
+    // gets a short one.
+    let long = path.file_name().is_some_and(|n| n.len() > 250);
+    let tmp = if long {
+        path.with_file_name(format!(".unilift-{}.tmp", std::process::id()))
+    } else {
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".tmp");
+        PathBuf::from(tmp)
+    };
     let result = (|| {
         let mut w = BufWriter::new(File::create(&tmp)?);
         write(&mut w)?;
