@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 
-use crate::cli::train::{load_checkpoint, load_scene_views, restore_run, save_checkpoint, scene_training_with, RunSource, SceneTraining, SceneViews, CHECKPOINT_FILE};
+use crate::cli::train::{load_checkpoint, load_scene_views, holds_run, restore_run, save_resumable, scene_training_with, RunSource, SceneTraining, SceneViews, CHECKPOINT_FILE};
 use crate::gpu::GpuContext;
 use crate::model::{ply, GaussianCloud};
 use crate::edit::selection::FEATURE_DIM;
@@ -551,16 +551,14 @@ impl Worker {
                 let Job::Train { trainer, config, source, .. } = &self.job else {
                     bail!("nothing to save: this model is not being trained (use Export PLY)");
                 };
-                let holds_run = dir.join(CHECKPOINT_FILE).exists() || dir.join("point_cloud.ply").exists();
-                if holds_run && !self.home.as_deref().is_some_and(|home| crate::cli::same_path(home, &dir)) {
+                if holds_run(&dir) && !self.home.as_deref().is_some_and(|home| crate::cli::same_path(home, &dir)) {
                     bail!("{}: holds another run; save into an empty folder, or into this run's own folder", dir.display());
                 }
                 crate::cli::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-                save_checkpoint(&dir, &trainer.checkpoint()?)?;
+                save_resumable(&dir, trainer, config.min_code_usage)?;
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
                     .with_context(|| format!("writing {}", dir.join("config.json").display()))?;
                 source.write(&dir)?;
-                crate::cli::train::save_codebooks(&dir, trainer, config.min_code_usage)?;
                 ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer, config.min_code_usage)?)?;
                 self.home = Some(dir.clone());
                 out.send(Message::Saved(dir));

@@ -45,7 +45,7 @@ impl SharedGpu {
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct SceneArgs {
     /// Resize images so the longer side is at most this many pixels (at least 16).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(16..))]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(crate::scene::MIN_TRAINING_SIDE as i64..))]
     pub max_side: Option<u32>,
     /// Divide image resolution by this factor (1 or more).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]

@@ -257,7 +257,7 @@ impl FeatureLevel {
     /// `model`: a run folder, or a model file with the run's codebook.json beside it.
     pub fn load(ctx: &crate::gpu::GpuContext, model: &Path, cloud: &GaussianCloud, level: crate::scene::MaskLevel, min_usage: Option<f32>) -> anyhow::Result<FeatureLevel> {
         let run = &crate::model::run_folder_of(model);
-        let path = run.join("codebook.json");
+        let path = super::train::CodebookFile::path(run);
         if !path.exists() {
             bail!("{}: no codebook.json beside the model; feature modes need a run trained with masks (a run folder, or its model file beside its codebook.json)", run.display());
         }

@@ -308,7 +308,7 @@ pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyh
     let codes = trainer.config().codebook_size;
     let Some(seg) = trainer.segmentation_mut() else {
         // Going on without its masks would train the features of nothing and drop its ids.
-        if run.join("codebook.json").exists() {
+        if CodebookFile::path(run).exists() {
             bail!(
                 "{}: the run was trained with instance masks (it has codebook.json), but it would resume without segmentation (no object_mask* folders in the scene, or --no-segment); resume it on its scene with its masks",
                 run.display()
@@ -320,7 +320,7 @@ pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyh
     if let Some(v) = values.iter().find(|v| v.len() != codes * crate::train::contrastive::FEATURE_DIM) {
         bail!(
             "{}: its codebooks have {} codes, the configuration {codes}; a resumed run keeps its codebook size",
-            run.join("codebook.json").display(),
+            CodebookFile::path(run).display(),
             v.len() / crate::train::contrastive::FEATURE_DIM
         );
     }
@@ -333,8 +333,23 @@ pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyh
 /// The checkpoint's file in a run folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
 
+/// The codebooks' file in a run folder (`CodebookFile`).
+pub const CODEBOOK_FILE: &str = "codebook.json";
+
 pub fn save_checkpoint(out: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
     write_atomic(&out.join(CHECKPOINT_FILE), &ckpt.to_bytes()).with_context(|| format!("writing {}", out.join(CHECKPOINT_FILE).display()))
+}
+
+/// What a run needs to be resumed where training stands: its checkpoint and its codebooks.
+pub fn save_resumable(out: &Path, trainer: &Trainer, min_usage: f32) -> anyhow::Result<()> {
+    save_checkpoint(out, &trainer.checkpoint()?)?;
+    save_codebooks(out, trainer, min_usage)
+}
+
+/// Whether `dir` holds a run (its checkpoint or its model file), which a new run or a save of
+/// another must not replace unasked.
+pub fn holds_run(dir: &Path) -> bool {
+    dir.join(CHECKPOINT_FILE).exists() || dir.join("point_cloud.ply").exists()
 }
 
 pub fn load_checkpoint(run: &Path) -> anyhow::Result<Checkpoint> {
@@ -362,9 +377,8 @@ fn run_folder(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         (None, Some(run)) => run.clone(),
         (None, None) => PathBuf::from("run"),
     };
-    let holds_run = out.join(CHECKPOINT_FILE).exists() || out.join("point_cloud.ply").exists();
     let Some(run) = &args.resume else {
-        if holds_run && !args.overwrite {
+        if holds_run(&out) && !args.overwrite {
             bail!(
                 "{}: holds a run already; continue it with `--resume {}`, pass `--overwrite` to replace it, or choose another --out",
                 out.display(),
@@ -376,7 +390,7 @@ fn run_folder(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     if super::same_path(run, &out) {
         return Ok(run.clone());
     }
-    if holds_run {
+    if holds_run(&out) {
         bail!("{}: holds a run already; to continue {} into it, choose an empty or new folder (or resume {} itself)", out.display(), run.display(), out.display());
     }
     Ok(out)
@@ -471,8 +485,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     while !trainer.is_done() {
         if interrupted.load(Ordering::SeqCst) {
             bar.abandon_with_message("interrupted");
-            save_checkpoint(&out, &trainer.checkpoint()?)?;
-            save_codebooks(&out, &trainer, config.min_code_usage)?;
+            save_resumable(&out, &trainer, config.min_code_usage)?;
             eprintln!("interrupted at iteration {}: checkpoint saved; continue with `unilift train {} --resume {}`",
                 trainer.step_count(), args.scene.display(), out.display());
             // Unfinished: a script's `train && render` must stop here (130 = ended by SIGINT).
@@ -484,17 +497,13 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
                 bar.abandon_with_message("stopped");
                 // A step that fails has updated nothing (its inputs are read, and non-finite
                 // steps skipped, before Adam), so what was trained so far is kept.
-                if trainer.step_count() > start_step {
-                    if let Ok(ckpt) = trainer.checkpoint() {
-                        if save_checkpoint(&out, &ckpt).is_ok() && save_codebooks(&out, &trainer, config.min_code_usage).is_ok() {
-                            return Err(anyhow::Error::new(e).context(format!(
-                                "training stopped at iteration {}; its checkpoint is saved: fix the cause, then continue with `unilift train {} --resume {}`",
-                                trainer.step_count(),
-                                args.scene.display(),
-                                out.display()
-                            )));
-                        }
-                    }
+                if trainer.step_count() > start_step && save_resumable(&out, &trainer, config.min_code_usage).is_ok() {
+                    return Err(anyhow::Error::new(e).context(format!(
+                        "training stopped at iteration {}; its checkpoint is saved: fix the cause, then continue with `unilift train {} --resume {}`",
+                        trainer.step_count(),
+                        args.scene.display(),
+                        out.display()
+                    )));
                 }
                 return Err(e.into());
             }
@@ -527,8 +536,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
             eprintln!("iteration {} loss {:.4} psnr {:.2} gaussians {} {:.2} it/s gpu {}", stats.step, stats.loss.loss, last_psnr, stats.num_gaussians, rate, format_memory(memory));
         }
         if args.save_every > 0 && stats.step % args.save_every == 0 {
-            save_checkpoint(&out, &trainer.checkpoint()?)?;
-            save_codebooks(&out, &trainer, config.min_code_usage)?;
+            save_resumable(&out, &trainer, config.min_code_usage)?;
         }
     }
     bar.finish();
@@ -595,11 +603,6 @@ pub fn tail_seconds_per_iteration(ends: &[f64]) -> Option<f64> {
     Some((last - start) / tail as f64)
 }
 
-/// The PLY vertex property holding per-Gaussian codebook ids of a level.
-pub fn instance_property(level: crate::scene::MaskLevel) -> &'static str {
-    crate::edit::instance_property(level)
-}
-
 /// `codebook.json`: `{"min_usage": u, "levels": [{"level": "Object", "codes": L, "dim": 16,
 /// "values": [L·16], "usage": [L]}]}`.
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -640,7 +643,7 @@ impl CodebookFile {
 
     /// The checked entry of `level`.
     pub fn level(&self, run: &Path, level: crate::scene::MaskLevel) -> anyhow::Result<&CodebookLevel> {
-        let path = run.join("codebook.json");
+        let path = CodebookFile::path(run);
         let entry = self.levels.iter().find(|e| e.level == level).ok_or_else(|| anyhow::anyhow!("{}: no codebook for {level:?}", path.display()))?;
         if entry.dim != 16 || entry.values.len() != entry.codes * 16 {
             bail!("{}: the {level:?} codebook has {} values for {} codes", path.display(), entry.values.len(), entry.codes);
@@ -659,15 +662,20 @@ impl CodebookFile {
     }
 
     /// `<run>/codebook.json`.
+    pub fn path(run: &Path) -> PathBuf {
+        run.join(CODEBOOK_FILE)
+    }
+
+    /// Reads `<run>/codebook.json`.
     pub fn read(run: &Path) -> anyhow::Result<CodebookFile> {
-        let path = run.join("codebook.json");
+        let path = CodebookFile::path(run);
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
         serde_json::from_str(&text).with_context(|| format!("{}: not a codebook file", path.display()))
     }
 
     /// Writes `<run>/codebook.json` (atomically).
     pub fn write(&self, run: &Path) -> anyhow::Result<()> {
-        let path = run.join("codebook.json");
+        let path = CodebookFile::path(run);
         write_atomic(&path, serde_json::to_string(self)?.as_bytes()).with_context(|| format!("writing {}", path.display()))
     }
 }
@@ -678,7 +686,7 @@ pub fn save_codebooks(out: &Path, trainer: &Trainer, min_usage: f32) -> anyhow::
     let Some(seg) = trainer.segmentation() else {
         // A colour-only run written over a segmented one: its codebooks would describe features
         // the new model does not have.
-        let stale = out.join("codebook.json");
+        let stale = CodebookFile::path(out);
         if stale.exists() {
             std::fs::remove_file(&stale).with_context(|| format!("removing the stale {}", stale.display()))?;
         }
@@ -779,7 +787,7 @@ pub struct ClusterArgs {
 pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
     let cloud = super::render::load_model(&args.run)?;
     let run = crate::model::run_folder_of(&args.run);
-    if !run.join("codebook.json").exists() {
+    if !CodebookFile::path(&run).exists() {
         bail!("{}: no codebook.json; cluster needs a run trained with instance masks (this one was trained colour only, or is not a run folder)", run.display());
     }
     let file = CodebookFile::read(&run)?;
@@ -808,7 +816,7 @@ pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
     let model_file = super::render::model_path(&args.run);
     crate::model::write_model_file(&model_file, &model)?;
     file.write(&run)?;
-    eprintln!("wrote {} and the instance ids of {}", run.join("codebook.json").display(), model_file.display());
+    eprintln!("wrote {} and the instance ids of {}", CodebookFile::path(&run).display(), model_file.display());
     Ok(())
 }
 

@@ -17,6 +17,13 @@ fn is_sog_meta(path: &Path) -> bool {
     path.file_name().is_some_and(|n| n == sog::META)
 }
 
+/// The CRC-32 (IEEE, as ZIP and PNG use) of `bytes`: SOG archives and checkpoints carry one.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = flate2::Crc::new();
+    crc.update(bytes);
+    crc.sum()
+}
+
 /// `point_cloud.ply` inside a run folder, the `meta.json` of a SOG folder, or the file itself.
 pub fn model_path(model: &Path) -> PathBuf {
     if is_sog_folder(model) {

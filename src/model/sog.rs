@@ -715,9 +715,7 @@ fn zip_stored(files: &[(String, Vec<u8>)]) -> Vec<u8> {
     let u16le = |v: &mut Vec<u8>, x: u16| v.extend_from_slice(&x.to_le_bytes());
     let u32le = |v: &mut Vec<u8>, x: u32| v.extend_from_slice(&x.to_le_bytes());
     for (name, data) in files {
-        let mut crc = flate2::Crc::new();
-        crc.update(data);
-        let (crc, size, offset) = (crc.sum(), data.len() as u32, out.len() as u32);
+        let (crc, size, offset) = (super::crc32(data), data.len() as u32, out.len() as u32);
         u32le(&mut out, 0x0403_4b50);
         for x in [VERSION_NEEDED, UTF8_NAMES, 0, 0, DOS_DATE] {
             u16le(&mut out, x);
@@ -795,9 +793,7 @@ fn unzip(bytes: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
             }
             m => return Err(format!("{name}: compression method {m}; only stored and deflated entries are read")),
         };
-        let mut check = flate2::Crc::new();
-        check.update(&data);
-        if data.len() != size || check.sum() != crc {
+        if data.len() != size || super::crc32(&data) != crc {
             return Err(format!("{name}: the entry's data does not match its size or CRC (a damaged archive)"));
         }
         out.push((name, data));

@@ -275,17 +275,6 @@ mod tests {
         assert_eq!(load_mask(&p, 2, 1).unwrap(), vec![2, 1]);
     }
 
-    fn crc32(data: &[u8]) -> u32 {
-        let mut c = 0xffff_ffffu32;
-        for &b in data {
-            c ^= b as u32;
-            for _ in 0..8 {
-                c = if c & 1 != 0 { 0xedb8_8320 ^ (c >> 1) } else { c >> 1 };
-            }
-        }
-        !c
-    }
-
     fn adler32(data: &[u8]) -> u32 {
         let (mut a, mut b) = (1u32, 0u32);
         for &d in data {
@@ -300,7 +289,7 @@ mod tests {
         let mut body = kind.to_vec();
         body.extend_from_slice(data);
         out.extend_from_slice(&body);
-        out.extend_from_slice(&crc32(&body).to_be_bytes());
+        out.extend_from_slice(&crate::model::crc32(&body).to_be_bytes());
     }
 
     fn palette_png(plte: &[[u8; 3]], w: u32, h: u32, idx: &[u8]) -> Vec<u8> {

@@ -285,8 +285,9 @@ fn downscale_factor(declared: (u32, u32), actual: (u32, u32)) -> Option<u32> {
     })
 }
 
-/// The smallest longer side `--downscale` may leave (`--max-side` has the same floor).
-const MIN_TRAINING_SIDE: u32 = 16;
+/// The smallest longer side a training image may have (`--max-side`'s floor; `--downscale` may
+/// not go below it either).
+pub const MIN_TRAINING_SIDE: u32 = 16;
 
 /// Training size for an image of `width × height`: `downscale` divides, then `max_side` caps the
 /// longer side, keeping the aspect ratio.

@@ -489,12 +489,6 @@ const CHECKPOINT_MAGIC: &[u8; 8] = b"ULCKPT02";
 const CHECKPOINT_MAGIC_V1: &[u8; 8] = b"ULCKPT01";
 const CHECKSUM_BYTES: usize = 4;
 
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = flate2::Crc::new();
-    crc.update(bytes);
-    crc.sum()
-}
-
 impl Checkpoint {
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::new();
@@ -507,7 +501,7 @@ impl Checkpoint {
                 out.extend_from_slice(bytemuck::cast_slice(g));
             }
         }
-        let sum = crc32(&out);
+        let sum = crate::model::crc32(&out);
         out.extend_from_slice(&sum.to_le_bytes());
         out
     }
@@ -557,7 +551,7 @@ impl Checkpoint {
         }
         if checksummed {
             let (body, sum) = bytes.split_at(expected - CHECKSUM_BYTES);
-            if crc32(body) != u32::from_le_bytes([sum[0], sum[1], sum[2], sum[3]]) {
+            if crate::model::crc32(body) != u32::from_le_bytes([sum[0], sum[1], sum[2], sum[3]]) {
                 return Err("checkpoint is corrupt (its checksum does not match its contents)".into());
             }
         }
