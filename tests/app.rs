@@ -850,5 +850,15 @@ fn screenshot_of_a_run_folder_shows_the_model() {
     let middle = image::imageops::crop_imm(&img, 250, 150, 300, 200).to_image();
     let (std, levels) = spread(&middle);
     assert!(std > 8.0 && levels > 20, "the viewport is empty (std {std:.1}, {levels} grey levels)");
+    // A mode the viewer can only show as colour here (no training view's masks) fails instead
+    // of writing a colour picture under the mode's name.
+    let out = dir.join("uncertainty.png");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_unilift"))
+        .args(["screenshot", run.to_str().unwrap(), "--mode", "uncertainty", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&status.stderr);
+    assert!(!status.status.success() && err.contains("--mode uncertainty") && err.contains("masks"), "{err}");
+    assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -41,7 +41,7 @@ pub struct ScreenshotArgs {
     #[arg(long, default_value_t = 512)]
     pub max_side: u32,
     /// Resize training images so the longer side is at most this many pixels.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(crate::scene::MIN_TRAINING_SIDE as i64..))]
     pub image_max_side: Option<u32>,
     /// After the picture, keep training and print the viewport frame rate over this many seconds
     /// (the camera orbits every frame).
@@ -131,6 +131,11 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     // A viewport that could not draw the model (a GPU limit) would picture only a placeholder.
     if let Some(err) = h.app.session.as_ref().and_then(|s| s.viewport.info().error) {
         bail!("{}: {err}", path.display());
+    }
+    // A mode the model cannot show (ids without features, uncertainty without a snapped view)
+    // falls back to colour in the viewer; a screenshot asked for that mode must not pass for it.
+    if let Some(note) = h.app.session.as_ref().and_then(|s| s.viewport.info().note) {
+        bail!("{}: --mode {}: {note}", path.display(), format!("{:?}", args.mode).to_lowercase());
     }
     let image = h.render()?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -79,8 +79,14 @@ pub struct TrainArgs {
 pub struct RunMetrics {
     pub scene: String,
     pub iterations: u32,
+    /// Iterations trained by this invocation (fewer than `iterations` when it resumed).
+    pub iterations_this_run: u32,
+    /// Training time of this invocation; `iterations_per_second` is over the same iterations.
     pub wall_seconds: f64,
     pub iterations_per_second: f64,
+    /// Training time of all `iterations`, summed over the invocations that resumed one another;
+    /// null when an earlier one left no metrics (saved from the viewer, or stopped with Ctrl-C).
+    pub total_wall_seconds: Option<f64>,
     /// Mean wall time of this run's last tenth of iterations (at least one): the cost per
     /// iteration once densification has grown the model, which a short run's mean hides.
     pub tail_seconds_per_iteration: Option<f64>,
@@ -542,6 +548,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     bar.finish();
     let wall = started.elapsed().as_secs_f64();
     let iterations_done = trainer.step_count() - start_step;
+    let previous_metrics = std::fs::read_to_string(out.join("metrics.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
 
     save_checkpoint(&out, &trainer.checkpoint()?)?;
     if !config.codebook && !levels.is_empty() {
@@ -564,8 +571,10 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     let metrics = RunMetrics {
         scene: args.scene.display().to_string(),
         iterations: trainer.step_count(),
+        iterations_this_run: iterations_done,
         wall_seconds: wall,
         iterations_per_second: iterations_done as f64 / wall.max(1e-9),
+        total_wall_seconds: total_wall_seconds(previous_metrics.as_ref(), start_step, wall),
         tail_seconds_per_iteration: tail_seconds_per_iteration(&step_ends),
         num_gaussians: trainer.num_gaussians(),
         peak_gpu_memory_bytes: peak_memory,
@@ -592,6 +601,26 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
         out.display()
     );
     Ok(())
+}
+
+/// The training time of a run's first `start_step` iterations plus this invocation's `wall`:
+/// the previous `metrics.json` counts only when it ended exactly at `start_step` (else the
+/// checkpoint came from elsewhere, and the earlier time is unknown).
+pub fn total_wall_seconds(previous: Option<&serde_json::Value>, start_step: u32, wall: f64) -> Option<f64> {
+    if start_step == 0 {
+        return Some(wall);
+    }
+    let previous = previous?;
+    if previous["iterations"].as_u64() != Some(start_step as u64) {
+        return None;
+    }
+    // Runs from before `total_wall_seconds` existed trained all their iterations in one go
+    // (they did not record a resume).
+    let earlier = match previous.get("total_wall_seconds") {
+        Some(total) => total.as_f64()?,
+        None => previous["wall_seconds"].as_f64()?,
+    };
+    Some(earlier + wall)
 }
 
 /// Mean duration of the last tenth (at least one) of the iterations whose end times, in seconds
@@ -822,7 +851,21 @@ pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::tail_seconds_per_iteration;
+    use super::{tail_seconds_per_iteration, total_wall_seconds};
+
+    #[test]
+    fn resumed_runs_add_up_their_training_time_when_the_metrics_join() {
+        assert_eq!(total_wall_seconds(None, 0, 5.0), Some(5.0));
+        let first = serde_json::json!({ "iterations": 100, "wall_seconds": 20.0, "total_wall_seconds": 20.0 });
+        assert_eq!(total_wall_seconds(Some(&first), 100, 5.0), Some(25.0));
+        // A checkpoint saved later than the metrics (the viewer, Ctrl-C): the earlier time is unknown.
+        assert_eq!(total_wall_seconds(Some(&first), 150, 5.0), None);
+        assert_eq!(total_wall_seconds(None, 150, 5.0), None);
+        let unknown = serde_json::json!({ "iterations": 100, "wall_seconds": 2.0, "total_wall_seconds": null });
+        assert_eq!(total_wall_seconds(Some(&unknown), 100, 5.0), None);
+        let old_format = serde_json::json!({ "iterations": 100, "wall_seconds": 20.0 });
+        assert_eq!(total_wall_seconds(Some(&old_format), 100, 5.0), Some(25.0));
+    }
 
     #[test]
     fn the_tail_is_the_last_tenth_of_the_iterations() {

@@ -114,7 +114,7 @@ pub fn transform_in_place(cloud: &mut GaussianCloud, sel: &Selection, t: &RigidT
     let k = cloud.sh_per_gaussian();
     for &i in sel.indices() {
         cloud.means[i] = t.apply_point(Vec3::from(cloud.means[i])).to_array();
-        cloud.rotations[i] = quat_mul(q, cloud.rotations[i]);
+        cloud.rotations[i] = quat_mul(q, crate::model::gaussians::unit_rotation(cloud.rotations[i]));
         cloud.log_scales[i].iter_mut().for_each(|s| *s += ln_scale);
         if let Some(r) = &sh_rotation {
             r.rotate(cloud.sh_degree, &mut cloud.sh[i * k..(i + 1) * k]);
@@ -334,7 +334,8 @@ mod tests {
         let m = Vec3::from(out.means[0]);
         assert!((m - Vec3::new(1.0, 2.0, 6.0)).length() < 1e-5, "{m}");
         let q = out.rotations[0];
-        let s = std::f32::consts::FRAC_1_SQRT_2 * 2.0;
+        // Moved rotations come out normalised.
+        let s = std::f32::consts::FRAC_1_SQRT_2;
         assert!((q[0] - s).abs() < 1e-5 && (q[3] - s).abs() < 1e-5 && q[1].abs() < 1e-6 && q[2].abs() < 1e-6, "{q:?}");
         assert!((out.log_scales[0][1] - (0.0 + 2f32.ln())).abs() < 1e-6);
         // The x-type coefficient moved into the y-type one (coefficient 1).
@@ -342,6 +343,10 @@ mod tests {
         // The other Gaussian is untouched.
         assert_eq!(out.means[1], cloud.means[1]);
         assert_eq!(out.sh[k..], cloud.sh[k..]);
+        // A zero rotation is drawn as the identity, so it turns as one.
+        cloud.rotations[0] = [0.0; 4];
+        let q = transform(&cloud, &Selection::from_indices([0]), &t).unwrap().rotations[0];
+        assert!((q[0] - s).abs() < 1e-5 && (q[3] - s).abs() < 1e-5, "{q:?}");
     }
 
     #[test]

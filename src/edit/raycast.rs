@@ -92,13 +92,13 @@ fn ellipsoid(cloud: &GaussianCloud, i: usize, opts: &RaycastOptions) -> Option<(
     if sigmoid(cloud.opacity_logits[i]) < opts.min_opacity {
         return None;
     }
-    let [w, x, y, z] = cloud.rotations[i];
-    let q = Quat::from_xyzw(x, y, z, w);
+    let q = cloud.rotations[i];
     let center = Vec3::from(cloud.means[i]);
-    if !(q.is_finite() && q.length_squared() > 1e-20 && center.is_finite()) {
+    if !(q.iter().all(|c| c.is_finite()) && center.is_finite()) {
         return None;
     }
-    let r = Mat3::from_quat(q.normalize());
+    let [w, x, y, z] = crate::model::gaussians::unit_rotation(q);
+    let r = Mat3::from_quat(Quat::from_xyzw(x, y, z, w));
     // Very flat Gaussians stay valid ellipsoids; the floor keeps 1/s finite.
     let radii = Vec3::from(cloud.log_scales[i]).exp().max(Vec3::splat(1e-7)) * opts.k_sigma;
     if !radii.is_finite() {

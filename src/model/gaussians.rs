@@ -10,6 +10,18 @@ pub const fn sh_coeffs(degree: u32) -> usize {
 /// `C0` of the real SH basis: colour = 0.5 + SH_C0 · f_dc.
 pub const SH_C0: f32 = 0.282_094_8;
 
+/// `q` (w, x, y, z) normalised; a zero quaternion is the identity, as the renderer draws it
+/// (`quat_to_mat` in common.wgsl), so writers and edits treat it the same way. `q` must be
+/// finite ([`GaussianCloud::check_finite`]).
+pub fn unit_rotation(q: [f32; 4]) -> [f32; 4] {
+    let len = q.iter().map(|c| c * c).sum::<f32>().sqrt();
+    if len < 1e-12 {
+        [1.0, 0.0, 0.0, 0.0]
+    } else {
+        q.map(|c| c / len)
+    }
+}
+
 /// Gaussians before activation, as 3DGS stores them.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct GaussianCloud {

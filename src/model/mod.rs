@@ -137,7 +137,14 @@ pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileEr
     }
     let bytes = match ModelFormat::of(path) {
         ModelFormat::Ply => return ply::write_ply(path, cloud),
-        ModelFormat::Spz => spz::encode(cloud),
+        ModelFormat::Spz => {
+            let clamped = spz::clamped_scales(cloud);
+            if clamped > 0 {
+                let (lo, hi) = spz::LOG_SCALE_RANGE;
+                eprintln!("warning: {}: {clamped} Gaussians have a log-scale outside SPZ's range [{lo}, {hi:.2}]; it is clamped there", path.display());
+            }
+            spz::encode(cloud)
+        }
         ModelFormat::Splat => splat::encode(cloud),
         ModelFormat::Sog => sog::encode(cloud),
     };

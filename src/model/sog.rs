@@ -328,13 +328,7 @@ fn decode_with(meta: &[u8], load: impl Fn(&str) -> Result<Vec<u8>, String>) -> R
 }
 
 fn check_finite(cloud: &GaussianCloud) -> Result<(), String> {
-    cloud.check_finite()?;
-    for g in 0..cloud.len() {
-        if cloud.rotations[g].iter().all(|&c| c == 0.0) {
-            return Err(format!("Gaussian {g} has a zero rotation"));
-        }
-    }
-    Ok(())
+    cloud.check_finite()
 }
 
 fn log_transform(v: f32) -> f64 {
@@ -389,8 +383,7 @@ fn morton_order(means: &[[f32; 3]]) -> Vec<usize> {
 /// positive-largest and scaled by √2 into [-1, 1], in 8 bits each; alpha 252 + the index of the
 /// largest.
 fn pack_rotation(q: [f32; 4]) -> [u8; 4] {
-    let len = q.iter().map(|c| c * c).sum::<f32>().sqrt();
-    let v = q.map(|c| c / len);
+    let v = crate::model::gaussians::unit_rotation(q);
     let largest = (0..4).fold(0, |best, i| if v[i].abs() > v[best].abs() { i } else { best });
     let scale = if v[largest] < 0.0 { -std::f32::consts::SQRT_2 } else { std::f32::consts::SQRT_2 };
     let mut out = [0u8; 4];

@@ -28,11 +28,10 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
         }
         out.push(to_u8(sigmoid(cloud.opacity_logits[g]) * 255.0));
         let q = cloud.rotations[g];
-        let len = q.iter().map(|c| c * c).sum::<f32>().sqrt();
-        if !(len > 0.0 && len.is_finite()) {
-            return Err(format!("Gaussian {g} has a zero or non-finite rotation {q:?}"));
+        if !q.iter().all(|c| c.is_finite()) {
+            return Err(format!("Gaussian {g} has a non-finite rotation {q:?}"));
         }
-        out.extend(q.iter().map(|c| to_u8(c / len * 128.0 + 128.0)));
+        out.extend(crate::model::gaussians::unit_rotation(q).iter().map(|c| to_u8(c * 128.0 + 128.0)));
     }
     Ok(out)
 }

@@ -74,7 +74,7 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
         raw.extend(s.iter().map(|&v| to_u8((v + 10.0) * 16.0)));
     }
     for (i, q) in cloud.rotations.iter().enumerate() {
-        raw.extend_from_slice(&pack_rotation(*q).ok_or_else(|| format!("Gaussian {i} has a zero or non-finite rotation {q:?}"))?);
+        raw.extend_from_slice(&pack_rotation(*q).ok_or_else(|| format!("Gaussian {i} has a non-finite rotation {q:?}"))?);
     }
     for g in 0..n {
         for (j, flip) in SH_FLIP.iter().enumerate().take(k).skip(1) {
@@ -88,6 +88,17 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
     }
     let mut gz = flate2::write::GzEncoder::new(Vec::with_capacity(raw.len() / 4), flate2::Compression::default());
     gz.write_all(&raw).and_then(|_| gz.finish()).map_err(|e| format!("compressing: {e}"))
+}
+
+/// SPZ stores a log-scale as `(v + 10) · 16` in 8 bits: this range, beyond which it clamps.
+pub const LOG_SCALE_RANGE: (f32, f32) = (-10.0, 255.0 / 16.0 - 10.0);
+
+/// How many Gaussians have a log-scale that SPZ's 8 bits clamp (more than half a step outside
+/// [`LOG_SCALE_RANGE`]).
+pub fn clamped_scales(cloud: &GaussianCloud) -> usize {
+    let (lo, hi) = LOG_SCALE_RANGE;
+    let half_step = 0.5 / 16.0;
+    cloud.log_scales.iter().filter(|s| s.iter().any(|&v| v < lo - half_step || v > hi + half_step)).count()
 }
 
 /// Decodes SPZ bytes. Errors say what is wrong with the data.
@@ -236,12 +247,11 @@ fn quantize_sh(x: f32, bucket: i32) -> u8 {
 /// the largest component (2 bits), then per other component a sign bit and a 9-bit magnitude of
 /// |q_i| / √½ (the largest component is made positive, so it is implied).
 fn pack_rotation(q: [f32; 4]) -> Option<[u8; 4]> {
-    let [w, x, y, z] = q;
-    let len = (w * w + x * x + y * y + z * z).sqrt();
-    if !(len > 0.0 && len.is_finite()) {
+    if !q.iter().all(|c| c.is_finite()) {
         return None;
     }
-    let v = [x / len * AXIS_FLIP[0], y / len * AXIS_FLIP[1], z / len * AXIS_FLIP[2], w / len];
+    let [w, x, y, z] = crate::model::gaussians::unit_rotation(q);
+    let v = [x * AXIS_FLIP[0], y * AXIS_FLIP[1], z * AXIS_FLIP[2], w];
     let largest = (0..4).fold(0, |best, i| if v[i].abs() > v[best].abs() { i } else { best });
     let negate = v[largest] < 0.0;
     let mut packed = largest as u32;
@@ -318,6 +328,20 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn log_scales_beyond_the_8_bit_range_are_counted_as_clamped() {
+        let mut cloud = varied(4);
+        assert_eq!(clamped_scales(&cloud), 0);
+        cloud.log_scales[1] = [-12.0, -3.0, -3.0];
+        cloud.log_scales[3] = [0.0, 6.5, 0.0];
+        // Within half a step of the ends rounds to the end: not clamped.
+        cloud.log_scales[2] = [-10.02, LOG_SCALE_RANGE.1 + 0.02, 0.0];
+        assert_eq!(clamped_scales(&cloud), 2);
+        let back = decode(&encode(&cloud).unwrap()).unwrap();
+        assert_eq!(back.log_scales[1][0], LOG_SCALE_RANGE.0);
+        assert_eq!(back.log_scales[3][1], LOG_SCALE_RANGE.1);
+    }
+
+    #[test]
     fn round_trip_within_the_quantisation_steps() {
         let cloud = varied(500);
         let bytes = encode(&cloud).unwrap();
@@ -384,7 +408,23 @@ pub(crate) mod tests {
         assert!(encode(&cloud).unwrap_err().contains("Gaussian 1"));
         let mut zero = varied(3);
         zero.rotations[2] = [0.0; 4];
-        assert!(encode(&zero).unwrap_err().contains("Gaussian 2"));
+        zero.rotations[1][3] = f32::INFINITY;
+        assert!(encode(&zero).unwrap_err().contains("Gaussian 1"));
+        // A zero rotation is the identity, as the renderer draws it (and every writer writes it).
+        zero.rotations[1] = [1.0, 0.0, 0.0, 0.0];
+        let back = decode(&encode(&zero).unwrap()).unwrap();
+        let q = back.rotations[2];
+        assert!((q[0].abs() - 1.0).abs() < 1e-3 && q[1..].iter().all(|c| c.abs() < 1e-3), "{q:?}");
+        for bytes in [crate::model::splat::encode(&zero).unwrap()] {
+            let q = crate::model::splat::decode(&bytes).unwrap().rotations[2];
+            assert!((q[0] - 1.0).abs() < 0.01 && q[1..].iter().all(|c| c.abs() < 0.01), "{q:?}");
+        }
+        // SOG reorders the Gaussians: find Gaussian 2 by its position.
+        let sog = crate::model::sog::decode(&crate::model::sog::encode(&zero).unwrap()).unwrap();
+        let near = |m: [f32; 3]| (0..3).map(|a| (m[a] - zero.means[2][a]).abs()).sum::<f32>();
+        let g = (0..sog.len()).min_by(|&a, &b| near(sog.means[a]).total_cmp(&near(sog.means[b]))).unwrap();
+        let q = sog.rotations[g];
+        assert!((q[0].abs() - 1.0).abs() < 0.01 && q[1..].iter().all(|c| c.abs() < 0.01), "{q:?}");
     }
 
     #[test]
