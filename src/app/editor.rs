@@ -102,8 +102,8 @@ pub struct Editor {
     pub recolour_rgb: [f32; 3],
     /// Tint the selection in the viewport.
     pub highlight: bool,
-    /// The copied selection and the cloud generation it indexes.
-    clipboard: Option<(u64, Selection)>,
+    /// The copied Gaussians (a copy: later edits do not change what pastes).
+    clipboard: Option<Arc<GaussianCloud>>,
     /// Bumps whenever the cloud changes (the viewport needs the new model).
     pub cloud_generation: u64,
     /// Bumps whenever the overlay changes (selection, visibility, highlight).
@@ -214,6 +214,9 @@ impl Editor {
     /// for the status bar.
     pub fn click(&mut self, picked: &Picked, mode: ClickMode) -> String {
         let id = if picked.alpha < MIN_PICK_ALPHA { None } else { self.id_of_feature(&picked.features) };
+        if self.level_index().is_none() {
+            return "cannot select by clicking: this model has no instance features (train it with masks)".into();
+        }
         let Some(id) = id else {
             if mode == ClickMode::Replace {
                 self.set_selection(Selection::none());
@@ -245,16 +248,31 @@ impl Editor {
         self.display_generation += 1;
     }
 
+    /// The Gaussians of hidden objects (at any level).
+    fn hidden_gaussians(&self) -> Selection {
+        let mut hidden = Vec::new();
+        for &(level, id) in &self.hidden {
+            if let Some(ids) = crate::edit::instance_ids(self.cloud(), level) {
+                hidden.extend(ids.iter().enumerate().filter(|(_, &i)| i == id).map(|(g, _)| g));
+            }
+        }
+        Selection::from_indices(hidden)
+    }
+
+    /// Selects every visible Gaussian (what is hidden cannot be seen, so a Delete must not
+    /// take it along).
     pub fn select_all(&mut self) {
-        self.set_selection(Selection::all(self.cloud().len()));
+        let all = Selection::all(self.cloud().len()).subtract(&self.hidden_gaussians());
+        self.set_selection(all);
     }
 
     pub fn select_none(&mut self) {
         self.set_selection(Selection::none());
     }
 
+    /// The visible Gaussians that are not selected.
     pub fn invert(&mut self) {
-        let inv = self.selection.invert(self.cloud().len());
+        let inv = self.selection.invert(self.cloud().len()).subtract(&self.hidden_gaussians());
         self.set_selection(inv);
     }
 
@@ -336,31 +354,41 @@ impl Editor {
 
     pub fn copy(&mut self) -> Result<String, String> {
         self.need_selection("copy")?;
-        self.clipboard = Some((self.cloud_generation, self.selection.clone()));
+        self.clipboard = Some(Arc::new(ops::extract(self.cloud(), &self.selection).map_err(|e| e.to_string())?));
         Ok(format!("copied {} Gaussians", self.selection.len()))
+    }
+
+    /// How many Gaussians are copied.
+    pub fn copied(&self) -> Option<usize> {
+        self.clipboard.as_ref().map(|c| c.len())
     }
 
     /// Pastes the copied set (or, with nothing copied, the selection) moved by the gizmo, about
     /// its centroid. The copy is selected afterwards, ready to be moved.
     pub fn paste(&mut self) -> Result<String, String> {
-        let source = match &self.clipboard {
-            Some((generation, sel)) if *generation == self.cloud_generation => sel.clone(),
-            _ => self.selection.clone(),
-        };
-        if source.is_empty() {
+        if let Some(copy) = self.clipboard.clone() {
+            let pivot = ops::centroid(&copy, &Selection::all(copy.len())).map_err(|e| e.to_string())?.unwrap_or(Vec3::ZERO);
+            let transform = self.gizmo.transform(pivot);
+            return self.apply(Edit::PasteCopy { copy, transform });
+        }
+        if self.selection.is_empty() {
             return Err("nothing to paste: select and copy something first".into());
         }
-        let pivot = ops::centroid(self.cloud(), &source).map_err(|e| e.to_string())?.unwrap_or(Vec3::ZERO);
+        let pivot = ops::centroid(self.cloud(), &self.selection).map_err(|e| e.to_string())?.unwrap_or(Vec3::ZERO);
         let transform = self.gizmo.transform(pivot);
-        self.apply(Edit::Paste { selection: source, transform })
+        self.apply(Edit::Paste { selection: self.selection.clone(), transform })
     }
 
-    /// Moves the selection by the gizmo (about its centroid).
+    /// Moves the selection by the gizmo (about its centroid); the gizmo then starts again from
+    /// no offset (the move is done: the outline would show it a second time). Paste keeps it,
+    /// so that pasting again lands the next copy at the same offset.
     pub fn transform_selection(&mut self) -> Result<String, String> {
         self.need_selection("move")?;
         let pivot = ops::centroid(self.cloud(), &self.selection).map_err(|e| e.to_string())?.unwrap_or(Vec3::ZERO);
         let transform = self.gizmo.transform(pivot);
-        self.apply(Edit::Transform { selection: self.selection.clone(), transform })
+        let line = self.apply(Edit::Transform { selection: self.selection.clone(), transform })?;
+        self.gizmo = Gizmo::default();
+        Ok(line)
     }
 
     /// Recolours the selection to `recolour_rgb`, keeping its shading.

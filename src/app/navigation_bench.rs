@@ -183,7 +183,7 @@ fn run(ctx: &GpuContext, scene: &Path, side: u32, seconds: f64, mode: crate::cli
     let idle_its = (iteration(&h) - it0) as f64 / t0.elapsed().as_secs_f64();
     let mut idle_paint_ms = None;
     if training == Training::Paused {
-        if let Some(s) = h.app.session.as_ref() {
+        if let Some(s) = h.app.session.as_mut() {
             s.send(super::training_thread::Command::Pause);
         }
         h.run_until(timeout, Duration::from_millis(20), |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused));

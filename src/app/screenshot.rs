@@ -135,7 +135,8 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     // A mode the model cannot show (ids without features, uncertainty without a snapped view)
     // falls back to colour in the viewer; a screenshot asked for that mode must not pass for it.
     if let Some(note) = h.app.session.as_ref().and_then(|s| s.viewport.info().note) {
-        bail!("{}: --mode {}: {note}", path.display(), format!("{:?}", args.mode).to_lowercase());
+        let mode = if args.mode == Mode::Rgb { String::new() } else { format!("--mode {}: ", format!("{:?}", args.mode).to_lowercase()) };
+        bail!("{}: {mode}{note}", path.display());
     }
     let image = h.render()?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -60,7 +60,9 @@ pub enum Command {
     /// Writes the current model as a PLY file.
     Export(PathBuf),
     SetIterations(u32),
-    /// Training goes on from this model (the viewer's edits, sent before `Resume`).
+    /// Training goes on from this model (the viewer's edits, sent right before the `Start`,
+    /// `Resume` or `Save` they belong to; when it is refused, so is that command, with the
+    /// reason).
     ReplaceModel(Arc<FlatParams>),
     /// While true, a running session takes no steps (it stays `Running`): the viewer asks for
     /// this while the camera moves on a GPU too slow for a frame and a step in 100 ms.
@@ -163,7 +165,11 @@ fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<Segmentation
         return None;
     }
     let ids: Vec<Vec<u32>> = levels.iter().map(|&l| crate::edit::instance_ids(cloud, l).unwrap_or_default()).collect();
-    let from_file = crate::cli::train::read_inference_codebooks(&crate::model::run_folder_of(path), &levels, None).ok();
+    // A model file put into another run's folder would take that run's codebook: it must give
+    // the ids the file stores.
+    let from_file = crate::cli::train::read_inference_codebooks(&crate::model::run_folder_of(path), &levels, None)
+        .ok()
+        .filter(|books| codebooks_reproduce_ids(cloud, books, &ids));
     let codebooks = from_file.unwrap_or_else(|| {
         levels
             .iter()
@@ -185,6 +191,22 @@ fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<Segmentation
             .collect()
     });
     Some(SegmentationSnapshot { levels, codebooks, ids })
+}
+
+/// Whether `codebooks` give (nearly: ≥ 90 %) the ids stored with the Gaussians, checked on up to
+/// 10,000 of them per level.
+fn codebooks_reproduce_ids(cloud: &GaussianCloud, codebooks: &[InferenceCodebook], ids: &[Vec<u32>]) -> bool {
+    codebooks.len() == ids.len()
+        && ids.iter().zip(codebooks).enumerate().all(|(li, (ids, book))| {
+            let labelled: Vec<usize> = (0..ids.len()).filter(|&g| ids[g] != crate::edit::selection::NO_ID).collect();
+            let step = labelled.len().div_ceil(10_000).max(1);
+            let checked: Vec<usize> = labelled.into_iter().step_by(step).collect();
+            let agree = checked
+                .iter()
+                .filter(|&&g| book.argmax(&cloud.extra[g * cloud.extra_channels + li * FEATURE_DIM..][..FEATURE_DIM]) == Some(ids[g]))
+                .count();
+            agree * 10 >= checked.len() * 9
+        })
 }
 
 /// Training → UI.
@@ -292,6 +314,10 @@ struct Worker {
     /// The run folder this session was opened from or last saved into: Save writes over a run
     /// only there.
     home: Option<PathBuf>,
+    /// Why the last `ReplaceModel` failed: the Start, Resume or Save sent right behind it (the
+    /// viewer sends the edits first) is refused with this reason, rather than run on the model
+    /// without the edits.
+    edits_refused: Option<String>,
 }
 
 /// Loads the source, reports what it found, and sends the first snapshot.
@@ -337,7 +363,7 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
         Source::Model { path } if path.is_dir() => Some(path.clone()),
         _ => None,
     };
-    let mut worker = Worker { gpu: gpu.clone(), job, state, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false, deferred: VecDeque::new(), home };
+    let mut worker = Worker { gpu: gpu.clone(), job, state, eval_every: 0, last_snapshot: Instant::now(), rate: RateMeter::default(), yielding: false, deferred: VecDeque::new(), home, edits_refused: None };
     out.send(Message::State(worker.state));
     worker.snapshot(out)?;
     Ok(worker)
@@ -466,8 +492,27 @@ impl Worker {
                 }
             };
             if let Some(c) = command {
+                if let Some(why) = self.edits_refused.take() {
+                    let refused = match c {
+                        Command::Start | Command::Resume => Some("training did not go on"),
+                        Command::Save(_) => Some("nothing was saved"),
+                        _ => None,
+                    };
+                    match refused {
+                        Some(what) => {
+                            out.send(Message::Error(format!("{what}: {why}")));
+                            continue;
+                        }
+                        None => out.send(Message::Error(why)),
+                    }
+                }
+                let replaces = matches!(c, Command::ReplaceModel(_));
                 if let Err(e) = self.handle(c, out) {
-                    out.send(Message::Error(format!("{e:#}")));
+                    if replaces {
+                        self.edits_refused = Some(format!("{e:#}"));
+                    } else {
+                        out.send(Message::Error(format!("{e:#}")));
+                    }
                 }
                 continue;
             }

@@ -351,6 +351,9 @@ impl Worker {
                     Err(e) => self.fail(e),
                 }
             }
+            // An overlay sent before the model that came with it belongs to an older model (both
+            // count in one sequence): the new model shows its own values.
+            let new_overlay = new_overlay.filter(|(generation, _)| model.as_ref().is_none_or(|(model_gen, _)| generation > model_gen));
             if let (Some((generation, overlay)), Some((model_gen, m)), Some(p)) = (new_overlay, model.as_mut(), params.as_ref()) {
                 // No overlay: the model's own colour and opacity again.
                 let (dc, opacity) = match overlay.as_deref() {
@@ -493,7 +496,10 @@ impl Worker {
             return Ok(None);
         }
         if model.count == 0 {
-            return Err(GpuError::Limit("the model has no Gaussians".into()));
+            // An empty picture (wgpu zero-fills a new texture), not the last model's.
+            *texture = Some(self.present.texture(&self.gpu, w, h));
+            *note = Some("the model has no Gaussians".into());
+            return Ok(Some(Mode::Rgb));
         }
         r.forward(model, &req.camera, &req.settings)?;
         let resized = texture.as_ref().is_none_or(|t| t.width() != w || t.height() != h);

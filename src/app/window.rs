@@ -1,7 +1,7 @@
 //! The viewer's state and per-frame logic, independent of the window system: `eframe` drives it
 //! on screen, `offscreen::Harness` drives it for screenshots and tests.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::mpsc::Receiver;
 use std::sync::Arc;
@@ -112,6 +112,23 @@ pub enum ExportKind {
     Compact,
 }
 
+/// An export being written on its helper thread.
+struct PendingExport {
+    kind: ExportKind,
+    /// The editor serial and cloud generation it wrote, and the object names.
+    serial: u64,
+    generation: u64,
+    names: crate::edit::names::ObjectNames,
+    written: Receiver<Result<PathBuf, String>>,
+}
+
+/// A click or an edit waiting its turn in `Session::queue`.
+enum Queued {
+    /// A click whose instance id the render thread reads back (`answer` once it has).
+    Click { ticket: u64, mode: ClickMode, answer: Option<Picked> },
+    Edit(EditAction),
+}
+
 /// What the right-hand panel shows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SideTab {
@@ -219,12 +236,22 @@ pub struct Session {
     pub editor: Option<Editor>,
     /// Object names and visibility of the last editor, for the next one.
     labels: ObjectLabels,
+    /// The last editor's selection, for the next one (see the `Snapshot` message).
+    carried_selection: Option<crate::edit::Selection>,
     /// Level of the feature views and of clicks.
     pub level: MaskLevel,
-    /// Clicks sent to the render thread (ticket, mode) and answers waiting for an editor.
-    pending_picks: Vec<(u64, ClickMode)>,
-    waiting_picks: Vec<(Picked, ClickMode)>,
-    waiting_edits: Vec<EditAction>,
+    /// Clicks and edits waiting their turn (for a click's id, a background edit, an editor),
+    /// applied in the order they were made.
+    queue: VecDeque<Queued>,
+    /// Warnings of the opening itself, shown once the model has loaded (after "opened …").
+    open_warnings: Vec<String>,
+    /// (editor serial, cloud generation) of the edited model last sent to training
+    /// (`ReplaceModel`); `None` while training has the editor's own base.
+    handed_over: Option<(u64, u64)>,
+    /// The editor's (serial, cloud generation) when Save was sent: the saved run holds it.
+    save_sent: Option<(u64, u64)>,
+    /// The object names that the model's file (or the last save or scene export) holds.
+    saved_names: crate::edit::names::ObjectNames,
     /// An edit running on a helper thread: the editor is away until it sends it back.
     busy: Option<BusyEdit>,
     background_edits_from: usize,
@@ -248,14 +275,35 @@ impl Session {
         self.source.trains() || !matches!(self.state, RunState::ViewOnly | RunState::Loading | RunState::Failed)
     }
 
-    pub fn send(&self, command: Command) {
-        // Training resumes from the edited model: the edits go first.
-        if command == Command::Resume && self.trains() {
-            if let Some(editor) = self.editor.as_ref().filter(|e| e.has_edits()) {
-                self.training.send(Command::ReplaceModel(editor.flat()));
+    pub fn send(&mut self, command: Command) {
+        // Training starts, resumes or saves the edited model: the edits go first.
+        if matches!(command, Command::Start | Command::Resume | Command::Save(_)) && self.trains() {
+            if let Some((key, params)) = self.edits_to_hand_over() {
+                self.training.send(Command::ReplaceModel(params));
+                self.handed_over = Some(key);
+            }
+            if matches!(command, Command::Save(_)) {
+                self.save_sent = self.editor_key();
             }
         }
         self.training.send(command);
+    }
+
+    /// (editor serial, cloud generation): which edited model the editor holds.
+    fn editor_key(&self) -> Option<(u64, u64)> {
+        self.editor.as_ref().map(|e| (self.editor_serial, e.cloud_generation))
+    }
+
+    /// The editor's model and its key, when training does not have it yet.
+    fn edits_to_hand_over(&self) -> Option<((u64, u64), Arc<crate::render::FlatParams>)> {
+        let editor = self.editor.as_ref()?;
+        let key = self.editor_key()?;
+        // Once edits were handed over, undoing them is a change to hand over too.
+        let changed = match self.handed_over {
+            Some(handed) => handed != key,
+            None => editor.has_edits(),
+        };
+        changed.then(|| (key, editor.flat()))
     }
 
     /// Changes the iteration count of the run (not below the iterations already done).
@@ -287,7 +335,7 @@ impl Session {
     }
 
     pub fn has_unsaved_edits(&self) -> bool {
-        self.busy.is_some() || self.editor.as_ref().is_some_and(Editor::is_dirty)
+        self.busy.is_some() || self.queue.iter().any(|q| matches!(q, Queued::Edit(_))) || self.editor.as_ref().is_some_and(Editor::is_dirty) || self.object_names() != self.saved_names
     }
 
     /// What the edit on the helper thread is doing, while it runs.
@@ -374,8 +422,13 @@ impl Session {
         let mut editor = Editor::new(snapshot);
         editor.set_level(self.level);
         editor.set_labels(self.labels.clone());
+        if let Some(sel) = self.carried_selection.take().filter(|sel| sel.check(editor.cloud().len()).is_ok()) {
+            editor.set_selection(sel);
+        }
         self.editor = Some(editor);
         self.editor_serial += 1;
+        // Its base is training's model (the snapshot), edits handed over before included.
+        self.handed_over = None;
         self.shown = None;
     }
 
@@ -390,54 +443,94 @@ impl Session {
         }
         self.side_tab = SideTab::Edit;
         let ticket = self.viewport.pick(x, y);
-        self.pending_picks.push((ticket, mode));
+        self.queue.push_back(Queued::Click { ticket, mode, answer: None });
     }
 
     /// Clicks not yet applied to the selection.
     pub fn clicks_pending(&self) -> bool {
-        !self.pending_picks.is_empty() || !self.waiting_picks.is_empty()
+        self.queue.iter().any(|q| matches!(q, Queued::Click { .. }))
     }
 
-    /// Applies the answers of the render thread to clicks; returns status lines.
-    fn resolve_picks(&mut self) -> Vec<String> {
+    /// Takes the render thread's answers to clicks and applies what waits in the queue, in
+    /// order, as far as it can (a click without its answer yet, a background edit or no editor
+    /// stops it); returns status lines.
+    fn run_queue(&mut self) -> Vec<String> {
         for p in self.viewport.take_picked() {
-            if let Some(i) = self.pending_picks.iter().position(|(t, _)| *t == p.ticket) {
-                let (_, mode) = self.pending_picks.remove(i);
-                self.waiting_picks.push((p, mode));
+            let slot = self.queue.iter_mut().find_map(|q| match q {
+                Queued::Click { ticket, answer, .. } if *ticket == p.ticket => Some(answer),
+                _ => None,
+            });
+            if let Some(slot) = slot {
+                *slot = Some(p);
             }
         }
-        let Some(editor) = self.editor.as_mut() else { return Vec::new() };
-        let mut lines: Vec<String> = self.waiting_picks.drain(..).map(|(p, mode)| editor.click(&p, mode)).collect();
-        for a in std::mem::take(&mut self.waiting_edits) {
-            if let Some(line) = self.edit(a) {
-                lines.push(line);
+        let mut lines = Vec::new();
+        while self.busy.is_none() {
+            let Some(editor) = self.editor.as_mut() else { break };
+            match self.queue.pop_front() {
+                Some(Queued::Click { answer: Some(p), mode, .. }) => lines.push(editor.click(&p, mode)),
+                Some(Queued::Edit(action)) => lines.push(self.edit_now(action)),
+                Some(unanswered) => {
+                    self.queue.push_front(unanswered);
+                    break;
+                }
+                None => break,
             }
         }
         lines
     }
 
-    /// Runs an editing command; returns a status line (errors start with "cannot"). Edits that
-    /// rebuild a large cloud run on a helper thread (see `AppOptions::background_edits_from`);
-    /// commands meanwhile wait for them, in order.
+    /// Finishes the edit on the helper thread and runs what is queued behind it, for the
+    /// commands that need the edited model now (export, resume, save); status lines.
+    pub fn settle_edits(&mut self) -> Vec<String> {
+        let mut lines = Vec::new();
+        loop {
+            lines.extend(self.wait_for_edit());
+            let before = self.queue.len();
+            lines.extend(self.run_queue());
+            if self.busy.is_none() && (self.queue.is_empty() || self.queue.len() == before) {
+                return lines;
+            }
+        }
+    }
+
+    /// Runs an editing command, or queues it behind earlier clicks and edits; returns a status
+    /// line (errors start with "cannot"). Edits that rebuild a large cloud run on a helper
+    /// thread (see `AppOptions::background_edits_from`).
     pub fn edit(&mut self, action: EditAction) -> Option<String> {
-        let up = self.camera.as_ref().map(|c| c.home.up).unwrap_or(glam::Vec3::Z);
+        // As a click: the state shown lags the commands, and a Resume may be on its way; the
+        // edit pauses the run it starts (the training thread ignores a Pause otherwise).
+        if self.trains() {
+            self.send(Command::Pause);
+        }
         if let Some(label) = self.busy_with() {
             let line = format!("waiting for the {label} to finish");
-            self.waiting_edits.push(action);
+            self.queue.push_back(Queued::Edit(action));
             return Some(line);
         }
-        if action.rebuilds_cloud() && self.editor.as_ref().is_some_and(|e| e.cloud().len() >= self.background_edits_from) {
-            return Some(self.edit_in_background(action, up));
+        if !self.queue.is_empty() {
+            self.queue.push_back(Queued::Edit(action));
+            return Some("waiting for the click before it".into());
         }
-        let Some(editor) = self.editor.as_mut() else {
+        if self.editor.is_none() {
             if self.state == RunState::Running {
-                self.send(Command::Pause);
-                self.waiting_edits.push(action);
+                self.queue.push_back(Queued::Edit(action));
                 return Some("training paused for editing".into());
             }
             return Some("cannot edit: no model yet".into());
-        };
-        Some(run_edit(editor, action, up))
+        }
+        Some(self.edit_now(action))
+    }
+
+    fn edit_now(&mut self, action: EditAction) -> String {
+        let up = self.camera.as_ref().map(|c| c.home.up).unwrap_or(glam::Vec3::Z);
+        if action.rebuilds_cloud() && self.editor.as_ref().is_some_and(|e| e.cloud().len() >= self.background_edits_from) {
+            return self.edit_in_background(action, up);
+        }
+        match self.editor.as_mut() {
+            Some(editor) => run_edit(editor, action, up),
+            None => "cannot edit: no model yet".into(),
+        }
     }
 
     fn edit_in_background(&mut self, action: EditAction, up: glam::Vec3) -> String {
@@ -604,7 +697,9 @@ pub struct ViewerApp {
     pub confirm: Option<Confirm>,
     dialog: Option<Receiver<(Pick, Option<PathBuf>)>>,
     /// Exports being written on helper threads: (kind, editor serial, cloud generation, answer).
-    exports: Vec<(ExportKind, u64, u64, Receiver<Result<PathBuf, String>>)>,
+    exports: Vec<PendingExport>,
+    /// The window asked to close while an export was being written: it closes once written.
+    close_when_written: bool,
     quit_confirmed: bool,
 }
 
@@ -623,6 +718,7 @@ impl ViewerApp {
             confirm: None,
             dialog: None,
             exports: Vec::new(),
+            close_when_written: false,
             quit_confirmed: false,
         }
     }
@@ -662,9 +758,10 @@ impl ViewerApp {
             Source::Model { .. } => 0,
         };
         self.status = (format!("opening {}", source.path().display()), false);
+        let mut open_warnings = Vec::new();
         let names = match &source {
             Source::Model { path } => crate::edit::names::read_names(path).unwrap_or_else(|e| {
-                self.status = (format!("object names not loaded: {e}"), true);
+                open_warnings.push(format!("object names not loaded: {e}"));
                 Default::default()
             }),
             Source::Scene { .. } => Default::default(),
@@ -693,11 +790,14 @@ impl ViewerApp {
             beside_masks: false,
             mask_textures: HashMap::new(),
             editor: None,
-            labels: ObjectLabels { names, hidden: Default::default() },
+            labels: ObjectLabels { names: names.clone(), hidden: Default::default() },
             level: MaskLevel::Object,
-            pending_picks: Vec::new(),
-            waiting_picks: Vec::new(),
-            waiting_edits: Vec::new(),
+            queue: VecDeque::new(),
+            open_warnings,
+            carried_selection: None,
+            handed_over: None,
+            save_sent: None,
+            saved_names: names.clone(),
             busy: None,
             background_edits_from: self.options.background_edits_from,
             wake: wake.clone(),
@@ -717,9 +817,10 @@ impl ViewerApp {
 
     pub fn send(&mut self, command: Command) {
         if let Some(s) = self.session.as_mut() {
-            // Training resumes from the edited model: an edit still running finishes first.
-            if command == Command::Resume {
-                if let Some(line) = s.wait_for_edit() {
+            // Training starts, resumes or saves the edited model: the edits still running or
+            // queued finish first.
+            if matches!(command, Command::Start | Command::Resume | Command::Save(_)) {
+                if let Some(line) = s.settle_edits().pop() {
                     self.status = (line, false);
                 }
             }
@@ -746,8 +847,8 @@ impl ViewerApp {
     /// scene export goes through the training thread.
     pub fn export(&mut self, kind: ExportKind, path: PathBuf) {
         let Some(session) = self.session.as_mut() else { return };
-        // The export writes the edited model: an edit still running finishes first.
-        session.wait_for_edit();
+        // The export writes the edited model: the edits still running or queued finish first.
+        session.settle_edits();
         let Some(editor) = session.editor.as_ref() else {
             match kind {
                 ExportKind::Scene | ExportKind::Compact => session.send(Command::Export(path)),
@@ -757,7 +858,8 @@ impl ViewerApp {
         };
         // The names go with the scene or selection; a clean PLY has no ids to name (writing no
         // names also removes a stale names file at the target; SPZ, SOG and .splat files get none).
-        let names = if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() };
+        let names: crate::edit::names::ObjectNames = if kind == ExportKind::Clean { Default::default() } else { editor.names.clone() };
+        let names_written = names.clone();
         let cloud = match kind {
             ExportKind::Scene => editor.cloud().clone(),
             ExportKind::Selection if editor.selection.is_empty() => {
@@ -778,7 +880,7 @@ impl ViewerApp {
         };
         match std::thread::Builder::new().name("unilift-export".into()).spawn(write) {
             Ok(_) => {
-                self.exports.push((kind, session.editor_serial, editor.cloud_generation, rx));
+                self.exports.push(PendingExport { kind, serial: session.editor_serial, generation: editor.cloud_generation, names: names_written, written: rx });
                 self.status = (format!("writing {}", path.display()), false);
             }
             Err(e) => self.error(format!("could not start the export: {e}")),
@@ -792,30 +894,31 @@ impl ViewerApp {
 
     fn poll_exports(&mut self) {
         let mut done = Vec::new();
-        self.exports.retain(|(kind, serial, generation, rx)| match rx.try_recv() {
-            Ok(r) => {
-                done.push((*kind, *serial, *generation, r));
-                false
+        let mut pending = Vec::new();
+        for export in self.exports.drain(..) {
+            match export.written.try_recv() {
+                Ok(r) => done.push((export, r)),
+                Err(std::sync::mpsc::TryRecvError::Empty) => pending.push(export),
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => done.push((export, Err("the export thread ended without an answer".into()))),
             }
-            Err(std::sync::mpsc::TryRecvError::Empty) => true,
-            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
-                done.push((*kind, *serial, *generation, Err("the export thread ended without an answer".into())));
-                false
-            }
-        });
-        for (kind, serial, generation, result) in done {
+        }
+        self.exports = pending;
+        for (export, result) in done {
             match result {
                 Ok(path) => {
                     let format = crate::model::ModelFormat::of(&path);
                     if let Some(s) = self.session.as_mut() {
                         // The whole edited scene is in a file now (if nothing changed since).
                         // An SPZ, SOG or .splat (a name typed into the scene dialog) loses the ids: not a save.
-                        let same = s.editor_serial == serial && s.editor.as_ref().is_some_and(|e| e.cloud_generation == generation);
-                        if kind == ExportKind::Scene && same && format.keeps_extensions() {
-                            if let Some(e) = s.editor.as_mut() {
-                                e.mark_saved();
+                        let same = s.editor_serial == export.serial && s.editor.as_ref().is_some_and(|e| e.cloud_generation == export.generation);
+                        if export.kind == ExportKind::Scene && format.keeps_extensions() {
+                            s.saved_names = export.names;
+                            if same {
+                                if let Some(e) = s.editor.as_mut() {
+                                    e.mark_saved();
+                                }
+                                s.unsaved = false;
                             }
-                            s.unsaved = false;
                         }
                     }
                     self.status = (format!("saved {}{}", path.display(), format.losses_note()), false);
@@ -849,16 +952,28 @@ impl ViewerApp {
                     for w in &loaded.warnings {
                         errors.push((format!("warning: {w}"), false));
                     }
+                    for w in session.open_warnings.drain(..) {
+                        errors.push((format!("warning: {w}"), false));
+                    }
                     session.loaded = Some(loaded);
                 }
                 Message::State(state) => {
                     session.state = state;
                     session.viewport.share_gpu(state == RunState::Running);
-                    if state == RunState::Running && session.drop_editor() {
-                        // Training goes on from the snapshot the edits (if any) were sent as.
-                        session.shown = None;
-                        if let Some(s) = &session.snapshot {
-                            session.viewport.set_model(s.params.clone());
+                    if state == RunState::Running {
+                        session.carried_selection = None;
+                        if session.edits_to_hand_over().is_some() {
+                            // Edits made after the Resume or Start was sent (they sent a Pause,
+                            // which follows): the editor stays, the next Resume hands them over.
+                            session.training.send(Command::Pause);
+                        } else if session.drop_editor() {
+                            // Training goes on from the snapshot the edits (if any) were sent as.
+                            session.shown = None;
+                            session.viewport.set_selection(None);
+                            session.viewport.set_overlay(None);
+                            if let Some(s) = &session.snapshot {
+                                session.viewport.set_model(s.params.clone());
+                            }
                         }
                     }
                 }
@@ -881,6 +996,11 @@ impl ViewerApp {
                     // A new model replaces an editor without edits (`ensure_editor` makes a new
                     // one from it); edits are kept over a late snapshot.
                     if !session.has_unsaved_edits() {
+                        // The selection goes on to the new editor while the Gaussians are the
+                        // same ones (the paused snapshot after the last live one, no
+                        // densification between): a click just before it must not be undone.
+                        let count = snapshot.params.count;
+                        session.carried_selection = session.editor.as_ref().map(|e| e.selection.clone()).filter(|sel| !sel.is_empty() && session.snapshot.as_ref().is_some_and(|s| s.params.count == count));
                         session.drop_editor();
                         session.viewport.set_model(snapshot.params.clone());
                     }
@@ -896,13 +1016,17 @@ impl ViewerApp {
                     let format = crate::model::ModelFormat::of(&crate::model::model_path(&path));
                     if format.keeps_extensions() {
                         session.unsaved = false;
-                        if let Some(e) = session.editor.as_mut().filter(|e| e.cloud_generation == 0) {
-                            // The training thread wrote the unedited model: that is the editor's base.
+                        // The training thread wrote the model the editor held when Save was sent
+                        // (its edits were handed over first), or the unedited one for an Export.
+                        let key = session.editor_key();
+                        let saved = session.save_sent.take().or(key.filter(|k| k.1 == 0));
+                        if let Some(e) = session.editor.as_mut().filter(|_| key.is_some() && key == saved) {
                             e.mark_saved();
                         }
                     }
-                    if let Err(e) = crate::edit::names::write_names(&path, &session.object_names()) {
-                        errors.push((format!("could not save the object names: {e}"), true));
+                    match crate::edit::names::write_names(&path, &session.object_names()) {
+                        Ok(()) => session.saved_names = session.object_names(),
+                        Err(e) => errors.push((format!("could not save the object names: {e}"), true)),
                     }
                     errors.push((format!("saved {}{}", path.display(), format.losses_note()), false));
                 }
@@ -929,7 +1053,7 @@ impl ViewerApp {
         self.shortcuts(ui.ctx());
         if let Some(session) = self.session.as_mut() {
             let mut lines: Vec<String> = session.poll_busy().into_iter().collect();
-            lines.extend(session.resolve_picks());
+            lines.extend(session.run_queue());
             session.sync_viewport();
             if let Some(last) = lines.into_iter().last() {
                 self.status = (last, false);
@@ -1118,6 +1242,10 @@ impl ViewerApp {
         let Some(session) = self.session.as_mut() else { return };
         if let Some(line) = session.edit(action) {
             let is_error = line.starts_with("cannot");
+            if action == EditAction::Copy && line.starts_with("copied") {
+                // Something on the system clipboard, so that Ctrl+V reaches the app as a paste.
+                self.egui_ctx.copy_text(format!("unilift: {line}"));
+            }
             self.status = (line, is_error);
         }
     }
@@ -1142,7 +1270,9 @@ impl ViewerApp {
             for e in &i.events {
                 match e {
                     egui::Event::Copy => actions.push(EditAction::Copy),
-                    egui::Event::Paste(_) => actions.push(EditAction::Paste),
+                    // egui-winit turns Ctrl+V into Paste only while the system clipboard holds
+                    // text (Copy puts a line there), or PasteImage for an image.
+                    egui::Event::Paste(_) | egui::Event::PasteImage(_) => actions.push(EditAction::Paste),
                     _ => {}
                 }
             }
@@ -1153,7 +1283,18 @@ impl ViewerApp {
     }
 
     fn handle_close(&mut self, ctx: &egui::Context) {
+        if self.close_when_written && !self.exporting() {
+            self.close_when_written = false;
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
         if !ctx.input(|i| i.viewport().close_requested()) || self.quit_confirmed {
+            return;
+        }
+        // A file being written would be cut off (and its temporary left behind).
+        if self.exporting() {
+            ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
+            self.close_when_written = true;
+            self.status = ("closing once the export is written".into(), false);
             return;
         }
         if self.session.as_ref().is_some_and(|s| s.has_unsaved_work()) {

@@ -19,6 +19,9 @@ pub enum Edit {
     Isolate(Selection),
     /// Append a transformed copy of the selection.
     Paste { selection: Selection, transform: RigidTransform },
+    /// Append a transformed copy of Gaussians copied earlier (the viewer's clipboard, which
+    /// outlives the edits made after the copy).
+    PasteCopy { copy: std::sync::Arc<GaussianCloud>, transform: RigidTransform },
     /// Move Gaussians in place (e.g. a pasted set being positioned).
     Transform { selection: Selection, transform: RigidTransform },
     /// Give the selection another colour, keeping its shading ([`ops::recolour`]).
@@ -37,6 +40,7 @@ impl Edit {
                 Ok((out, all))
             }
             Edit::Paste { selection, transform } => ops::paste(cloud, selection, transform),
+            Edit::PasteCopy { copy, transform } => ops::paste_copy(cloud, copy, transform),
             Edit::Transform { selection, transform } => Ok((ops::transform(cloud, selection, transform)?, selection.clone())),
             Edit::Recolour { selection, rgb } => Ok((ops::recolour(cloud, selection, *rgb)?, selection.clone())),
         }
@@ -48,6 +52,7 @@ impl Edit {
             Edit::Delete(s) => format!("delete {} Gaussians", s.len()),
             Edit::Isolate(s) => format!("isolate {} Gaussians", s.len()),
             Edit::Paste { selection, .. } => format!("paste {} Gaussians", selection.len()),
+            Edit::PasteCopy { copy, .. } => format!("paste {} Gaussians", copy.len()),
             Edit::Transform { selection, .. } => format!("move {} Gaussians", selection.len()),
             Edit::Recolour { selection, .. } => format!("recolour {} Gaussians", selection.len()),
         }

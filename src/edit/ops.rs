@@ -158,7 +158,13 @@ pub fn append(cloud: &mut GaussianCloud, other: &GaussianCloud) -> Result<Select
 /// Appends a copy of the selection moved by `t`; returns the new cloud and the copy's indices.
 /// The copy keeps its instance ids and features (it is the same kind of object).
 pub fn paste(cloud: &GaussianCloud, sel: &Selection, t: &RigidTransform) -> Result<(GaussianCloud, Selection), EditError> {
-    let mut copy = extract(cloud, sel)?;
+    paste_copy(cloud, &extract(cloud, sel)?, t)
+}
+
+/// Appends `copy` (Gaussians copied earlier, maybe from another state of the cloud) moved by
+/// `t`; the cloud and the pasted Gaussians.
+pub fn paste_copy(cloud: &GaussianCloud, copy: &GaussianCloud, t: &RigidTransform) -> Result<(GaussianCloud, Selection), EditError> {
+    let mut copy = copy.clone();
     let everything = Selection::all(copy.len());
     transform_in_place(&mut copy, &everything, t)?;
     let mut out = cloud.clone();

@@ -400,6 +400,9 @@ impl Trainer {
                 params.extra_channels, self.model.extra_channels
             )));
         }
+        if params.count == 0 {
+            return Err(TrainError::Input("the edited model has no Gaussians: nothing to train".into()));
+        }
         if let Some((i, _)) = params.groups.iter().enumerate().find(|(_, g)| g.iter().any(|v| !v.is_finite())) {
             return Err(TrainError::Input(format!("the edited model has a non-finite value in parameter group {i}")));
         }

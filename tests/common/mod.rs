@@ -4,10 +4,13 @@
 //! - [`reference`]: `render` / `render_f64` (forward oracle), per-Gaussian `preprocess`, `margins`.
 //! - [`loss`]: `ssim_map`, `ssim`, `l1`, `l1_dssim_loss` (3DGS SSIM, zero padding).
 //! - [`fd`]: `central_difference`, parameter `Group`s, `ImageWeights`, error measures.
+//! - [`app`] (with the `gui` feature): the viewer's offscreen harness: scenes, clicks, the editor.
 //! - [`scenes`]: `look_at_camera`, `random_scene` (stress / well-conditioned), `training_target_scene`.
 
 #![allow(dead_code, unused_imports, clippy::needless_range_loop)]
 
+#[cfg(feature = "gui")]
+pub mod app;
 pub mod fd;
 pub mod gpu;
 pub mod loss;
