@@ -156,7 +156,9 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
 /// `run` on `gpu`'s context (made here if it has none yet).
 pub fn run_on(args: &RenderArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()> {
     let cloud = load_model(&args.model)?;
-    let scene = scene::load_scene(&args.scene, &args.scene_args.load_options())?;
+    // Only the uncertainty map reads masks (its level's): other masks cannot stop a render.
+    let mask_levels = Some(if args.mode == Mode::Uncertainty { vec![args.level.level()] } else { Vec::new() });
+    let scene = scene::load_scene(&args.scene, &scene::LoadOptions { mask_levels, ..args.scene_args.load_options() })?;
     let views: Vec<&scene::View> = match args.split {
         Split::Train => scene.train.iter().collect(),
         Split::Test => scene.test.iter().collect(),

@@ -49,13 +49,13 @@ fn check_single_channel(h: &PngHeader, path: &Path) -> Result<(), SceneError> {
     }
 }
 
-/// For every mask level whose folder exists, checks each view has a usable `<stem>.png` and
-/// records it in `View::masks`. Returns the levels present.
-pub(crate) fn attach(root: &Path, views: &mut [View], sizes: &[ViewSizes], warnings: &mut Vec<String>) -> Result<Vec<MaskLevel>, SceneError> {
+/// For every mask level whose folder exists (of `wanted`, when given), checks each view has a
+/// usable `<stem>.png` and records it in `View::masks`. Returns the levels attached.
+pub(crate) fn attach(root: &Path, views: &mut [View], sizes: &[ViewSizes], wanted: Option<&[MaskLevel]>, warnings: &mut Vec<String>) -> Result<Vec<MaskLevel>, SceneError> {
     let mut levels = Vec::new();
     for level in MaskLevel::ALL {
         let dir = root.join(level.folder());
-        if !dir.is_dir() {
+        if !dir.is_dir() || wanted.is_some_and(|w| !w.contains(&level)) {
             continue;
         }
         let mut off = Vec::new();
@@ -213,6 +213,18 @@ mod tests {
         // Original-size masks are fine after downscaling too.
         let scene = load_scene(&root, &LoadOptions { downscale: Some(2), ..LoadOptions::default() }).unwrap();
         assert!(scene.warnings.is_empty(), "{:?}", scene.warnings);
+    }
+
+    #[test]
+    fn only_the_mask_levels_asked_for_are_checked() {
+        // A bad object level stops a load that uses it, not one that trains colour only or
+        // reads another level.
+        let root = scene_with_masks("masks-unused", (20, 30));
+        assert!(load_scene(&root, &LoadOptions::default()).is_err());
+        let colour = load_scene(&root, &LoadOptions { mask_levels: Some(Vec::new()), ..LoadOptions::default() }).unwrap();
+        assert!(colour.mask_levels.is_empty() && colour.all_views().all(|v| v.masks.is_empty()));
+        let fine = load_scene(&root, &LoadOptions { mask_levels: Some(vec![MaskLevel::Fine]), ..LoadOptions::default() }).unwrap();
+        assert!(fine.mask_levels.is_empty());
     }
 
     #[test]

@@ -83,11 +83,14 @@ pub struct LoadOptions {
     /// Photos with transparency are composited over this colour (training sets it to its
     /// render background, so that a transparent pixel's target is what the render shows there).
     pub background: [f32; 3],
+    /// The mask levels to attach and check (`None`: every level whose folder exists). Colour-only
+    /// training asks for none, so a mask folder it does not use cannot stop it.
+    pub mask_levels: Option<Vec<MaskLevel>>,
 }
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        LoadOptions { images_dir: None, max_side: None, downscale: None, eval_every: 8, background: [0.0; 3] }
+        LoadOptions { images_dir: None, max_side: None, downscale: None, eval_every: 8, background: [0.0; 3], mask_levels: None }
     }
 }
 
@@ -175,8 +178,10 @@ fn finish(root: &Path, mut source: Source, opts: &LoadOptions) -> Result<Scene, 
     let stems = unique_stems(&source.views, &mut warnings);
     let mut seen = std::collections::HashSet::new();
     if let Some(dup) = stems.iter().find(|s| !seen.insert(s.as_str())) {
-        return Err(SceneError::invalid(root, format!("two views are both named {dup}")));
+        let listed: Vec<String> = source.views.iter().zip(&stems).filter(|(_, s)| *s == dup).map(|(v, _)| format!("{} (in {})", v.name, v.camera_source)).collect();
+        return Err(SceneError::invalid(root, format!("two views are both named {dup}: {}; is one frame listed twice?", listed.join(" and "))));
     }
+    let renamed = stems.iter().zip(&source.views).any(|(s, v)| *s != stem_of(&v.name));
     let test_stems: Option<Vec<String>> = source.test_names.as_ref().map(|names| {
         let names: std::collections::HashSet<&str> = names.iter().map(String::as_str).collect();
         source.views.iter().zip(&stems).filter(|(v, _)| names.contains(v.name.as_str())).map(|(_, s)| s.clone()).collect()
@@ -219,25 +224,34 @@ fn finish(root: &Path, mut source: Source, opts: &LoadOptions) -> Result<Scene, 
         ));
     }
 
-    let mask_levels = masks::attach(root, &mut views, &sizes, &mut warnings)?;
+    let mask_levels = masks::attach(root, &mut views, &sizes, opts.mask_levels.as_deref(), &mut warnings).map_err(|e| match e {
+        // A mask looked for under a path-derived name: say why it has that name.
+        SceneError::Invalid { path, message } if renamed => SceneError::Invalid {
+            path,
+            message: format!("{message} (two images share a file name, so every view is named by its path, e.g. {}; name the masks so)", views.first().map_or("", |v| v.stem.as_str())),
+        },
+        other => other,
+    })?;
     let (train, test) = split::assign(root, views, test_stems.as_deref(), opts.eval_every, &mut warnings)?;
     Ok(Scene { root: root.to_path_buf(), train, test, points: source.points, mask_levels, warnings })
 }
 
-/// File stems of the views; where two views share one (`cam1/0001.jpg`, `cam2/0001.jpg`), those
-/// use their name without extension, separators replaced by `_`, so masks stay addressable.
+/// File stems of the views; when two views share one (`cam1/0001.jpg`, `cam2/0001.jpg`, or
+/// `train/r_0.png`, `test/r_0.png`), every view uses its name without extension, separators
+/// replaced by `_` (one rule for the whole scene, so masks are named one way).
 fn unique_stems(views: &[SourceView], warnings: &mut Vec<String>) -> Vec<String> {
     let plain: Vec<String> = views.iter().map(|v| stem_of(&v.name)).collect();
     let mut count: HashMap<&str, usize> = HashMap::new();
     for s in &plain {
         *count.entry(s.as_str()).or_default() += 1;
     }
+    let clash = count.values().any(|&c| c > 1);
     let mut renamed = Vec::new();
     let stems = views
         .iter()
         .zip(&plain)
         .map(|(v, s)| {
-            if count[s.as_str()] > 1 {
+            if clash {
                 let p = Path::new(&v.name);
                 let without_ext = p.with_extension("");
                 let long = without_ext.to_string_lossy().trim_start_matches("./").replace(['/', '\\'], "_");
@@ -250,7 +264,7 @@ fn unique_stems(views: &[SourceView], warnings: &mut Vec<String>) -> Vec<String>
         .collect();
     if !renamed.is_empty() {
         warnings.push(format!(
-            "{} images share a file name with another; they are named by their path instead (masks and splits use these names): {}",
+            "images share a file name, so all {} are named by their path (masks and splits use these names): {}",
             renamed.len(),
             list_some(&renamed)
         ));

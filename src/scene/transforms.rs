@@ -96,8 +96,14 @@ fn read_file(path: &Path, root: &Path, images_dir: Option<&str>, warnings: &mut 
     }
     let base = path.parent().unwrap_or(Path::new("."));
     let fname = file_name(path);
+    if let Some(dir) = images_dir.filter(|d| !root.join(d).is_dir()) {
+        return Err(SceneError::invalid(&root.join(dir), format!("the image folder is missing (--images {dir})")));
+    }
     let mut views = Vec::with_capacity(frames.len());
     let mut missing = Vec::new();
+    // Frames whose size is known only from a substitute image (--images) of unknown scale.
+    let mut size_from_substitute = 0usize;
+    let mut loss_masks = 0usize;
     for (i, frame) in frames.iter().enumerate() {
         let frame = frame.as_object().ok_or_else(|| SceneError::invalid(path, format!("frame {i} is not an object")))?;
         let file_path = frame.get("file_path").and_then(Value::as_str).ok_or_else(|| SceneError::invalid(path, format!("frame {i} has no file_path")))?;
@@ -108,6 +114,14 @@ fn read_file(path: &Path, root: &Path, images_dir: Option<&str>, warnings: &mut 
             continue;
         };
 
+        // instant-ngp's colmap2nerf marks an equidistant fisheye so (k1..k4 beside it): not a
+        // pinhole even with zero coefficients.
+        if frame.get("is_fisheye").or_else(|| top.get("is_fisheye")).and_then(Value::as_bool) == Some(true) {
+            return Err(SceneError::invalid(path, format!("{what}: is_fisheye: fisheye cameras are not supported (pinhole cameras only); undistort the images first")));
+        }
+        if frame.get("mask_path").is_some() {
+            loss_masks += 1;
+        }
         if let Some(model) = frame.get("camera_model").or_else(|| top.get("camera_model")).and_then(Value::as_str) {
             if model != "OPENCV" && model != "PINHOLE" && model != "SIMPLE_PINHOLE" {
                 return Err(SceneError::invalid(path, format!("{what}: camera_model {model} is not supported (pinhole cameras only)")));
@@ -129,9 +143,17 @@ fn read_file(path: &Path, root: &Path, images_dir: Option<&str>, warnings: &mut 
                 None => Ok(None),
             }
         };
+        // Without w/h the intrinsics are for the image file_path names (instant-ngp); with
+        // --images that is not the image read, which may be a downscaled copy.
         let (width, height) = match (size("w")?, size("h")?) {
             (Some(w), Some(h)) => (w, h),
-            _ => image_dims(&image_path)?,
+            _ => match images_dir.and_then(|_| resolve_image(base, root, file_path, None).1) {
+                Some(original) => image_dims(&original)?,
+                None => {
+                    size_from_substitute += images_dir.is_some() as usize;
+                    image_dims(&image_path)?
+                }
+            },
         };
         let (w, h) = (width as f64, height as f64);
         // The frame's own intrinsics (focal or angle) before the file's shared ones.
@@ -166,6 +188,15 @@ fn read_file(path: &Path, root: &Path, images_dir: Option<&str>, warnings: &mut 
     }
     if !missing.is_empty() {
         warnings.push(format!("{fname}: skipped {} of {} frames whose image is missing: {}", missing.len(), frames.len(), list_some(&missing)));
+    }
+    if size_from_substitute > 0 {
+        warnings.push(format!(
+            "{fname}: {size_from_substitute} frames have no w/h and their file_path images are absent: their intrinsics are taken to be for the --images {} size",
+            images_dir.unwrap_or_default()
+        ));
+    }
+    if loss_masks > 0 {
+        warnings.push(format!("{fname}: the mask_path of {loss_masks} frames (loss masks) is not used: every pixel is trained"));
     }
     Ok(views)
 }
@@ -262,6 +293,38 @@ mod tests {
     }
 
     #[test]
+    fn real_tools_variants_load_as_they_mean() {
+        let root = temp_dir("nerf-variants");
+        let mat = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 4.0], [0.0, 0.0, 0.0, 1.0]];
+        let frames: Vec<Value> = (0..3).map(|i| json!({"file_path": format!("images/f{i}.png"), "transform_matrix": mat})).collect();
+        let write = |extra: Value| {
+            let mut j = json!({"fl_x": 40.0, "fl_y": 42.0, "cx": 20.0, "cy": 11.0, "frames": frames});
+            j.as_object_mut().unwrap().extend(extra.as_object().unwrap().clone());
+            std::fs::write(root.join("transforms.json"), j.to_string()).unwrap();
+        };
+        for i in 0..3 {
+            write_png(&root.join(format!("images/f{i}.png")), 32, 24);
+            write_png(&root.join(format!("images_2/f{i}.png")), 16, 12);
+        }
+        // No w/h: the intrinsics are for the images file_path names, so images_2 halves them.
+        write(json!({}));
+        let half = load_scene(&root, &LoadOptions { images_dir: Some("images_2".into()), ..LoadOptions::default() }).unwrap();
+        let c = &half.train[0].camera;
+        assert_eq!((c.width, c.fx, c.fy, c.cx, c.cy), (16, 20.0, 21.0, 10.0, 5.5));
+        let err = load_scene(&root, &LoadOptions { images_dir: Some("images_4".into()), ..LoadOptions::default() }).unwrap_err().to_string();
+        assert!(err.contains("images_4") && err.contains("--images images_4"), "{err}");
+        // instant-ngp's fisheye flag is not a pinhole camera.
+        write(json!({"is_fisheye": true}));
+        let err = load_scene(&root, &LoadOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("is_fisheye"), "{err}");
+        // Loss masks are not used, and the user is told.
+        let with_masks: Vec<Value> = (0..3).map(|i| json!({"file_path": format!("images/f{i}.png"), "mask_path": format!("masks/f{i}.png"), "transform_matrix": mat})).collect();
+        std::fs::write(root.join("transforms.json"), json!({"fl_x": 40.0, "frames": with_masks}).to_string()).unwrap();
+        let scene = load_scene(&root, &LoadOptions::default()).unwrap();
+        assert!(scene.warnings.iter().any(|w| w.contains("mask_path of 3 frames")), "{:?}", scene.warnings);
+    }
+
+    #[test]
     fn blender_style_train_test_files_with_camera_angle() {
         let root = temp_dir("blender");
         let mat = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 4.0], [0.0, 0.0, 0.0, 1.0]];
@@ -278,8 +341,9 @@ mod tests {
         let scene = load_scene(&root, &LoadOptions::default()).unwrap();
         assert_eq!(scene.train.len(), 3);
         assert_eq!(scene.test.len(), 2);
-        // Stems clash between train/ and test/, so views are named by path.
+        // Stems clash between train/ and test/, so every view is named by its path.
         assert!(scene.test.iter().all(|v| v.stem.starts_with("test_r_")), "{:?}", scene.test.iter().map(|v| &v.stem).collect::<Vec<_>>());
+        assert!(scene.train.iter().all(|v| v.stem.starts_with("train_r_")), "{:?}", scene.train.iter().map(|v| &v.stem).collect::<Vec<_>>());
         let c = &scene.train[0].camera;
         assert_eq!((c.width, c.height, c.cx, c.cy), (20, 10, 10.0, 5.0));
         assert!((c.fx - 0.5 * 20.0 / (0.5f32 * 0.6911112).tan()).abs() < 1e-3);
@@ -295,6 +359,12 @@ mod tests {
         std::fs::write(root.join("transforms_train.json"), json!({"fl_x": 5.0, "frames": frames}).to_string()).unwrap();
         let c = load_scene(&root, &LoadOptions::default()).unwrap().train[0].camera.clone();
         assert!((c.fx - 10.0 / 0.5f32.tan()).abs() < 1e-3, "fx {}", c.fx);
+
+        // A frame listed in both files: the error names it and both files.
+        let frames: Vec<Value> = (0..2).map(|i| json!({"file_path": format!("./train/r_{i}"), "transform_matrix": mat})).collect();
+        std::fs::write(root.join("transforms_test.json"), json!({"camera_angle_x": 0.69, "frames": frames}).to_string()).unwrap();
+        let err = load_scene(&root, &LoadOptions::default()).unwrap_err().to_string();
+        assert!(err.contains("train/r_0.png (in transforms_test.json)") && err.contains("(in transforms_train.json)") && err.contains("listed twice"), "{err}");
     }
 
     #[test]

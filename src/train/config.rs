@@ -257,6 +257,18 @@ impl TrainConfig {
     }
 
     /// The levels to train, in the scene's order, from those the scene has.
+    /// The mask levels training reads, for [`crate::scene::LoadOptions::mask_levels`]: none
+    /// without segmentation, the requested ones, or (`None`) every level the scene has.
+    pub fn masks_to_load(&self) -> Option<Vec<crate::scene::MaskLevel>> {
+        if !self.segment {
+            Some(Vec::new())
+        } else if !self.mask_levels.is_empty() {
+            Some(self.mask_levels.clone())
+        } else {
+            None
+        }
+    }
+
     pub fn levels_of(&self, available: &[crate::scene::MaskLevel]) -> Result<Vec<crate::scene::MaskLevel>, String> {
         if self.mask_levels.is_empty() {
             return Ok(available.to_vec());
