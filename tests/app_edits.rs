@@ -665,9 +665,7 @@ fn paste_twice_pastes_the_copied_set_again() {
 fn single_gaussian_model() {
     let Some(gpu) = common::gpu::context() else { return };
     let dir = temp_dir("single");
-    let (cloud, codebook) = unilift::app::synthetic::segmented_tiles(1, 1);
-    let run = dir.join("one");
-    unilift::app::synthetic::write_run(&run, &cloud, &codebook).unwrap();
+    let (run, _) = tiles_run(&dir, "one", 1, 1);
     let mut h = Harness::new(gpu, 1000, 600, options(10));
     open_model(&mut h, run);
     let info = h.app.viewport_info().unwrap();
@@ -819,9 +817,7 @@ fn unreadable_names_file_is_reported() {
 fn close_during_an_export_waits_or_asks() {
     let Some(gpu) = common::gpu::context() else { return };
     let dir = temp_dir("close-exporting");
-    let (cloud, codebook) = unilift::app::synthetic::segmented_tiles(16, 12_000);
-    let run = dir.join("big");
-    unilift::app::synthetic::write_run(&run, &cloud, &codebook).unwrap();
+    let (run, _) = tiles_run(&dir, "big", 16, 12_000);
     let mut h = Harness::new(gpu, 800, 500, AppOptions { max_side: 64, ..options(10) });
     open_model(&mut h, run);
     h.app.edit_with_status(EditAction::SelectObject(3, ClickMode::Replace));

@@ -60,12 +60,18 @@ pub fn iterations_stop(h: &mut Harness) -> Option<u32> {
     None
 }
 
-/// A run folder with three tile objects of 216 Gaussians (ids 0, 1, 2; see `app::synthetic`).
-pub fn cube_run(dir: &Path) -> (PathBuf, unilift::model::GaussianCloud) {
-    let (cloud, codebook) = unilift::app::synthetic::segmented_tiles(3, 216);
-    let run = dir.join("cubes");
+/// A run folder `dir/name` with `objects` tile objects of `per_object` Gaussians (ids 0, 1, ...;
+/// see `app::synthetic`).
+pub fn tiles_run(dir: &Path, name: &str, objects: usize, per_object: usize) -> (PathBuf, unilift::model::GaussianCloud) {
+    let (cloud, codebook) = unilift::app::synthetic::segmented_tiles(objects, per_object);
+    let run = dir.join(name);
     unilift::app::synthetic::write_run(&run, &cloud, &codebook).unwrap();
     (run, cloud)
+}
+
+/// A run folder with three tile objects of 216 Gaussians (ids 0, 1, 2).
+pub fn cube_run(dir: &Path) -> (PathBuf, unilift::model::GaussianCloud) {
+    tiles_run(dir, "cubes", 3, 216)
 }
 
 /// The viewer (1400×700) with the cube model of [`cube_run`] open and its editor ready.
