@@ -246,7 +246,11 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                 ui.end_row();
             });
             ui.horizontal(|ui| {
-                if ui.button("Paste copy").on_hover_text("a copy of the copied set (or the selection), moved by the gizmo").clicked() {
+                let paste = match editor.copied() {
+                    Some(n) => format!("Paste copy ({n} copied)"),
+                    None => "Paste copy".to_string(),
+                };
+                if ui.button(paste).on_hover_text("a copy of the copied Gaussians (or, with nothing copied, of the selection), moved by the gizmo").clicked() {
                     actions.push(EditAction::Paste);
                 }
                 if ui.button("Move selection").clicked() {
