@@ -135,6 +135,11 @@ pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileEr
     if is_sog_meta(path) {
         return Err(invalid(path, "SOG is written as one bundled .sog file, not as a folder's meta.json"));
     }
+    // A name without an extension is a PLY; another extension is a format this cannot write
+    // (a .obj would otherwise get PLY bytes without a word).
+    if let Some(ext) = path.extension().and_then(|e| e.to_str()).filter(|e| !["ply", "spz", "splat", "sog"].contains(&e.to_ascii_lowercase().as_str())) {
+        return Err(invalid(path, format!(".{ext} is not a model format this writes: name it .ply, .spz, .sog or .splat")));
+    }
     let bytes = match ModelFormat::of(path) {
         ModelFormat::Ply => return ply::write_ply(path, cloud),
         ModelFormat::Spz => {
@@ -174,6 +179,9 @@ mod tests {
             // SOG stores the Gaussians in Morton order.
             assert!(back.means.iter().any(|m| (0..3).all(|a| (m[a] - cloud.means[7][a]).abs() < 1e-3)), "{name}");
         }
+        let err = write_model_file(&dir.join("m.obj"), &cloud).unwrap_err().to_string();
+        assert!(err.contains("m.obj") && err.contains(".ply, .spz"), "{err}");
+        assert!(!dir.join("m.obj").exists());
         std::fs::write(dir.join("bad.spz"), b"garbage").unwrap();
         let err = read_model_file(&dir.join("bad.spz")).unwrap_err().to_string();
         assert!(err.contains("bad.spz") && err.contains("gzip"), "{err}");
