@@ -376,6 +376,37 @@ fn model_without_features_degrades_gracefully() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Instance ids without feature channels (another tool's export): the object list shows the
+/// objects and selects them; a click says why it cannot select.
+#[test]
+fn model_with_ids_but_no_features_lists_its_objects() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("ids-no-features");
+    let (cloud, _) = unilift::app::synthetic::segmented_tiles(3, 216);
+    let mut plain = cloud.clone();
+    plain.extra_channels = 0;
+    plain.extra.clear();
+    let path = dir.join("ids-only.ply");
+    unilift::model::ply::write_ply(&path, &plain).unwrap();
+    let mut h = Harness::new(gpu, 1000, 600, options(10));
+    open_model(&mut h, path);
+    let rows = editor_mut(&mut h).objects();
+    assert_eq!(rows.iter().map(|r| (r.id, r.count)).collect::<Vec<_>>(), vec![(0, 216), (1, 216), (2, 216)]);
+    h.app.edit_with_status(EditAction::SelectObject(1, ClickMode::Replace));
+    assert_eq!(selected(&h), (216..432).collect::<Vec<_>>());
+    let info = h.app.viewport_info().unwrap();
+    h.app.session.as_mut().unwrap().click_pixel(info.width / 2, info.height / 2, ClickMode::Replace);
+    assert!(h.run_until(SHORT, TICK, |app| !app.session.as_ref().unwrap().clicks_pending()));
+    assert!(h.app.status.0.contains("no features"), "{:?}", h.app.status);
+    assert_eq!(selected(&h).len(), 216, "the refused click keeps the selection");
+    // The ids view says it needs features, and nothing fails.
+    h.app.options.mode = Mode::Ids;
+    h.settle(TIMEOUT);
+    let info = h.app.viewport_info().unwrap();
+    assert!(info.error.is_none() && info.note.is_some(), "{info:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Export errors
 

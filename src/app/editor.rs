@@ -214,8 +214,12 @@ impl Editor {
     /// for the status bar.
     pub fn click(&mut self, picked: &Picked, mode: ClickMode) -> String {
         let id = if picked.alpha < MIN_PICK_ALPHA { None } else { self.id_of_feature(&picked.features) };
-        if self.level_index().is_none() {
-            return "cannot select by clicking: this model has no instance features (train it with masks)".into();
+        match self.level_index() {
+            None => return "cannot select by clicking: this model has no instance features (train it with masks)".into(),
+            Some(li) if self.codebooks.get(li).is_none() => {
+                return "cannot select by clicking: this model has instance ids but no features; select objects in the object list".into()
+            }
+            Some(_) => {}
         }
         let Some(id) = id else {
             if mode == ClickMode::Replace {

@@ -161,10 +161,15 @@ impl Snapshot {
 /// so the argmax is a nearest-direction rule and reproduces the ids).
 fn model_segmentation(path: &Path, cloud: &GaussianCloud) -> Option<SegmentationSnapshot> {
     let levels = crate::edit::present_levels(cloud);
-    if levels.is_empty() || cloud.extra_channels < levels.len() * FEATURE_DIM {
+    if levels.is_empty() {
         return None;
     }
     let ids: Vec<Vec<u32>> = levels.iter().map(|&l| crate::edit::instance_ids(cloud, l).unwrap_or_default()).collect();
+    if cloud.extra_channels < levels.len() * FEATURE_DIM {
+        // Ids without features (another tool's export): the object list and its selection
+        // work; clicks and the feature views need codebooks, so there are none.
+        return Some(SegmentationSnapshot { levels, codebooks: Vec::new(), ids });
+    }
     // A model file put into another run's folder would take that run's codebook: it must give
     // the ids the file stores.
     let from_file = crate::cli::train::read_inference_codebooks(&crate::model::run_folder_of(path), &levels, None)
