@@ -107,7 +107,8 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     if let Some(index) = args.view {
         let session = h.app.session.as_mut().context("nothing is open")?;
         if session.view(ViewRef { test: false, index }).is_none() {
-            bail!("--view {index}: there are {} training views", session.views(false).len());
+            let n = session.views(false).len();
+            bail!("--view {index}: there are {n} training views (--view 0 to {}, in file-name order)", n.saturating_sub(1));
         }
         session.snap_to(ViewRef { test: false, index });
         session.beside_masks = args.masks;
@@ -136,7 +137,8 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     // falls back to colour in the viewer; a screenshot asked for that mode must not pass for it.
     if let Some(note) = h.app.session.as_ref().and_then(|s| s.viewport.info().note) {
         let mode = if args.mode == Mode::Rgb { String::new() } else { format!("--mode {}: ", format!("{:?}", args.mode).to_lowercase()) };
-        bail!("{}: {mode}{note}", path.display());
+        let hint = if args.mode == Mode::Uncertainty && args.view.is_none() { " (--view N snaps to training view N)" } else { "" };
+        bail!("{}: {mode}{note}{hint}; nothing written", path.display());
     }
     let image = h.render()?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -3,9 +3,9 @@
 //! colour and instance ids and scores both against the scene's ground truth. Needs nothing but
 //! a GPU (or lavapipe).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 
 use super::render::{Mode, RenderArgs, Split};
 use super::train::TrainArgs;
@@ -58,8 +58,32 @@ pub fn demo_scene(preset: &str, dir: Option<PathBuf>) -> anyhow::Result<PathBuf>
     Ok(scene)
 }
 
+/// Why the demo must not write into `out`: it replaces only an earlier demo run of `scene`
+/// (a run of another scene, or a folder of other files, is someone's work).
+fn foreign_out(out: &Path, scene: &Path) -> anyhow::Result<Option<String>> {
+    if !out.exists() {
+        return Ok(None);
+    }
+    if !out.is_dir() {
+        return Ok(Some("is a file".into()));
+    }
+    if super::train::holds_run(out) {
+        let source = super::train::RunSource::of_run(out)?;
+        return Ok(match source {
+            Some(s) if super::same_path(&s.scene, scene) => None,
+            Some(s) => Some(format!("holds a run of another scene ({})", s.scene.display())),
+            None => Some("holds a run that names no scene".into()),
+        });
+    }
+    let mut entries = std::fs::read_dir(out).with_context(|| format!("{}: cannot list", out.display()))?;
+    Ok(entries.next().is_some().then(|| "holds other files".into()))
+}
+
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let scene = demo_scene(&args.preset, args.scene.clone())?;
+    if let Some(why) = foreign_out(&args.out, &scene)? {
+        bail!("{}: {why}; the demo replaces only its own earlier run: pass another --out", args.out.display());
+    }
     let train = TrainArgs {
         scene: scene.clone(),
         out: Some(args.out.clone()),

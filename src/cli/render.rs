@@ -159,6 +159,12 @@ pub fn run_on(args: &RenderArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<(
     // Only the uncertainty map reads masks (its level's): other masks cannot stop a render.
     let mask_levels = Some(if args.mode == Mode::Uncertainty { vec![args.level.level()] } else { Vec::new() });
     let scene = scene::load_scene(&args.scene, &scene::LoadOptions { mask_levels, ..args.scene_args.load_options() })?;
+    // The renders must not land on what the scene is made of (its photos, masks or ground truth).
+    let inputs = scene.all_views().flat_map(|v| std::iter::once(v.image_path.clone()).chain(v.masks.iter().map(|(_, p)| p.clone())));
+    let gt = std::fs::read_dir(&args.scene).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("gt_")));
+    if let Some(folder) = inputs.filter_map(|p| p.parent().map(Path::to_path_buf)).chain(gt).find(|d| super::same_path(d, &args.out)) {
+        bail!("{}: --out is the scene's own {} folder; render somewhere else", args.out.display(), folder.file_name().map(|n| n.to_string_lossy()).unwrap_or_default());
+    }
     let views: Vec<&scene::View> = match args.split {
         Split::Train => scene.train.iter().collect(),
         Split::Test => scene.test.iter().collect(),

@@ -103,6 +103,11 @@ pub fn test_stems(scene: &Path) -> anyhow::Result<Vec<String>> {
     if splits.test.is_empty() {
         bail!("{}: the test split is empty; nothing to evaluate", path.display());
     }
+    // A view listed twice would count twice in every mean.
+    let mut seen = BTreeSet::new();
+    if let Some(dup) = splits.test.iter().find(|s| !seen.insert(s.as_str())) {
+        bail!("{}: the test split lists {dup} twice", path.display());
+    }
     Ok(splits.test)
 }
 
@@ -123,8 +128,31 @@ fn read_ids(path: &Path, expect: Option<(u32, u32)>, what: &str) -> anyhow::Resu
             bail!("{}: {what} is {}×{}, the ground truth is {w}×{h}", path.display(), header.width, header.height);
         }
     }
+    // The usual mistake: `render --mode ids --colorize`, a picture of the ids, not the ids.
+    if what == "prediction" && (header.color_type == 2 || header.color_type == 6) {
+        bail!("{}: {what} is an RGB(A) PNG; id maps are single-channel (8- or 16-bit grayscale, or palette): render them with `--mode ids` without --colorize", path.display());
+    }
     let ids = load_mask(path, header.width, header.height).with_context(|| format!("{what} is unreadable"))?;
     Ok(IdMap::new(header.width, header.height, ids.into_iter().map(u32::from).collect()))
+}
+
+/// The PLTE chunk of a palette PNG (`None` for other PNGs or unreadable files: `read_ids`
+/// reports those).
+fn png_palette(path: &Path) -> Option<Vec<u8>> {
+    let bytes = std::fs::read(path).ok()?;
+    let mut at = 8;
+    while at + 8 <= bytes.len() {
+        let len = u32::from_be_bytes(bytes[at..at + 4].try_into().ok()?) as usize;
+        let kind = &bytes[at + 4..at + 8];
+        if kind == b"PLTE" {
+            return bytes.get(at + 8..at + 8 + len).map(<[u8]>::to_vec);
+        }
+        if kind == b"IDAT" {
+            return None;
+        }
+        at += 12 + len;
+    }
+    None
 }
 
 fn read_rgb(path: &Path) -> anyhow::Result<RgbImage> {
@@ -146,10 +174,13 @@ fn scene_photo(scene: &Path, stem: &str) -> anyhow::Result<PathBuf> {
 
 /// Scores `pred_dir` against the test views of `scene_dir`.
 pub fn evaluate(pred_dir: &Path, scene_dir: &Path, opts: &EvalOptions) -> anyhow::Result<EvalReport> {
+    anyhow::ensure!(!pred_dir.is_file(), "{}: --pred is a file; name the folder of <stem>.png id maps", pred_dir.display());
     anyhow::ensure!(pred_dir.is_dir(), "{}: prediction folder does not exist", pred_dir.display());
     let stems = test_stems(scene_dir)?;
     let gt_dir = scene_dir.join(&opts.gt_dir);
     anyhow::ensure!(gt_dir.is_dir(), "{}: ground-truth folder does not exist", gt_dir.display());
+    // Scoring the ground truth against itself is a perfect score that means nothing.
+    anyhow::ensure!(!crate::cli::same_path(pred_dir, &gt_dir), "{}: --pred is the scene's ground truth ({}), not a prediction", pred_dir.display(), opts.gt_dir);
 
     // Every test view needs a prediction: list all the missing ones at once.
     let missing: Vec<String> = stems.iter().filter(|s| !pred_dir.join(format!("{s}.png")).is_file()).cloned().collect();
@@ -174,9 +205,23 @@ pub fn evaluate(pred_dir: &Path, scene_dir: &Path, opts: &EvalOptions) -> anyhow
 
     let mut gt = Vec::with_capacity(stems.len());
     let mut pred = Vec::with_capacity(stems.len());
+    // Palette PNGs hold palette indices: views saved with different palettes would give one
+    // object different ids (PQ^scene and the matching across views would silently change).
+    let mut first_palette: Option<(String, Vec<u8>)> = None;
     for s in &stems {
         let g = read_ids(&gt_dir.join(format!("{s}.png")), None, "ground truth")?;
-        let p = read_ids(&pred_dir.join(format!("{s}.png")), Some((g.width, g.height)), "prediction")?;
+        let path = pred_dir.join(format!("{s}.png"));
+        let p = read_ids(&path, Some((g.width, g.height)), "prediction")?;
+        if let Some(palette) = png_palette(&path) {
+            match &first_palette {
+                None => first_palette = Some((format!("{s}.png"), palette)),
+                Some((first, other)) if *other != palette => bail!(
+                    "{}: its palette differs from {first}'s; palette PNGs are read by index, so every view must share one palette (or save 16-bit grayscale ids)",
+                    path.display()
+                ),
+                Some(_) => {}
+            }
+        }
         gt.push(g);
         pred.push(p);
     }
@@ -277,6 +322,10 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     }
     print!("{}", format_table(&r));
     if let Some(out) = &args.out {
+        // The scene is the evaluation's input: its splits.json or ground truth are not replaced.
+        if out.parent().filter(|d| !d.as_os_str().is_empty()).is_some_and(|d| d.canonicalize().ok().zip(args.scene.canonicalize().ok()).is_some_and(|(d, s)| d.starts_with(s))) {
+            bail!("{}: --out is inside the scene folder {}; write the metrics elsewhere", out.display(), args.scene.display());
+        }
         if out.is_dir() {
             bail!("{}: --out is a folder; name the JSON file to write (e.g. {})", out.display(), out.join("metrics.json").display());
         }

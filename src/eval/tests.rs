@@ -292,6 +292,20 @@ fn evaluate_checks_the_prediction_folder() {
     let err = format!("{:#}", evaluate(&pred, &scene, &opts).unwrap_err());
     assert!(err.contains("d.png"), "{err}");
 
+    // Palette PNGs with different palettes: refused (their indices are not comparable).
+    let gt_c = read_ids(&scene.join("gt_instance/c.png"), None, "gt").unwrap();
+    let gt_d = read_ids(&scene.join("gt_instance/d.png"), None, "gt").unwrap();
+    let save_palette = |path: &Path, ids: &IdMap, palette: &[u8]| std::fs::write(path, palette_png(ids, palette)).unwrap();
+    let palette: Vec<u8> = (0..=255u8).flat_map(|i| [i, 255 - i, i / 2]).collect();
+    let shuffled: Vec<u8> = (0..=255u8).flat_map(|i| [255 - i, i, i / 3]).collect();
+    save_palette(&pred.join("c.png"), &gt_c, &palette);
+    save_palette(&pred.join("d.png"), &gt_d, &palette);
+    assert!(evaluate(&pred, &scene, &opts).is_ok(), "one shared palette reads by index");
+    save_palette(&pred.join("d.png"), &gt_d, &shuffled);
+    let err = format!("{:#}", evaluate(&pred, &scene, &opts).unwrap_err());
+    assert!(err.contains("d.png") && err.contains("palette"), "{err}");
+    save16(&pred.join("c.png"), &gt_c);
+
     // RGB renders: identical to the photos gives the PSNR cap and SSIM 1; a missing one is named.
     let gt = read_ids(&scene.join("gt_instance/d.png"), None, "gt").unwrap();
     save16(&pred.join("d.png"), &gt);
@@ -312,12 +326,48 @@ fn evaluate_checks_the_prediction_folder() {
     let _ = std::fs::remove_dir_all(&pred);
 }
 
+/// An 8-bit palette PNG of `ids` (each below 256) with `palette` (RGB triples).
+fn palette_png(ids: &IdMap, palette: &[u8]) -> Vec<u8> {
+    use std::io::Write;
+    let chunk = |out: &mut Vec<u8>, kind: &[u8], data: &[u8]| {
+        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+        let body: Vec<u8> = kind.iter().chain(data).copied().collect();
+        out.extend_from_slice(&body);
+        out.extend_from_slice(&crate::model::crc32(&body).to_be_bytes());
+    };
+    let mut ihdr = Vec::new();
+    ihdr.extend_from_slice(&ids.width.to_be_bytes());
+    ihdr.extend_from_slice(&ids.height.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 3, 0, 0, 0]);
+    let mut raw = Vec::new();
+    for row in ids.ids.chunks(ids.width as usize) {
+        raw.push(0);
+        raw.extend(row.iter().map(|&i| i as u8));
+    }
+    let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+    z.write_all(&raw).unwrap();
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    chunk(&mut out, b"IHDR", &ihdr);
+    chunk(&mut out, b"PLTE", palette);
+    chunk(&mut out, b"IDAT", &z.finish().unwrap());
+    chunk(&mut out, b"IEND", &[]);
+    out
+}
+
 #[test]
 fn synthetic_scene_ground_truth_scores_one_and_sam_masks_less() {
     let root = temp_dir("synth");
     crate::synth::generate(&crate::synth::SynthConfig::from_preset("tiny", 0).unwrap(), &root).unwrap();
     let opts = EvalOptions::default();
-    let r = evaluate(&root.join("gt_instance"), &root, &opts).unwrap();
+    // The ground truth itself is refused as a prediction; a copy of it scores 1.
+    let err = format!("{:#}", evaluate(&root.join("gt_instance"), &root, &opts).unwrap_err());
+    assert!(err.contains("ground truth"), "{err}");
+    let copy = temp_dir("synth-gt-copy");
+    for entry in std::fs::read_dir(root.join("gt_instance")).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, copy.join(p.file_name().unwrap())).unwrap();
+    }
+    let r = evaluate(&copy, &root, &opts).unwrap();
     let all = [r.replica.miou, r.replica.precision, r.replica.recall, r.replica.f_score, r.panoptic.pq, r.panoptic.sq, r.panoptic.rq];
     assert!(all.iter().all(|&v| close(v, 1.0)), "{r:?}");
     assert!(close(r.lerf.miou.unwrap(), 1.0) && close(r.lerf.mbiou.unwrap(), 1.0), "{:?}", r.lerf);
@@ -325,4 +375,5 @@ fn synthetic_scene_ground_truth_scores_one_and_sam_masks_less() {
     let s = evaluate(&root.join("object_mask"), &root, &opts).unwrap();
     assert!(s.replica.miou < 0.95 && s.panoptic.pq < 0.9, "{s:?}");
     let _ = std::fs::remove_dir_all(&root);
+    let _ = std::fs::remove_dir_all(&copy);
 }

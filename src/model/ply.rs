@@ -152,6 +152,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
 
 /// Like [`write_atomic`], streaming through a buffered writer (for outputs too big to build in memory).
 pub fn write_atomic_with(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> io::Result<()> {
+    // A symbolic link is written through (the file it names is replaced, not the link), and a
+    // device, pipe or folder is never replaced by a file.
+    let target;
+    let path = match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_symlink() => {
+            target = std::fs::canonicalize(path).or_else(|_| std::fs::read_link(path).map(|t| path.parent().unwrap_or(Path::new("")).join(t)))?;
+            target.as_path()
+        }
+        _ => path,
+    };
+    if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+        return Err(io::Error::new(io::ErrorKind::InvalidInput, "not a regular file; it is not replaced by one"));
+    }
     // Beside the target, so the rename stays on one file system; a name near the 255-byte limit
     // gets a short one.
     let long = path.file_name().is_some_and(|n| n.len() > 250);
@@ -715,6 +728,29 @@ mod tests {
         let dir = file.with_file_name("made/inside");
         create_dir_all(&dir).unwrap();
         assert!(dir.is_dir());
+    }
+
+    #[test]
+    fn atomic_writes_go_through_links_and_leave_special_files_alone() {
+        let (_dir, file) = temp_path("links");
+        std::fs::write(&file, b"old").unwrap();
+        let link = file.with_file_name("link.json");
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink("cloud.ply", &link).unwrap();
+            write_atomic(&link, b"new").unwrap();
+            assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the link stays a link");
+            assert_eq!(std::fs::read(&file).unwrap(), b"new");
+        }
+        let folder = file.with_file_name("folder");
+        std::fs::create_dir_all(&folder).unwrap();
+        assert!(write_atomic(&folder, b"x").is_err() && folder.is_dir());
+        #[cfg(unix)]
+        if std::path::Path::new("/dev/null").exists() {
+            // Not replaced (the test may run as root, who could).
+            let err = write_atomic(Path::new("/dev/null"), b"x").unwrap_err();
+            assert!(err.to_string().contains("not a regular file"), "{err}");
+        }
     }
 
     #[test]
