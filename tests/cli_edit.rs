@@ -190,6 +190,10 @@ fn run_folder_input_and_reimport_of_an_export() {
     let named = dir.join("named.ply");
     ok(&unilift(&["export", &s(&run), "--ids", "7", "--out", &s(&named)]));
     assert_eq!(unilift::edit::names::read_names(&named).unwrap(), names);
+    // An export without object 7 does not name it.
+    let rest = dir.join("rest.ply");
+    ok(&unilift(&["export", &s(&run), "--ids", "7", "--invert", "--out", &s(&rest)]));
+    assert!(unilift::edit::names::read_names(&rest).unwrap().is_empty());
     // A clean export over it leaves no stale names behind.
     ok(&unilift(&["export", &s(&run), "--clean", "--out", &s(&named)]));
     assert!(!unilift::edit::names::names_path(&named).exists());

@@ -869,6 +869,8 @@ impl ViewerApp {
             ExportKind::Selection => editor.cloud().gather(editor.selection.indices()),
             ExportKind::Clean | ExportKind::Compact => crate::edit::ops::strip_extensions(editor.cloud()),
         };
+        // The file names the objects it has (the editor keeps every name for the session).
+        let names = crate::edit::names::of_present_objects(&names, &cloud);
         let (tx, rx) = std::sync::mpsc::channel();
         let ctx = self.egui_ctx.clone();
         let target = path.clone();

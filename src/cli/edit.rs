@@ -285,7 +285,7 @@ fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyho
         eprintln!("encoding {} Gaussians as SOG (fitting the SH palette)…", cloud.len());
     }
     crate::model::write_model_file(out, cloud)?;
-    crate::edit::names::write_names(out, names).map_err(anyhow::Error::msg)?;
+    crate::edit::names::write_names(out, &crate::edit::names::of_present_objects(names, cloud)).map_err(anyhow::Error::msg)?;
     Ok(ModelFormat::of(out).losses_note())
 }
 

@@ -42,6 +42,18 @@ pub fn read_names(model: &Path) -> Result<ObjectNames, String> {
 /// that it cannot name the objects of a different model. An SPZ, `.splat` or SOG model holds no ids
 /// to name: nothing is written, and the names file of a PLY beside it (`X.ply` and `X.spz`
 /// share `X.names.json`) stays.
+/// The names of the objects `cloud` still has (an export without an object does not name it).
+pub fn of_present_objects(names: &ObjectNames, cloud: &crate::model::GaussianCloud) -> ObjectNames {
+    let mut present: HashMap<MaskLevel, std::collections::HashSet<u32>> = HashMap::new();
+    names
+        .iter()
+        .filter(|((level, id), _)| {
+            present.entry(*level).or_insert_with(|| crate::edit::instance_ids(cloud, *level).unwrap_or_default().into_iter().collect()).contains(id)
+        })
+        .map(|(k, v)| (*k, v.clone()))
+        .collect()
+}
+
 pub fn write_names(model: &Path, names: &ObjectNames) -> Result<(), String> {
     if !crate::model::ModelFormat::of(&crate::model::model_path(model)).keeps_extensions() {
         return Ok(());

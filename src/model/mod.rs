@@ -137,7 +137,7 @@ pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileEr
     }
     // A name without an extension is a PLY; another extension is a format this cannot write
     // (a .obj would otherwise get PLY bytes without a word).
-    if let Some(ext) = path.extension().and_then(|e| e.to_str()).filter(|e| !["ply", "spz", "splat", "sog"].contains(&e.to_ascii_lowercase().as_str())) {
+    if let Some(ext) = path.extension().and_then(|e| e.to_str()).filter(|e| !ModelFormat::EXTENSIONS.contains(&e.to_ascii_lowercase().as_str())) {
         return Err(invalid(path, format!(".{ext} is not a model format this writes: name it .ply, .spz, .sog or .splat")));
     }
     let bytes = match ModelFormat::of(path) {
