@@ -669,6 +669,37 @@ fn selection_tint_goes_when_training_resumes() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A name typed while paused is unsaved work, and does not stop the live training view: the
+/// snapshots of the resumed run still reach the viewport.
+#[test]
+fn a_typed_name_does_not_freeze_the_training_view() {
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("name-live");
+    let scene = tiny_scene(&dir);
+    let mut o = AppOptions { autostart: false, ..options(100_000) };
+    o.config.densify_until = 0;
+    o.yield_training = false;
+    let mut h = Harness::new(gpu, 800, 500, o);
+    start_then_pause_for_editing(&mut h, scene);
+    use unilift::scene::MaskLevel;
+    editor_mut(&mut h).names.insert((MaskLevel::Object, 1), "lamp".into());
+    assert!(h.app.session.as_ref().unwrap().has_unsaved_work(), "a typed name counts as unsaved");
+    h.settle(TIMEOUT);
+    let shown = h.app.viewport_info().unwrap().model;
+    let at = h.app.session.as_ref().unwrap().iteration();
+    h.app.send(Command::Resume);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Running && s.iteration() > at + 3)));
+    // Resuming shows the model once; live snapshots must keep coming after that.
+    let resumed = h.app.viewport_info().unwrap().model.max(shown);
+    assert!(
+        h.run_until(SHORT, TICK, |app| app.viewport_info().is_some_and(|i| i.model > resumed)),
+        "the viewport stopped taking training's snapshots"
+    );
+    assert_eq!(h.app.session.as_ref().unwrap().object_names().get(&(MaskLevel::Object, 1)).map(String::as_str), Some("lamp"));
+    h.app.send(Command::Stop);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Copy object 0, paste twice with the gizmo at +x: both pastes are copies of object 0 moved by
 /// the gizmo (the clipboard holds what was copied), not a copy of the first copy.
 #[test]

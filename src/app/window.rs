@@ -334,8 +334,15 @@ impl Session {
         training || self.has_unsaved_edits()
     }
 
+    /// Edits, queued edits or typed object names that no file holds.
     pub fn has_unsaved_edits(&self) -> bool {
-        self.busy.is_some() || self.queue.iter().any(|q| matches!(q, Queued::Edit(_))) || self.editor.as_ref().is_some_and(Editor::is_dirty) || self.object_names() != self.saved_names
+        self.has_edited_model() || self.queue.iter().any(|q| matches!(q, Queued::Edit(_))) || self.object_names() != self.saved_names
+    }
+
+    /// The editor's model differs from the last one saved (or an edit is running): a new
+    /// snapshot must not replace it. Names and visibility carry over to a new editor anyway.
+    fn has_edited_model(&self) -> bool {
+        self.busy.is_some() || self.editor.as_ref().is_some_and(Editor::is_dirty)
     }
 
     /// What the edit on the helper thread is doing, while it runs.
@@ -997,7 +1004,7 @@ impl ViewerApp {
                     }
                     // A new model replaces an editor without edits (`ensure_editor` makes a new
                     // one from it); edits are kept over a late snapshot.
-                    if !session.has_unsaved_edits() {
+                    if !session.has_edited_model() {
                         // The selection goes on to the new editor while the Gaussians are the
                         // same ones (the paused snapshot after the last live one, no
                         // densification between): a click just before it must not be undone.
