@@ -273,7 +273,7 @@ fn without_strays(cloud: &GaussianCloud, selection: Selection, level: LevelArg, 
 /// names file). Returns what the format left out, for the message ("" for PLY).
 fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyhow::Result<&'static str> {
     // The extension picks the format: anything else would silently be a PLY.
-    let known = out.extension().and_then(|e| e.to_str()).is_some_and(|e| ModelFormat::EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()));
+    let known = out.extension().and_then(|e| e.to_str()).is_some_and(ModelFormat::is_model_extension);
     if !known {
         anyhow::bail!("{}: name the output .ply, .spz, .sog or .splat (the extension picks the format)", out.display());
     }

@@ -16,7 +16,7 @@ use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 
 use crate::model::ply::write_atomic;
-use crate::scene::masks::{load_mask, png_header};
+use crate::scene::masks::{load_mask, palette_of, png_header};
 use crate::scene::RgbImage;
 pub use segmentation::{IdMap, LerfMetrics, PanopticMetrics, ReplicaMetrics};
 
@@ -136,25 +136,6 @@ fn read_ids(path: &Path, expect: Option<(u32, u32)>, what: &str) -> anyhow::Resu
     Ok(IdMap::new(header.width, header.height, ids.into_iter().map(u32::from).collect()))
 }
 
-/// The PLTE chunk of a palette PNG (`None` for other PNGs or unreadable files: `read_ids`
-/// reports those).
-fn png_palette(path: &Path) -> Option<Vec<u8>> {
-    let bytes = std::fs::read(path).ok()?;
-    let mut at = 8;
-    while at + 8 <= bytes.len() {
-        let len = u32::from_be_bytes(bytes[at..at + 4].try_into().ok()?) as usize;
-        let kind = &bytes[at + 4..at + 8];
-        if kind == b"PLTE" {
-            return bytes.get(at + 8..at + 8 + len).map(<[u8]>::to_vec);
-        }
-        if kind == b"IDAT" {
-            return None;
-        }
-        at += 12 + len;
-    }
-    None
-}
-
 fn read_rgb(path: &Path) -> anyhow::Result<RgbImage> {
     let img = ::image::open(path).with_context(|| format!("{}: cannot read the image", path.display()))?.to_rgb8();
     let (width, height) = img.dimensions();
@@ -212,7 +193,7 @@ pub fn evaluate(pred_dir: &Path, scene_dir: &Path, opts: &EvalOptions) -> anyhow
         let g = read_ids(&gt_dir.join(format!("{s}.png")), None, "ground truth")?;
         let path = pred_dir.join(format!("{s}.png"));
         let p = read_ids(&path, Some((g.width, g.height)), "prediction")?;
-        if let Some(palette) = png_palette(&path) {
+        if let Some(palette) = palette_of(&path) {
             match &first_palette {
                 None => first_palette = Some((format!("{s}.png"), palette)),
                 Some((first, other)) if *other != palette => bail!(

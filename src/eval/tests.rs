@@ -295,9 +295,12 @@ fn evaluate_checks_the_prediction_folder() {
     // Palette PNGs with different palettes: refused (their indices are not comparable).
     let gt_c = read_ids(&scene.join("gt_instance/c.png"), None, "gt").unwrap();
     let gt_d = read_ids(&scene.join("gt_instance/d.png"), None, "gt").unwrap();
-    let save_palette = |path: &Path, ids: &IdMap, palette: &[u8]| std::fs::write(path, palette_png(ids, palette)).unwrap();
-    let palette: Vec<u8> = (0..=255u8).flat_map(|i| [i, 255 - i, i / 2]).collect();
-    let shuffled: Vec<u8> = (0..=255u8).flat_map(|i| [255 - i, i, i / 3]).collect();
+    let save_palette = |path: &Path, ids: &IdMap, palette: &[[u8; 3]]| {
+        let idx: Vec<u8> = ids.ids.iter().map(|&i| i as u8).collect();
+        std::fs::write(path, crate::scene::test_util::palette_png(palette, ids.width, ids.height, &idx)).unwrap();
+    };
+    let palette: Vec<[u8; 3]> = (0..=255u8).map(|i| [i, 255 - i, i / 2]).collect();
+    let shuffled: Vec<[u8; 3]> = (0..=255u8).map(|i| [255 - i, i, i / 3]).collect();
     save_palette(&pred.join("c.png"), &gt_c, &palette);
     save_palette(&pred.join("d.png"), &gt_d, &palette);
     assert!(evaluate(&pred, &scene, &opts).is_ok(), "one shared palette reads by index");
@@ -324,34 +327,6 @@ fn evaluate_checks_the_prediction_folder() {
     assert!(err.contains("splits.json"), "{err}");
     let _ = std::fs::remove_dir_all(&scene);
     let _ = std::fs::remove_dir_all(&pred);
-}
-
-/// An 8-bit palette PNG of `ids` (each below 256) with `palette` (RGB triples).
-fn palette_png(ids: &IdMap, palette: &[u8]) -> Vec<u8> {
-    use std::io::Write;
-    let chunk = |out: &mut Vec<u8>, kind: &[u8], data: &[u8]| {
-        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-        let body: Vec<u8> = kind.iter().chain(data).copied().collect();
-        out.extend_from_slice(&body);
-        out.extend_from_slice(&crate::model::crc32(&body).to_be_bytes());
-    };
-    let mut ihdr = Vec::new();
-    ihdr.extend_from_slice(&ids.width.to_be_bytes());
-    ihdr.extend_from_slice(&ids.height.to_be_bytes());
-    ihdr.extend_from_slice(&[8, 3, 0, 0, 0]);
-    let mut raw = Vec::new();
-    for row in ids.ids.chunks(ids.width as usize) {
-        raw.push(0);
-        raw.extend(row.iter().map(|&i| i as u8));
-    }
-    let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
-    z.write_all(&raw).unwrap();
-    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
-    chunk(&mut out, b"IHDR", &ihdr);
-    chunk(&mut out, b"PLTE", palette);
-    chunk(&mut out, b"IDAT", &z.finish().unwrap());
-    chunk(&mut out, b"IEND", &[]);
-    out
 }
 
 #[test]

@@ -84,6 +84,11 @@ impl ModelFormat {
     /// The extensions a model file may have (the first is the default, PLY).
     pub const EXTENSIONS: [&str; 4] = ["ply", "spz", "splat", "sog"];
 
+    /// Whether `ext` (any case) is one of [`Self::EXTENSIONS`].
+    pub fn is_model_extension(ext: &str) -> bool {
+        Self::EXTENSIONS.contains(&ext.to_ascii_lowercase().as_str())
+    }
+
     pub fn of(path: &Path) -> ModelFormat {
         if is_sog_meta(path) {
             return ModelFormat::Sog;
@@ -137,7 +142,7 @@ pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileEr
     }
     // A name without an extension is a PLY; another extension is a format this cannot write
     // (a .obj would otherwise get PLY bytes without a word).
-    if let Some(ext) = path.extension().and_then(|e| e.to_str()).filter(|e| !ModelFormat::EXTENSIONS.contains(&e.to_ascii_lowercase().as_str())) {
+    if let Some(ext) = path.extension().and_then(|e| e.to_str()).filter(|e| !ModelFormat::is_model_extension(e)) {
         return Err(invalid(path, format!(".{ext} is not a model format this writes: name it .ply, .spz, .sog or .splat")));
     }
     let bytes = match ModelFormat::of(path) {

@@ -108,7 +108,7 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
     if n == 0 {
         return Err("no Gaussians to write: a SOG file cannot hold an empty scene".into());
     }
-    check_finite(cloud)?;
+    cloud.check_finite()?;
     let order = morton_order(&cloud.means);
     let (width, height) = image_size(n)?;
     let rgba = || vec![0u8; width * height * 4];
@@ -325,10 +325,6 @@ fn decode_with(meta: &[u8], load: impl Fn(&str) -> Result<Vec<u8>, String>) -> R
     }
     cloud.validate()?;
     Ok(cloud)
-}
-
-fn check_finite(cloud: &GaussianCloud) -> Result<(), String> {
-    cloud.check_finite()
 }
 
 fn log_transform(v: f32) -> f64 {

@@ -10,7 +10,7 @@ use super::{list_some, MaskLevel, SceneError, View, ViewSizes};
 /// Masks this many pixels off the image size are taken as rounding slips and resized.
 const SIZE_SLACK: u32 = 2;
 
-const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
+pub(crate) const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
 
 /// The fields of a PNG's IHDR chunk that matter here.
 #[derive(Clone, Copy, Debug)]
@@ -101,6 +101,11 @@ pub(crate) fn attach(root: &Path, views: &mut [View], sizes: &[ViewSizes], wante
 }
 
 /// The palette (PLTE) of a PNG, if it has one; chunk lengths are bounds-checked.
+/// The PLTE chunk of the PNG at `path` (`None` when it has none or cannot be read).
+pub fn palette_of(path: &Path) -> Option<Vec<u8>> {
+    palette(&std::fs::read(path).ok()?).map(<[u8]>::to_vec)
+}
+
 fn palette(bytes: &[u8]) -> Option<&[u8]> {
     let mut pos = 8;
     while pos + 8 <= bytes.len() {
@@ -278,52 +283,12 @@ mod tests {
 
     #[test]
     fn palette_masks_give_indices() {
-        // A hand-built 2×1 palette PNG (indices 2, 1) via the png encoder inside `image` is not
-        // exposed, so build the chunks by hand with stored (uncompressed) deflate blocks.
+        // A hand-built 2×1 palette PNG (indices 2, 1): the png encoder inside `image` is not
+        // exposed.
         let dir = temp_dir("mask-plte");
         let p = dir.join("m.png");
         std::fs::write(&p, palette_png(&[[0, 0, 0], [128, 0, 0], [0, 128, 0]], 2, 1, &[2, 1])).unwrap();
         assert_eq!(png_header(&p).unwrap().color_type, 3);
         assert_eq!(load_mask(&p, 2, 1).unwrap(), vec![2, 1]);
-    }
-
-    fn adler32(data: &[u8]) -> u32 {
-        let (mut a, mut b) = (1u32, 0u32);
-        for &d in data {
-            a = (a + d as u32) % 65521;
-            b = (b + a) % 65521;
-        }
-        (b << 16) | a
-    }
-
-    fn chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
-        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
-        let mut body = kind.to_vec();
-        body.extend_from_slice(data);
-        out.extend_from_slice(&body);
-        out.extend_from_slice(&crate::model::crc32(&body).to_be_bytes());
-    }
-
-    fn palette_png(plte: &[[u8; 3]], w: u32, h: u32, idx: &[u8]) -> Vec<u8> {
-        let mut raw = Vec::new();
-        for row in idx.chunks(w as usize) {
-            raw.push(0); // filter: none
-            raw.extend_from_slice(row);
-        }
-        let mut z = vec![0x78, 0x01, 1];
-        z.extend_from_slice(&(raw.len() as u16).to_le_bytes());
-        z.extend_from_slice(&(!(raw.len() as u16)).to_le_bytes());
-        z.extend_from_slice(&raw);
-        z.extend_from_slice(&adler32(&raw).to_be_bytes());
-        let mut ihdr = Vec::new();
-        ihdr.extend_from_slice(&w.to_be_bytes());
-        ihdr.extend_from_slice(&h.to_be_bytes());
-        ihdr.extend_from_slice(&[8, 3, 0, 0, 0]);
-        let mut out = PNG_SIGNATURE.to_vec();
-        chunk(&mut out, b"IHDR", &ihdr);
-        chunk(&mut out, b"PLTE", &plte.concat());
-        chunk(&mut out, b"IDAT", &z);
-        chunk(&mut out, b"IEND", &[]);
-        out
     }
 }

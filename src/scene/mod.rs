@@ -405,6 +405,34 @@ pub(crate) mod test_util {
         }
     }
 
+    /// An 8-bit palette PNG: `plte` colours, `idx` the `w × h` indices, row by row.
+    pub fn palette_png(plte: &[[u8; 3]], w: u32, h: u32, idx: &[u8]) -> Vec<u8> {
+        use std::io::Write;
+        let chunk = |out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]| {
+            out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+            let body: Vec<u8> = kind.iter().chain(data).copied().collect();
+            out.extend_from_slice(&body);
+            out.extend_from_slice(&crate::model::crc32(&body).to_be_bytes());
+        };
+        let mut raw = Vec::new();
+        for row in idx.chunks(w as usize) {
+            raw.push(0); // filter: none
+            raw.extend_from_slice(row);
+        }
+        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+        z.write_all(&raw).unwrap();
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(&w.to_be_bytes());
+        ihdr.extend_from_slice(&h.to_be_bytes());
+        ihdr.extend_from_slice(&[8, 3, 0, 0, 0]);
+        let mut out = super::masks::PNG_SIGNATURE.to_vec();
+        chunk(&mut out, b"IHDR", &ihdr);
+        chunk(&mut out, b"PLTE", &plte.concat());
+        chunk(&mut out, b"IDAT", &z.finish().unwrap());
+        chunk(&mut out, b"IEND", &[]);
+        out
+    }
+
     /// Writes a small RGB PNG (a gradient, so resizes are checkable).
     pub fn write_png(path: &std::path::Path, w: u32, h: u32) {
         if let Some(p) = path.parent() {
