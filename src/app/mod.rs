@@ -58,7 +58,7 @@ pub struct ViewArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Resize training images so the longer side is at most this many pixels.
-    #[arg(long, value_parser = clap::value_parser!(u32).range(crate::scene::MIN_TRAINING_SIDE as i64..))]
+    #[arg(long, value_parser = crate::cli::parse_training_side)]
     pub max_side: Option<u32>,
     /// Image folder inside the scene (e.g. `images_4`).
     #[arg(long)]

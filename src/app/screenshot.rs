@@ -41,7 +41,7 @@ pub struct ScreenshotArgs {
     #[arg(long, default_value_t = 512)]
     pub max_side: u32,
     /// Resize training images so the longer side is at most this many pixels.
-    #[arg(long, value_parser = clap::value_parser!(u32).range(crate::scene::MIN_TRAINING_SIDE as i64..))]
+    #[arg(long, value_parser = crate::cli::parse_training_side)]
     pub image_max_side: Option<u32>,
     /// After the picture, keep training and print the viewport frame rate over this many seconds
     /// (the camera orbits every frame).

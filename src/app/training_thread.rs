@@ -423,7 +423,7 @@ fn resumable_run(run: &Path, name: &str) -> anyhow::Result<Option<(Job, Loaded)>
         return Ok(None);
     }
     let config = crate::cli::train::read_config(&run.join("config.json"))?;
-    let views = load_scene_views(&source.scene, &crate::scene::LoadOptions { mask_levels: config.masks_to_load(), ..source.options.clone() })?;
+    let views = load_scene_views(&source.scene, &config.load_options(&source.options))?;
     let segmentation = model_segmentation(run, &cloud).map(Arc::new);
     let loaded = Loaded { name: name.to_string(), train: views.train.clone(), test: views.test.clone(), iterations: config.iterations, warnings: views.scene.warnings.clone() };
     let job = Job::Resumable { cloud, segmentation, run: run.to_path_buf(), name: name.to_string(), config, step: header.step, views: Box::new(Some(views)) };
@@ -454,7 +454,7 @@ fn training_job(gpu: &GpuContext, mut source: RunSource, config: TrainConfig, na
     source.options.background = config.background;
     let views = match views {
         Some(v) => v,
-        None => load_scene_views(&source.scene, &crate::scene::LoadOptions { mask_levels: config.masks_to_load(), ..source.options.clone() })?,
+        None => load_scene_views(&source.scene, &config.load_options(&source.options))?,
     };
     let SceneTraining { scene, config, train, test, trainer, .. } = scene_training_with(gpu, &source.scene, views, config)?;
     let loaded = Loaded { name, train, test: test.clone(), iterations: config.iterations, warnings: scene.warnings };

@@ -26,7 +26,7 @@ pub struct BenchSegArgs {
     #[arg(long, value_enum, value_delimiter = ',')]
     pub methods: Option<Vec<Method>>,
     /// Train at this longer image side (renders and scores stay at the scene's resolution).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(crate::scene::MIN_TRAINING_SIDE as i64..))]
+    #[arg(long, value_parser = crate::cli::parse_training_side)]
     pub max_side: Option<u32>,
     /// Pixels per view for the codebook terms (0 = all, as released).
     #[arg(long, default_value_t = 0)]

@@ -20,7 +20,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 1000)]
     pub iters: u32,
     /// Train at this longer image side (the renders and scores are at the scene's own size).
-    #[arg(long, default_value_t = 160, value_parser = clap::value_parser!(u32).range(crate::scene::MIN_TRAINING_SIDE as i64..))]
+    #[arg(long, default_value_t = 160, value_parser = crate::cli::parse_training_side)]
     pub max_side: u32,
     /// Colour only: no instance features, codebook or ids.
     #[arg(long)]

@@ -17,6 +17,17 @@ pub fn gpu(adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {
     Ok(ctx)
 }
 
+/// A longer image side in pixels, at least [`crate::scene::MIN_TRAINING_SIDE`] (clap value
+/// parser of the `--max-side` flags).
+pub fn parse_training_side(text: &str) -> Result<u32, String> {
+    let min = crate::scene::MIN_TRAINING_SIDE;
+    match text.parse::<u32>() {
+        Ok(v) if v >= min => Ok(v),
+        Ok(v) => Err(format!("{v} px is below the {min} px minimum")),
+        Err(e) => Err(format!("{text} is not a number of pixels ({e})")),
+    }
+}
+
 /// Whether two paths name the same file or folder (as given, when either does not exist).
 pub fn same_path(a: &std::path::Path, b: &std::path::Path) -> bool {
     match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
@@ -45,7 +56,7 @@ impl SharedGpu {
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct SceneArgs {
     /// Resize images so the longer side is at most this many pixels (at least 16).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(crate::scene::MIN_TRAINING_SIDE as i64..))]
+    #[arg(long, value_parser = crate::cli::parse_training_side)]
     pub max_side: Option<u32>,
     /// Divide image resolution by this factor (1 or more).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]

@@ -160,8 +160,7 @@ pub fn load_scene_views(scene_path: &Path, options: &LoadOptions) -> anyhow::Res
 
 /// Loads `scene_path` and builds the trainer that `train`, the viewer and a reopened run share.
 pub fn scene_training(ctx: &crate::gpu::GpuContext, scene_path: &Path, options: &LoadOptions, config: TrainConfig) -> anyhow::Result<SceneTraining> {
-    let options = LoadOptions { mask_levels: config.masks_to_load(), ..options.clone() };
-    scene_training_with(ctx, scene_path, load_scene_views(scene_path, &options)?, config)
+    scene_training_with(ctx, scene_path, load_scene_views(scene_path, &config.load_options(options))?, config)
 }
 
 /// `scene_training` on a scene already read from `scene_path` (a reopened run shown before it

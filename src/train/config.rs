@@ -257,9 +257,14 @@ impl TrainConfig {
     }
 
     /// The levels to train, in the scene's order, from those the scene has.
+    /// `base` reading only the mask levels this training uses ([`Self::masks_to_load`]).
+    pub fn load_options(&self, base: &crate::scene::LoadOptions) -> crate::scene::LoadOptions {
+        crate::scene::LoadOptions { mask_levels: self.masks_to_load(), ..base.clone() }
+    }
+
     /// The mask levels training reads, for [`crate::scene::LoadOptions::mask_levels`]: none
     /// without segmentation, the requested ones, or (`None`) every level the scene has.
-    pub fn masks_to_load(&self) -> Option<Vec<crate::scene::MaskLevel>> {
+    fn masks_to_load(&self) -> Option<Vec<crate::scene::MaskLevel>> {
         if !self.segment {
             Some(Vec::new())
         } else if !self.mask_levels.is_empty() {
