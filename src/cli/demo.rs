@@ -137,7 +137,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         let (r, p) = (&report.replica, &report.panoptic);
         let psnr = report.image.map(|m| format!(" (PSNR {:.2} dB)", m.psnr)).unwrap_or_default();
         summary = format!(
-            "{summary}{psnr}, their instance ids in {} ({} in colour): against the ground truth's {} objects, {} ids predicted, mIoU {:.1}, F-score {:.1}, PQ^scene {:.1}",
+            "{summary}{psnr}, their instance ids in {} ({} in colour): against the ground truth's {} objects, {} ids predicted, mIoU {:.1} %, F-score {:.1} %, PQ^scene {:.1} % (`unilift eval` prints them as fractions)",
             ids.display(),
             coloured.display(),
             r.gt_ids,

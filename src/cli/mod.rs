@@ -36,6 +36,29 @@ pub fn same_path(a: &std::path::Path, b: &std::path::Path) -> bool {
     }
 }
 
+/// Whether `path` lies inside `folder` (or is it), following links, also when the end of `path`
+/// does not exist yet (its deepest existing ancestor is resolved and the rest appended).
+pub fn lies_within(path: &std::path::Path, folder: &std::path::Path) -> bool {
+    let Ok(folder) = std::fs::canonicalize(folder) else { return false };
+    let absolute = if path.is_absolute() { path.to_path_buf() } else { std::env::current_dir().map(|d| d.join(path)).unwrap_or_else(|_| path.to_path_buf()) };
+    let mut existing = absolute.as_path();
+    let mut rest = Vec::new();
+    let resolved = loop {
+        if let Ok(real) = std::fs::canonicalize(existing) {
+            break real;
+        }
+        match (existing.parent(), existing.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name.to_os_string());
+                existing = parent;
+            }
+            _ => return false,
+        }
+    };
+    let full = rest.iter().rev().fold(resolved, |p, name| p.join(name));
+    full.starts_with(folder)
+}
+
 /// A GPU context made on first use and then shared, for a command that runs others in turn
 /// (`demo`): one device, its kernels compiled once, the adapter printed once.
 #[derive(Default)]
@@ -72,5 +95,29 @@ pub struct SceneArgs {
 impl SceneArgs {
     pub fn load_options(&self) -> crate::scene::LoadOptions {
         crate::scene::LoadOptions { images_dir: self.images.clone(), max_side: self.max_side, downscale: self.downscale, eval_every: self.eval_every, ..Default::default() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lies_within;
+
+    #[test]
+    fn lies_within_resolves_folders_that_do_not_exist_yet() {
+        let root = std::env::temp_dir().join(format!("unilift-lies-within-{}", std::process::id()));
+        let scene = root.join("scene");
+        std::fs::create_dir_all(scene.join("images")).unwrap();
+        std::fs::create_dir_all(root.join("elsewhere")).unwrap();
+        assert!(lies_within(&scene.join("images/metrics.json"), &scene));
+        assert!(lies_within(&scene.join("new/deeper/metrics.json"), &scene), "a subfolder that does not exist yet is still inside");
+        assert!(lies_within(&root.join("elsewhere/../scene/new/m.json"), &scene), "`..` through existing folders is resolved");
+        assert!(!lies_within(&root.join("elsewhere/new/m.json"), &scene));
+        assert!(!lies_within(&root.join("scene-2/m.json"), &scene), "a sibling with a longer name is not inside");
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink(&scene, root.join("link")).unwrap();
+            assert!(lies_within(&root.join("link/new/m.json"), &scene), "a link into the scene is followed");
+        }
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }

@@ -304,7 +304,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     print!("{}", format_table(&r));
     if let Some(out) = &args.out {
         // The scene is the evaluation's input: its splits.json or ground truth are not replaced.
-        if out.parent().filter(|d| !d.as_os_str().is_empty()).is_some_and(|d| d.canonicalize().ok().zip(args.scene.canonicalize().ok()).is_some_and(|(d, s)| d.starts_with(s))) {
+        if crate::cli::lies_within(out, &args.scene) {
             bail!("{}: --out is inside the scene folder {}; write the metrics elsewhere", out.display(), args.scene.display());
         }
         if out.is_dir() {

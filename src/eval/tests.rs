@@ -279,6 +279,14 @@ fn evaluate_checks_the_prediction_folder() {
     assert!(close(r.replica.miou, 1.0) && close(r.panoptic.pq, 1.0) && close(r.lerf.miou.unwrap(), 1.0), "{r:?}");
     assert!(r.image.is_none());
     assert!(format_table(&r).contains("PQ^scene"));
+    // The metrics go anywhere but into the scene, also a subfolder of it that is not there yet.
+    let args = |out: PathBuf| EvalArgs { pred: pred.clone(), scene: scene.clone(), out: Some(out), gt: "gt_instance".into(), rgb: None };
+    let err = format!("{:#}", run_eval(&args(scene.join("metrics/new/m.json"))).unwrap_err());
+    assert!(err.contains("inside the scene folder"), "{err}");
+    assert!(!scene.join("metrics").exists(), "nothing was created in the scene");
+    let elsewhere = temp_dir("eval-out").join("new/m.json");
+    run_eval(&args(elsewhere.clone())).unwrap();
+    assert!(elsewhere.is_file());
 
     // A wrong size names the file and both sizes.
     save8(&pred.join("d.png"), &frame(21, 20, &[]));
