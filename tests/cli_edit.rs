@@ -197,9 +197,15 @@ fn run_folder_input_and_reimport_of_an_export() {
     // A clean export over it leaves no stale names behind.
     ok(&unilift(&["export", &s(&run), "--clean", "--out", &s(&named)]));
     assert!(!unilift::edit::names::names_path(&named).exists());
-    // Overwriting the input in place is safe (read fully, written atomically).
-    ok(&unilift(&["export", &s(&first), "--ids", "5", "--out", &s(&first)]));
+    // Overwriting the input takes --overwrite (then it is safe: read fully, written atomically);
+    // a run's model is never replaced by an edit.
+    fails_with(&unilift(&["export", &s(&first), "--ids", "5", "--out", &s(&first)]), &["first.ply", "--out is the input model", "--overwrite"]);
+    ok(&unilift(&["export", &s(&first), "--ids", "5", "--out", &s(&first), "--overwrite"]));
     assert_eq!(read_ply(&first).unwrap().len(), 2);
+    let model = run.join("point_cloud.ply");
+    let before = std::fs::read(&model).unwrap();
+    fails_with(&unilift(&["export", &s(&run), "--ids", "5", "--out", &s(&model), "--overwrite"]), &["point_cloud.ply", "the model of the run"]);
+    assert_eq!(std::fs::read(&model).unwrap(), before);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -231,6 +237,12 @@ fn spz_sog_and_splat_exports_reimport_and_leave_a_ply_s_names_alone() {
         assert!(nearest < 1e-3, "{name}: nothing within {nearest} of {b}");
         assert_eq!(got.sh_degree, if name.ends_with("splat") { 0 } else { 1 }, "{name}");
     }
+    // A broken names file stops only outputs that would carry the names (a PLY).
+    std::fs::write(unilift::edit::names::names_path(&scene_ply), b"{ broken").unwrap();
+    ok(&unilift(&["export", &s(&scene_ply), "--out", &s(&dir.join("named.spz"))]));
+    fails_with(&unilift(&["export", &s(&scene_ply), "--out", &s(&dir.join("named.ply"))]), &["copy.names.json"]);
+    fails_with(&unilift(&["recolour", &s(&scene_ply), "--ids", "7", "--rgb", "0,0,1", "--out", &s(&dir.join("named.ply"))]), &["copy.names.json"]);
+    assert!(!dir.join("named.ply").exists());
     // A damaged file is an error naming it.
     let bad = dir.join("bad.spz");
     std::fs::write(&bad, b"not an spz").unwrap();
@@ -433,6 +445,7 @@ fn bad_input_gives_clear_errors() {
     let dir = temp_dir("errors");
     let (input, _) = write_scene(&dir);
     let out = s(&dir.join("out.ply"));
+    let input_s = s(&input);
 
     let corrupt = dir.join("corrupt.ply");
     let mut bytes = std::fs::read(&input).unwrap();
@@ -444,6 +457,25 @@ fn bad_input_gives_clear_errors() {
     // The extension picks the format: an unknown one is not quietly written as a PLY.
     fails_with(&unilift(&["export", &s(&input), "--out", &s(&dir.join("out.txt"))]), &["out.txt", ".ply, .spz, .sog or .splat"]);
     assert!(!dir.join("out.txt").exists());
+    // ... the same rule when reading: a PLY named .obj is not read as a model ...
+    std::fs::copy(&input, dir.join("mesh.obj")).unwrap();
+    fails_with(&unilift(&["export", &s(&dir.join("mesh.obj")), "--out", &out]), &["mesh.obj", ".obj is not a model format this reads"]);
+    // ... and no extension is a PLY, both ways.
+    let bare = dir.join("bare");
+    ok(&unilift(&["export", &s(&input), "--ids", "3", "--out", &s(&bare)]));
+    ok(&unilift(&["export", &s(&bare), "--out", &s(&dir.join("from-bare.ply"))]));
+    assert_eq!(read_ply(&dir.join("from-bare.ply")).unwrap().len(), 4);
+    // An edit never writes over the model it read (the command's result would be all that is left).
+    let before = std::fs::read(&input).unwrap();
+    for args in [
+        vec!["export", &input_s, "--ids", "3", "--out", &input_s],
+        vec!["move", &input_s, "--ids", "3", "--translate", "0.1,0,0", "--out", &input_s],
+        vec!["paste", &input_s, "--ids", "3", "--out", &input_s],
+        vec!["recolour", &input_s, "--ids", "3", "--rgb", "0,0,1", "--out", &input_s],
+    ] {
+        fails_with(&unilift(&args), &["scene.ply", "--out is the input model", "--overwrite"]);
+    }
+    assert_eq!(std::fs::read(&input).unwrap(), before, "the input is as it was");
     // NaN in a model file is named, not carried into every edit.
     let nan_path = dir.join("nan.ply");
     std::fs::write(&nan_path, with_vertex_float(&std::fs::read(&input).unwrap(), 2, "y", f32::NAN)).unwrap();

@@ -22,8 +22,9 @@ use crate::model::{GaussianCloud, ModelFormat};
 pub struct ExportArgs {
     /// A run folder (its point_cloud.ply), a SOG folder or a model file (PLY, SPZ, .splat, SOG).
     pub model: PathBuf,
-    /// File to write: PLY, or by its extension SPZ (`.spz`, compressed), SOG (`.sog`, PlayCanvas's
-    /// compressed bundle) or `.splat` (these keep no features or ids). Written to a temporary file first, then renamed.
+    /// File to write, not the input: PLY (`.ply` or no extension), or by its extension SPZ
+    /// (`.spz`, compressed), SOG (`.sog`, PlayCanvas's compressed bundle) or `.splat` (these keep
+    /// no features or ids). Written to a temporary file first, then renamed.
     #[arg(long)]
     pub out: PathBuf,
     /// Instance ids to export, comma separated (e.g. `3,7`), as `unilift train` wrote them
@@ -48,6 +49,10 @@ pub struct ExportArgs {
     /// main parts (small clusters elsewhere in the scene; see the README).
     #[arg(long, requires = "ids", conflicts_with = "invert")]
     pub drop_strays: bool,
+    /// Allow `--out` to be the input model file and replace it (not a run folder's model, whose
+    /// checkpoint and codebooks would no longer match it).
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 /// What `paste` and `recolour` share: the model, the instances they edit, where the whole edited
@@ -56,7 +61,8 @@ pub struct ExportArgs {
 pub struct InstanceEditArgs {
     /// A run folder (its point_cloud.ply), a SOG folder or a model file (PLY, SPZ, .splat, SOG).
     pub model: PathBuf,
-    /// File to write: the whole edited scene (PLY, or SPZ / SOG / .splat by extension).
+    /// File to write, not the input: the whole edited scene (PLY, or SPZ / SOG / .splat by
+    /// extension).
     #[arg(long)]
     pub out: PathBuf,
     /// Instance ids to edit, comma separated (e.g. `3` or `3,7`).
@@ -69,27 +75,34 @@ pub struct InstanceEditArgs {
     /// parts (small clusters elsewhere in the scene), which stay as they are.
     #[arg(long)]
     pub drop_strays: bool,
+    /// Allow `--out` to be the input model file and replace it (not a run folder's model, whose
+    /// checkpoint and codebooks would no longer match it).
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 impl InstanceEditArgs {
-    /// The model file, its cloud and the Gaussians of the ids.
-    fn load(&self) -> anyhow::Result<(PathBuf, GaussianCloud, Selection)> {
+    /// The model file, its cloud, the Gaussians of the ids and the names the output keeps
+    /// (read before the edit, so that a broken names file stops it early).
+    fn load(&self) -> anyhow::Result<(PathBuf, GaussianCloud, Selection, ObjectNames)> {
         if self.ids.is_empty() {
             bail!("--ids needs at least one id: which instances to edit");
         }
         let path = model_path(&self.model);
+        refuse_input_as_output(&self.out, &self.model, &path, self.overwrite)?;
         let cloud = load_model(&self.model)?;
+        let names = input_names(&self.model, &self.out, false)?;
         let mut selection = select(&cloud, &path, &self.ids, self.level)?;
         if self.drop_strays {
             selection = without_strays(&cloud, selection, self.level, &self.describe_ids());
         }
-        Ok((path, cloud, selection))
+        Ok((path, cloud, selection, names))
     }
 
     /// Writes the edited scene with the input's names; returns what its format left out (see
     /// [`write_output`]).
-    fn write(&self, scene: &GaussianCloud) -> anyhow::Result<&'static str> {
-        write_output(&self.out, scene, &input_names(&self.model)?)
+    fn write(&self, scene: &GaussianCloud, names: &ObjectNames) -> anyhow::Result<&'static str> {
+        write_output(&self.out, scene, names)
     }
 
     /// `object-level id 3,7`, for messages.
@@ -268,15 +281,27 @@ fn without_strays(cloud: &GaussianCloud, selection: Selection, level: LevelArg, 
     kept
 }
 
-/// Writes `cloud` to `out` in the format of its extension, and `names` beside it
-/// ([`crate::edit::names::write_names`]: only a PLY keeps names; empty names remove a stale
-/// names file). Returns what the format left out, for the message ("" for PLY).
-fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyhow::Result<&'static str> {
-    // The extension picks the format: anything else would silently be a PLY.
-    let known = out.extension().and_then(|e| e.to_str()).is_some_and(ModelFormat::is_model_extension);
-    if !known {
-        anyhow::bail!("{}: name the output .ply, .spz, .sog or .splat (the extension picks the format)", out.display());
+/// An edit replaces the model it read only with `--overwrite`, and never a run's (its checkpoint
+/// and codebooks would no longer match its model): `model` is what the user named, `input` the
+/// model file read from it.
+fn refuse_input_as_output(out: &Path, model: &Path, input: &Path, overwrite: bool) -> anyhow::Result<()> {
+    if !super::same_path(out, input) {
+        return Ok(());
     }
+    if model.is_dir() {
+        bail!("{}: --out is the model of the run {}; write the edit elsewhere (the run's checkpoint and codebooks would no longer match it)", out.display(), model.display());
+    }
+    if !overwrite {
+        bail!("{}: --out is the input model; write the result to another file, or pass --overwrite to replace the input", out.display());
+    }
+    Ok(())
+}
+
+/// Writes `cloud` to `out` in the format of its extension (none: PLY; see
+/// [`crate::model::write_model_file`]), and `names` beside it ([`crate::edit::names::write_names`]:
+/// only a PLY keeps names; empty names remove a stale names file). Returns what the format left
+/// out, for the message ("" for PLY).
+fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyhow::Result<&'static str> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         super::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -289,13 +314,22 @@ fn write_output(out: &Path, cloud: &GaussianCloud, names: &ObjectNames) -> anyho
     Ok(ModelFormat::of(out).losses_note())
 }
 
-/// The object names saved with the input model (`X.names.json`).
-fn input_names(model: &Path) -> anyhow::Result<ObjectNames> {
-    crate::edit::names::read_names(model).map_err(anyhow::Error::msg)
+/// The object names saved with the input model (`X.names.json`). A broken names file is an
+/// error only when the output `out` would carry them (a PLY, not `--clean`); otherwise they are
+/// only shown, and an SPZ export goes ahead without them.
+fn input_names(model: &Path, out: &Path, clean: bool) -> anyhow::Result<ObjectNames> {
+    let names = crate::edit::names::read_names(model);
+    if clean || !ModelFormat::of(out).keeps_extensions() {
+        return Ok(names.unwrap_or_default());
+    }
+    names.map_err(anyhow::Error::msg)
 }
 
 pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     let path = model_path(&args.model);
+    if !args.each_object {
+        refuse_input_as_output(&args.out, &args.model, &path, args.overwrite)?;
+    }
     let cloud = load_model(&args.model)?;
     if args.each_object {
         return export_each_object(args, &path, &cloud);
@@ -310,7 +344,8 @@ pub fn run_export(args: &ExportArgs) -> anyhow::Result<()> {
     if args.clean {
         out = ops::strip_extensions(&out);
     }
-    let names = if args.clean { ObjectNames::new() } else { input_names(&args.model)? };
+    // A clean PLY carries no ids, so no names (and a stale names file beside it goes).
+    let names = if args.clean { ObjectNames::new() } else { input_names(&args.model, &args.out, false)? };
     let left_out = write_output(&args.out, &out, &names)?;
     if !args.ids.is_empty() {
         println!(
@@ -346,7 +381,7 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
     let stem = pattern.file_stem().and_then(|s| s.to_str()).filter(|s| !s.is_empty()).unwrap_or("object");
     let ext = pattern.extension().and_then(|e| e.to_str()).unwrap_or("ply");
     let dir = pattern.parent().unwrap_or(Path::new(""));
-    let names = input_names(&args.model)?;
+    let names = input_names(&args.model, &pattern, args.clean)?;
     for (id, selection) in &objects {
         let cleaned;
         let selection = if args.drop_strays {
@@ -363,6 +398,7 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
         let name = names.get(&(level, *id));
         // Each file names its own object (a clean PLY has no ids to name).
         let own: ObjectNames = name.filter(|_| !args.clean).map(|n| ((level, *id), n.clone())).into_iter().collect();
+        refuse_input_as_output(&file, &args.model, path, args.overwrite)?;
         let left_out = write_output(&file, &part, &own)?;
         let named = name.map(|n| format!(" \"{n}\"")).unwrap_or_default();
         println!("{}-level id {id}{named}: {} Gaussians → {}{left_out}", level_name(args.level), part.len(), file.display());
@@ -372,13 +408,13 @@ fn export_each_object(args: &ExportArgs, path: &Path, cloud: &GaussianCloud) -> 
 }
 
 pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
-    let (path, cloud, selection) = args.edit.load()?;
+    let (path, cloud, selection, names) = args.edit.load()?;
     let transform = args.transform.rigid(&cloud, &selection)?;
     let mut history = EditHistory::new(cloud);
     let pasted = history.apply(Edit::Paste { selection: selection.clone(), transform })?;
     args.transform.place(&mut history, &pasted)?;
     let scene = history.current();
-    let losses = args.edit.write(scene)?;
+    let losses = args.edit.write(scene, &names)?;
     println!(
         "{}: pasted a copy of the {} Gaussians with {}; {} → {} Gaussians; wrote {}{losses}",
         path.display(),
@@ -392,20 +428,20 @@ pub fn run_paste(args: &PasteArgs) -> anyhow::Result<()> {
 }
 
 pub fn run_move(args: &MoveArgs) -> anyhow::Result<()> {
-    let (path, cloud, selection) = args.edit.load()?;
+    let (path, cloud, selection, names) = args.edit.load()?;
     let transform = args.transform.rigid(&cloud, &selection)?;
     let mut history = EditHistory::new(cloud);
     history.apply(Edit::Transform { selection: selection.clone(), transform })?;
     args.transform.place(&mut history, &selection)?;
-    let losses = args.edit.write(history.current())?;
+    let losses = args.edit.write(history.current(), &names)?;
     println!("{}: moved the {} Gaussians with {}; wrote {}{losses}", path.display(), selection.len(), args.edit.describe_ids(), args.edit.out.display());
     Ok(())
 }
 
 pub fn run_recolour(args: &RecolourArgs) -> anyhow::Result<()> {
-    let (path, cloud, selection) = args.edit.load()?;
+    let (path, cloud, selection, names) = args.edit.load()?;
     let out = ops::recolour(&cloud, &selection, args.rgb)?;
-    let losses = args.edit.write(&out)?;
+    let losses = args.edit.write(&out, &names)?;
     let [r, g, b] = args.rgb;
     println!(
         "{}: recoloured the {} Gaussians with {} to ({r}, {g}, {b}); wrote {}{losses}",

@@ -120,19 +120,27 @@ impl ModelFormat {
 /// Reads a PLY, SPZ, `.splat` or SOG file (by extension; a `meta.json` is a SOG folder's).
 pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
     let format = ModelFormat::of(path);
+    // As for writing: no extension is a PLY, another one is not a model (a mesh .obj that happens
+    // to be a PLY inside is still refused, so the rule is the same both ways).
+    if let Some(ext) = path.extension().and_then(|e| e.to_str()).filter(|e| !ModelFormat::is_model_extension(e) && !is_sog_meta(path)) {
+        return Err(invalid(path, format!(".{ext} is not a model format this reads: a model file is .ply, .spz, .sog or .splat (or a SOG folder's meta.json)")));
+    }
     if format == ModelFormat::Ply {
         return ply::read_ply(path);
     }
-    if is_sog_meta(path) {
-        return sog::decode_folder(path).map_err(|m| invalid(path, m));
-    }
-    let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
-    let decoded = match format {
-        ModelFormat::Spz => spz::decode(&bytes),
-        ModelFormat::Sog => sog::decode(&bytes),
-        _ => splat::decode(&bytes),
+    let decoded = if is_sog_meta(path) {
+        sog::decode_folder(path)
+    } else {
+        let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
+        match format {
+            ModelFormat::Spz => spz::decode(&bytes),
+            ModelFormat::Sog => sog::decode(&bytes),
+            _ => splat::decode(&bytes),
+        }
     };
-    decoded.map_err(|m| invalid(path, m))
+    // Quantised formats can still decode to an infinity (a SOG position range of 1e308): the
+    // same refusal as the PLY reader's, naming this file rather than a later output.
+    decoded.and_then(|cloud| cloud.check_finite().map(|()| cloud)).map_err(|m| invalid(path, m))
 }
 
 /// Writes `cloud` atomically in the format of `path`'s extension (see [`ModelFormat`]).
@@ -155,7 +163,14 @@ pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileEr
             }
             spz::encode(cloud)
         }
-        ModelFormat::Splat => splat::encode(cloud),
+        ModelFormat::Splat => {
+            let clamped = splat::clamped_scales(cloud);
+            if clamped > 0 {
+                let (lo, hi) = splat::LOG_SCALE_RANGE;
+                eprintln!("warning: {}: {clamped} Gaussians have a log-scale outside [{lo}, {hi}], where a .splat's 32-bit scale ends; it is clamped there", path.display());
+            }
+            splat::encode(cloud)
+        }
         ModelFormat::Sog => sog::encode(cloud),
     };
     let bytes = bytes.map_err(|m| invalid(path, m))?;
@@ -190,5 +205,25 @@ mod tests {
         std::fs::write(dir.join("bad.spz"), b"garbage").unwrap();
         let err = read_model_file(&dir.join("bad.spz")).unwrap_err().to_string();
         assert!(err.contains("bad.spz") && err.contains("gzip"), "{err}");
+        // Reading follows the same extension rule as writing.
+        std::fs::copy(dir.join("m.ply"), dir.join("m.txt")).unwrap();
+        let err = read_model_file(&dir.join("m.txt")).unwrap_err().to_string();
+        assert!(err.contains("m.txt") && err.contains("not a model format"), "{err}");
+        // Whatever follows an SPZ's gzip stream is refused, not dropped.
+        let mut twice = std::fs::read(dir.join("m.spz")).unwrap();
+        twice.extend_from_within(..);
+        std::fs::write(dir.join("twice.spz"), &twice).unwrap();
+        let err = read_model_file(&dir.join("twice.spz")).unwrap_err().to_string();
+        assert!(err.contains("twice.spz") && err.contains("follow the gzip stream"), "{err}");
+        // An empty .splat is not an empty model.
+        std::fs::write(dir.join("empty.splat"), b"").unwrap();
+        let err = read_model_file(&dir.join("empty.splat")).unwrap_err().to_string();
+        assert!(err.contains("empty.splat") && err.contains("empty"), "{err}");
+        // A .splat's scales stay finite and positive for any log-scale, so it reads back.
+        let mut extreme = cloud.clone();
+        extreme.log_scales[0] = [100.0, -120.0, -3.0];
+        write_model_file(&dir.join("extreme.splat"), &extreme).unwrap();
+        let back = read_model_file(&dir.join("extreme.splat")).unwrap();
+        assert_eq!(&back.log_scales[0][..2], &[splat::LOG_SCALE_RANGE.1, splat::LOG_SCALE_RANGE.0]);
     }
 }

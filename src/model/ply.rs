@@ -527,7 +527,7 @@ fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, FileError> {
                         sink.passthrough[pi].data.extend_from_slice(&b);
                     } else {
                         let x: f64 = tok.parse().map_err(|_| bad_value(path, v, &vertex.props[j].name, tok))?;
-                        sink.put(v, role, x as f32);
+                        sink.put(v, role, x);
                     }
                 }
             }
@@ -579,7 +579,7 @@ fn parse(bytes: &[u8], path: &Path) -> Result<GaussianCloud, FileError> {
                     };
                     match role {
                         Role::Pass(pi) => sink.passthrough[pi].data.extend_from_slice(le),
-                        _ => sink.put(v, role, s.decode_le(le) as f32),
+                        _ => sink.put(v, role, s.decode_le(le)),
                     }
                 }
             }
@@ -625,7 +625,7 @@ struct Sink {
     passthrough: Vec<PassthroughProperty>,
     /// Non-finite values met (NaN or ±inf in a property the model uses), and the first one.
     non_finite: usize,
-    first_non_finite: Option<(usize, Role)>,
+    first_non_finite: Option<(usize, Role, f64)>,
 }
 
 impl Sink {
@@ -655,10 +655,11 @@ impl Sink {
         Ok(Sink { n, kt, c, cloud, passthrough: Vec::new(), non_finite: 0, first_non_finite: None })
     }
 
-    fn put(&mut self, v: usize, role: Role, x: f32) {
+    fn put(&mut self, v: usize, role: Role, value: f64) {
+        let x = value as f32;
         if !x.is_finite() && !matches!(role, Role::Ignored | Role::Pass(_)) {
             self.non_finite += 1;
-            self.first_non_finite.get_or_insert((v, role));
+            self.first_non_finite.get_or_insert((v, role, value));
         }
         let cl = &mut self.cloud;
         match role {
@@ -680,12 +681,14 @@ impl Sink {
     /// The cloud, unless a value the model uses is not finite: NaN would spread through every
     /// edit and render of the file without a word.
     fn finish(mut self, path: &Path) -> Result<GaussianCloud, FileError> {
-        if let Some((v, role)) = self.first_non_finite {
+        if let Some((v, role, value)) = self.first_non_finite {
             let more = match self.non_finite - 1 {
                 0 => String::new(),
                 k => format!(" ({k} more non-finite values in the file)"),
             };
-            return Err(invalid(path, format!("vertex {v}: {} is not a finite number{more}", role_name(role))));
+            // A double such as 1e300 is finite but has no 32-bit float.
+            let what = if value.is_finite() { format!("{value:e} is outside the 32-bit float range") } else { "is not a finite number".into() };
+            return Err(invalid(path, format!("vertex {v}: {} {what}{more}", role_name(role))));
         }
         self.cloud.passthrough = self.passthrough;
         Ok(self.cloud)
@@ -784,6 +787,12 @@ mod tests {
         cloud.extra[4 * 16 + 2] = f32::NAN;
         let err = read_ply_bytes(&unchecked(&cloud)).unwrap_err().to_string();
         assert!(err.contains("vertex 4: obj_dc_2 is not a finite number") && !err.contains("more"), "{err}");
+        // A finite value beyond f32 (a double, or an ASCII token) says so.
+        let props = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"];
+        let header: String = props.iter().map(|p| format!("property float {p}\n")).collect();
+        let text = format!("ply\nformat ascii 1.0\nelement vertex 1\n{header}end_header\n0 1e39 0 0 0 0 0 -3 -3 -3 1 0 0 0\n");
+        let err = read_ply_bytes(text.as_bytes()).unwrap_err().to_string();
+        assert!(err.contains("vertex 0: y 1e39 is outside the 32-bit float range"), "{err}");
         let dir = std::env::temp_dir().join(format!("unilift-ply-nan-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("nan.ply");

@@ -416,13 +416,16 @@ fn unpack_rotation_v3(p: [u8; 4]) -> [f32; 4] {
 
 /// A sorted 256-entry codebook of scalars: weighted 1-D k-means over a histogram of the values
 /// (`HISTOGRAM_BINS` even bins between the extremes, each weighing √count, as PlayCanvas's
-/// quantiser weighs them), so sparse tails get entries of their own instead of being pulled into
-/// the nearest dense run.
+/// quantiser weighs them) with `TAIL_ENTRIES` of the entries kept back, then given one by one to
+/// the value farthest from every entry. K-means alone pulls a sparse tail (the few largest
+/// Gaussians' log-scales) into one mean far from its ends; the held-back entries keep the
+/// worst error near that of an even grid over the range.
 struct Codebook1d {
     centres: Vec<f32>,
 }
 
 const HISTOGRAM_BINS: usize = 2048;
+const TAIL_ENTRIES: usize = 32;
 
 impl Codebook1d {
     fn fit(mut values: Vec<f32>) -> Codebook1d {
@@ -453,12 +456,13 @@ impl Codebook1d {
         }
         // Start at weighted quantiles, then Lloyd: bins and centres are sorted, so each centre's
         // bins are a run.
+        let fitted = CODEBOOK_SIZE - TAIL_ENTRIES;
         let total: f64 = bins.iter().map(|b| b.1).sum();
         let mut centres = Vec::with_capacity(CODEBOOK_SIZE);
         let mut acc = 0.0;
         for &(x, w) in &bins {
             acc += w;
-            while centres.len() < CODEBOOK_SIZE && acc >= (centres.len() as f64 + 0.5) * total / CODEBOOK_SIZE as f64 {
+            while centres.len() < fitted && acc >= (centres.len() as f64 + 0.5) * total / fitted as f64 {
                 centres.push(x);
             }
         }
@@ -483,6 +487,21 @@ impl Codebook1d {
             if converged {
                 break;
             }
+        }
+        // The held-back entries (and any k-means merged away) go to the worst-served bins.
+        while centres.len() < CODEBOOK_SIZE {
+            let gap = |x: f64| {
+                let i = centres.partition_point(|&c| c < x);
+                let below = if i > 0 { x - centres[i - 1] } else { f64::INFINITY };
+                let above = if i < centres.len() { centres[i] - x } else { f64::INFINITY };
+                below.min(above)
+            };
+            let (worst, error) = bins.iter().map(|b| (b.0, gap(b.0))).fold((0.0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+            if error <= 0.0 {
+                break;
+            }
+            let at = centres.partition_point(|&c| c < worst);
+            centres.insert(at, worst);
         }
         let mut centres: Vec<f32> = centres.iter().map(|&c| c as f32).collect();
         centres.dedup();
@@ -976,6 +995,17 @@ mod tests {
         let worst = values.iter().map(|&v| (many.centres[many.index(v) as usize] - v).abs()).fold(0.0, f32::max);
         // Uniform on [0, 10): 256 cells of about 0.04.
         assert!(worst < 0.03, "worst error {worst}");
+
+        // A dense run and two sparse tails of three values each (a scene's few largest and
+        // smallest Gaussians): each tail value keeps an entry of its own.
+        let mut values: Vec<f32> = (0..3000).map(|i| -3.0 + 0.8 * ((i * 7919) % 3000) as f32 / 3000.0).collect();
+        let tails = [-0.10f32, -0.15, -0.20, -6.3, -6.4, -6.5];
+        values.extend(tails);
+        let book = Codebook1d::fit(values);
+        for v in tails {
+            let err = (book.centres[book.index(v) as usize] - v).abs();
+            assert!(err < 1e-4, "tail value {v} is {err} from its entry");
+        }
     }
 
     #[test]
@@ -988,6 +1018,24 @@ mod tests {
         assert_eq!(unpack_rotation_v3([128, 128, 128, 255]), [1.0, 0.0, 0.0, 0.0]);
         let half_turn = unpack_rotation_v3([128, 128, 255, 255]);
         assert!(half_turn[0].abs() < 1e-6 && (half_turn[3] - 1.0).abs() < 1e-6, "{half_turn:?}");
+    }
+
+    #[test]
+    fn a_position_range_that_decodes_to_infinity_is_refused() {
+        // Finite in meta.json, infinite once un-log-transformed: read_model_file names the file.
+        let dir = crate::scene::test_util::temp_dir("sog-inf");
+        for (name, data) in unzip(&encode(&varied(30)).unwrap()).unwrap() {
+            let data = if name == "meta.json" {
+                let mut meta: serde_json::Value = serde_json::from_slice(&data).unwrap();
+                meta["means"]["maxs"][0] = serde_json::json!(1e308);
+                serde_json::to_vec(&meta).unwrap()
+            } else {
+                data
+            };
+            std::fs::write(dir.join(name), data).unwrap();
+        }
+        let err = crate::model::read_model_file(&dir.join("meta.json")).unwrap_err().to_string();
+        assert!(err.contains("meta.json") && err.contains("non-finite position"), "{err}");
     }
 
     #[test]

@@ -21,7 +21,9 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
             out.extend_from_slice(&v.to_le_bytes());
         }
         for s in cloud.log_scales[g] {
-            out.extend_from_slice(&s.exp().to_le_bytes());
+            // The reader takes the log of a finite, positive scale; exp outside this range gives
+            // infinity or zero.
+            out.extend_from_slice(&s.clamp(LOG_SCALE_RANGE.0, LOG_SCALE_RANGE.1).exp().to_le_bytes());
         }
         for c in 0..3 {
             out.push(to_u8((0.5 + SH_C0 * cloud.sh[g * k * 3 + c]) * 255.0));
@@ -36,8 +38,21 @@ pub fn encode(cloud: &GaussianCloud) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
+/// The log-scales a `.splat` holds: their exp is a finite, normal, positive f32.
+pub const LOG_SCALE_RANGE: (f32, f32) = (-80.0, 80.0);
+
+/// How many Gaussians have a log-scale that [`encode`] clamps into [`LOG_SCALE_RANGE`].
+pub fn clamped_scales(cloud: &GaussianCloud) -> usize {
+    let (lo, hi) = LOG_SCALE_RANGE;
+    cloud.log_scales.iter().filter(|s| s.iter().any(|&v| v < lo || v > hi)).count()
+}
+
 /// Decodes `.splat` bytes into a degree-0 cloud.
 pub fn decode(bytes: &[u8]) -> Result<GaussianCloud, String> {
+    if bytes.is_empty() {
+        // The format has no header: an empty file is a failed write more often than a model.
+        return Err("the file is empty (0 bytes): no splats".into());
+    }
     if !bytes.len().is_multiple_of(BYTES_PER_SPLAT) {
         return Err(format!("{} bytes is not a whole number of 32-byte splats", bytes.len()));
     }

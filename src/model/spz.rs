@@ -107,12 +107,15 @@ pub fn decode(bytes: &[u8]) -> Result<GaussianCloud, String> {
     // extension records. A gzip bomb stops there instead of exhausting memory.
     let limit = HEADER_BYTES as u64 + MAX_POINTS * (9 + 1 + 3 + 3 + 4 + 45) + 4096;
     let mut raw = Vec::new();
-    flate2::read::GzDecoder::new(bytes)
-        .take(limit + 1)
-        .read_to_end(&mut raw)
-        .map_err(|e| format!("not a gzip stream (SPZ files are gzipped): {e}"))?;
+    let mut gz = flate2::bufread::GzDecoder::new(bytes).take(limit + 1);
+    gz.read_to_end(&mut raw).map_err(|e| format!("not a gzip stream (SPZ files are gzipped): {e}"))?;
     if raw.len() as u64 > limit {
         return Err(format!("more than {limit} bytes after decompression: not an SPZ file this reader accepts"));
+    }
+    // An SPZ is one gzip member; anything after it (a second member, junk) would be dropped.
+    let trailing = gz.into_inner().into_inner().len();
+    if trailing > 0 {
+        return Err(format!("{trailing} bytes follow the gzip stream: an SPZ file is one gzip stream and nothing else"));
     }
     if raw.len() < HEADER_BYTES {
         return Err(format!("{} bytes after decompression, shorter than the 16-byte SPZ header", raw.len()));
