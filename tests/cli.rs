@@ -113,6 +113,16 @@ fn synth_train_resume_render() {
     assert_eq!(metrics(&fork)["iterations"], 3);
     assert!(!fork.join("codebook.json").exists(), "a colour-only run over a segmented one keeps its stale codebooks");
 
+    // Renders never land on the scene's inputs, also mask levels the render does not read.
+    for folder in ["images", "object_mask", "object_mask_fine", "gt_instance"] {
+        let before: Vec<_> = std::fs::read_dir(scene.join(folder)).unwrap().map(|e| std::fs::read(e.unwrap().path()).unwrap()).collect();
+        let out = unilift(&["render", &s(&run), "--scene", &s(&scene), "--out", &s(&scene.join(folder))]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("scene's own") && err.contains(folder), "{folder}: {err}");
+        let after: Vec<_> = std::fs::read_dir(scene.join(folder)).unwrap().map(|e| std::fs::read(e.unwrap().path()).unwrap()).collect();
+        assert!(before == after, "{folder} changed");
+    }
+
     // A model without Gaussians (an export of nothing) renders the background, with a warning.
     let empty_model = dir.join("empty.ply");
     unilift::model::ply::write_ply(&empty_model, &unilift::model::GaussianCloud { sh_degree: 0, ..Default::default() }).unwrap();
@@ -161,6 +171,89 @@ fn synth_train_resume_render() {
     let ids = unilift::edit::instance_ids(&model, unilift::scene::MaskLevel::Object).unwrap();
     let codes = object["codes"].as_u64().unwrap() as u32;
     assert!(ids.iter().all(|&i| i < codes), "ids beyond the {codes} clusters: {:?}", ids.iter().max());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Reads the child's stderr until a line contains `needle` (the rest is drained in the
+/// background, so the child never blocks on a full pipe).
+fn wait_for_line(child: &mut std::process::Child, needle: &str) -> String {
+    use std::io::BufRead;
+    let stderr = child.stderr.take().unwrap();
+    let mut lines = std::io::BufReader::new(stderr).lines();
+    let mut seen = String::new();
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        seen.push_str(&line);
+        seen.push('\n');
+        if line.contains(needle) {
+            std::thread::spawn(move || lines.for_each(drop));
+            return seen;
+        }
+    }
+    panic!("the child ended before printing {needle:?}:\n{seen}");
+}
+
+#[test]
+#[cfg(unix)]
+fn a_terminated_run_is_saved_whole_and_resumes_as_it_was_trained() {
+    if common::gpu::context().is_none() {
+        return;
+    }
+    let dir = temp_dir("terminated");
+    let (scene, run) = (dir.join("scene"), dir.join("run"));
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny", "--res", "96"]));
+    // SIGTERM (what `timeout`, `kill` and service managers send) saves as Ctrl-C does.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_unilift"))
+        .args(["train", &s(&scene), "--out", &s(&run), "--iters", "100000", "--max-side", "64", "--method", "pl-gs", "--quiet"])
+        .env("WGPU_BACKEND", "vulkan")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_line(&mut child, "iteration 100 ");
+    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    // Checkpoint, codebooks and model agree: the model is the checkpoint's, with its ids.
+    let header = unilift::train::trainer::Checkpoint::read_header(&run.join("checkpoint.bin")).unwrap();
+    assert!(header.step >= 100, "{header:?}");
+    let model = unilift::model::ply::read_ply(&run.join("point_cloud.ply")).unwrap();
+    assert_eq!((model.len(), model.extra_channels), (header.count, header.extra_channels));
+    assert!(unilift::edit::instance_ids(&model, unilift::scene::MaskLevel::Object).is_some());
+    assert!(run.join("codebook.json").exists() && !run.join("metrics.json").exists());
+
+    // Resuming reads the scene as the run did (64 px, not the scene's 96), and a partial
+    // --config changes only what it names: the method stays PL-GS.
+    std::fs::write(dir.join("lr.json"), br#"{"sh_dc_lr": 0.002}"#).unwrap();
+    let iters = (header.step + 10).to_string();
+    let text = ok(&unilift(&["train", &s(&scene), "--resume", &s(&run), "--config", &s(&dir.join("lr.json")), "--iters", &iters, "--quiet"]));
+    assert!(text.contains("at 64x48") && !text.contains("differently"), "{text}");
+    let config: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!((config["contrastive"].as_bool(), config["sh_dc_lr"].as_f64()), (Some(false), Some(0.002)), "{config}");
+    // A flag that reads it otherwise says so.
+    let iters = (header.step + 20).to_string();
+    let text = ok(&unilift(&["train", &s(&scene), "--resume", &s(&run), "--max-side", "96", "--iters", &iters, "--quiet"]));
+    assert!(text.contains("reads its scene differently: --max-side 96 (the run was read with 64)"), "{text}");
+
+    // A fresh run over it with --overwrite removes the old run's files first (names of its
+    // objects too).
+    std::fs::write(run.join("point_cloud.names.json"), br#"{"names": []}"#).unwrap();
+    let text = ok(&unilift(&["train", &s(&scene), "--out", &s(&run), "--overwrite", "--iters", "5", "--max-side", "64", "--no-segment", "--quiet"]));
+    assert!(text.contains("replacing the run"), "{text}");
+    assert!(!run.join("codebook.json").exists() && !run.join("point_cloud.names.json").exists());
+
+    // The clustering baseline's finished run (its codebook.json holds the clusters) resumes.
+    let cc = dir.join("cc");
+    ok(&unilift(&["train", &s(&scene), "--out", &s(&cc), "--iters", "20", "--max-side", "32", "--method", "contrastive-cluster", "--quiet"]));
+    ok(&unilift(&["train", &s(&scene), "--resume", &s(&cc), "--iters", "30", "--quiet"]));
+    assert_eq!(metrics(&cc)["iterations"], 30);
+
+    // A learning rate that blows the model up (finite, but ±3e38) is named as divergence, not
+    // as something a resume could fix.
+    std::fs::write(dir.join("huge.json"), br#"{"sh_dc_lr": 3e38, "sh_rest_lr": 3e38}"#).unwrap();
+    let out = unilift(&["train", &s(&scene), "--out", &s(&dir.join("diverged")), "--config", &s(&dir.join("huge.json")), "--iters", "300", "--max-side", "32", "--no-segment", "--quiet"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("training diverged by iteration") && err.contains("lower learning rates") && !err.contains("--resume"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -14,7 +14,7 @@ use anyhow::{bail, Context};
 
 use crate::cli::train::{load_checkpoint, load_scene_views, holds_run, restore_run, save_resumable, scene_training_with, RunSource, SceneTraining, SceneViews, CHECKPOINT_FILE};
 use crate::gpu::GpuContext;
-use crate::model::{ply, GaussianCloud};
+use crate::model::GaussianCloud;
 use crate::edit::selection::FEATURE_DIM;
 use crate::render::{FlatParams, ParamGroup};
 use crate::scene::{LoadOptions, MaskLevel};
@@ -609,13 +609,12 @@ impl Worker {
                 crate::cli::write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(config)?.as_bytes())
                     .with_context(|| format!("writing {}", dir.join("config.json").display()))?;
                 source.write(&dir)?;
-                ply::write_ply(&dir.join("point_cloud.ply"), &trained_cloud(trainer, config.min_code_usage)?)?;
                 self.home = Some(dir.clone());
                 out.send(Message::Saved(dir));
             }
             Command::Export(path) => {
                 match &self.job {
-                    Job::Train { trainer, config, .. } => crate::model::write_model_file(&path, &trained_cloud(trainer, config.min_code_usage)?)?,
+                    Job::Train { trainer, config, .. } => crate::model::write_model_file(&path, &crate::cli::train::trained_model(trainer, config.min_code_usage)?)?,
                     Job::Resumable { cloud, .. } | Job::View { cloud, .. } => crate::model::write_model_file(&path, cloud)?,
                 }
                 out.send(Message::Saved(path));
@@ -751,15 +750,6 @@ fn set_yielding(yielding: &mut bool, rate: &mut RateMeter, on: bool) {
     *yielding = on;
 }
 
-/// The trained model with its per-Gaussian instance ids (as `unilift train` writes it).
-fn trained_cloud(trainer: &Trainer, min_usage: f32) -> anyhow::Result<GaussianCloud> {
-    let mut cloud = trainer.cloud()?;
-    if let Some(seg) = trainer.segmentation() {
-        let ids = seg.ids(trainer.model().buffer(ParamGroup::Extra), cloud.len(), cloud.extra_channels, min_usage)?;
-        crate::edit::set_instance_ids(&mut cloud, &seg.levels, &ids);
-    }
-    Ok(cloud)
-}
 
 /// Iterations per second over roughly the last second.
 #[derive(Default)]

@@ -88,7 +88,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         scene: scene.clone(),
         out: Some(args.out.clone()),
         iters: Some(args.iters),
-        scene_args: SceneArgs { max_side: Some(args.max_side), eval_every: 8, ..Default::default() },
+        scene_args: SceneArgs { max_side: Some(args.max_side), ..Default::default() },
         no_segment: args.no_segment,
         // One mask level: the object masks the scores are about (each level costs a pass).
         levels: Some(vec![super::render::LevelArg::Object]),
@@ -118,7 +118,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             level: super::render::LevelArg::Object,
             colorize,
             min_usage: None,
-            scene_args: SceneArgs { eval_every: 8, ..Default::default() },
+            scene_args: SceneArgs::default(),
             background: vec![0.0, 0.0, 0.0],
             adapter: args.adapter.clone(),
         };

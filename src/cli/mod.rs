@@ -87,14 +87,47 @@ pub struct SceneArgs {
     /// Image folder inside the scene (e.g. `images_4`).
     #[arg(long)]
     pub images: Option<String>,
-    /// Without splits.json or transforms_test.json, every N-th view is held out for testing.
-    #[arg(long, default_value_t = 8)]
-    pub eval_every: usize,
+    /// Without splits.json or transforms_test.json, every N-th view is held out for testing
+    /// (0 = none: every view trains) [default: 8; a resumed run: the run's].
+    #[arg(long)]
+    pub eval_every: Option<usize>,
 }
 
 impl SceneArgs {
     pub fn load_options(&self) -> crate::scene::LoadOptions {
-        crate::scene::LoadOptions { images_dir: self.images.clone(), max_side: self.max_side, downscale: self.downscale, eval_every: self.eval_every, ..Default::default() }
+        self.load_options_over(&crate::scene::LoadOptions::default()).0
+    }
+
+    /// The options these flags give over `base` (a resumed run's: how it was read), and a note
+    /// for each flag that reads the scene differently from `base`.
+    pub fn load_options_over(&self, base: &crate::scene::LoadOptions) -> (crate::scene::LoadOptions, Vec<String>) {
+        let mut notes = Vec::new();
+        let mut differs = |flag: &str, was: String, now: String| {
+            if was != now {
+                notes.push(format!("{flag} {now} (the run was read with {was})"));
+            }
+        };
+        let show = |v: Option<u32>| v.map_or("none".to_string(), |v| v.to_string());
+        if self.max_side.is_some() {
+            differs("--max-side", show(base.max_side), show(self.max_side));
+        }
+        if self.downscale.is_some() {
+            differs("--downscale", show(base.downscale), show(self.downscale));
+        }
+        if let Some(images) = &self.images {
+            differs("--images", base.images_dir.clone().unwrap_or_else(|| "images".into()), images.clone());
+        }
+        if let Some(n) = self.eval_every {
+            differs("--eval-every", base.eval_every.to_string(), n.to_string());
+        }
+        let options = crate::scene::LoadOptions {
+            images_dir: self.images.clone().or_else(|| base.images_dir.clone()),
+            max_side: self.max_side.or(base.max_side),
+            downscale: self.downscale.or(base.downscale),
+            eval_every: self.eval_every.unwrap_or(base.eval_every),
+            ..base.clone()
+        };
+        (options, notes)
     }
 }
 

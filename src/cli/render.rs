@@ -161,7 +161,8 @@ pub fn run_on(args: &RenderArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<(
     let scene = scene::load_scene(&args.scene, &scene::LoadOptions { mask_levels, ..args.scene_args.load_options() })?;
     // The renders must not land on what the scene is made of (its photos, masks or ground truth).
     let inputs = scene.all_views().flat_map(|v| std::iter::once(v.image_path.clone()).chain(v.masks.iter().map(|(_, p)| p.clone())));
-    let gt = std::fs::read_dir(&args.scene).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("gt_")));
+    // Also the mask levels this render does not read (the scene was loaded without them).
+    let gt = std::fs::read_dir(&args.scene).into_iter().flatten().flatten().map(|e| e.path()).filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("gt_") || n.starts_with("object_mask") || n == "sparse"));
     if let Some(folder) = inputs.filter_map(|p| p.parent().map(Path::to_path_buf)).chain(gt).find(|d| super::same_path(d, &args.out)) {
         bail!("{}: --out is the scene's own {} folder; render somewhere else", args.out.display(), folder.file_name().map(|n| n.to_string_lossy()).unwrap_or_default());
     }
@@ -267,7 +268,7 @@ impl FeatureLevel {
         let run = &crate::model::run_folder_of(model);
         let path = super::train::CodebookFile::path(run);
         if !path.exists() {
-            bail!("{}: no codebook.json beside the model; feature modes need a run trained with masks (a run folder, or its model file beside its codebook.json)", run.display());
+            bail!("{}: not found beside {}; feature modes need the codebooks of a run trained with masks (a run folder, or its model file beside its codebook.json)", path.display(), model.display());
         }
         let file = super::train::CodebookFile::read(run)?;
         let index = file.levels.iter().position(|l| l.level == level).ok_or_else(|| anyhow::anyhow!("{}: the run has no {level:?} level", path.display()))?;

@@ -178,7 +178,11 @@ pub fn scene_training_with(ctx: &crate::gpu::GpuContext, scene_path: &Path, view
         config.extra_channels = levels.len() * crate::train::contrastive::FEATURE_DIM;
         check_masks_decode(&train, &levels)?;
     }
-    let trainer = Trainer::new(ctx, &initial_cloud(&scene, &config), train.clone(), config.clone())?.with_segmentation(levels.clone())?;
+    let initial = initial_cloud(&scene, &config);
+    if initial.is_empty() {
+        bail!("{}: no initial Gaussians: the scene has no SfM points and the configuration's random_init_points is 0", scene_path.display());
+    }
+    let trainer = Trainer::new(ctx, &initial, train.clone(), config.clone())?.with_segmentation(levels.clone())?;
     Ok(SceneTraining { scene, config, levels, train, test, trainer })
 }
 
@@ -230,9 +234,22 @@ pub fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
     serde_json::from_value(value).with_context(|| format!("{}: not a valid training configuration", path.display()))
 }
 
+/// `--config`'s fields laid over `base` (a resumed run's configuration): the fields it does
+/// not name keep the run's values, not the defaults.
+fn read_config_over(base: &TrainConfig, path: &Path) -> anyhow::Result<TrainConfig> {
+    read_config(path)?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let overlay: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))?;
+    let mut merged = serde_json::to_value(base)?;
+    let fields = merged.as_object_mut().expect("a TrainConfig serialises to an object");
+    fields.extend(overlay);
+    serde_json::from_value(merged).with_context(|| format!("{}: not a valid training configuration", path.display()))
+}
+
 fn load_config(args: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let mut config = match (&args.resume, &args.config) {
-        (_, Some(p)) => read_config(p)?,
+        (Some(run), Some(p)) => read_config_over(&read_config(&run.join("config.json"))?, p)?,
+        (None, Some(p)) => read_config(p)?,
         (Some(run), None) => read_config(&run.join("config.json"))?,
         (None, None) => TrainConfig::default(),
     };
@@ -312,6 +329,7 @@ pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyh
         );
     }
     let codes = trainer.config().codebook_size;
+    let trained_codebooks = trainer.config().codebook;
     let Some(seg) = trainer.segmentation_mut() else {
         // Going on without its masks would train the features of nothing and drop its ids.
         if CodebookFile::path(run).exists() {
@@ -322,6 +340,11 @@ pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyh
         }
         return trainer.restore(ckpt).map_err(Into::into);
     };
+    if !trained_codebooks {
+        // The clustering baseline: codebook.json holds the clusters of the run's end, which the
+        // end of this run computes afresh; the training codebooks are never used.
+        return trainer.restore(ckpt).map_err(Into::into);
+    }
     let (values, usage) = read_codebooks(run, &seg.levels)?;
     if let Some(v) = values.iter().find(|v| v.len() != codes * crate::train::contrastive::FEATURE_DIM) {
         bail!(
@@ -346,20 +369,61 @@ pub fn save_checkpoint(out: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
     write_atomic(&out.join(CHECKPOINT_FILE), &ckpt.to_bytes()).with_context(|| format!("writing {}", out.join(CHECKPOINT_FILE).display()))
 }
 
-/// What a run needs to be resumed where training stands: its checkpoint and its codebooks.
+/// What a run needs to be resumed where training stands, its checkpoint and its codebooks, and
+/// the model they make (`point_cloud.ply` with its instance ids), so that the run's files agree
+/// with one another whenever it stops.
 pub fn save_resumable(out: &Path, trainer: &Trainer, min_usage: f32) -> anyhow::Result<()> {
     save_checkpoint(out, &trainer.checkpoint()?)?;
-    save_codebooks(out, trainer, min_usage)
+    save_codebooks(out, trainer, min_usage)?;
+    // The clustering baseline has no ids before its clusters, computed at the end.
+    let model = if trainer.config().codebook { trained_model(trainer, min_usage)? } else { trainer.cloud()? };
+    ply::write_ply(&out.join(MODEL_FILE), &model).map_err(Into::into)
+}
+
+/// A log-scale, opacity logit, SH coefficient or feature this large means training diverged.
+const DIVERGED_VALUE: f32 = 1e6;
+
+/// The model file in a run folder.
+pub const MODEL_FILE: &str = "point_cloud.ply";
+
+/// The trainer's model with each Gaussian's instance id per level (the argmax of its feature
+/// against the level's codebook, leaving out codes used less than `min_usage`).
+pub fn trained_model(trainer: &Trainer, min_usage: f32) -> anyhow::Result<GaussianCloud> {
+    let mut cloud = trainer.cloud()?;
+    if let Some(seg) = trainer.segmentation() {
+        let ids = seg.ids(trainer.model().buffer(crate::render::ParamGroup::Extra), cloud.len(), cloud.extra_channels, min_usage)?;
+        crate::edit::set_instance_ids(&mut cloud, &seg.levels, &ids);
+    }
+    Ok(cloud)
+}
+
+/// What a run folder holds of its training (not its renders or the user's files): what a fresh
+/// run with `--overwrite` removes before it starts, so that no file of the old run is taken for
+/// one of the new (a checkpoint that the new config.json does not describe).
+const RUN_FILES: [&str; 5] = [CHECKPOINT_FILE, MODEL_FILE, "point_cloud.names.json", "metrics.json", CODEBOOK_FILE];
+
+fn remove_run_files(dir: &Path) -> anyhow::Result<()> {
+    for name in RUN_FILES {
+        let path = dir.join(name);
+        match std::fs::remove_file(&path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e).with_context(|| format!("removing {} of the run replaced", path.display())),
+            _ => {}
+        }
+    }
+    Ok(())
 }
 
 /// Whether `dir` holds a run (its checkpoint or its model file), which a new run or a save of
 /// another must not replace unasked.
 pub fn holds_run(dir: &Path) -> bool {
-    dir.join(CHECKPOINT_FILE).exists() || dir.join("point_cloud.ply").exists()
+    dir.join(CHECKPOINT_FILE).exists() || dir.join(MODEL_FILE).exists()
 }
 
 pub fn load_checkpoint(run: &Path) -> anyhow::Result<Checkpoint> {
     let path = run.join(CHECKPOINT_FILE);
+    if !path.exists() && run.join("config.json").is_file() {
+        bail!("{}: the run has no checkpoint: it stopped before saving one (killed, or ended before its first save); train it afresh with `--overwrite`", path.display());
+    }
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
     Checkpoint::from_bytes(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
@@ -431,8 +495,19 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     // Nothing written before the inputs are known to load: a failed run leaves no empty folder.
     let ctx = gpu.get(args.adapter.as_deref())?;
 
+    // A resumed run reads its scene as it was read (source.json) unless a flag says otherwise.
+    let recorded = match &args.resume {
+        Some(run) => RunSource::of_run(run).ok().flatten().map(|s| s.options),
+        None => None,
+    };
+    let (scene_options, changed) = args.scene_args.load_options_over(&recorded.clone().unwrap_or_default());
+    if recorded.is_some() {
+        for note in changed {
+            eprintln!("warning: the resumed run reads its scene differently: {note}");
+        }
+    }
     // Transparent photos are composited over the background the renders have.
-    let load_options = LoadOptions { background: config.background, ..args.scene_args.load_options() };
+    let load_options = LoadOptions { background: config.background, ..scene_options };
     let SceneTraining { scene, config, levels, train: train_views, test: test_views, mut trainer } = scene_training(&ctx, &args.scene, &load_options, config)?;
     for w in &scene.warnings {
         eprintln!("warning: {w}");
@@ -467,6 +542,11 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
         eprintln!("resumed at iteration {} with {} Gaussians{into}", ckpt.step, ckpt.params.count);
     }
     super::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    if args.resume.is_none() && holds_run(&out) {
+        // `--overwrite` (run_folder refused it otherwise).
+        eprintln!("replacing the run in {} (--overwrite)", out.display());
+        remove_run_files(&out)?;
+    }
     write_atomic(&out.join("config.json"), serde_json::to_string_pretty(&config)?.as_bytes()).with_context(|| format!("writing {}", out.join("config.json").display()))?;
     RunSource { scene: args.scene.clone(), options: load_options }.write(&out)?;
 
@@ -487,7 +567,8 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     let started = Instant::now();
     let mut last_psnr = 0.0;
     let mut peak_memory = ctx.memory_in_use();
-    let mut step_ends = Vec::with_capacity(config.iterations.saturating_sub(start_step) as usize);
+    // (Grows as needed: a huge --iters must not reserve its memory up front.)
+    let mut step_ends = Vec::with_capacity(config.iterations.saturating_sub(start_step).min(1 << 16) as usize);
     while !trainer.is_done() {
         if interrupted.load(Ordering::SeqCst) {
             bar.abandon_with_message("interrupted");
@@ -503,6 +584,18 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
                 bar.abandon_with_message("stopped");
                 // A step that fails has updated nothing (its inputs are read, and non-finite
                 // steps skipped, before Adam), so what was trained so far is kept.
+                // A step through with finite but enormous values (a learning rate of 1e38)
+                // makes every later step non-finite: resuming that model cannot help.
+                let diverged = matches!(e, crate::train::trainer::TrainError::NonFinite { .. })
+                    .then(|| trainer.cloud().ok().map(|c| c.largest_shape_value()))
+                    .flatten()
+                    .filter(|&v| v > DIVERGED_VALUE);
+                if let Some(value) = diverged {
+                    return Err(anyhow::Error::new(e).context(format!(
+                        "training diverged by iteration {}: the model holds values up to {value:e}, so resuming it fails the same way; train afresh (`--overwrite`) with lower learning rates",
+                        trainer.step_count()
+                    )));
+                }
                 if trainer.step_count() > start_step && save_resumable(&out, &trainer, config.min_code_usage).is_ok() {
                     return Err(anyhow::Error::new(e).context(format!(
                         "training stopped at iteration {}; its checkpoint is saved: fix the cause, then continue with `unilift train {} --resume {}`",
@@ -559,12 +652,7 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
         }
     }
     save_codebooks(&out, &trainer, config.min_code_usage)?;
-    let mut model = trainer.cloud()?;
-    if let Some(seg) = trainer.segmentation() {
-        let ids = seg.ids(trainer.model().buffer(crate::render::ParamGroup::Extra), model.len(), model.extra_channels, config.min_code_usage)?;
-        crate::edit::set_instance_ids(&mut model, &seg.levels, &ids);
-    }
-    ply::write_ply(&out.join("point_cloud.ply"), &model)?;
+    ply::write_ply(&out.join(MODEL_FILE), &trained_model(&trainer, config.min_code_usage)?)?;
     let test = if test_views.is_empty() { None } else { Some(trainer.evaluate(&test_views)?) };
     let train_subset: Vec<ImageView> = train_views.iter().step_by((train_views.len() / 16).max(1)).cloned().collect();
     let train = trainer.evaluate(&train_subset)?;
@@ -590,6 +678,16 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     match test {
         Some(t) => eprintln!("test views: PSNR {:.2} dB, SSIM {:.4} ({} views)", t.psnr, t.ssim, t.views),
         None => eprintln!("no test views; training views: PSNR {:.2} dB", train.psnr),
+    }
+    // Steps skipped now and then, never 20 in a row, can still end in a model that renders
+    // nothing: the run is written, but not reported as a success.
+    let psnr = test.map_or(train.psnr, |t| t.psnr);
+    if !psnr.is_finite() {
+        bail!(
+            "training diverged: its renders have a PSNR of {psnr} ({} of {iterations_done} steps were skipped as non-finite); {} is written but not usable: train afresh (`--overwrite`) with lower learning rates",
+            trainer.skipped_total,
+            out.display()
+        );
     }
     eprintln!(
         "{} iterations in {:.1} s ({:.2} it/s), {} Gaussians, at most {} of GPU memory; wrote {}",

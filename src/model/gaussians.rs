@@ -97,6 +97,14 @@ impl GaussianCloud {
         Ok(())
     }
 
+    /// The largest magnitude among the values that stay small in any trained model (log-scales,
+    /// opacity logits, SH, features; not positions, which follow the scene's units): a model
+    /// with one over about 1e6 has diverged, though every value is finite.
+    pub fn largest_shape_value(&self) -> f32 {
+        let flat = self.log_scales.iter().flatten().chain(&self.opacity_logits).chain(&self.sh).chain(&self.extra);
+        flat.fold(0.0f32, |m, v| m.max(v.abs()))
+    }
+
     /// The Gaussians at `indices`, in that order (indices may repeat).
     pub fn gather(&self, indices: &[usize]) -> GaussianCloud {
         let k = self.sh_per_gaussian();

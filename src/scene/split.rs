@@ -67,7 +67,13 @@ pub(crate) fn assign(
         (train, test)
     };
     if train.is_empty() {
-        return Err(SceneError::invalid(root, "the split leaves no training views"));
+        let why = if root.join(SPLITS_FILE).exists() || format_test.is_some() {
+            String::new()
+        } else {
+            // Without a split file every N-th view is held out, view 0 among them.
+            format!(" ({} view{}, every {eval_every}th held out for testing; --eval-every 0 trains on every view)", test.len(), if test.len() == 1 { "" } else { "s" })
+        };
+        return Err(SceneError::invalid(root, format!("the split leaves no training views{why}")));
     }
     Ok((train, test))
 }
