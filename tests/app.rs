@@ -668,7 +668,7 @@ fn feature_views_of_a_segmented_model_are_not_degenerate() {
     // Uncertainty without a snapped training view: a note, not a map.
     h.app.options.mode = Mode::Uncertainty;
     h.settle(TIMEOUT);
-    assert!(h.app.viewport_info().unwrap().note.is_some_and(|n| n.contains("snap")));
+    assert!(h.app.viewport_info().unwrap().note.is_some_and(|n| n.viewer_text().contains("snap")));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

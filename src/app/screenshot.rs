@@ -107,8 +107,10 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     if let Some(index) = args.view {
         let session = h.app.session.as_mut().context("nothing is open")?;
         if session.view(ViewRef { test: false, index }).is_none() {
-            let n = session.views(false).len();
-            bail!("--view {index}: there are {n} training views (--view 0 to {}, in file-name order)", n.saturating_sub(1));
+            match session.views(false).len() {
+                0 => bail!("--view {index}: {} has no training views (a model file has no cameras: open its run, or a scene)", path.display()),
+                n => bail!("--view {index}: there are {n} training views (--view 0 to {}, in file-name order)", n - 1),
+            }
         }
         session.snap_to(ViewRef { test: false, index });
         session.beside_masks = args.masks;
@@ -137,8 +139,13 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
     // falls back to colour in the viewer; a screenshot asked for that mode must not pass for it.
     if let Some(note) = h.app.session.as_ref().and_then(|s| s.viewport.info().note) {
         let mode = if args.mode == Mode::Rgb { String::new() } else { format!("--mode {}: ", format!("{:?}", args.mode).to_lowercase()) };
-        let hint = if args.mode == Mode::Uncertainty && args.view.is_none() { " (--view N snaps to training view N)" } else { "" };
-        bail!("{}: {mode}{note}{hint}; nothing written", path.display());
+        let has_views = h.app.session.as_ref().is_some_and(|s| !s.views(false).is_empty());
+        let hint = match note {
+            super::viewport::ModeNote::NeedsTrainingView if has_views => " (--view N snaps to training view N)",
+            super::viewport::ModeNote::NeedsTrainingView => " (a model file has no training views: open its run, or a scene, with --view N)",
+            _ => "",
+        };
+        bail!("{}: {mode}{}{hint}; nothing written", path.display(), note.reason());
     }
     let image = h.render()?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {

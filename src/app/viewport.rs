@@ -87,9 +87,43 @@ pub struct FrameInfo {
     pub frames: u64,
     pub error: Option<String>,
     /// Why the requested mode shows something else (e.g. uncertainty without a mask).
-    pub note: Option<String>,
+    pub note: Option<ModeNote>,
     /// The finished frame the UI shows (`frame_blit`); tests and screenshots read it back.
     pub texture: Option<wgpu::Texture>,
+}
+
+/// Why the viewport shows something other than the mode asked for.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ModeNote {
+    /// An empty model: the frame is the background.
+    NoGaussians,
+    /// A feature mode on a model without instance features: colour instead.
+    NoFeatures,
+    /// Uncertainty without a training view's masks: colour instead.
+    NeedsTrainingView,
+    /// Uncertainty with a mask that did not load: colour instead.
+    NoUncertainty(String),
+}
+
+impl ModeNote {
+    /// What is missing, without what the viewer does about it.
+    pub fn reason(&self) -> String {
+        match self {
+            ModeNote::NoGaussians => "the model has no Gaussians".into(),
+            ModeNote::NoFeatures => "this model has no instance features".into(),
+            ModeNote::NeedsTrainingView => "uncertainty needs the masks of a training view".into(),
+            ModeNote::NoUncertainty(e) => format!("no uncertainty map: {e}"),
+        }
+    }
+
+    /// The line the viewer draws over its frame.
+    pub fn viewer_text(&self) -> String {
+        match self {
+            ModeNote::NoGaussians => self.reason(),
+            ModeNote::NeedsTrainingView => format!("{}: snap to a training camera", self.reason()),
+            _ => format!("{}: showing colour", self.reason()),
+        }
+    }
 }
 
 #[derive(Default)]
@@ -489,7 +523,7 @@ impl Worker {
         texture: &mut Option<wgpu::Texture>,
         features: &mut FeatureState,
         selected: Option<(&wgpu::Buffer, u32)>,
-        note: &mut Option<String>,
+        note: &mut Option<ModeNote>,
     ) -> Result<Option<Mode>, GpuError> {
         let (w, h) = (req.camera.width, req.camera.height);
         if w == 0 || h == 0 {
@@ -498,7 +532,7 @@ impl Worker {
         if model.count == 0 {
             // An empty picture (wgpu zero-fills a new texture), not the last model's.
             *texture = Some(self.present.texture(&self.gpu, w, h));
-            *note = Some("the model has no Gaussians".into());
+            *note = Some(ModeNote::NoGaussians);
             return Ok(Some(Mode::Rgb));
         }
         r.forward(model, &req.camera, &req.settings)?;
@@ -726,13 +760,13 @@ impl FeatureState {
 
     /// Uploads what `req.mode` needs and returns the mode to present (colour, with a note,
     /// when the model or view lacks what the feature mode needs).
-    fn prepare(&mut self, gpu: &GpuContext, r: &Rasterizer, params: Option<&FlatParams>, req: &RenderRequest, note: &mut Option<String>) -> Result<Mode, GpuError> {
+    fn prepare(&mut self, gpu: &GpuContext, r: &Rasterizer, params: Option<&FlatParams>, req: &RenderRequest, note: &mut Option<ModeNote>) -> Result<Mode, GpuError> {
         if !req.mode.needs_features() {
             return Ok(req.mode);
         }
         let channels = r.extra_channels();
         let Some(fv) = req.features.as_ref().filter(|f| f.offset + 16 <= channels && f.codebook.codes() > 0) else {
-            *note = Some("this model has no instance features: showing colour".into());
+            *note = Some(ModeNote::NoFeatures);
             return Ok(Mode::Rgb);
         };
         self.offset = fv.offset;
@@ -756,7 +790,7 @@ impl FeatureState {
             }
             Mode::Uncertainty => {
                 let Some(path) = &req.mask else {
-                    *note = Some("uncertainty needs the masks of a training view: snap to a training camera".into());
+                    *note = Some(ModeNote::NeedsTrainingView);
                     return Ok(Mode::Rgb);
                 };
                 let (w, h) = (req.camera.width, req.camera.height);
@@ -764,7 +798,7 @@ impl FeatureState {
                     match crate::scene::masks::load_mask(path, w, h) {
                         Ok(m) => self.mask = Some((path.clone(), w, h, m)),
                         Err(e) => {
-                            *note = Some(format!("no uncertainty map: {e}"));
+                            *note = Some(ModeNote::NoUncertainty(e.to_string()));
                             return Ok(Mode::Rgb);
                         }
                     }

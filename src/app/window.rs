@@ -1198,7 +1198,7 @@ impl ViewerApp {
             ui.painter().add(super::frame_blit::frame_callback(rect, texture));
             session.image_rect = Some(rect);
             if let Some(note) = &info.note {
-                ui.painter().text(rect.left_bottom() + egui::vec2(4.0, -4.0), egui::Align2::LEFT_BOTTOM, note, egui::FontId::proportional(13.0), egui::Color32::YELLOW);
+                ui.painter().text(rect.left_bottom() + egui::vec2(4.0, -4.0), egui::Align2::LEFT_BOTTOM, note.viewer_text(), egui::FontId::proportional(13.0), egui::Color32::YELLOW);
             }
             session.gizmo_view = None;
             let frame_camera = session.camera.as_ref().map(|c| c.camera(info.width, info.height));

@@ -68,6 +68,19 @@ impl Ellipsoid {
         let t = t_closest - (h2 / a).sqrt();
         (t >= 0.0).then_some(t)
     }
+
+    /// For an origin inside, the distance along a unit direction to where the ray leaves.
+    fn exit(&self, origin: Vec3, dir: Vec3) -> Option<f32> {
+        let o = self.to_unit * (origin - self.center);
+        let d = self.to_unit * dir;
+        let a = d.dot(d);
+        if o.dot(o) > 1.0 || a <= 0.0 {
+            return None;
+        }
+        let t_closest = -o.dot(d) / a;
+        let p = o + d * t_closest;
+        Some(t_closest + ((1.0 - p.dot(p)).max(0.0) / a).sqrt())
+    }
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -178,6 +191,42 @@ impl GaussianBvh {
     }
 }
 
+impl GaussianBvh {
+    /// `origin` moved along unit `dir` until it lies in no ellipsoid: past the far side of each
+    /// one it starts in, and of those it then lands in (at most `MAX_EXITS` of them).
+    fn outside_along(&self, origin: Vec3, dir: Vec3) -> Vec3 {
+        const MAX_EXITS: usize = 256;
+        let mut p = origin;
+        for _ in 0..MAX_EXITS {
+            let mut furthest: Option<f32> = None;
+            let mut stack = vec![0u32];
+            while let Some(n) = stack.pop() {
+                let Some(node) = self.nodes.get(n as usize) else { break };
+                if p.cmplt(node.min).any() || p.cmpgt(node.max).any() {
+                    continue;
+                }
+                if node.count > 0 {
+                    let first = node.first_or_right as usize;
+                    for e in &self.ellipsoids[first..first + node.count as usize] {
+                        if let Some(t) = e.exit(p, dir) {
+                            furthest = Some(furthest.map_or(t, |f| f.max(t)));
+                        }
+                    }
+                } else {
+                    stack.push(node.first_or_right);
+                    stack.push(n + 1);
+                }
+            }
+            match furthest {
+                // A hair past the surface, relative to where it is.
+                Some(t) => p += dir * (t * (1.0 + 1e-4) + 1e-6 * (1.0 + p.length())),
+                None => break,
+            }
+        }
+        p
+    }
+}
+
 /// Builds the subtree over `items` (whose first entry sits at `offset` of the final order) and
 /// returns its node index. Splits at the median along the longest axis of the centres.
 fn build_node(items: &mut [(Ellipsoid, Vec3, Vec3)], offset: usize, nodes: &mut Vec<Node>) -> u32 {
@@ -222,13 +271,15 @@ pub fn height_range(cloud: &GaussianCloud, sel: &Selection, up: Vec3, opts: &Ray
 
 /// Where the selection lands when dropped along `-up` onto `scene`: a ray from the top of the
 /// selection (above its centroid) straight down; the returned offset moves the selection so its
-/// lowest point sits on the hit. `None` when there is nothing below; an error when the selection
-/// has no opaque Gaussian (it has no extent to rest on anything).
+/// lowest point sits on the hit. A top sunk into the scene's Gaussians (an object pushed into
+/// the floor) starts the ray above them instead, so the object is lifted onto their surface.
+/// `None` when there is nothing below; an error when the selection has no opaque Gaussian (it
+/// has no extent to rest on anything).
 pub fn drop_onto(scene: &GaussianBvh, cloud: &GaussianCloud, sel: &Selection, up: Vec3, opts: &RaycastOptions) -> Result<Option<(Vec3, Hit)>, EditError> {
     let up = up.try_normalize().ok_or_else(|| EditError::BadTransform("the up direction is zero".into()))?;
     let Some((low, high)) = height_range(cloud, sel, up, opts)? else { return Err(EditError::NothingOpaque("place")) };
     let Some(center) = super::ops::centroid(cloud, sel)? else { return Err(EditError::NothingOpaque("place")) };
-    let origin = center + up * (high - center.dot(up));
+    let origin = scene.outside_along(center + up * (high - center.dot(up)), up);
     Ok(scene.raycast(origin, -up).map(|hit| (up * (hit.point.dot(up) - low), hit)))
 }
 
@@ -324,6 +375,12 @@ mod tests {
         let placed = ops::transform(&scene, &pasted, &RigidTransform::from_translation(offset)).unwrap();
         let (low, _) = height_range(&placed, &pasted, Vec3::Z, &opts).unwrap().unwrap();
         assert!((low - hit.point.z).abs() < 1e-5, "lowest point at {low}, hit at {}", hit.point.z);
+        // A set sunk into the floor (its top inside the floor's discs) is lifted onto it.
+        let (_, top) = height_range(&scene, &pasted, Vec3::Z, &opts).unwrap().unwrap();
+        let sunk = ops::transform(&scene, &pasted, &RigidTransform::from_translation(Vec3::new(0.0, 0.0, 0.01 - top))).unwrap();
+        let (offset, hit) = drop_onto(&bvh, &sunk, &pasted, Vec3::Z, &opts).unwrap().expect("a sunk set lands on the floor's top");
+        assert!(hit.index < floor && (hit.point.z - 0.02).abs() < 5e-4, "{hit:?}");
+        assert!(offset.z > 0.0, "it moves up: {offset}");
         // Nothing below a set placed off the floor's edge.
         let (far, far_sel) = ops::paste(&cloud, &object, &RigidTransform::from_translation(Vec3::new(20.0, 0.0, 0.0))).unwrap();
         let far_bvh = GaussianBvh::build_excluding(&far, &opts, &far_sel);

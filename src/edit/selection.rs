@@ -112,6 +112,12 @@ pub const STRAY_CLUSTER_SHARE: f64 = 0.02;
 pub const STRAY_MIN_SELECTION: usize = 50;
 /// Cubes per side of the selection's bulk in `Selection::without_strays`.
 const STRAY_CELLS_PER_SIDE: f32 = 16.0;
+/// ... and a cube at least this many times the selection's median nearest-neighbour distance:
+/// with n centres filling a volume (not spread over a surface) the cubes then hold about 2.6
+/// centres each, and touch.
+const STRAY_CELL_PER_NEIGHBOUR: f32 = 2.5;
+/// Centres sampled for that median.
+const STRAY_NEIGHBOUR_SAMPLES: usize = 2000;
 
 /// A set of Gaussian indices, sorted and without repeats.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
@@ -221,9 +227,10 @@ impl Selection {
     /// object should not take them along). The centres `means[i]` are binned into cubes of 1/16
     /// of the longest side of the selection's bulk (the box from the 5th to the 95th percentile
     /// per axis), or larger for a sparse selection (twice the spacing of its centres spread over
-    /// a face of the bulk); touching cubes (26-neighbours) form clusters, and clusters holding less than
-    /// `STRAY_CLUSTER_SHARE` of the selection are left out. Selections of fewer than
-    /// `STRAY_MIN_SELECTION` Gaussians stay as they are.
+    /// a face of the bulk, and 2.5 times their median nearest-neighbour distance, which decides
+    /// for centres filling a volume); touching cubes (26-neighbours) form clusters, and clusters
+    /// holding less than `STRAY_CLUSTER_SHARE` of the selection are left out. Selections of
+    /// fewer than `STRAY_MIN_SELECTION` Gaussians stay as they are.
     pub fn without_strays(&self, means: &[[f32; 3]]) -> Selection {
         let n = self.len();
         if n < STRAY_MIN_SELECTION {
@@ -236,11 +243,20 @@ impl Selection {
         }
         // At least twice the spacing of n centres spread over a bulk's face, so that a sparse
         // object's cubes still touch.
-        let cell = (side / STRAY_CELLS_PER_SIDE).max(2.0 * side / (n as f32).sqrt());
-        let key = |p: &[f32; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - spans[a].0) / cell).floor() as i64) };
-        let mut cells: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
-        for (k, &i) in self.indices.iter().enumerate() {
-            cells.entry(key(&means[i])).or_default().push(k);
+        let bin = |cell: f32| {
+            let key = move |p: &[f32; 3]| -> [i64; 3] { std::array::from_fn(|a| ((p[a] - spans[a].0) / cell).floor() as i64) };
+            let mut cells: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+            for (k, &i) in self.indices.iter().enumerate() {
+                cells.entry(key(&means[i])).or_default().push(k);
+            }
+            (cells, key)
+        };
+        let fine = (side / STRAY_CELLS_PER_SIDE).max(2.0 * side / (n as f32).sqrt());
+        let (mut cells, key) = bin(fine);
+        let spacing = self.median_neighbour_distance(means, &cells, &key);
+        let cell = fine.max(STRAY_CELL_PER_NEIGHBOUR * spacing.unwrap_or(0.0));
+        if cell > fine {
+            cells = bin(cell).0;
         }
         let min_cluster = ((STRAY_CLUSTER_SHARE * n as f64).ceil() as usize).max(1);
         let mut visited: HashSet<[i64; 3]> = HashSet::with_capacity(cells.len());
@@ -264,6 +280,33 @@ impl Selection {
             }
         }
         Selection::from_indices(kept)
+    }
+
+    /// The median distance from a sample of the selected centres to their nearest selected
+    /// neighbour, searched in the 27 cubes around each (`cells`: the selection binned by `key`);
+    /// centres with no neighbour there do not count. `None` when none has one.
+    fn median_neighbour_distance(&self, means: &[[f32; 3]], cells: &HashMap<[i64; 3], Vec<usize>>, key: &impl Fn(&[f32; 3]) -> [i64; 3]) -> Option<f32> {
+        let step = self.len().div_ceil(STRAY_NEIGHBOUR_SAMPLES).max(1);
+        let mut nearest: Vec<f32> = (0..self.len())
+            .step_by(step)
+            .filter_map(|k| {
+                let p = means[self.indices[k]];
+                let c = key(&p);
+                let around = (0..27).filter_map(|d| cells.get(&[c[0] + d % 3 - 1, c[1] + d / 3 % 3 - 1, c[2] + d / 9 - 1])).flatten();
+                around
+                    .filter(|&&other| other != k)
+                    .map(|&other| {
+                        let q = means[self.indices[other]];
+                        ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+                    })
+                    .min_by(f32::total_cmp)
+            })
+            .collect();
+        if nearest.is_empty() {
+            return None;
+        }
+        let mid = nearest.len() / 2;
+        Some(*nearest.select_nth_unstable_by(mid, f32::total_cmp).1)
     }
 
     /// Per axis, the selected centres' values at ranks `lo` and `hi` (0-based, ascending; both
@@ -502,6 +545,16 @@ pub(crate) mod tests {
         let both = Selection::all(2060);
         assert_eq!(both.without_strays(&two.means).len(), 2000, "together, the small object counts as strays");
         assert_eq!(both.without_strays_per_object(&two, MaskLevel::Object), both);
+        // Centres filling a volume (1000 uniform in a cube) are one part; three far strays go.
+        let mut state = 12345u64;
+        let mut uniform = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut cube: Vec<[f32; 3]> = (0..1000).map(|_| [uniform(), uniform(), uniform()]).collect();
+        assert_eq!(Selection::range(0, 1000).without_strays(&cube).len(), 1000, "a filled object lost Gaussians");
+        cube.extend([[8.0, 0.0, 0.0], [0.0, -9.0, 0.0], [5.0, 5.0, 5.0]]);
+        assert_eq!(Selection::range(0, 1003).without_strays(&cube), Selection::range(0, 1000));
         // Small selections and degenerate bulks are left alone.
         let few = Selection::range(0, STRAY_MIN_SELECTION - 1);
         assert_eq!(few.without_strays(&vec![[0.0; 3]; 100]), few);

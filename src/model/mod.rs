@@ -56,8 +56,9 @@ pub fn is_sog_folder(dir: &Path) -> bool {
 /// A model file that could not be read or written; both name the file.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: io::Error },
+    /// (Not a `source`: the message already holds it, and anyhow would print it twice.)
+    #[error("{path}: {error}")]
+    Io { path: PathBuf, error: io::Error },
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },
 }
@@ -131,7 +132,7 @@ pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
     let decoded = if is_sog_meta(path) {
         sog::decode_folder(path)
     } else {
-        let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), error: source })?;
         match format {
             ModelFormat::Spz => spz::decode(&bytes),
             ModelFormat::Sog => sog::decode(&bytes),
@@ -174,7 +175,7 @@ pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileEr
         ModelFormat::Sog => sog::encode(cloud),
     };
     let bytes = bytes.map_err(|m| invalid(path, m))?;
-    ply::write_atomic(path, &bytes).map_err(|source| FileError::Io { path: path.to_path_buf(), source })
+    ply::write_atomic(path, &bytes).map_err(|source| FileError::Io { path: path.to_path_buf(), error: source })
 }
 
 #[cfg(test)]

@@ -188,7 +188,7 @@ pub fn write_atomic_with(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -
 }
 
 pub fn read_ply(path: &Path) -> Result<GaussianCloud, FileError> {
-    let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), source })?;
+    let bytes = std::fs::read(path).map_err(|source| FileError::Io { path: path.to_path_buf(), error: source })?;
     parse(&bytes, path)
 }
 
@@ -199,13 +199,13 @@ pub fn read_ply_bytes(bytes: &[u8]) -> Result<GaussianCloud, FileError> {
 
 pub fn write_ply(path: &Path, cloud: &GaussianCloud) -> Result<(), FileError> {
     check_writable(cloud).map_err(|m| invalid(path, m))?;
-    write_atomic_with(path, |w| write_to(w, cloud)).map_err(|source| FileError::Io { path: path.to_path_buf(), source })
+    write_atomic_with(path, |w| write_to(w, cloud)).map_err(|source| FileError::Io { path: path.to_path_buf(), error: source })
 }
 
 pub fn write_ply_bytes(cloud: &GaussianCloud) -> Result<Vec<u8>, FileError> {
     check_writable(cloud).map_err(|m| invalid(Path::new("<memory>"), m))?;
     let mut out = Vec::new();
-    write_to(&mut out, cloud).map_err(|source| FileError::Io { path: PathBuf::from("<memory>"), source })?;
+    write_to(&mut out, cloud).map_err(|source| FileError::Io { path: PathBuf::from("<memory>"), error: source })?;
     Ok(out)
 }
 
@@ -384,9 +384,16 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(Format, Vec<Element>, usiz
         }
         let end = bytes[pos..].iter().position(|&b| b == b'\n').map(|i| pos + i);
         let Some(end) = end else {
+            if bytes[pos..].windows(11).any(|w| w == b"end_header\r") {
+                return Err(invalid(path, "PLY header lines end in a carriage return alone (classic Mac line ends); the format wants LF or CRLF"));
+            }
             return Err(invalid(path, "PLY header has no end_header line"));
         };
-        let line = std::str::from_utf8(&bytes[pos..end])
+        let raw = &bytes[pos..end];
+        if raw.iter().position(|&b| b == b'\r').is_some_and(|i| i + 1 < raw.len()) {
+            return Err(invalid(path, "PLY header lines end in a carriage return alone (classic Mac line ends); the format wants LF or CRLF"));
+        }
+        let line = std::str::from_utf8(raw)
             .map_err(|_| invalid(path, "PLY header is not text"))?
             .trim_end_matches('\r')
             .trim();
@@ -905,6 +912,11 @@ mod tests {
         let text = String::from_utf8_lossy(&good);
         let head_len = text.find("end_header").unwrap();
         assert_err(&good[..head_len], "no end_header");
+        // Classic Mac line ends (CR alone) are named as such.
+        let end = good.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        let mut cr = good[..end].iter().map(|&b| if b == b'\n' { b'\r' } else { b }).collect::<Vec<u8>>();
+        cr.extend_from_slice(&good[end..]);
+        assert_err(&cr, "carriage return alone");
         // A huge count is rejected before any allocation.
         let huge = String::from_utf8_lossy(&good).replacen("element vertex 4", "element vertex 99999999999999", 1);
         assert_err(&huge.as_bytes()[..huge.find("end_header\n").unwrap() + 11], "file too short");
