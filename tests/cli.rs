@@ -258,6 +258,32 @@ fn a_terminated_run_is_saved_whole_and_resumes_as_it_was_trained() {
 }
 
 #[test]
+fn a_finished_run_extended_densifies_as_one_longer_run() {
+    if common::gpu::context().is_none() {
+        return;
+    }
+    let dir = temp_dir("extended");
+    let scene = dir.join("scene");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
+    // Densification every 30 steps: the 60-step run ends on one, which it skips (its model is
+    // the result); extended to 120 steps it does it first, with the statistics it saved.
+    let config = dir.join("densify.json");
+    std::fs::write(&config, br#"{"densify_from": 10, "densify_interval": 30, "densify_grad_threshold": 0.00005}"#).unwrap();
+    let gaussians = |run: &Path| metrics(run)["num_gaussians"].as_f64().unwrap();
+    let (whole, half) = (dir.join("whole"), dir.join("half"));
+    ok(&unilift(&["train", &s(&scene), "--out", &s(&whole), "--iters", "120", "--max-side", "32", "--config", &s(&config), "--no-segment", "--quiet"]));
+    ok(&unilift(&["train", &s(&scene), "--out", &s(&half), "--iters", "60", "--max-side", "32", "--config", &s(&config), "--no-segment", "--quiet"]));
+    let at_60 = gaussians(&half);
+    ok(&unilift(&["train", &s(&scene), "--resume", &s(&half), "--iters", "120", "--quiet"]));
+    let (a, b) = (gaussians(&whole), gaussians(&half));
+    // Float atomics sum in another order from run to run, so counts differ by about 1%; without
+    // the step-60 densification the resumed run had about half as many.
+    assert!(b > 2.0 * at_60 && (a - b).abs() / a < 0.05, "one run: {a} Gaussians; 60 + 60: {b} (at 60: {at_60})");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 #[cfg(unix)]
 fn output_into_a_closed_pipe_ends_the_command_without_a_panic() {
     use std::os::unix::process::ExitStatusExt;

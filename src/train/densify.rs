@@ -2,14 +2,13 @@
 //! `densify_interval` iterations: the model and its Adam moments come back once, are edited as
 //! flat arrays, and go up again.
 
-use rand::rngs::SmallRng;
-use rand::Rng;
 
 use super::config::TrainConfig;
 use crate::model::gaussians::{inverse_sigmoid, sigmoid};
 use crate::render::{FlatParams, ParamGroup};
 
 /// The per-Gaussian statistics gathered since the last densification.
+#[derive(Clone, Debug, PartialEq)]
 pub struct DensifyStats {
     pub grad_accum: Vec<f32>,
     pub grad_count: Vec<f32>,
@@ -33,7 +32,7 @@ fn quat_rotate(q: [f32; 4], v: glam::Vec3) -> glam::Vec3 {
     q.normalize() * v
 }
 
-fn standard_normal(rng: &mut SmallRng) -> f32 {
+fn standard_normal(rng: &mut impl rand::Rng) -> f32 {
     // Box-Muller; u1 in (0, 1] so the log is finite.
     let u1: f32 = 1.0 - rng.random::<f32>();
     let u2: f32 = rng.random::<f32>();
@@ -50,7 +49,7 @@ pub fn densify_and_prune(
     config: &TrainConfig,
     extent: f32,
     prune_big: bool,
-    rng: &mut SmallRng,
+    rng: &mut impl rand::Rng,
 ) -> (FlatParams, [FlatParams; 2], DensifyReport) {
     let n = params.count;
     let scales = &params.groups[ParamGroup::LogScales as usize];
@@ -154,7 +153,7 @@ mod tests {
         m.groups[ParamGroup::Means as usize].iter_mut().for_each(|v| *v = 7.0);
         let stats = DensifyStats { grad_accum: vec![1.0, 1.0, 1.0, 0.0], grad_count: vec![1.0; 4], max_radius: vec![1.0; 4] };
         let cfg = TrainConfig::default();
-        let mut rng = SmallRng::seed_from_u64(1);
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
         let (out, [m_out, _], r) = densify_and_prune(&p, [&m, &m], &stats, &cfg, 1.0, true, &mut rng);
         assert_eq!((r.cloned, r.split, r.pruned), (1, 1, 1));
         // kept: 0, 3; clone of 0; two children of 1.

@@ -8,6 +8,7 @@ pub mod densify;
 pub mod filter;
 pub mod segment;
 pub mod loss;
+pub mod rng;
 pub mod trainer;
 
 pub use config::TrainConfig;

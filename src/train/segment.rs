@@ -4,7 +4,6 @@
 
 use std::path::PathBuf;
 
-use rand::rngs::SmallRng;
 
 use super::adam::AdamJob;
 use super::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, LOSS_PARTS};
@@ -129,7 +128,7 @@ impl Segmentation {
         width: u32,
         height: u32,
         config: &TrainConfig,
-        rng: &mut SmallRng,
+        rng: &mut impl rand::Rng,
     ) -> Result<Associated, super::TrainError> {
         let ctx = self.ctx.clone();
         let channels = self.channels();

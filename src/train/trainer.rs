@@ -3,14 +3,13 @@
 
 use std::sync::Arc;
 
-use rand::rngs::SmallRng;
 use rand::seq::SliceRandom;
-use rand::SeedableRng;
 
 use super::adam::{Adam, AdamState};
 use super::config::TrainConfig;
 use super::densify::{densify_and_prune, reset_opacity, DensifyReport, DensifyStats};
 use super::loss::{LossValues, PhotometricLoss};
+use super::rng::TrainRng;
 use super::segment::{Associated, PendingLosses, Segmentation, SegmentationLosses};
 use crate::gpu::kernel::{read_buffers, storage_buffer, StageTimer};
 use crate::gpu::{GpuContext, GpuError};
@@ -86,7 +85,7 @@ pub struct Trainer {
     pub extent: f32,
     views: Vec<ImageView>,
     order: Vec<usize>,
-    rng: SmallRng,
+    rng: TrainRng,
     rasterizer: Rasterizer,
     loss: PhotometricLoss,
     adam: Adam,
@@ -125,7 +124,7 @@ impl Trainer {
         let adam_state = adam.new_state(model.count, model.extra_channels);
         let grads = GpuGradients::new(ctx, model.count, model.extra_channels);
         let rasterizer = Rasterizer::new(ctx, config.extra_channels);
-        let rng = SmallRng::seed_from_u64(config.seed ^ 0x5eed);
+        let rng = TrainRng::seed_from_u64(config.seed ^ 0x5eed);
         Ok(Trainer {
             ctx: ctx.clone(),
             extent,
@@ -344,16 +343,26 @@ impl Trainer {
         Ok(StepStats { step: self.step, loss, num_gaussians: self.model.count, num_intersections: frame.num_intersections, densified, segmentation, skipped, warnings })
     }
 
+    /// Whether 3DGS's schedule densifies and whether it resets opacity after step `it`, in a
+    /// run of any length (the last step of a run does neither: `maybe_densify`).
+    fn schedule_at(&self, it: u32) -> (bool, bool) {
+        let c = &self.config;
+        if it >= c.densify_until {
+            return (false, false);
+        }
+        (it > c.densify_from && it.is_multiple_of(c.densify_interval), it.is_multiple_of(c.opacity_reset_interval))
+    }
+
     /// 3DGS's schedule, with `step` counted from 1 after the iteration that just ran.
     fn maybe_densify(&mut self) -> Result<Option<DensifyReport>, TrainError> {
         let c = &self.config;
         let it = self.step;
-        // Nothing after the last iteration: a reset there would hand back a transparent model.
-        if it >= c.densify_until || it >= c.iterations {
+        // Nothing after the last iteration: a reset there would hand back a transparent model
+        // (a longer resumed run does it first: `Checkpoint::resume`).
+        if it >= c.iterations {
             return Ok(None);
         }
-        let densify = it > c.densify_from && it.is_multiple_of(c.densify_interval);
-        let reset = it.is_multiple_of(c.opacity_reset_interval);
+        let (densify, reset) = self.schedule_at(it);
         if !densify && !reset {
             return Ok(None);
         }
@@ -443,19 +452,34 @@ impl Trainer {
         Ok(total)
     }
 
-    /// Everything needed to resume: parameters, Adam moments, the step.
+    /// Everything needed to resume as if the run had not stopped: parameters, Adam moments, the
+    /// step, and `ResumeState` (random state, views left in the round, densification statistics,
+    /// whether this step's schedule is still due).
     pub fn checkpoint(&self) -> Result<Checkpoint, GpuError> {
         let n = self.model.count;
         let c = self.model.extra_channels;
+        let f = |b: &wgpu::Buffer| crate::gpu::kernel::read_f32(&self.ctx, b, n);
+        let (densify, reset) = self.schedule_at(self.step);
         Ok(Checkpoint {
             step: self.step,
             adam_step: self.adam_state.step,
             params: self.model.download_flat(&self.ctx)?,
             m: download_groups(&self.ctx, &self.adam_state.m, n, c)?,
             v: download_groups(&self.ctx, &self.adam_state.v, n, c)?,
+            resume: Some(ResumeState {
+                rng: self.rng.state(),
+                order: self.order.iter().map(|&i| i as u32).collect(),
+                skipped_total: self.skipped_total,
+                // The step ended the run, so maybe_densify let its schedule go.
+                schedule_pending: self.step >= self.config.iterations && (densify || reset),
+                densify: DensifyStats { grad_accum: f(&self.grads.grad_accum)?, grad_count: f(&self.grads.grad_count)?, max_radius: f(&self.grads.max_radius)? },
+            }),
         })
     }
 
+    /// Goes on from `ckpt`. With a version 3 checkpoint the run continues as if it had not
+    /// stopped (the same views, samples and densification, up to the order of float atomics);
+    /// a schedule step the checkpoint's run ended on is done now when this run goes further.
     pub fn restore(&mut self, ckpt: &Checkpoint) -> Result<(), TrainError> {
         if ckpt.params.extra_channels != self.config.extra_channels {
             return Err(TrainError::Config("the checkpoint has a different number of extra channels".into()));
@@ -463,6 +487,19 @@ impl Trainer {
         self.replace_model(&ckpt.params, &ckpt.m, &ckpt.v)?;
         self.step = ckpt.step;
         self.adam_state.step = ckpt.adam_step;
+        let Some(state) = &ckpt.resume else { return Ok(()) };
+        self.rng = TrainRng::from_state(state.rng);
+        self.order = state.order.iter().map(|&i| i as usize).filter(|&i| i < self.views.len()).collect();
+        self.skipped_total = state.skipped_total;
+        let stats = &state.densify;
+        for (buffer, values) in [(&self.grads.grad_accum, &stats.grad_accum), (&self.grads.grad_count, &stats.grad_count), (&self.grads.max_radius, &stats.max_radius)] {
+            if values.len() == ckpt.params.count {
+                self.ctx.queue.write_buffer(buffer, 0, bytemuck::cast_slice(values));
+            }
+        }
+        if state.schedule_pending {
+            self.maybe_densify()?;
+        }
         Ok(())
     }
 }
@@ -475,6 +512,23 @@ pub struct Checkpoint {
     pub params: FlatParams,
     pub m: FlatParams,
     pub v: FlatParams,
+    /// What else the next steps depend on; `None` in files before version 3 (a resume from one
+    /// restarts the view order, the random draws and the densification statistics).
+    pub resume: Option<ResumeState>,
+}
+
+/// The run's state besides its parameters (checkpoint version 3).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResumeState {
+    pub rng: u64,
+    /// Views still to come in this round of the shuffled order.
+    pub order: Vec<u32>,
+    pub skipped_total: u32,
+    /// The checkpoint's step was its run's last and its schedule (densify, opacity reset) was
+    /// skipped for that: a longer resumed run does it first.
+    pub schedule_pending: bool,
+    /// Gathered since the last densification, one value per Gaussian each.
+    pub densify: DensifyStats,
 }
 
 /// A checkpoint file's iteration and size (`Checkpoint::read_header`).
@@ -485,23 +539,76 @@ pub struct CheckpointHeader {
     pub extra_channels: usize,
 }
 
-/// Checkpoint files: the magic, four header words, the three parameter sets, and (from version
-/// 2) a CRC-32 of everything before it, so a damaged file is refused before it replaces a run.
-const CHECKPOINT_MAGIC: &[u8; 8] = b"ULCKPT02";
-/// Version 1: the same without the checksum (still read).
+/// Checkpoint files: the magic, four header words (step, Adam step, Gaussians, extra
+/// channels); from version 3 the resume header (random state, skipped steps, views left, flags)
+/// and the views left; the three parameter sets; from version 3 the densification statistics;
+/// from version 2 a CRC-32 of everything before it, so a damaged file is refused before it
+/// replaces a run.
+const CHECKPOINT_MAGIC: &[u8; 8] = b"ULCKPT03";
+/// Version 2: no resume state (still read).
+const CHECKPOINT_MAGIC_V2: &[u8; 8] = b"ULCKPT02";
+/// Version 1: no resume state and no checksum (still read).
 const CHECKPOINT_MAGIC_V1: &[u8; 8] = b"ULCKPT01";
 const CHECKSUM_BYTES: usize = 4;
+/// Magic and the four words.
+const BASE_HEADER_BYTES: usize = 24;
+/// Version 3's resume header: random state (8), skipped steps, views left, flags (4 each).
+const RESUME_HEADER_BYTES: usize = 20;
+const FLAG_SCHEDULE_PENDING: u32 = 1;
+
+/// What a checkpoint's first bytes say.
+struct Layout {
+    step: u32,
+    adam_step: u32,
+    count: usize,
+    extra_channels: usize,
+    version: u8,
+    /// Version 3: random state, skipped steps, views left, flags.
+    resume: Option<(u64, u32, usize, u32)>,
+}
+
+impl Layout {
+    fn header_bytes(&self) -> usize {
+        BASE_HEADER_BYTES + if self.version >= 3 { RESUME_HEADER_BYTES } else { 0 }
+    }
+
+    /// The whole file's length.
+    fn file_len(&self) -> usize {
+        let per: usize = ParamGroup::ALL.iter().map(|g| g.width(self.extra_channels)).sum();
+        let order = self.resume.map_or(0, |r| 4 * r.2);
+        let stats = if self.version >= 3 { 3 * self.count * 4 } else { 0 };
+        self.header_bytes() + order + 3 * self.count * per * 4 + stats + if self.version >= 2 { CHECKSUM_BYTES } else { 0 }
+    }
+}
 
 impl Checkpoint {
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::new();
+        let word = |out: &mut Vec<u8>, v: u32| out.extend_from_slice(&v.to_le_bytes());
+        let zeros = DensifyStats { grad_accum: vec![0.0; self.params.count], grad_count: vec![0.0; self.params.count], max_radius: vec![0.0; self.params.count] };
+        let empty = ResumeState { rng: 0, order: Vec::new(), skipped_total: 0, schedule_pending: false, densify: zeros };
+        let resume = self.resume.as_ref().unwrap_or(&empty);
         out.extend_from_slice(CHECKPOINT_MAGIC);
         for v in [self.step, self.adam_step, self.params.count as u32, self.params.extra_channels as u32] {
-            out.extend_from_slice(&v.to_le_bytes());
+            word(&mut out, v);
         }
+        out.extend_from_slice(&resume.rng.to_le_bytes());
+        word(&mut out, resume.skipped_total);
+        word(&mut out, resume.order.len() as u32);
+        word(&mut out, if resume.schedule_pending { FLAG_SCHEDULE_PENDING } else { 0 });
+        out.extend_from_slice(bytemuck::cast_slice(&resume.order));
         for flat in [&self.params, &self.m, &self.v] {
             for g in &flat.groups {
                 out.extend_from_slice(bytemuck::cast_slice(g));
+            }
+        }
+        let count = self.params.count;
+        for values in [&resume.densify.grad_accum, &resume.densify.grad_count, &resume.densify.max_radius] {
+            // (Statistics of another length, which no trainer makes, are written as zeros.)
+            if values.len() == count {
+                out.extend_from_slice(bytemuck::cast_slice(values));
+            } else {
+                out.extend(std::iter::repeat_n(0u8, 4 * count));
             }
         }
         let sum = crate::model::crc32(&out);
@@ -513,61 +620,61 @@ impl Checkpoint {
     /// and its length, without reading it all (so without checking its checksum).
     pub fn read_header(path: &std::path::Path) -> Result<CheckpointHeader, String> {
         use std::io::Read;
-        let mut head = [0u8; 24];
-        let mut file = std::fs::File::open(path).map_err(|e| e.to_string())?;
-        file.read_exact(&mut head).map_err(|_| "not a unilift checkpoint (too short)".to_string())?;
-        let (step, _, count, extra_channels, checksummed) = Checkpoint::header_words(&head)?;
-        let expected = Checkpoint::file_len(count, extra_channels, checksummed);
+        let mut head = Vec::with_capacity(BASE_HEADER_BYTES + RESUME_HEADER_BYTES);
+        let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
         let len = file.metadata().map_err(|e| e.to_string())?.len();
+        file.take((BASE_HEADER_BYTES + RESUME_HEADER_BYTES) as u64).read_to_end(&mut head).map_err(|e| e.to_string())?;
+        let layout = Checkpoint::layout(&head)?;
+        let expected = layout.file_len();
         if len != expected as u64 {
-            return Err(format!("checkpoint is {len} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)"));
+            return Err(format!("checkpoint is {len} bytes, expected {expected} for {} Gaussians (truncated or corrupt)", layout.count));
         }
-        Ok(CheckpointHeader { step, count, extra_channels })
+        Ok(CheckpointHeader { step: layout.step, count: layout.count, extra_channels: layout.extra_channels })
     }
 
-    /// (step, Adam step, Gaussians, extra channels, whether a checksum follows) from a
-    /// checkpoint's first 24 bytes.
-    fn header_words(bytes: &[u8]) -> Result<(u32, u32, usize, usize, bool), String> {
-        let checksummed = match bytes.get(..8) {
-            Some(m) if m == CHECKPOINT_MAGIC => true,
-            Some(m) if m == CHECKPOINT_MAGIC_V1 => false,
+    /// The layout a checkpoint's first bytes describe.
+    fn layout(bytes: &[u8]) -> Result<Layout, String> {
+        let version = match bytes.get(..8) {
+            Some(m) if m == CHECKPOINT_MAGIC => 3,
+            Some(m) if m == CHECKPOINT_MAGIC_V2 => 2,
+            Some(m) if m == CHECKPOINT_MAGIC_V1 => 1,
             _ => return Err("not a unilift checkpoint (bad magic)".into()),
         };
-        if bytes.len() < 24 {
+        let needed = BASE_HEADER_BYTES + if version >= 3 { RESUME_HEADER_BYTES } else { 0 };
+        if bytes.len() < needed {
             return Err("not a unilift checkpoint (too short)".into());
         }
-        let word = |i: usize| u32::from_le_bytes([bytes[8 + 4 * i], bytes[9 + 4 * i], bytes[10 + 4 * i], bytes[11 + 4 * i]]);
-        Ok((word(0), word(1), word(2) as usize, word(3) as usize, checksummed))
-    }
-
-    /// Bytes of a checkpoint of `count` Gaussians with `extra_channels` channels.
-    fn file_len(count: usize, extra_channels: usize, checksummed: bool) -> usize {
-        let per: usize = ParamGroup::ALL.iter().map(|g| g.width(extra_channels)).sum();
-        24 + 3 * count * per * 4 + if checksummed { CHECKSUM_BYTES } else { 0 }
+        let word = |at: usize| u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]]);
+        let resume = (version >= 3).then(|| {
+            let rng = u64::from_le_bytes(std::array::from_fn(|i| bytes[24 + i]));
+            (rng, word(32), word(36) as usize, word(40))
+        });
+        Ok(Layout { step: word(8), adam_step: word(12), count: word(16) as usize, extra_channels: word(20) as usize, version, resume })
     }
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
-        let (step, adam_step, count, c, checksummed) = Checkpoint::header_words(bytes)?;
-        let expected = Checkpoint::file_len(count, c, checksummed);
+        let layout = Checkpoint::layout(bytes)?;
+        let (count, c) = (layout.count, layout.extra_channels);
+        let expected = layout.file_len();
         if bytes.len() != expected {
             return Err(format!("checkpoint is {} bytes, expected {expected} for {count} Gaussians (truncated or corrupt)", bytes.len()));
         }
-        if checksummed {
+        if layout.version >= 2 {
             let (body, sum) = bytes.split_at(expected - CHECKSUM_BYTES);
             if crate::model::crc32(body) != u32::from_le_bytes([sum[0], sum[1], sum[2], sum[3]]) {
                 return Err("checkpoint is corrupt (its checksum does not match its contents)".into());
             }
         }
-        let mut offset = 24;
-        let mut read_flat = || {
-            let groups = std::array::from_fn(|i| {
-                let len = count * ParamGroup::ALL[i].width(c) * 4;
-                let v: Vec<f32> = bytes[offset..offset + len].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-                offset += len;
-                v
-            });
-            FlatParams { count, extra_channels: c, groups }
+        let mut offset = layout.header_bytes();
+        let left = layout.resume.map_or(0, |r| r.2);
+        let order: Vec<u32> = bytes[offset..offset + 4 * left].chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        offset += 4 * left;
+        let mut floats = |len: usize| -> Vec<f32> {
+            let v = bytes[offset..offset + 4 * len].chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            offset += 4 * len;
+            v
         };
+        let mut read_flat = || FlatParams { count, extra_channels: c, groups: std::array::from_fn(|i| floats(count * ParamGroup::ALL[i].width(c))) };
         let params = read_flat();
         let m = read_flat();
         let v = read_flat();
@@ -575,7 +682,14 @@ impl Checkpoint {
         if let Some(i) = [&params, &m, &v].iter().flat_map(|f| f.groups.iter()).position(|g| g.iter().any(|x| !x.is_finite())) {
             return Err(format!("checkpoint is corrupt (a non-finite value in parameter set {})", i / ParamGroup::ALL.len()));
         }
-        Ok(Checkpoint { step, adam_step, params, m, v })
+        let resume = match layout.resume {
+            Some((rng, skipped_total, _, flags)) => {
+                let densify = DensifyStats { grad_accum: floats(count), grad_count: floats(count), max_radius: floats(count) };
+                Some(ResumeState { rng, order, skipped_total, schedule_pending: flags & FLAG_SCHEDULE_PENDING != 0, densify })
+            }
+            None => None,
+        };
+        Ok(Checkpoint { step: layout.step, adam_step: layout.adam_step, params, m, v, resume })
     }
 }
 
@@ -583,11 +697,32 @@ impl Checkpoint {
 mod tests {
     use super::*;
 
+    /// A checkpoint as versions 1 and 2 wrote it: no resume state; version 2 with a checksum.
+    fn legacy_bytes(ck: &Checkpoint, version: u8) -> Vec<u8> {
+        let mut out = Vec::new();
+        out.extend_from_slice(if version == 1 { CHECKPOINT_MAGIC_V1 } else { CHECKPOINT_MAGIC_V2 });
+        for v in [ck.step, ck.adam_step, ck.params.count as u32, ck.params.extra_channels as u32] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for flat in [&ck.params, &ck.m, &ck.v] {
+            for g in &flat.groups {
+                out.extend_from_slice(bytemuck::cast_slice(g));
+            }
+        }
+        if version == 2 {
+            let sum = crate::model::crc32(&out);
+            out.extend_from_slice(&sum.to_le_bytes());
+        }
+        out
+    }
+
     #[test]
     fn checkpoint_bytes_round_trip_and_reject_truncation() {
         let mut p = FlatParams::zeros(3, 2);
         p.groups[0][4] = 1.5;
-        let ck = Checkpoint { step: 7, adam_step: 7, params: p.clone(), m: p.clone(), v: FlatParams::zeros(3, 2) };
+        let densify = DensifyStats { grad_accum: vec![0.5, 0.0, 2.0], grad_count: vec![3.0, 0.0, 1.0], max_radius: vec![4.0, 1.0, 0.0] };
+        let resume = ResumeState { rng: 0xdead_beef_0123_4567, order: vec![2, 0, 5], skipped_total: 4, schedule_pending: true, densify };
+        let ck = Checkpoint { step: 7, adam_step: 7, params: p.clone(), m: p.clone(), v: FlatParams::zeros(3, 2), resume: Some(resume) };
         let bytes = ck.to_bytes();
         assert_eq!(Checkpoint::from_bytes(&bytes).unwrap(), ck);
         assert!(Checkpoint::from_bytes(&bytes[..bytes.len() - 4]).is_err());
@@ -608,12 +743,16 @@ mod tests {
             damaged[at] ^= 0x10;
             assert!(Checkpoint::from_bytes(&damaged).is_err(), "byte {at}");
         }
-        // Version 1 files (no checksum) still read, and refuse non-finite values.
-        let mut v1 = bytes[..bytes.len() - CHECKSUM_BYTES].to_vec();
-        v1[..8].copy_from_slice(CHECKPOINT_MAGIC_V1);
-        assert_eq!(Checkpoint::from_bytes(&v1).unwrap(), ck);
-        std::fs::write(&path, &v1).unwrap();
-        assert_eq!(Checkpoint::read_header(&path).unwrap().step, 7);
+        // Files of versions 1 and 2 (no resume state; version 1 without a checksum) still read,
+        // and version 1 refuses non-finite values.
+        let old = Checkpoint { resume: None, ..ck.clone() };
+        for version in [1, 2] {
+            let legacy = legacy_bytes(&old, version);
+            assert_eq!(Checkpoint::from_bytes(&legacy).unwrap(), old, "version {version}");
+            std::fs::write(&path, &legacy).unwrap();
+            assert_eq!(Checkpoint::read_header(&path).unwrap().step, 7, "version {version}");
+        }
+        let mut v1 = legacy_bytes(&old, 1);
         v1[24..28].copy_from_slice(&f32::NAN.to_le_bytes());
         assert!(Checkpoint::from_bytes(&v1).unwrap_err().contains("non-finite"));
     }
