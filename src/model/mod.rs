@@ -144,6 +144,13 @@ pub fn read_model_file(path: &Path) -> Result<GaussianCloud, FileError> {
     decoded.and_then(|cloud| cloud.check_finite().map(|()| cloud)).map_err(|m| invalid(path, m))
 }
 
+/// Says that a write clamps `count` Gaussians' log-scales into `range`, what `format` holds.
+fn warn_clamped_scales(path: &Path, count: usize, (lo, hi): (f32, f32), format: &str) {
+    if count > 0 {
+        eprintln!("warning: {}: {count} Gaussians have a log-scale outside [{lo}, {hi:.2}], the range of {format}; it is clamped there", path.display());
+    }
+}
+
 /// Writes `cloud` atomically in the format of `path`'s extension (see [`ModelFormat`]).
 pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileError> {
     if is_sog_meta(path) {
@@ -157,19 +164,11 @@ pub fn write_model_file(path: &Path, cloud: &GaussianCloud) -> Result<(), FileEr
     let bytes = match ModelFormat::of(path) {
         ModelFormat::Ply => return ply::write_ply(path, cloud),
         ModelFormat::Spz => {
-            let clamped = spz::clamped_scales(cloud);
-            if clamped > 0 {
-                let (lo, hi) = spz::LOG_SCALE_RANGE;
-                eprintln!("warning: {}: {clamped} Gaussians have a log-scale outside SPZ's range [{lo}, {hi:.2}]; it is clamped there", path.display());
-            }
+            warn_clamped_scales(path, spz::clamped_scales(cloud), spz::LOG_SCALE_RANGE, "SPZ's 8-bit log-scales");
             spz::encode(cloud)
         }
         ModelFormat::Splat => {
-            let clamped = splat::clamped_scales(cloud);
-            if clamped > 0 {
-                let (lo, hi) = splat::LOG_SCALE_RANGE;
-                eprintln!("warning: {}: {clamped} Gaussians have a log-scale outside [{lo}, {hi}], where a .splat's 32-bit scale ends; it is clamped there", path.display());
-            }
+            warn_clamped_scales(path, splat::clamped_scales(cloud), splat::LOG_SCALE_RANGE, "a .splat's 32-bit linear scales");
             splat::encode(cloud)
         }
         ModelFormat::Sog => sog::encode(cloud),
