@@ -225,24 +225,20 @@ pub fn random_features(count: usize, seed: u64) -> Vec<f32> {
 
 /// A training configuration file (a run's `config.json`, or `--config`).
 pub fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
+    read_config_over(&TrainConfig::default(), path)
+}
+
+/// The fields of configuration file `path` laid over `base` (for `--config` on a resume, the
+/// run's configuration): the fields it does not name keep `base`'s values.
+fn read_config_over(base: &TrainConfig, path: &Path) -> anyhow::Result<TrainConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     // serde would also read a JSON array into the struct, field by field in order.
     let value: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))?;
-    if !value.is_object() {
+    let serde_json::Value::Object(fields) = value else {
         bail!("{}: a training configuration is a JSON object of `TrainConfig` fields", path.display());
-    }
-    serde_json::from_value(value).with_context(|| format!("{}: not a valid training configuration", path.display()))
-}
-
-/// `--config`'s fields laid over `base` (a resumed run's configuration): the fields it does
-/// not name keep the run's values, not the defaults.
-fn read_config_over(base: &TrainConfig, path: &Path) -> anyhow::Result<TrainConfig> {
-    read_config(path)?;
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let overlay: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))?;
+    };
     let mut merged = serde_json::to_value(base)?;
-    let fields = merged.as_object_mut().expect("a TrainConfig serialises to an object");
-    fields.extend(overlay);
+    merged.as_object_mut().expect("a TrainConfig serialises to an object").extend(fields);
     serde_json::from_value(merged).with_context(|| format!("{}: not a valid training configuration", path.display()))
 }
 
