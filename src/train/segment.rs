@@ -23,6 +23,14 @@ pub struct SegmentationLosses {
     pub kept_fraction: f64,
 }
 
+/// A codebook's Adam state: its step and moments (codes × 16 each).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CodebookMoments {
+    pub step: u32,
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+}
+
 pub struct Segmentation {
     ctx: GpuContext,
     pub levels: Vec<MaskLevel>,
@@ -288,6 +296,23 @@ impl Segmentation {
     /// The codebooks' values, level by level (`codes × 16` each).
     pub fn codebook_values(&self) -> Result<Vec<Vec<f32>>, GpuError> {
         self.codebooks.iter().map(|b| crate::gpu::kernel::read_f32(&self.ctx, &b.values, b.codes * FEATURE_DIM)).collect()
+    }
+
+    /// Each level's Adam state for its codebook (moments and step), for a checkpoint.
+    pub fn codebook_moments(&self) -> Result<Vec<CodebookMoments>, GpuError> {
+        let read = |b: &wgpu::Buffer, n: usize| crate::gpu::kernel::read_f32(&self.ctx, b, n);
+        self.codebooks.iter().map(|b| Ok(CodebookMoments { step: b.step, m: read(&b.m, b.codes * FEATURE_DIM)?, v: read(&b.v, b.codes * FEATURE_DIM)? })).collect()
+    }
+
+    /// Puts back [`Self::codebook_moments`] (levels whose size differs keep theirs).
+    pub fn set_codebook_moments(&mut self, moments: &[CodebookMoments]) {
+        for (book, saved) in self.codebooks.iter_mut().zip(moments) {
+            if saved.m.len() == book.codes * FEATURE_DIM && saved.v.len() == saved.m.len() {
+                self.ctx.queue.write_buffer(&book.m, 0, bytemuck::cast_slice(&saved.m));
+                self.ctx.queue.write_buffer(&book.v, 0, bytemuck::cast_slice(&saved.v));
+                book.step = saved.step;
+            }
+        }
     }
 
     pub fn set_codebooks(&mut self, values: &[Vec<f32>]) {

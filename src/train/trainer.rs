@@ -10,7 +10,7 @@ use super::config::TrainConfig;
 use super::densify::{densify_and_prune, reset_opacity, DensifyReport, DensifyStats};
 use super::loss::{LossValues, PhotometricLoss};
 use super::rng::TrainRng;
-use super::segment::{Associated, PendingLosses, Segmentation, SegmentationLosses};
+use super::segment::{Associated, CodebookMoments, PendingLosses, Segmentation, SegmentationLosses};
 use crate::gpu::kernel::{read_buffers, storage_buffer, StageTimer};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::GaussianCloud;
@@ -473,6 +473,10 @@ impl Trainer {
                 // The step ended the run, so maybe_densify let its schedule go.
                 schedule_pending: self.step >= self.config.iterations && (densify || reset),
                 densify: DensifyStats { grad_accum: f(&self.grads.grad_accum)?, grad_count: f(&self.grads.grad_count)?, max_radius: f(&self.grads.max_radius)? },
+                codebooks: match &self.segmentation {
+                    Some(seg) => seg.codebook_moments()?,
+                    None => Vec::new(),
+                },
             }),
         })
     }
@@ -496,6 +500,9 @@ impl Trainer {
             if values.len() == ckpt.params.count {
                 self.ctx.queue.write_buffer(buffer, 0, bytemuck::cast_slice(values));
             }
+        }
+        if let Some(seg) = &mut self.segmentation {
+            seg.set_codebook_moments(&state.codebooks);
         }
         if state.schedule_pending {
             self.maybe_densify()?;
@@ -529,6 +536,8 @@ pub struct ResumeState {
     pub schedule_pending: bool,
     /// Gathered since the last densification, one value per Gaussian each.
     pub densify: DensifyStats,
+    /// Each level's codebook Adam state (the values themselves are in the run's codebook.json).
+    pub codebooks: Vec<CodebookMoments>,
 }
 
 /// A checkpoint file's iteration and size (`Checkpoint::read_header`).
@@ -552,8 +561,9 @@ const CHECKPOINT_MAGIC_V1: &[u8; 8] = b"ULCKPT01";
 const CHECKSUM_BYTES: usize = 4;
 /// Magic and the four words.
 const BASE_HEADER_BYTES: usize = 24;
-/// Version 3's resume header: random state (8), skipped steps, views left, flags (4 each).
-const RESUME_HEADER_BYTES: usize = 20;
+/// Version 3's resume header: random state (8), skipped steps, views left, flags, bytes of the
+/// codebook section (4 each).
+const RESUME_HEADER_BYTES: usize = 24;
 const FLAG_SCHEDULE_PENDING: u32 = 1;
 
 /// What a checkpoint's first bytes say.
@@ -563,8 +573,9 @@ struct Layout {
     count: usize,
     extra_channels: usize,
     version: u8,
-    /// Version 3: random state, skipped steps, views left, flags.
-    resume: Option<(u64, u32, usize, u32)>,
+    /// Version 3: random state, skipped steps, views left, flags, bytes of the codebook
+    /// section (per level: codes, Adam step, then m and v, codes × 16 floats each).
+    resume: Option<(u64, u32, usize, u32, usize)>,
 }
 
 impl Layout {
@@ -575,7 +586,7 @@ impl Layout {
     /// The whole file's length.
     fn file_len(&self) -> usize {
         let per: usize = ParamGroup::ALL.iter().map(|g| g.width(self.extra_channels)).sum();
-        let order = self.resume.map_or(0, |r| 4 * r.2);
+        let order = self.resume.map_or(0, |r| 4 * r.2 + r.4);
         let stats = if self.version >= 3 { 3 * self.count * 4 } else { 0 };
         self.header_bytes() + order + 3 * self.count * per * 4 + stats + if self.version >= 2 { CHECKSUM_BYTES } else { 0 }
     }
@@ -586,7 +597,7 @@ impl Checkpoint {
         let mut out = Vec::new();
         let word = |out: &mut Vec<u8>, v: u32| out.extend_from_slice(&v.to_le_bytes());
         let zeros = DensifyStats { grad_accum: vec![0.0; self.params.count], grad_count: vec![0.0; self.params.count], max_radius: vec![0.0; self.params.count] };
-        let empty = ResumeState { rng: 0, order: Vec::new(), skipped_total: 0, schedule_pending: false, densify: zeros };
+        let empty = ResumeState { rng: 0, order: Vec::new(), skipped_total: 0, schedule_pending: false, densify: zeros, codebooks: Vec::new() };
         let resume = self.resume.as_ref().unwrap_or(&empty);
         out.extend_from_slice(CHECKPOINT_MAGIC);
         for v in [self.step, self.adam_step, self.params.count as u32, self.params.extra_channels as u32] {
@@ -596,6 +607,8 @@ impl Checkpoint {
         word(&mut out, resume.skipped_total);
         word(&mut out, resume.order.len() as u32);
         word(&mut out, if resume.schedule_pending { FLAG_SCHEDULE_PENDING } else { 0 });
+        let books: Vec<&CodebookMoments> = resume.codebooks.iter().filter(|b| b.v.len() == b.m.len() && b.m.len().is_multiple_of(16)).collect();
+        word(&mut out, books.iter().map(|b| 8 + 8 * b.m.len()).sum::<usize>() as u32);
         out.extend_from_slice(bytemuck::cast_slice(&resume.order));
         for flat in [&self.params, &self.m, &self.v] {
             for g in &flat.groups {
@@ -610,6 +623,12 @@ impl Checkpoint {
             } else {
                 out.extend(std::iter::repeat_n(0u8, 4 * count));
             }
+        }
+        for book in books {
+            word(&mut out, (book.m.len() / 16) as u32);
+            word(&mut out, book.step);
+            out.extend_from_slice(bytemuck::cast_slice(&book.m));
+            out.extend_from_slice(bytemuck::cast_slice(&book.v));
         }
         let sum = crate::model::crc32(&out);
         out.extend_from_slice(&sum.to_le_bytes());
@@ -647,7 +666,7 @@ impl Checkpoint {
         let word = |at: usize| u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]]);
         let resume = (version >= 3).then(|| {
             let rng = u64::from_le_bytes(std::array::from_fn(|i| bytes[24 + i]));
-            (rng, word(32), word(36) as usize, word(40))
+            (rng, word(32), word(36) as usize, word(40), word(44) as usize)
         });
         Ok(Layout { step: word(8), adam_step: word(12), count: word(16) as usize, extra_channels: word(20) as usize, version, resume })
     }
@@ -683,9 +702,19 @@ impl Checkpoint {
             return Err(format!("checkpoint is corrupt (a non-finite value in parameter set {})", i / ParamGroup::ALL.len()));
         }
         let resume = match layout.resume {
-            Some((rng, skipped_total, _, flags)) => {
+            Some((rng, skipped_total, _, flags, mut book_bytes)) => {
                 let densify = DensifyStats { grad_accum: floats(count), grad_count: floats(count), max_radius: floats(count) };
-                Some(ResumeState { rng, order, skipped_total, schedule_pending: flags & FLAG_SCHEDULE_PENDING != 0, densify })
+                let mut codebooks = Vec::new();
+                while book_bytes >= 8 {
+                    let [codes, step] = [floats(1)[0].to_bits(), floats(1)[0].to_bits()];
+                    let len = 16 * codes as usize;
+                    if 8 + 8 * len > book_bytes {
+                        return Err("checkpoint is corrupt (its codebook section is shorter than it says)".into());
+                    }
+                    codebooks.push(CodebookMoments { step, m: floats(len), v: floats(len) });
+                    book_bytes -= 8 + 8 * len;
+                }
+                Some(ResumeState { rng, order, skipped_total, schedule_pending: flags & FLAG_SCHEDULE_PENDING != 0, densify, codebooks })
             }
             None => None,
         };
@@ -721,7 +750,8 @@ mod tests {
         let mut p = FlatParams::zeros(3, 2);
         p.groups[0][4] = 1.5;
         let densify = DensifyStats { grad_accum: vec![0.5, 0.0, 2.0], grad_count: vec![3.0, 0.0, 1.0], max_radius: vec![4.0, 1.0, 0.0] };
-        let resume = ResumeState { rng: 0xdead_beef_0123_4567, order: vec![2, 0, 5], skipped_total: 4, schedule_pending: true, densify };
+        let codebooks = vec![CodebookMoments { step: 9, m: (0..32).map(|i| i as f32).collect(), v: vec![0.25; 32] }, CodebookMoments { step: 9, m: vec![1.0; 16], v: vec![2.0; 16] }];
+        let resume = ResumeState { rng: 0xdead_beef_0123_4567, order: vec![2, 0, 5], skipped_total: 4, schedule_pending: true, densify, codebooks };
         let ck = Checkpoint { step: 7, adam_step: 7, params: p.clone(), m: p.clone(), v: FlatParams::zeros(3, 2), resume: Some(resume) };
         let bytes = ck.to_bytes();
         assert_eq!(Checkpoint::from_bytes(&bytes).unwrap(), ck);
