@@ -16,16 +16,16 @@ use crate::scene::Camera;
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchArgs {
     /// Gaussian counts to time the rasterizer with.
-    #[arg(long, value_delimiter = ',', default_value = "10000,100000,500000")]
+    #[arg(long, value_delimiter = ',', default_value = "10000,100000,500000", value_parser = parse_gaussians)]
     pub gaussians: Vec<usize>,
-    /// Square image sizes.
-    #[arg(long, value_delimiter = ',', default_value = "256,512")]
+    /// Square image sizes (16 to 8192).
+    #[arg(long, value_delimiter = ',', default_value = "256,512", value_parser = parse_image_size)]
     pub sizes: Vec<u32>,
-    /// Extra channel counts.
-    #[arg(long, value_delimiter = ',', default_value = "0,16")]
+    /// Extra channel counts (multiples of 4, as the rasterizer blends them four at a time).
+    #[arg(long, value_delimiter = ',', default_value = "0,16", value_parser = parse_channels)]
     pub channels: Vec<usize>,
     /// Timed repetitions per case (median reported).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = parse_gaussians)]
     pub reps: usize,
     /// Also time training on this scene (e.g. ../shared/data/fox).
     #[arg(long)]
@@ -37,7 +37,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 500)]
     pub train_iters: u32,
     /// Extra channels while timing training.
-    #[arg(long, value_delimiter = ',', default_value = "0,16")]
+    #[arg(long, value_delimiter = ',', default_value = "0,16", value_parser = parse_channels)]
     pub train_channels: Vec<usize>,
     /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
@@ -47,10 +47,10 @@ pub struct BenchArgs {
     #[arg(long)]
     pub click: bool,
     /// Gaussians of the `--click` model.
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = 100_000, value_parser = parse_gaussians)]
     pub click_gaussians: usize,
-    /// Longer side of the `--click` viewport in pixels.
-    #[arg(long, default_value_t = 512)]
+    /// Longer side of the `--click` viewport in pixels (16 to 8192).
+    #[arg(long, default_value_t = 512, value_parser = parse_image_size)]
     pub click_size: u32,
     /// Only time the viewport while training runs (needs the `gui` feature): the app trains the
     /// demo scene from `--navigate-gaussians` points while the mouse orbits the camera at max
@@ -86,6 +86,34 @@ pub fn bench_camera(size: u32) -> Camera {
 }
 
 /// `n` random Gaussians in a unit-radius ball, sized so the scene is covered several times.
+/// A count of at least 1 (Gaussians, repetitions), at most 50 million (clap value parser).
+fn parse_gaussians(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(n) if (1..=50_000_000).contains(&n) => Ok(n),
+        Ok(n) => Err(format!("{n} is outside 1 to 50,000,000")),
+        Err(e) => Err(format!("{text}: {e}")),
+    }
+}
+
+/// An image side from 16 to 8192 pixels (clap value parser): a frame's buffers are allocated
+/// up front, so a huge one would exhaust memory rather than fail.
+fn parse_image_size(text: &str) -> Result<u32, String> {
+    match text.parse::<u32>() {
+        Ok(n) if (16..=8192).contains(&n) => Ok(n),
+        Ok(n) => Err(format!("{n} px is outside 16 to 8192")),
+        Err(e) => Err(format!("{text}: {e}")),
+    }
+}
+
+/// Extra channels: a multiple of 4 up to 256 (clap value parser).
+fn parse_channels(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(n) if n % 4 == 0 && n <= 256 => Ok(n),
+        Ok(n) => Err(format!("{n} is not a multiple of 4 up to 256 (the rasterizer blends channels four at a time)")),
+        Err(e) => Err(format!("{text}: {e}")),
+    }
+}
+
 pub fn bench_cloud(n: usize, extra_channels: usize, seed: u64) -> GaussianCloud {
     let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
     let scale = (0.02 * (10_000.0 / n as f32).cbrt()).ln();

@@ -221,7 +221,8 @@ fn sweep_clusters(args: &BenchSegArgs, scene: &Path, run: &Path) -> anyhow::Resu
         }
     }
     let (report, size, book) = best.context("--cluster-sizes is empty")?;
-    write_object_codebook(run, &book)?;
+    // The best clusters stay, with the model's ids (what export and the viewer select by).
+    super::train::write_clusters(run, &super::render::model_path(run), cloud, &[crate::scene::MaskLevel::Object], &[book])?;
     Ok((report, size))
 }
 
@@ -229,7 +230,63 @@ fn write_object_codebook(run: &Path, values: &[f32]) -> anyhow::Result<()> {
     super::train::CodebookFile::new(&[crate::scene::MaskLevel::Object], &[values.to_vec()]).write(run)
 }
 
+/// The settings a bench's runs are trained with: runs and rows of an earlier bench in the same
+/// folder are reused only when they match.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct BenchSettings {
+    iters: u32,
+    max_side: Option<u32>,
+    codebook_pixels: usize,
+    codebook_lr: f32,
+}
+
+impl BenchSettings {
+    fn of(args: &BenchSegArgs) -> BenchSettings {
+        BenchSettings { iters: args.iters, max_side: args.max_side, codebook_pixels: args.codebook_pixels, codebook_lr: args.codebook_lr.unwrap_or(crate::train::TrainConfig::default().codebook_lr) }
+    }
+}
+
+/// Why finished run `run` cannot stand for a training with these settings and `seed` (`None`:
+/// it can); `segmented`: whether its codebook settings count.
+fn unusable_because(settings: &BenchSettings, run: &Path, seed: u64, segmented: bool) -> Option<String> {
+    let Some(iters) = run_iterations(run) else { return Some("it did not finish".into()) };
+    if iters != settings.iters {
+        return Some(format!("it trained {iters} iterations, not {}", settings.iters));
+    }
+    let Ok(config) = super::train::read_config(&run.join("config.json")) else { return Some("its config.json does not read".into()) };
+    if config.seed != seed {
+        return Some(format!("it trained with seed {}", config.seed));
+    }
+    if segmented && (config.codebook_pixels != settings.codebook_pixels || config.codebook_lr != settings.codebook_lr) {
+        return Some(format!("it trained with codebook pixels {} and codebook lr {}", config.codebook_pixels, config.codebook_lr));
+    }
+    let max_side = super::train::RunSource::of_run(run).ok().flatten().and_then(|s| s.options.max_side);
+    if max_side != settings.max_side {
+        let show = |v: Option<u32>| v.map_or("the scene's own size".to_string(), |v| format!("max side {v}"));
+        return Some(format!("it trained at {}, not {}", show(max_side), show(settings.max_side)));
+    }
+    None
+}
+
+/// The flags' values that would only fail later (in a child process, or as a meaningless row).
+fn check_args(args: &BenchSegArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.iters >= 1, "--iters must be at least 1");
+    anyhow::ensure!(!args.presets.is_empty(), "--presets needs at least one preset");
+    anyhow::ensure!(!args.seeds.is_empty(), "--seeds needs at least one seed");
+    let mut seeds = args.seeds.clone();
+    seeds.sort_unstable();
+    if let Some(w) = seeds.windows(2).find(|w| w[0] == w[1]) {
+        anyhow::bail!("--seeds lists seed {} twice: a mean over seeds needs distinct ones", w[0]);
+    }
+    if let Some(size) = args.cluster_sizes.iter().find(|&&s| s < 2) {
+        anyhow::bail!("--cluster-sizes: {size} is not a cluster size (HDBSCAN's min cluster size is at least 2)");
+    }
+    Ok(())
+}
+
 pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
+    check_args(args)?;
+    let settings = BenchSettings::of(args);
     let methods: Vec<Method> = args.methods.clone().unwrap_or_else(|| ALL_METHODS.to_vec());
     super::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let started = Instant::now();
@@ -239,20 +296,29 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         let scene = super::demo::demo_scene(preset, Some(super::demo::cache_dir().join(format!("bench-{preset}"))))?;
         let dir = args.out.join(preset);
         let masks = evaluate(&scene.join("object_mask"), &scene, &EvalOptions::default())?;
-        // Rows of an earlier bench in the same folder stay, unless their method is run again.
-        let earlier: Vec<MethodResult> = std::fs::read_to_string(dir.join("results.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+        // Rows of an earlier bench in the same folder stay, unless their method is run again or
+        // they were trained with other settings.
+        let mut earlier: Vec<MethodResult> = std::fs::read_to_string(dir.join("results.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+        let earlier_settings: Option<BenchSettings> = std::fs::read_to_string(dir.join("settings.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+        if !earlier.is_empty() && earlier_settings.as_ref() != Some(&settings) {
+            eprintln!("{preset}: the rows of the earlier bench in {} were trained with other settings; they are left out", dir.display());
+            earlier.clear();
+        }
         let mut rows = vec![scores("input masks (per-view ids)".into(), &masks, &RunSpeed::default())];
         rows.extend(ALL_METHODS.iter().map(|&m| method_name(m)).filter(|n| !methods.iter().any(|&m| method_name(m) == *n)).filter_map(|n| earlier.iter().find(|r| r.method == n).cloned()));
-        anyhow::ensure!(!args.seeds.is_empty(), "--seeds needs at least one seed");
         for &method in &methods {
             let name = method_name(method);
             let mut seed_rows = Vec::new();
             for (k, &seed) in args.seeds.iter().enumerate() {
                 eprintln!("== {preset}: {name}, seed {seed}");
                 let run = dir.join(if k == 0 { name.clone() } else { format!("{name}-seed{seed}") });
-                if args.reuse_runs && run_iterations(&run) == Some(args.iters) && run_seed(&run) == Some(seed) {
+                let unusable = args.reuse_runs.then(|| unusable_because(&settings, &run, seed, true)).flatten();
+                if args.reuse_runs && unusable.is_none() {
                     eprintln!("   reusing the finished run in {}", run.display());
                 } else {
+                    if let Some(why) = unusable.filter(|_| run.exists()) {
+                        eprintln!("   training it again: {why}");
+                    }
                     if !warmed {
                         // The first run of a fresh machine compiles every pipeline into the
                         // driver's shader cache; a short throw-away run pays that, not the table.
@@ -281,13 +347,18 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
         // The RGB-only reference last, so that it, like the methods, finds the driver's shader
         // cache warm (the first run of a process otherwise pays every pipeline compile).
         let rgb_run = dir.join("rgb-only");
-        if !(args.keep_reference || args.reuse_runs) || run_speed(&rgb_run).is_err() {
-            eprintln!("== {preset}: RGB-only reference");
+        let reference_unusable = unusable_because(&settings, &rgb_run, args.seeds[0], false);
+        if !(args.keep_reference || args.reuse_runs) || reference_unusable.is_some() {
+            match reference_unusable.filter(|_| rgb_run.exists() && (args.keep_reference || args.reuse_runs)) {
+                Some(why) => eprintln!("== {preset}: RGB-only reference (trained again: {why})"),
+                None => eprintln!("== {preset}: RGB-only reference"),
+            }
             train(args, &scene, &rgb_run, None, true, args.seeds[0])?;
         }
         let rgb = run_speed(&rgb_run)?;
         let resolution = run_resolution(&rgb_run).unwrap_or_default();
-        std::fs::write(dir.join("results.json"), serde_json::to_string_pretty(&rows)?)?;
+        super::write_atomic(&dir.join("results.json"), serde_json::to_string_pretty(&rows)?.as_bytes())?;
+        super::write_atomic(&dir.join("settings.json"), serde_json::to_string_pretty(&settings)?.as_bytes())?;
         tables.push(format_table(preset, &rows, &rgb, resolution));
     }
     let device = crate::gpu::GpuContext::new(args.adapter.as_deref()).map(|c| c.describe()).unwrap_or_default();
@@ -305,7 +376,12 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
     super::write_atomic(&table_path, markdown.as_bytes())?;
     println!("{markdown}");
     if let Some(path) = &args.write {
-        let old = std::fs::read_to_string(path).unwrap_or_default();
+        // A file that is there but cannot be read as text is an error, never replaced.
+        let old = match std::fs::read_to_string(path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => anyhow::bail!("{}: cannot read it as text ({e}); it is left as it was, and the table is in {}", path.display(), table_path.display()),
+        };
         let updated = replace_section(&old, &markdown).map_err(|e| anyhow::anyhow!("{}: {e} (the table is in {})", path.display(), table_path.display()))?;
         super::write_atomic(path, updated.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
         eprintln!("updated {}", path.display());
@@ -316,11 +392,6 @@ pub fn run(args: &BenchSegArgs) -> anyhow::Result<()> {
 /// The iteration count a finished run's metrics.json records.
 fn run_iterations(run: &Path) -> Option<u32> {
     Some(run_metrics(run).ok()?.get("iterations")?.as_u64()? as u32)
-}
-
-/// The seed a run was trained with (its config.json).
-fn run_seed(run: &Path) -> Option<u64> {
-    Some(super::train::read_config(&run.join("config.json")).ok()?.seed)
 }
 
 fn run_resolution(run: &Path) -> Option<[u32; 2]> {
@@ -436,6 +507,22 @@ mod tests {
         assert!(table.contains("| mIoU per seed |") && table.contains("| 40.0 / 50.0 / 60.0 |") && table.contains("| – |"), "{table}");
         assert!(table.contains("| 2.00× | 1.50× |") && table.contains("last 10 %: 200 ms/it"), "whole-run and tail ratios against RGB: {table}");
         assert!(mean_over_seeds(&[row(0.4, None)]).miou_per_seed.is_empty());
+    }
+
+    #[test]
+    fn flags_that_would_fail_later_are_refused_first() {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: BenchSegArgs,
+        }
+        let parse = |extra: &[&str]| Cli::try_parse_from(std::iter::once("bench-seg").chain(extra.iter().copied())).unwrap().args;
+        assert!(check_args(&parse(&[])).is_ok());
+        let err = check_args(&parse(&["--seeds", "0,1,0"])).unwrap_err().to_string();
+        assert!(err.contains("seed 0 twice"), "{err}");
+        assert!(check_args(&parse(&["--iters", "0"])).unwrap_err().to_string().contains("--iters"));
+        assert!(check_args(&parse(&["--cluster-sizes", "10,1"])).unwrap_err().to_string().contains("at least 2"));
     }
 
     #[test]

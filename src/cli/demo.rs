@@ -50,10 +50,15 @@ pub fn cache_dir() -> PathBuf {
 /// The demo scene folder, generated on first use.
 pub fn demo_scene(preset: &str, dir: Option<PathBuf>) -> anyhow::Result<PathBuf> {
     let scene = dir.unwrap_or_else(|| cache_dir().join(format!("demo-{preset}")));
-    if !scene.join("meta.json").exists() {
+    let meta = scene.join("meta.json");
+    if !meta.exists() {
         eprintln!("generating the demo scene `{preset}` in {}", scene.display());
         let config = crate::synth::SynthConfig::from_preset(preset, 0)?;
         crate::synth::generate(&config, &scene).with_context(|| format!("generating {}", scene.display()))?;
+    } else if let Some(other) = std::fs::read_to_string(&meta).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).and_then(|v| v["preset"].as_str().map(str::to_string)) {
+        if other != preset {
+            eprintln!("warning: {} holds the `{other}` scene, not `{preset}`: the demo runs on it as it is (another --scene folder generates `{preset}`)", scene.display());
+        }
     }
     Ok(scene)
 }
@@ -81,6 +86,18 @@ fn foreign_out(out: &Path, scene: &Path) -> anyhow::Result<Option<String>> {
 
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let scene = demo_scene(&args.preset, args.scene.clone())?;
+    run_on_scene(args, &scene).map_err(|e| {
+        // A damaged cached scene (a file deleted or cut short) is generated again once removed.
+        if args.scene.is_none() && format!("{e:#}").contains(&scene.display().to_string()) {
+            e.context(format!("reading the cached demo scene {}: if it is damaged, delete that folder and the demo generates it again", scene.display()))
+        } else {
+            e
+        }
+    })
+}
+
+fn run_on_scene(args: &DemoArgs, scene: &Path) -> anyhow::Result<()> {
+    let scene = scene.to_path_buf();
     if let Some(why) = foreign_out(&args.out, &scene)? {
         bail!("{}: {why}; the demo replaces only its own earlier run: pass another --out", args.out.display());
     }
@@ -100,14 +117,12 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     };
     // One GPU context for the training and the renders.
     let mut gpu = super::SharedGpu::default();
-    if let Err(e) = super::train::run_on(&train, &mut gpu) {
-        // A damaged cached scene (a file deleted or cut short) is generated again once removed.
-        if args.scene.is_none() && format!("{e:#}").contains(&scene.display().to_string()) {
-            return Err(e.context(format!("reading the cached demo scene {}: if it is damaged, delete that folder and the demo generates it again", scene.display())));
-        }
-        return Err(e);
-    }
+    super::train::run_on(&train, &mut gpu)?;
     let renders = args.out.join("renders");
+    // The renders of an earlier demo in this folder (its ids, after a --no-segment run) go.
+    if renders.is_dir() {
+        std::fs::remove_dir_all(&renders).with_context(|| format!("removing the earlier demo's {}", renders.display()))?;
+    }
     let mut render = |mode: Mode, colorize: bool, out: PathBuf| {
         let args = RenderArgs {
             model: args.out.clone(),
@@ -126,7 +141,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     };
     render(Mode::Rgb, false, renders.clone())?;
     let mut summary = format!("test renders in {}", renders.display());
-    if !args.no_segment {
+    if args.no_segment {
+        let m = crate::eval::image_metrics(&renders, &scene, &crate::eval::test_stems(&scene)?)?;
+        summary = format!("{summary} (PSNR {:.2} dB, SSIM {:.4} against the photos)", m.psnr, m.ssim);
+    } else {
         // 16-bit ids to score, and the same in the viewer's palette to look at.
         let ids = renders.join("ids");
         render(Mode::Ids, false, ids.clone())?;
@@ -137,7 +155,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         let (r, p) = (&report.replica, &report.panoptic);
         let psnr = report.image.map(|m| format!(" (PSNR {:.2} dB)", m.psnr)).unwrap_or_default();
         summary = format!(
-            "{summary}{psnr}, their instance ids in {} ({} in colour): against the ground truth's {} objects, {} ids predicted, mIoU {:.1} %, F-score {:.1} %, PQ^scene {:.1} % (`unilift eval` prints them as fractions)",
+            "{summary}{psnr}, their instance ids in {} ({} in colour): against the ground truth's {} ids (the room is one), {} ids predicted, mIoU {:.1} %, F-score {:.1} %, PQ^scene {:.1} % (`unilift eval` prints them as fractions)",
             ids.display(),
             coloured.display(),
             r.gt_ids,
@@ -148,6 +166,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         );
     }
     eprintln!("demo done: model {}; {summary}", args.out.join("point_cloud.ply").display());
-    eprintln!("open it in the viewer with `unilift view {}` (click an object to select it)", args.out.display());
+    let click = if args.no_segment { "" } else { " (click an object to select it)" };
+    eprintln!("open it in the viewer with `unilift view {}`{click}", args.out.display());
     Ok(())
 }

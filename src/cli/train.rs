@@ -919,28 +919,31 @@ pub fn run_cluster(args: &ClusterArgs) -> anyhow::Result<()> {
         bail!("{}: {} feature channels, too few for {} levels", super::render::model_path(&args.run).display(), cloud.extra_channels, levels.len());
     }
     let books = cluster_codebooks(&cloud, levels.len(), args.min_cluster_size, args.seed);
-    let file = CodebookFile::new(&levels, &books);
-    for l in &file.levels {
-        eprintln!("{:?}: {} clusters", l.level, l.codes);
+    for (level, book) in levels.iter().zip(&books) {
+        eprintln!("{level:?}: {} clusters", book.len() / crate::train::contrastive::FEATURE_DIM);
     }
-    // The model's per-Gaussian ids follow the new codebooks (what export and the viewer select
-    // by), so they are rewritten with them: the argmax of each Gaussian's feature.
-    let mut model = cloud;
+    let model_file = super::render::model_path(&args.run);
+    write_clusters(&run, &model_file, cloud, &levels, &books)?;
+    eprintln!("wrote {} and the instance ids of {}", CodebookFile::path(&run).display(), model_file.display());
+    Ok(())
+}
+
+/// Writes cluster codebooks `books` (one per level of `levels`) as run `run`'s codebook.json,
+/// and the per-Gaussian ids they give (the argmax of each Gaussian's feature: what export and
+/// the viewer select by) into its model file `model_file`.
+pub fn write_clusters(run: &Path, model_file: &Path, mut model: GaussianCloud, levels: &[crate::scene::MaskLevel], books: &[Vec<f32>]) -> anyhow::Result<()> {
+    const D: usize = crate::train::contrastive::FEATURE_DIM;
     let ids: Vec<Vec<u32>> = books
         .iter()
         .enumerate()
         .map(|(l, book)| {
             let book = crate::segment::InferenceCodebook::new(book.clone());
-            const D: usize = crate::train::contrastive::FEATURE_DIM;
             (0..model.len()).map(|g| book.argmax(&model.extra[g * model.extra_channels + l * D..][..D]).unwrap_or(0)).collect()
         })
         .collect();
-    crate::edit::set_instance_ids(&mut model, &levels, &ids);
-    let model_file = super::render::model_path(&args.run);
-    crate::model::write_model_file(&model_file, &model)?;
-    file.write(&run)?;
-    eprintln!("wrote {} and the instance ids of {}", CodebookFile::path(&run).display(), model_file.display());
-    Ok(())
+    crate::edit::set_instance_ids(&mut model, levels, &ids);
+    crate::model::write_model_file(model_file, &model)?;
+    CodebookFile::new(levels, books).write(run)
 }
 
 #[cfg(test)]

@@ -210,24 +210,7 @@ pub fn evaluate(pred_dir: &Path, scene_dir: &Path, opts: &EvalOptions) -> anyhow
     let rgb_dir = opts.rgb_dir.clone().or_else(|| Some(pred_dir.join("rgb")).filter(|d| d.is_dir()));
     let image = match rgb_dir {
         None => None,
-        Some(dir) => {
-            anyhow::ensure!(dir.is_dir(), "{}: RGB render folder does not exist", dir.display());
-            let (mut psnr, mut ssim) = (0.0, 0.0);
-            for s in &stems {
-                let path = dir.join(format!("{s}.png"));
-                anyhow::ensure!(path.is_file(), "{}: missing RGB render for test view {s} ({} has renders, so every test view needs one)", path.display(), dir.display());
-                let render = read_rgb(&path)?;
-                let photo_path = scene_photo(scene_dir, s)?;
-                let photo = read_rgb(&photo_path)?;
-                if (render.width, render.height) != (photo.width, photo.height) {
-                    bail!("{}: render is {}×{}, the photo {} is {}×{}", path.display(), render.width, render.height, photo_path.display(), photo.width, photo.height);
-                }
-                psnr += image::psnr(&render, &photo);
-                ssim += image::ssim(&render, &photo);
-            }
-            let n = stems.len() as f64;
-            Some(ImageMetrics { psnr: psnr / n, ssim: ssim / n, rgb_dir: dir })
-        }
+        Some(dir) => Some(image_metrics(&dir, scene_dir, &stems)?),
     };
 
     let ((replica, panoptic), lerf) = rayon::join(
@@ -245,6 +228,27 @@ pub fn evaluate(pred_dir: &Path, scene_dir: &Path, opts: &EvalOptions) -> anyhow
         lerf,
         image,
     })
+}
+
+/// Mean PSNR / SSIM of the RGB renders `<dir>/<stem>.png` against the scene's photos of the
+/// views `stems`.
+pub fn image_metrics(dir: &Path, scene_dir: &Path, stems: &[String]) -> anyhow::Result<ImageMetrics> {
+    anyhow::ensure!(dir.is_dir(), "{}: RGB render folder does not exist", dir.display());
+    let (mut psnr, mut ssim) = (0.0, 0.0);
+    for s in stems {
+        let path = dir.join(format!("{s}.png"));
+        anyhow::ensure!(path.is_file(), "{}: missing RGB render for test view {s} ({} has renders, so every test view needs one)", path.display(), dir.display());
+        let render = read_rgb(&path)?;
+        let photo_path = scene_photo(scene_dir, s)?;
+        let photo = read_rgb(&photo_path)?;
+        if (render.width, render.height) != (photo.width, photo.height) {
+            bail!("{}: render is {}×{}, the photo {} is {}×{}", path.display(), render.width, render.height, photo_path.display(), photo.width, photo.height);
+        }
+        psnr += image::psnr(&render, &photo);
+        ssim += image::ssim(&render, &photo);
+    }
+    let n = stems.len().max(1) as f64;
+    Ok(ImageMetrics { psnr: psnr / n, ssim: ssim / n, rgb_dir: dir.to_path_buf() })
 }
 
 /// The metrics as a text table.
@@ -306,6 +310,16 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         // The scene is the evaluation's input: its splits.json or ground truth are not replaced.
         if crate::cli::lies_within(out, &args.scene) {
             bail!("{}: --out is inside the scene folder {}; write the metrics elsewhere", out.display(), args.scene.display());
+        }
+        // Nor over a prediction or a render: a PNG in their folders is one of the inputs.
+        let is_png = out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+        let folder = out.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p });
+        for (input, what) in [(Some(&args.pred), "--pred"), (r.image.as_ref().map(|i| &i.rgb_dir), "RGB render")] {
+            if let (true, Some(dir), Some(folder)) = (is_png, input, folder) {
+                if crate::cli::same_path(folder, dir) {
+                    bail!("{}: --out would replace a PNG of the {what} folder {}, which eval reads; write the metrics (JSON) elsewhere", out.display(), dir.display());
+                }
+            }
         }
         if out.is_dir() {
             bail!("{}: --out is a folder; name the JSON file to write (e.g. {})", out.display(), out.join("metrics.json").display());

@@ -284,6 +284,9 @@ fn evaluate_checks_the_prediction_folder() {
     let err = format!("{:#}", run_eval(&args(scene.join("metrics/new/m.json"))).unwrap_err());
     assert!(err.contains("inside the scene folder"), "{err}");
     assert!(!scene.join("metrics").exists(), "nothing was created in the scene");
+    let err = format!("{:#}", run_eval(&args(pred.join("c.png"))).unwrap_err());
+    assert!(err.contains("which eval reads"), "{err}");
+    assert!(read_ids(&pred.join("c.png"), None, "prediction").is_ok(), "the prediction is as it was");
     let elsewhere = temp_dir("eval-out").join("new/m.json");
     run_eval(&args(elsewhere.clone())).unwrap();
     assert!(elsewhere.is_file());

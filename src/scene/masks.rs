@@ -1,7 +1,6 @@
 //! Per-view instance-id masks: single-channel PNGs (8- or 16-bit grayscale, or palette indices),
 //! validated by header at load time and nearest-resized to the training size when read.
 
-use std::collections::HashMap;
 use std::io::Read;
 use std::path::Path;
 
@@ -121,6 +120,30 @@ fn palette(bytes: &[u8]) -> Option<&[u8]> {
     None
 }
 
+/// The palette indices of a palette PNG's pixels, row by row (1-, 2-, 4- or 8-bit).
+fn palette_indices(bytes: &[u8]) -> Result<Vec<u16>, String> {
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    decoder.set_transformations(png::Transformations::IDENTITY);
+    let mut reader = decoder.read_info().map_err(|e| e.to_string())?;
+    let mut buf = vec![0; reader.output_buffer_size().ok_or("the image is too large")?];
+    let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
+    let bits = info.bit_depth as usize;
+    if info.color_type != png::ColorType::Indexed || !matches!(bits, 1 | 2 | 4 | 8) {
+        return Err(format!("a palette PNG decoded as {:?} at {bits} bits", info.color_type));
+    }
+    let (w, h) = (info.width as usize, info.height as usize);
+    let per_byte = 8 / bits;
+    let mask = ((1u16 << bits) - 1) as u8;
+    let mut out = Vec::with_capacity(w * h);
+    for row in buf.chunks(info.line_size).take(h) {
+        out.extend((0..w).map(|x| {
+            let shift = 8 - bits * (x % per_byte + 1);
+            ((row[x / per_byte] >> shift) & mask) as u16
+        }));
+    }
+    Ok(out)
+}
+
 /// Loads a mask as instance ids, nearest-resized to `width × height`. Gray (8/16-bit) values and
 /// palette indices are the ids; gray+alpha takes the gray channel; RGB is an error.
 pub fn load_mask(path: &Path, width: u32, height: u32) -> Result<Vec<u16>, SceneError> {
@@ -131,20 +154,9 @@ pub fn load_mask(path: &Path, width: u32, height: u32) -> Result<Vec<u16>, Scene
         .map_err(|e| SceneError::invalid(path, format!("cannot decode mask: {e}")))?;
     let (sw, sh) = (img.width(), img.height());
     let ids: Vec<u16> = match header.color_type {
-        3 => {
-            // The decoder expands palette entries to colours; map them back to their indices.
-            let plte = palette(&bytes).ok_or_else(|| SceneError::invalid(path, "palette PNG without a PLTE chunk"))?;
-            let mut index: HashMap<[u8; 3], u16> = HashMap::new();
-            for (i, c) in plte.chunks_exact(3).enumerate() {
-                index.entry([c[0], c[1], c[2]]).or_insert(i as u16);
-            }
-            let rgb = img.into_rgb8();
-            let mut out = Vec::with_capacity(rgb.len() / 3);
-            for p in rgb.pixels() {
-                out.push(*index.get(&p.0).ok_or_else(|| SceneError::invalid(path, "pixel colour not in the palette"))?);
-            }
-            out
-        }
+        // The indices themselves: two entries may share a colour (image would expand them to
+        // colours and merge them).
+        3 => palette_indices(&bytes).map_err(|e| SceneError::invalid(path, format!("cannot decode mask: {e}")))?,
         _ => {
             // The decoder scales 1/2/4-bit gray up to 8 bits; undo that so ids stay ids.
             let unscale = if header.bit_depth < 8 { 255 / ((1u16 << header.bit_depth) - 1) } else { 1 };
@@ -290,5 +302,8 @@ mod tests {
         std::fs::write(&p, palette_png(&[[0, 0, 0], [128, 0, 0], [0, 128, 0]], 2, 1, &[2, 1])).unwrap();
         assert_eq!(png_header(&p).unwrap().color_type, 3);
         assert_eq!(load_mask(&p, 2, 1).unwrap(), vec![2, 1]);
+        // Entries that share a colour (an all-black palette) stay apart: the index is the id.
+        std::fs::write(&p, palette_png(&[[0, 0, 0]; 4], 4, 1, &[0, 3, 1, 2])).unwrap();
+        assert_eq!(load_mask(&p, 4, 1).unwrap(), vec![0, 3, 1, 2]);
     }
 }

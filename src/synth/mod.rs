@@ -155,7 +155,10 @@ const LEVELS: [(Level, &str); 3] =
 
 const OUR_DIRS: [&str; 8] =
     ["images", "gt_instance", "gt_part", "gt_group", "object_mask", "object_mask_fine", "object_mask_coarse", "sparse"];
-const OUR_FILES: [&str; 4] = ["transforms.json", "splits.json", "meta.json", "timing.json"];
+const OUR_FILES: [&str; 5] = ["transforms.json", "splits.json", "meta.json", "timing.json", IN_PROGRESS];
+/// Written first and removed after `meta.json`: a folder holding it is a generation cut short,
+/// which a new one may replace as it replaces a finished scene.
+const IN_PROGRESS: &str = ".unilift-synth-in-progress";
 const GENERATOR: &str = "unilift synth";
 
 fn splitmix(mut z: u64) -> u64 {
@@ -188,10 +191,11 @@ fn prepare_out(out: &Path) -> anyhow::Result<()> {
         let empty = holds_no_files(out).with_context(|| format!("{}: cannot list", out.display()))?;
         if !empty {
             let meta = out.join("meta.json");
-            let ours = std::fs::read_to_string(&meta)
-                .ok()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                .is_some_and(|v| v.get("generator").and_then(|g| g.as_str()) == Some(GENERATOR));
+            let ours = out.join(IN_PROGRESS).is_file()
+                || std::fs::read_to_string(&meta)
+                    .ok()
+                    .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                    .is_some_and(|v| v.get("generator").and_then(|g| g.as_str()) == Some(GENERATOR));
             if !ours {
                 bail!("{}: folder is not empty and is not a scene written by `unilift synth`; choose an empty or new folder", out.display());
             }
@@ -214,6 +218,8 @@ fn prepare_out(out: &Path) -> anyhow::Result<()> {
         crate::model::ply::create_dir_all(&p).with_context(|| format!("{}: cannot create", p.display()))?;
     }
     crate::model::ply::create_dir_all(&out.join("sparse/0")).with_context(|| format!("{}: cannot create", out.join("sparse/0").display()))?;
+    let marker = out.join(IN_PROGRESS);
+    std::fs::write(&marker, b"unilift synth is writing this scene; a folder still holding this file was cut short\n").with_context(|| format!("{}: cannot write", marker.display()))?;
     Ok(())
 }
 
@@ -398,6 +404,7 @@ pub fn generate(config: &SynthConfig, out: &Path) -> anyhow::Result<SynthReport>
     };
     let meta_path = out.join("meta.json");
     write_atomic(&meta_path, &serde_json::to_vec_pretty(&meta)?).with_context(|| format!("{}: cannot write", meta_path.display()))?;
+    std::fs::remove_file(out.join(IN_PROGRESS)).with_context(|| format!("{}: cannot remove", out.join(IN_PROGRESS).display()))?;
     let total_seconds = start.elapsed().as_secs_f64();
     let timing = serde_json::json!({ "render_seconds": render_seconds, "total_seconds": total_seconds, "threads": rayon::current_num_threads() });
     let timing_path = out.join("timing.json");

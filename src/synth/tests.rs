@@ -212,3 +212,23 @@ fn presets_are_listed_and_checked() {
     c.views = 1;
     assert!(generate(&c, &temp_dir("bad")).is_err());
 }
+
+#[test]
+fn a_generation_cut_short_is_replaced_and_a_foreign_folder_is_not() {
+    // What an interrupted run leaves: the in-progress marker and some images, no meta.json.
+    let cut = temp_dir("cut-short");
+    std::fs::create_dir_all(cut.join("images")).unwrap();
+    std::fs::write(cut.join(IN_PROGRESS), b"").unwrap();
+    std::fs::write(cut.join("images/0000.png"), b"half a file").unwrap();
+    generate(&tiny(0), &cut).unwrap();
+    assert!(cut.join("meta.json").is_file() && !cut.join(IN_PROGRESS).exists());
+    // A folder of someone's files is refused, and left as it was.
+    let foreign = temp_dir("foreign");
+    std::fs::create_dir_all(foreign.join("images")).unwrap();
+    std::fs::write(foreign.join("images/holiday.jpg"), b"a photo").unwrap();
+    let err = format!("{:#}", generate(&tiny(0), &foreign).unwrap_err());
+    assert!(err.contains("not a scene written by `unilift synth`"), "{err}");
+    assert_eq!(std::fs::read(foreign.join("images/holiday.jpg")).unwrap(), b"a photo");
+    let _ = std::fs::remove_dir_all(&cut);
+    let _ = std::fs::remove_dir_all(&foreign);
+}
