@@ -270,9 +270,11 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
     }
     println!("| viewport while training (demo scene: its 3 mask levels, 48 feature channels; {:?} view) | Gaussians | frame size | training it/s, camera still | **fps while orbiting** | median / p90 ms between frames | first frame after the motion starts, ms | reduced-resolution frames | training it/s while orbiting | render-thread frame ms | window paint ms | idle window paint ms | process CPU ms per frame | host steal |", args.navigate_mode);
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    // A window too short for one frame leaves its means undefined: a dash, not NaN.
+    let ms = |v: f64| if v.is_finite() { format!("{v:.0}") } else { "–".to_string() };
     for (training, t) in rows {
         println!(
-            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {:.0} / {:.0} | {:.0} | {} of {} | {:.2} | {:.0} | {:.0} | {} | {} | {} |",
+            "| {} | {} | {}×{} | {:.2} | **{:.1}** | {} / {} | {} | {} of {} | {:.2} | {} | {} | {} | {} | {} |",
             match training {
                 Training::Yields => "training waits while the camera moves (default)",
                 Training::Competes => "training never waits",
@@ -283,14 +285,14 @@ fn navigate(ctx: &GpuContext, args: &BenchArgs) -> anyhow::Result<()> {
             t.height,
             t.idle_its,
             t.fps,
-            t.median_interval_ms,
-            t.p90_interval_ms,
-            t.first_frame_ms,
+            ms(t.median_interval_ms),
+            ms(t.p90_interval_ms),
+            ms(t.first_frame_ms),
             t.reduced_frames,
             t.frames,
             t.orbit_its,
-            t.render_ms,
-            t.paint_ms,
+            ms(t.render_ms),
+            ms(t.paint_ms),
             t.idle_paint_ms.map_or("–".to_string(), |ms| format!("{ms:.0}")),
             t.cpu_ms_per_frame.map_or("–".to_string(), |ms| format!("{ms:.0}")),
             t.steal_share.map_or("–".to_string(), |s| format!("{:.0}%", 100.0 * s))
