@@ -36,7 +36,7 @@ pub struct BenchSegArgs {
     pub codebook_lr: Option<f32>,
     /// HDBSCAN min-cluster sizes tried for `contrastive-cluster`; the best (Replica mIoU) is
     /// reported, as the paper did for its clustering baseline.
-    #[arg(long, value_delimiter = ',', default_value = "10,25,50,100,200")]
+    #[arg(long, value_delimiter = ',', default_value = "10,25,50,100,200", value_parser = crate::cli::parse_cluster_size)]
     pub cluster_sizes: Vec<usize>,
     /// Keep the RGB-only reference run of an earlier bench in the same folder.
     #[arg(long)]
@@ -277,9 +277,6 @@ fn check_args(args: &BenchSegArgs) -> anyhow::Result<()> {
     seeds.sort_unstable();
     if let Some(w) = seeds.windows(2).find(|w| w[0] == w[1]) {
         anyhow::bail!("--seeds lists seed {} twice: a mean over seeds needs distinct ones", w[0]);
-    }
-    if let Some(size) = args.cluster_sizes.iter().find(|&&s| s < 2) {
-        anyhow::bail!("--cluster-sizes: {size} is not a cluster size (HDBSCAN's min cluster size is at least 2)");
     }
     Ok(())
 }
@@ -522,7 +519,8 @@ mod tests {
         let err = check_args(&parse(&["--seeds", "0,1,0"])).unwrap_err().to_string();
         assert!(err.contains("seed 0 twice"), "{err}");
         assert!(check_args(&parse(&["--iters", "0"])).unwrap_err().to_string().contains("--iters"));
-        assert!(check_args(&parse(&["--cluster-sizes", "10,1"])).unwrap_err().to_string().contains("at least 2"));
+        let err = Cli::try_parse_from(["bench-seg", "--cluster-sizes", "10,1"]).unwrap_err().to_string();
+        assert!(err.contains("at least 2"), "{err}");
     }
 
     #[test]

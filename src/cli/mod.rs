@@ -28,6 +28,15 @@ pub fn parse_training_side(text: &str) -> Result<u32, String> {
     }
 }
 
+/// An HDBSCAN min-cluster size: a cluster has at least two members.
+pub fn parse_cluster_size(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(v) if v >= 2 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a cluster size (HDBSCAN's min cluster size is at least 2)")),
+        Err(e) => Err(format!("{text} is not a cluster size ({e})")),
+    }
+}
+
 /// Whether two paths name the same file or folder (as given, when either does not exist).
 pub fn same_path(a: &std::path::Path, b: &std::path::Path) -> bool {
     match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
@@ -133,7 +142,15 @@ impl SceneArgs {
 
 #[cfg(test)]
 mod tests {
-    use super::lies_within;
+    use super::{lies_within, parse_cluster_size};
+
+    #[test]
+    fn cluster_sizes_under_two_are_refused() {
+        assert_eq!(parse_cluster_size("2"), Ok(2));
+        assert!(parse_cluster_size("1").unwrap_err().contains("at least 2"));
+        assert!(parse_cluster_size("0").unwrap_err().contains("at least 2"));
+        assert!(parse_cluster_size("x").is_err());
+    }
 
     #[test]
     fn lies_within_resolves_folders_that_do_not_exist_yet() {

@@ -896,8 +896,8 @@ pub struct ClusterArgs {
     /// A run folder (point_cloud.ply with feature channels, codebook.json naming its levels), or
     /// a model file with the run's codebook.json beside it.
     pub run: PathBuf,
-    /// HDBSCAN min-cluster size.
-    #[arg(long, default_value_t = 50)]
+    /// HDBSCAN min-cluster size (at least 2).
+    #[arg(long, default_value_t = 50, value_parser = crate::cli::parse_cluster_size)]
     pub min_cluster_size: usize,
     /// Seed of the random subsample HDBSCAN clusters on large models.
     #[arg(long, default_value_t = 0)]
