@@ -741,5 +741,110 @@ fn screenshot_of_a_run_folder_shows_the_model() {
     let err = String::from_utf8_lossy(&status.stderr);
     assert!(!status.status.success() && err.contains("--mode uncertainty") && err.contains("masks"), "{err}");
     assert!(!out.exists());
+    // Masks beside the render of a scene without masks: an error, not the photo under that name.
+    let scene = tiny_scene(&dir);
+    for entry in std::fs::read_dir(&scene).unwrap() {
+        let path = entry.unwrap().path();
+        if path.file_name().unwrap().to_string_lossy().starts_with("object_mask") {
+            std::fs::remove_dir_all(path).unwrap();
+        }
+    }
+    let out = dir.join("masks.png");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_unilift"))
+        .args(["screenshot", scene.to_str().unwrap(), "--iters", "2", "--view", "0", "--masks", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&status.stderr);
+    assert!(!status.status.success() && err.contains("no instance masks"), "{err}");
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_termination_signal_saves_the_unsaved_run_then_closes() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("signal-run");
+    let scene = tiny_scene(&dir);
+    let root = dir.join("recovered");
+    let mut h = Harness::new(gpu, 900, 600, options(10_000));
+    let flag = Arc::new(AtomicBool::new(false));
+    h.app.end_on_signal(flag.clone(), root.clone());
+    let source = h.app.scene_source(scene);
+    h.app.open(source);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() >= 5)), "{:?}", state(&h));
+    assert!(!h.app.is_closing(), "no signal, no close");
+
+    // The signal arrives while training runs: the run is saved into a new folder, then the window closes.
+    flag.store(true, Ordering::SeqCst);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.is_closing()), "{:?}", h.app.status);
+    let saved: Vec<PathBuf> = std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(saved.len(), 1, "{saved:?}");
+    assert!(saved[0].file_name().unwrap().to_string_lossy().starts_with("scene-"), "{saved:?}");
+    for f in ["checkpoint.bin", "config.json", "point_cloud.ply", "source.json"] {
+        assert!(saved[0].join(f).exists(), "{f} missing from the recovered run");
+    }
+    assert!(!h.request_close(), "the close goes through without asking");
+
+    // The recovered run reopens at its checkpoint.
+    let mut h = Harness::new(gpu, 900, 600, options(10_000));
+    h.app.open(Source::Model { path: saved[0].clone() });
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Paused && s.iteration() >= 5)), "{:?} {:?}", state(&h), h.app.status);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_termination_signal_exports_unsaved_edits_and_closes_at_once_without_any() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use unilift::app::editor::ClickMode;
+    use unilift::app::window::EditAction;
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("signal-edits");
+    let root = dir.join("recovered");
+
+    // Nothing unsaved: the window closes and no folder is made.
+    let (mut h, cloud) = open_cubes(gpu, &dir, options(10));
+    let flag = Arc::new(AtomicBool::new(false));
+    h.app.end_on_signal(flag.clone(), root.clone());
+    flag.store(true, Ordering::SeqCst);
+    h.step();
+    assert!(h.app.is_closing());
+    assert!(!root.exists(), "nothing to save, nothing written");
+
+    // A deleted object: the edited scene is exported into a new folder first.
+    let (mut h, _) = open_cubes(gpu, &dir, options(10));
+    let flag = Arc::new(AtomicBool::new(false));
+    h.app.end_on_signal(flag.clone(), root.clone());
+    h.app.edit_with_status(EditAction::SelectObject(1, ClickMode::Replace));
+    h.app.edit_with_status(EditAction::Delete);
+    assert!(h.app.session.as_ref().unwrap().has_unsaved_work());
+    flag.store(true, Ordering::SeqCst);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.is_closing()), "{:?}", h.app.status);
+    let saved: Vec<PathBuf> = std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().path().join("edited.ply")).collect();
+    assert_eq!(saved.len(), 1);
+    assert_eq!(unilift::model::ply::read_ply(&saved[0]).unwrap().len(), cloud.len() - 216, "the export holds the edit");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_path_typed_in_place_of_a_file_dialog_saves_the_run() {
+    use unilift::app::window::{Pick, TypedPath};
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("typed-path");
+    let scene = tiny_scene(&dir);
+    let mut h = Harness::new(gpu, 900, 600, options(8));
+    let source = h.app.scene_source(scene);
+    h.app.open(source);
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Finished)), "{:?}", state(&h));
+    let run = dir.join("typed-run");
+    h.app.typed_path = Some(TypedPath { pick: Pick::SaveRun, text: format!("  {}  ", run.display()) });
+    h.step();
+    assert!(h.app.typed_path.is_some(), "the field waits for OK");
+    h.app.answer_typed_path();
+    assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| !s.has_unsaved_work())), "{:?}", h.app.status);
+    assert!(run.join("checkpoint.bin").exists() && run.join("point_cloud.ply").exists());
+    assert!(h.app.typed_path.is_none());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -18,6 +18,7 @@ mod panels;
 pub mod recent;
 pub mod screenshot;
 pub mod synthetic;
+pub mod termination;
 pub mod training_thread;
 pub mod viewer;
 pub mod viewport;
@@ -158,6 +159,9 @@ fn run_window(source: Source, options: AppOptions, adapter: Option<String>) -> a
         dithering: false,
         ..Default::default()
     };
+    // The signal flag, once the window's creator installed it: a run ended by one exits 130.
+    let signalled: Arc<std::sync::Mutex<Option<Arc<std::sync::atomic::AtomicBool>>>> = Arc::default();
+    let seen = signalled.clone();
     let result = eframe::run_native(
         "unilift",
         native,
@@ -166,11 +170,21 @@ fn run_window(source: Source, options: AppOptions, adapter: Option<String>) -> a
             let gpu = GpuContext::from_device(rs.device.clone(), rs.queue.clone(), rs.adapter.get_info(), rs.device.features())?;
             eprintln!("GPU: {}", gpu.describe());
             let mut app = ViewerApp::new(&gpu, &rs.renderer, rs.target_format, &cc.egui_ctx, options, recent::RecentFiles::load_default());
+            let ctx = cc.egui_ctx.clone();
+            if let Some(flag) = termination::install(move || ctx.request_repaint()) {
+                *signalled.lock().unwrap_or_else(|e| e.into_inner()) = Some(flag.clone());
+                app.end_on_signal(flag, termination::recovery_root());
+            }
             app.open(source);
             Ok(Box::new(WindowApp(app)))
         }),
     );
-    result.map_err(|e| anyhow::anyhow!("{}", no_display_help(&format!("opening the window failed: {e}"))))
+    let result = result.map_err(|e| anyhow::anyhow!("{}", no_display_help(&format!("opening the window failed: {e}"))));
+    let flag = seen.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    if result.is_ok() && flag.is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst)) {
+        std::process::exit(termination::EXIT_STATUS);
+    }
+    result
 }
 
 /// Vulkan/Metal/DX12 adapters that can present to the window, best first (as `GpuContext::new`);

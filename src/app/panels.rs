@@ -114,6 +114,14 @@ pub fn menu_bar(ui: &mut egui::Ui, app: &mut ViewerApp) -> Option<Action> {
                 mode_choice(ui, &mut app.options.mode);
                 ui.separator();
                 if let Some(session) = app.session.as_mut() {
+                    // The mask level the ids, PCA, uncertainty and clicks use.
+                    let levels = session.levels();
+                    for l in &levels {
+                        ui.radio_value(&mut session.level, *l, format!("{} level", crate::edit::level_name(*l)));
+                    }
+                    if !levels.is_empty() {
+                        ui.separator();
+                    }
                     if let Some(cam) = session.camera.as_mut() {
                         ui.radio_value(&mut cam.mode, CameraMode::Orbit, "Orbit camera");
                         ui.radio_value(&mut cam.mode, CameraMode::Fly, "Fly camera (WASD)");
@@ -498,7 +506,11 @@ fn camera_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOp
         ui.heading("Cameras");
         let (n_train, n_test) = (session.views(false).len(), session.views(true).len());
         if n_train + n_test == 0 {
-            ui.label("this model comes without cameras");
+            ui.label(match session.state {
+                RunState::Failed => "nothing opened, so no cameras (see the error)",
+                RunState::Loading => "loading…",
+                _ => "this model comes without cameras",
+            });
             return;
         }
         ui.horizontal(|ui| {

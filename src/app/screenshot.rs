@@ -37,15 +37,15 @@ pub struct ScreenshotArgs {
     #[arg(long, requires = "view")]
     pub masks: bool,
     /// Longer side of the free-camera render in pixels (as the viewer's viewport; the training
-    /// images are resized by `--image-max-side`).
-    #[arg(long, default_value_t = 512)]
+    /// images are resized by `--image-max-side`; 16 to 8192).
+    #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(16..=8192))]
     pub max_side: u32,
     /// Resize training images so the longer side is at most this many pixels.
     #[arg(long, value_parser = crate::cli::parse_training_side)]
     pub image_max_side: Option<u32>,
     /// After the picture, keep training and print the viewport frame rate over this many seconds
     /// (the camera orbits every frame).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::cli::parse_seconds, allow_hyphen_values = true)]
     pub measure_fps: Option<f64>,
     /// Select these object-level instance ids (highlighted) and show the Edit panel.
     #[arg(long, value_delimiter = ',')]
@@ -112,8 +112,18 @@ pub fn run(args: &ScreenshotArgs) -> anyhow::Result<()> {
                 n => bail!("--view {index}: there are {n} training views (--view 0 to {}, in file-name order)", n - 1),
             }
         }
+        if args.masks && session.view(ViewRef { test: false, index }).is_some_and(|v| v.masks.is_empty()) {
+            bail!("--masks: training view {index} of {} has no instance masks (the scene has no object_mask* folder); nothing written", path.display());
+        }
         session.snap_to(ViewRef { test: false, index });
         session.beside_masks = args.masks;
+        if args.masks {
+            // A mask file that does not read would picture its error text.
+            let ctx = h.egui.clone();
+            if let Some((_, Err(e))) = h.app.session.as_mut().and_then(|s| s.mask_image(&ctx, ViewRef { test: false, index })) {
+                bail!("--masks: {e}; nothing written");
+            }
+        }
     }
     if !args.select.is_empty() {
         let session = h.app.session.as_mut().context("nothing is open")?;

@@ -4,6 +4,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::mpsc::Receiver;
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -12,6 +13,7 @@ use eframe::egui;
 use super::editor::{ClickMode, Editor, ObjectLabels};
 use super::panels;
 use super::recent::RecentFiles;
+use super::termination::{Phase, Termination};
 use super::training_thread::{Command, Loaded, Message, RunState, Snapshot, Source, Stats, TrainingHandle};
 use super::viewer::{frame_scene, CameraMode, ViewerCamera};
 use super::viewport::{FeatureView, FrameInfo, Picked, RenderRequest, SharedRenderer, Viewport};
@@ -703,11 +705,24 @@ pub struct ViewerApp {
     pub error_popup: Option<String>,
     pub confirm: Option<Confirm>,
     dialog: Option<Receiver<(Pick, Option<PathBuf>)>>,
+    /// When the file dialog in `dialog` was opened.
+    dialog_opened: Option<std::time::Instant>,
+    /// The path being typed where the desktop shows no file dialog.
+    pub typed_path: Option<TypedPath>,
     /// Exports being written on helper threads: (kind, editor serial, cloud generation, answer).
     exports: Vec<PendingExport>,
     /// The window asked to close while an export was being written: it closes once written.
     close_when_written: bool,
     quit_confirmed: bool,
+    /// Set by `end_on_signal`: a termination signal saves the unsaved work, then closes.
+    termination: Option<Termination>,
+}
+
+/// What one `pump` saw that ending on a signal waits for.
+#[derive(Default)]
+struct Pumped {
+    saved: Vec<PathBuf>,
+    failed: bool,
 }
 
 impl ViewerApp {
@@ -724,10 +739,80 @@ impl ViewerApp {
             error_popup: None,
             confirm: None,
             dialog: None,
+            dialog_opened: None,
+            typed_path: None,
             exports: Vec::new(),
             close_when_written: false,
             quit_confirmed: false,
+            termination: None,
         }
+    }
+
+    /// From now on `flag` (set by a termination signal) makes the app write its unsaved work,
+    /// the run when it trains and the edited model otherwise, into a new folder under `root`,
+    /// say where on stderr, and close the window.
+    pub fn end_on_signal(&mut self, flag: Arc<AtomicBool>, root: PathBuf) {
+        self.termination = Some(Termination::new(flag, root));
+    }
+
+    /// A signal was seen and the window was asked to close.
+    pub fn is_closing(&self) -> bool {
+        self.termination.as_ref().is_some_and(|t| matches!(t.phase, Phase::Closing))
+    }
+
+    fn check_termination(&mut self, ctx: &egui::Context, pumped: &Pumped) {
+        let Some(t) = self.termination.as_ref().filter(|t| t.signalled()) else { return };
+        let message = match &t.phase {
+            Phase::Closing => return,
+            Phase::Watching => match self.begin_saving_on_signal() {
+                Some(message) => message,
+                None => return,
+            },
+            Phase::Saving { dir, since, export } => {
+                let done = if *export { !self.exporting() } else { pumped.saved.contains(dir) || pumped.failed };
+                if done && self.status.1 {
+                    format!("saving the unsaved work into {} failed: {}", dir.display(), self.status.0)
+                } else if done {
+                    format!("the unsaved work is in {} (open it with `unilift view {}`)", dir.display(), dir.display())
+                } else if since.elapsed() > super::termination::SAVE_DEADLINE {
+                    format!("the save into {} did not finish in {} s", dir.display(), super::termination::SAVE_DEADLINE.as_secs())
+                } else {
+                    return;
+                }
+            }
+        };
+        eprintln!("unilift: ended by a signal; {message}");
+        if let Some(t) = self.termination.as_mut() {
+            t.phase = Phase::Closing;
+        }
+        self.quit_confirmed = true;
+        ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+    }
+
+    /// Starts writing the unsaved work; the message to close with now when there is none (or
+    /// it cannot be written).
+    fn begin_saving_on_signal(&mut self) -> Option<String> {
+        let root = self.termination.as_ref()?.root.clone();
+        let session = self.session.as_mut().filter(|s| s.has_unsaved_work());
+        let Some(session) = session else { return Some("nothing was unsaved".into()) };
+        let unix_seconds = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let dir = super::termination::recovery_folder(&root, session.source.path(), unix_seconds);
+        // A training session saves a run (with its edits handed over); a model only shown
+        // exports the edited scene.
+        let export = !(session.trains() && session.state != RunState::Failed);
+        eprintln!("unilift: ended by a signal; saving the unsaved work into {} (a second signal quits without it)", dir.display());
+        if export {
+            if let Err(e) = crate::cli::create_dir_all(&dir) {
+                return Some(format!("could not create {}: {e:#}", dir.display()));
+            }
+            self.export(ExportKind::Scene, dir.join("edited.ply"));
+        } else {
+            session.send(Command::Save(dir.clone()));
+        }
+        if let Some(t) = self.termination.as_mut() {
+            t.phase = Phase::Saving { dir, since: std::time::Instant::now(), export };
+        }
+        None
     }
 
     pub fn gpu(&self) -> &GpuContext {
@@ -943,8 +1028,9 @@ impl ViewerApp {
     }
 
     /// Applies every message from the training thread.
-    fn pump(&mut self) {
-        let Some(session) = self.session.as_mut() else { return };
+    fn pump(&mut self) -> Pumped {
+        let mut pumped = Pumped::default();
+        let Some(session) = self.session.as_mut() else { return pumped };
         let mut errors = Vec::new();
         for message in session.training.drain() {
             match message {
@@ -1038,9 +1124,13 @@ impl ViewerApp {
                         Err(e) => errors.push((format!("could not save the object names: {e}"), true)),
                     }
                     errors.push((format!("saved {}{}", path.display(), format.losses_note()), false));
+                    pumped.saved.push(path);
                 }
                 Message::Warning(w) => errors.push((format!("warning: {w}"), false)),
-                Message::Error(e) => errors.push((e, true)),
+                Message::Error(e) => {
+                    errors.push((e, true));
+                    pumped.failed = true;
+                }
                 Message::Finished { iteration } => errors.push((format!("training finished at iteration {iteration}"), false)),
             }
         }
@@ -1052,13 +1142,15 @@ impl ViewerApp {
                 self.status = (text, false);
             }
         }
+        pumped
     }
 
     /// Draws one frame.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
-        self.pump();
+        let pumped = self.pump();
         self.poll_dialog();
         self.poll_exports();
+        self.check_termination(ui.ctx(), &pumped);
         self.shortcuts(ui.ctx());
         if let Some(session) = self.session.as_mut() {
             let mut lines: Vec<String> = session.poll_busy().into_iter().collect();
@@ -1091,6 +1183,7 @@ impl ViewerApp {
         }
         egui::CentralPanel::default().frame(panels::unfilled_central_panel(ui)).show(ui, |ui| self.viewport_ui(ui));
         self.modals(ui.ctx());
+        self.typed_path_modal(ui.ctx());
         if let Some(err) = self.session.as_ref().and_then(|s| s.viewport.info().error) {
             self.status = (err, true);
         }
@@ -1384,49 +1477,32 @@ impl ViewerApp {
 
     /// Opens a native file dialog on a helper thread; the answer arrives in `poll_dialog`.
     fn pick(&mut self, pick: Pick) {
-        if self.dialog.is_some() {
+        if self.dialog.is_some() || self.typed_path.is_some() {
             return;
         }
         let (tx, rx) = std::sync::mpsc::channel();
         let ctx = self.egui_ctx.clone();
         let ask = move || {
-            let d = rfd::FileDialog::new();
+            let mut d = rfd::FileDialog::new().set_title(pick.title());
+            if let Some(name) = pick.default_name() {
+                d = d.set_file_name(name);
+            }
+            for (label, extensions) in pick.filters() {
+                d = d.add_filter(*label, extensions);
+            }
             let path = match pick {
-                Pick::OpenScene => d.set_title("Open a scene folder").pick_folder(),
-                Pick::OpenRun => d.set_title("Open a run folder").pick_folder(),
-                Pick::OpenPly => d.set_title("Open a model (PLY, SPZ, .splat or SOG)").add_filter("Splat models", &crate::model::ModelFormat::EXTENSIONS).add_filter("SOG folder (meta.json)", &["json"]).pick_file(),
-                Pick::SaveRun => d.set_title("Save the run into a folder").pick_folder(),
-                Pick::ExportPly => d.set_title("Export PLY").add_filter("PLY", &["ply"]).set_file_name("point_cloud.ply").save_file(),
-                Pick::Export(ExportKind::Scene) => d.set_title("Export the edited scene").add_filter("PLY", &["ply"]).set_file_name("edited.ply").save_file(),
-                Pick::Export(ExportKind::Selection) => d
-                    .set_title("Export the selection")
-                    .add_filter("PLY (features + ids)", &["ply"])
-                    .add_filter("SPZ (compressed)", &["spz"])
-                    .add_filter("SOG (PlayCanvas, SuperSplat)", &["sog"])
-                    .add_filter(".splat (web viewers)", &["splat"])
-                    .set_file_name("selection.ply")
-                    .save_file(),
-                Pick::Export(ExportKind::Compact) => d
-                    .set_title("Export the scene for web viewers")
-                    .add_filter("SPZ (compressed)", &["spz"])
-                    .add_filter("SOG (PlayCanvas, SuperSplat)", &["sog"])
-                    .add_filter(".splat", &["splat"])
-                    .set_file_name("scene.spz")
-                    .save_file(),
-                Pick::Export(ExportKind::Clean) => d.set_title("Export a standard 3DGS PLY").add_filter("PLY", &["ply"]).set_file_name("clean.ply").save_file(),
+                Pick::OpenScene | Pick::OpenRun | Pick::SaveRun => d.pick_folder(),
+                Pick::OpenPly => d.pick_file(),
+                Pick::ExportPly | Pick::Export(_) => d.save_file(),
             };
             let _ = tx.send((pick, path));
             ctx.request_repaint();
         };
-        // macOS dialogs must run on the main thread (they block the UI there); elsewhere a
-        // helper thread keeps the viewport drawing while the dialog is open.
-        if cfg!(target_os = "macos") {
-            ask();
-            self.dialog = Some(rx);
-            return;
-        }
         match std::thread::Builder::new().name("unilift-file-dialog".into()).spawn(ask) {
-            Ok(_) => self.dialog = Some(rx),
+            Ok(_) => {
+                self.dialog = Some(rx);
+                self.dialog_opened = Some(std::time::Instant::now());
+            }
             Err(e) => self.error(format!("could not open a file dialog: {e}")),
         }
     }
@@ -1439,19 +1515,125 @@ impl ViewerApp {
             Err(std::sync::mpsc::TryRecvError::Disconnected) => (Pick::OpenScene, None),
         };
         self.dialog = None;
+        let opened = self.dialog_opened.take();
         let Some(path) = path else {
-            self.status = (
-                "no file chosen (if no dialog appeared, this desktop has no file-dialog service: pass the path instead, `unilift view PATH`)".into(),
-                false,
-            );
+            // An answer this fast came from no dialog at all (no file-dialog service on this
+            // desktop, as under a bare X server): ask for the path in the window instead.
+            if opened.is_some_and(|t| t.elapsed() < NO_DIALOG_WITHIN) {
+                self.typed_path = Some(TypedPath { pick, text: pick.default_name().unwrap_or_default().to_string() });
+                self.status = ("this desktop shows no file dialog: type the path".into(), false);
+            } else {
+                self.status = ("no file chosen".into(), false);
+            }
             return;
         };
+        self.answer_pick(pick, path);
+    }
+
+    /// Goes on with a path chosen for `pick`.
+    fn answer_pick(&mut self, pick: Pick, path: PathBuf) {
         match pick {
             Pick::OpenScene => self.open(self.scene_source(path)),
             Pick::OpenRun | Pick::OpenPly => self.open(Source::Model { path }),
             Pick::SaveRun => self.send(Command::Save(path)),
             Pick::ExportPly => self.export(ExportKind::Scene, path),
             Pick::Export(kind) => self.export(kind, path),
+        }
+    }
+
+    /// Takes the path typed in place of a file dialog (`~/` is the home folder).
+    pub fn answer_typed_path(&mut self) {
+        let Some(typed) = self.typed_path.take() else { return };
+        let text = typed.text.trim();
+        if text.is_empty() {
+            self.status = ("no path typed".into(), false);
+            return;
+        }
+        let home = std::env::var_os("HOME").filter(|h| !h.is_empty());
+        let path = match (text.strip_prefix("~/"), home) {
+            (Some(rest), Some(home)) => PathBuf::from(home).join(rest),
+            _ => PathBuf::from(text),
+        };
+        self.answer_pick(typed.pick, path);
+    }
+
+    fn typed_path_modal(&mut self, ctx: &egui::Context) {
+        let Some(typed) = self.typed_path.as_mut() else { return };
+        let mut answer = None;
+        let r = egui::Modal::new(egui::Id::unique("unilift typed path")).show(ctx, |ui| {
+            ui.heading(typed.pick.title());
+            ui.label("No file dialog opened on this desktop (no file-dialog service). Type the path:");
+            let field = ui.add(egui::TextEdit::singleline(&mut typed.text).desired_width(480.0));
+            if field.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter)) {
+                answer = Some(true);
+            }
+            ui.horizontal(|ui| {
+                if ui.button("OK").clicked() {
+                    answer = Some(true);
+                }
+                if ui.button("Cancel").clicked() {
+                    answer = Some(false);
+                }
+            });
+        });
+        if r.should_close() && answer.is_none() {
+            answer = Some(false);
+        }
+        match answer {
+            Some(true) => self.answer_typed_path(),
+            Some(false) => self.typed_path = None,
+            None => {}
+        }
+    }
+}
+
+/// A file dialog that answers "nothing chosen" sooner than this never showed.
+const NO_DIALOG_WITHIN: Duration = Duration::from_millis(400);
+
+/// The path asked for in the window where the desktop shows no file dialog.
+#[derive(Clone, Debug)]
+pub struct TypedPath {
+    pub pick: Pick,
+    pub text: String,
+}
+
+impl Pick {
+    pub fn title(self) -> &'static str {
+        match self {
+            Pick::OpenScene => "Open a scene folder",
+            Pick::OpenRun => "Open a run folder",
+            Pick::OpenPly => "Open a model (PLY, SPZ, .splat or SOG)",
+            Pick::SaveRun => "Save the run into a folder",
+            Pick::ExportPly => "Export PLY",
+            Pick::Export(ExportKind::Scene) => "Export the edited scene",
+            Pick::Export(ExportKind::Selection) => "Export the selection",
+            Pick::Export(ExportKind::Compact) => "Export the scene for web viewers",
+            Pick::Export(ExportKind::Clean) => "Export a standard 3DGS PLY",
+        }
+    }
+
+    /// The file name a save dialog starts with.
+    pub fn default_name(self) -> Option<&'static str> {
+        match self {
+            Pick::OpenScene | Pick::OpenRun | Pick::OpenPly | Pick::SaveRun => None,
+            Pick::ExportPly => Some("point_cloud.ply"),
+            Pick::Export(ExportKind::Scene) => Some("edited.ply"),
+            Pick::Export(ExportKind::Selection) => Some("selection.ply"),
+            Pick::Export(ExportKind::Compact) => Some("scene.spz"),
+            Pick::Export(ExportKind::Clean) => Some("clean.ply"),
+        }
+    }
+
+    fn filters(self) -> &'static [(&'static str, &'static [&'static str])] {
+        const PLY: (&str, &[&str]) = ("PLY", &["ply"]);
+        const SPZ: (&str, &[&str]) = ("SPZ (compressed)", &["spz"]);
+        const SOG: (&str, &[&str]) = ("SOG (PlayCanvas, SuperSplat)", &["sog"]);
+        match self {
+            Pick::OpenScene | Pick::OpenRun | Pick::SaveRun => &[],
+            Pick::OpenPly => &[("Splat models", &crate::model::ModelFormat::EXTENSIONS), ("SOG folder (meta.json)", &["json"])],
+            Pick::ExportPly | Pick::Export(ExportKind::Scene) | Pick::Export(ExportKind::Clean) => &[PLY],
+            Pick::Export(ExportKind::Selection) => &[("PLY (features + ids)", &["ply"]), SPZ, SOG, (".splat (web viewers)", &["splat"])],
+            Pick::Export(ExportKind::Compact) => &[SPZ, SOG, (".splat", &["splat"])],
         }
     }
 }

@@ -519,7 +519,7 @@ mod tests {
         let err = check_args(&parse(&["--seeds", "0,1,0"])).unwrap_err().to_string();
         assert!(err.contains("seed 0 twice"), "{err}");
         assert!(check_args(&parse(&["--iters", "0"])).unwrap_err().to_string().contains("--iters"));
-        let err = Cli::try_parse_from(["bench-seg", "--cluster-sizes", "10,1"]).unwrap_err().to_string();
+        let err = Cli::try_parse_from(["bench-seg", "--cluster-sizes", "10,1"]).err().expect("refused").to_string();
         assert!(err.contains("at least 2"), "{err}");
     }
 

@@ -28,6 +28,15 @@ pub fn parse_training_side(text: &str) -> Result<u32, String> {
     }
 }
 
+/// A duration in seconds: finite and above zero.
+pub fn parse_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a number of seconds above zero")),
+        Err(e) => Err(format!("{text} is not a number of seconds ({e})")),
+    }
+}
+
 /// An HDBSCAN min-cluster size: a cluster has at least two members.
 pub fn parse_cluster_size(text: &str) -> Result<usize, String> {
     match text.parse::<usize>() {
@@ -142,7 +151,15 @@ impl SceneArgs {
 
 #[cfg(test)]
 mod tests {
-    use super::{lies_within, parse_cluster_size};
+    use super::{lies_within, parse_cluster_size, parse_seconds};
+
+    #[test]
+    fn seconds_are_finite_and_positive() {
+        assert_eq!(parse_seconds("2.5"), Ok(2.5));
+        for bad in ["0", "-1", "nan", "inf", "soon"] {
+            assert!(parse_seconds(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn cluster_sizes_under_two_are_refused() {

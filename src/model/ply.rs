@@ -376,6 +376,13 @@ fn role_of(name: &str) -> Option<Role> {
 }
 
 fn parse_header(bytes: &[u8], path: &Path) -> Result<(Format, Vec<Element>, usize), FileError> {
+    if bytes.is_empty() {
+        return Err(invalid(path, "the file is empty (a PLY header has no end_header line)"));
+    }
+    // Other bytes are another kind of file, whatever their line ends look like.
+    if !(bytes.starts_with(b"ply\n") || bytes.starts_with(b"ply\r")) {
+        return Err(invalid(path, "not a PLY file (it does not begin with the line `ply`)"));
+    }
     let mut pos = 0;
     let mut lines = Vec::new();
     loop {
@@ -934,6 +941,9 @@ mod tests {
         assert_err(header("binary_little_endian", 0, &props, "").as_bytes(), "f_rest");
         // Empty file.
         assert_err(b"", "no end_header");
+        assert_err(b"", "empty");
+        // Random bytes with carriage returns are not taken for a PLY with odd line ends.
+        assert_err(b"\x89\x13\rzz\r\x00\x01end_header\r", "not a PLY");
         // A header that declares fewer vertices than the data holds (Gaussians would be
         // dropped silently); a final newline after the data is fine.
         let body = head_len + "end_header\n".len();
