@@ -1564,6 +1564,9 @@ impl ViewerApp {
             ui.heading(typed.pick.title());
             ui.label("No file dialog opened on this desktop (no file-dialog service). Type the path:");
             let field = ui.add(egui::TextEdit::singleline(&mut typed.text).desired_width(480.0));
+            if ui.memory(|m| m.focused().is_none()) {
+                field.request_focus();
+            }
             if field.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter)) {
                 answer = Some(true);
             }
