@@ -379,8 +379,14 @@ fn a_saved_run_reopens_paused_at_its_checkpoint_and_trains_on() {
     assert_eq!(session.iteration(), saved_at, "the reopened run is not at its checkpoint");
     assert_eq!(session.target_iterations, 100_000);
     assert!(!session.views(false).is_empty(), "the reopened run has no training cameras");
+    // Its loss curve is the saved run's: a point per step up to the checkpoint.
+    let steps: Vec<f64> = session.loss_history.iter().map(|p| p[0]).collect();
+    assert_eq!(steps, (1..=saved_at).map(f64::from).collect::<Vec<_>>(), "the reopened run's loss curve");
+    assert_eq!(session.psnr_history.len(), saved_at as usize);
     h.app.send(Command::Resume);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.iteration() > saved_at + 2)), "{:?}", state(&h));
+    let steps: Vec<f64> = h.app.session.as_ref().unwrap().loss_history.iter().map(|p| p[0]).collect();
+    assert!(steps.windows(2).all(|w| w[1] == w[0] + 1.0), "the curve goes on where it was saved: {steps:?}");
     h.app.send(Command::Stop);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Stopped)));
 

@@ -280,6 +280,15 @@ fn a_finished_run_extended_densifies_as_one_longer_run() {
     // Float atomics sum in another order from run to run, so counts differ by about 1%; without
     // the step-60 densification the resumed run had about half as many.
     assert!(b > 2.0 * at_60 && (a - b).abs() / a < 0.05, "one run: {a} Gaussians; 60 + 60: {b} (at 60: {at_60})");
+    // The loss curves go on from the first half's: one point per step, in order, as one run's.
+    let history = |run: &Path| unilift::train::history::TrainingHistory::read(run);
+    let (resumed, warning) = history(&half);
+    assert_eq!(warning, None);
+    let iterations: Vec<f32> = resumed.steps.iter().map(|s| s[0]).collect();
+    assert_eq!(iterations, (1..=120).map(|i| i as f32).collect::<Vec<_>>(), "one point per step, none twice");
+    assert_eq!(history(&whole).0.steps.len(), 120);
+    let tests: Vec<f32> = resumed.test_psnr.iter().map(|t| t[0]).collect();
+    assert_eq!(tests, vec![60.0, 120.0], "the test PSNR at the end of each invocation");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -224,6 +224,8 @@ pub enum Message {
     /// Mean test-view metrics at an iteration.
     Eval { iteration: u32, metrics: ViewMetrics },
     Saved(PathBuf),
+    /// A reopened run's loss and PSNR curves up to its checkpoint.
+    History(Arc<crate::train::history::TrainingHistory>),
     /// A problem with the inputs that training works around (shown in the status line).
     Warning(String),
     Error(String),
@@ -350,6 +352,12 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
     };
     out.send(Message::Loaded(Arc::new(loaded)));
     if let (Source::Model { path }, Some(step)) = (source, job_step(&job)) {
+        // The curves so far: a reopened run's plots show its whole training.
+        let (history, warning) = crate::train::history::TrainingHistory::read(path);
+        if let Some(w) = warning {
+            out.send(Message::Warning(w));
+        }
+        out.send(Message::History(Arc::new(history.until(step))));
         // A reopened run shows the test metrics `train` recorded at its checkpoint's iteration.
         if let Some(metrics) = recorded_test_metrics(path, step) {
             out.send(Message::Eval { iteration: step, metrics });
@@ -671,7 +679,9 @@ impl Worker {
         if let Job::Train { trainer, test, .. } = &mut self.job {
             if !test.is_empty() {
                 let metrics = trainer.evaluate(test)?;
-                out.send(Message::Eval { iteration: trainer.step_count(), metrics });
+                let iteration = trainer.step_count();
+                trainer.history.record_test(iteration, metrics.psnr);
+                out.send(Message::Eval { iteration, metrics });
             }
         }
         Ok(())

@@ -1101,7 +1101,16 @@ impl ViewerApp {
                     }
                     session.snapshot = Some(snapshot);
                 }
+                Message::History(history) => {
+                    session.loss_history = history.steps.iter().map(|s| [s[0] as f64, s[1] as f64]).collect();
+                    session.psnr_history = history.steps.iter().map(|s| [s[0] as f64, s[2] as f64]).collect();
+                    session.test_psnr = history.test_psnr.iter().map(|s| [s[0] as f64, s[1] as f64]).collect();
+                }
                 Message::Eval { iteration, metrics } => {
+                    // A reopened run's recorded metrics repeat the history's last evaluation.
+                    if session.test_psnr.last().is_some_and(|p| p[0] == iteration as f64) {
+                        session.test_psnr.pop();
+                    }
                     session.test_psnr.push([iteration as f64, metrics.psnr]);
                     session.last_eval = Some((iteration, metrics));
                 }

@@ -315,6 +315,11 @@ impl RunSource {
 /// and the codebooks of the trainer's mask levels into a trainer built for its scene and
 /// configuration.
 pub fn restore_run(trainer: &mut Trainer, run: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
+    let (history, warning) = crate::train::history::TrainingHistory::read(run);
+    if let Some(w) = warning {
+        eprintln!("warning: {w}");
+    }
+    trainer.history = history.until(ckpt.step);
     let channels = trainer.config().extra_channels;
     if ckpt.params.extra_channels != channels {
         let levels = trainer.segmentation().map(|s| format!(" ({:?})", s.levels)).unwrap_or_default();
@@ -371,6 +376,7 @@ pub fn save_checkpoint(out: &Path, ckpt: &Checkpoint) -> anyhow::Result<()> {
 pub fn save_resumable(out: &Path, trainer: &Trainer, min_usage: f32) -> anyhow::Result<()> {
     save_checkpoint(out, &trainer.checkpoint()?)?;
     save_codebooks(out, trainer, min_usage)?;
+    trainer.history.write(out)?;
     // The clustering baseline has no ids before its clusters, computed at the end.
     let model = if trainer.config().codebook { trained_model(trainer, min_usage)? } else { trainer.cloud()? };
     ply::write_ply(&out.join(MODEL_FILE), &model).map_err(Into::into)
@@ -396,7 +402,7 @@ pub fn trained_model(trainer: &Trainer, min_usage: f32) -> anyhow::Result<Gaussi
 /// What a run folder holds of its training (not its renders or the user's files): what a fresh
 /// run with `--overwrite` removes before it starts, so that no file of the old run is taken for
 /// one of the new (a checkpoint that the new config.json does not describe).
-const RUN_FILES: [&str; 5] = [CHECKPOINT_FILE, MODEL_FILE, "point_cloud.names.json", "metrics.json", CODEBOOK_FILE];
+const RUN_FILES: [&str; 6] = [CHECKPOINT_FILE, MODEL_FILE, "point_cloud.names.json", "metrics.json", CODEBOOK_FILE, crate::train::history::HISTORY_FILE];
 
 fn remove_run_files(dir: &Path) -> anyhow::Result<()> {
     for name in RUN_FILES {
@@ -650,6 +656,11 @@ pub fn run_on(args: &TrainArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<()
     save_codebooks(&out, &trainer, config.min_code_usage)?;
     ply::write_ply(&out.join(MODEL_FILE), &trained_model(&trainer, config.min_code_usage)?)?;
     let test = if test_views.is_empty() { None } else { Some(trainer.evaluate(&test_views)?) };
+    if let Some(t) = &test {
+        let step = trainer.step_count();
+        trainer.history.record_test(step, t.psnr);
+    }
+    trainer.history.write(&out)?;
     let train_subset: Vec<ImageView> = train_views.iter().step_by((train_views.len() / 16).max(1)).cloned().collect();
     let train = trainer.evaluate(&train_subset)?;
     let metrics = RunMetrics {

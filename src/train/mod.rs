@@ -6,6 +6,7 @@ pub mod config;
 pub mod contrastive;
 pub mod densify;
 pub mod filter;
+pub mod history;
 pub mod segment;
 pub mod loss;
 pub mod rng;

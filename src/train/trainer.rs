@@ -99,6 +99,8 @@ pub struct Trainer {
     skipped_in_a_row: u32,
     /// Iterations the non-finite guard skipped so far.
     pub skipped_total: u32,
+    /// The loss and PSNR curves so far (a resumed run's from its `history.json`).
+    pub history: super::history::TrainingHistory,
 }
 
 impl Trainer {
@@ -143,6 +145,7 @@ impl Trainer {
             step: 0,
             skipped_in_a_row: 0,
             skipped_total: 0,
+            history: Default::default(),
             config,
         })
     }
@@ -337,6 +340,9 @@ impl Trainer {
             }
         } else {
             self.skipped_in_a_row = 0;
+        }
+        if !skipped {
+            self.history.record_step(self.step, loss.loss, loss.psnr());
         }
         let densified = if skipped { None } else { self.maybe_densify()? };
         let warnings = self.segmentation.as_mut().map(Segmentation::take_warnings).unwrap_or_default();
