@@ -339,3 +339,24 @@ fn bad_input_gives_clear_errors() {
     assert!(!err.contains("panicked"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_render_of_a_run_holds_out_the_views_the_run_held_out() {
+    if common::gpu::context().is_none() {
+        return;
+    }
+    let dir = temp_dir("render-split");
+    let scene = dir.join("scene");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
+    // Without splits.json the run's --eval-every decides which views are test views.
+    std::fs::remove_file(scene.join("splits.json")).unwrap();
+    let run = dir.join("run");
+    ok(&unilift(&["train", &s(&scene), "--out", &s(&run), "--iters", "2", "--max-side", "32", "--no-segment", "--eval-every", "4", "--quiet"]));
+    let renders = dir.join("renders");
+    ok(&unilift(&["render", &s(&run), "--scene", &s(&scene), "--split", "test", "--max-side", "32", "--out", &s(&renders)]));
+    let mut stems: Vec<String> = std::fs::read_dir(&renders).unwrap().map(|e| e.unwrap().path().file_stem().unwrap().to_string_lossy().into_owned()).collect();
+    stems.sort();
+    assert_eq!(stems, ["0000", "0004", "0008", "0012"], "the run's every-4th test views");
+    let _ = std::fs::remove_dir_all(&dir);
+}

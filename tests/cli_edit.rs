@@ -206,6 +206,14 @@ fn run_folder_input_and_reimport_of_an_export() {
     let before = std::fs::read(&model).unwrap();
     fails_with(&unilift(&["export", &s(&run), "--ids", "5", "--out", &s(&model), "--overwrite"]), &["point_cloud.ply", "the model of the run"]);
     assert_eq!(std::fs::read(&model).unwrap(), before);
+    // Neither when the run's model is named as a file, nor when another model would go there.
+    if !run.join("checkpoint.bin").exists() {
+        std::fs::write(run.join("checkpoint.bin"), b"a run's checkpoint").unwrap();
+    }
+    fails_with(&unilift(&["export", &s(&model), "--ids", "5", "--out", &s(&model), "--overwrite"]), &["the model of the run"]);
+    fails_with(&unilift(&["export", &s(&first), "--out", &s(&model)]), &["the model of the run"]);
+    fails_with(&unilift(&["recolour", &s(&first), "--ids", "5", "--rgb", "1,0,0", "--out", &s(&model), "--overwrite"]), &["the model of the run"]);
+    assert_eq!(std::fs::read(&model).unwrap(), before);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

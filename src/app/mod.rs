@@ -100,7 +100,8 @@ pub fn run_view(args: &ViewArgs) -> anyhow::Result<()> {
     check_display()?;
     let mut options = AppOptions { eval_every: args.eval_every, autostart: !args.paused, ..AppOptions::default() };
     if let Some(p) = &args.config {
-        options.config = crate::cli::train::read_config(p)?;
+        // Over the viewer's defaults (codebook terms on sampled pixels), not `train`'s.
+        options.config = crate::cli::train::read_config_over(&options.config, p)?;
     }
     if let Some(i) = args.iters {
         options.config.iterations = i;

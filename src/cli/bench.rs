@@ -22,7 +22,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "256,512", value_parser = parse_image_size)]
     pub sizes: Vec<u32>,
     /// Extra channel counts (multiples of 4, as the rasterizer blends them four at a time).
-    #[arg(long, value_delimiter = ',', default_value = "0,16", value_parser = parse_channels)]
+    #[arg(long, value_delimiter = ',', default_value = "0,16", value_parser = crate::cli::parse_channels)]
     pub channels: Vec<usize>,
     /// Timed repetitions per case (median reported).
     #[arg(long, default_value_t = 5, value_parser = parse_gaussians)]
@@ -37,7 +37,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 500)]
     pub train_iters: u32,
     /// Extra channels while timing training.
-    #[arg(long, value_delimiter = ',', default_value = "0,16", value_parser = parse_channels)]
+    #[arg(long, value_delimiter = ',', default_value = "0,16", value_parser = crate::cli::parse_channels)]
     pub train_channels: Vec<usize>,
     /// GPU adapter: index or part of the name (see `unilift adapters`).
     #[arg(long)]
@@ -64,7 +64,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 512)]
     pub navigate_size: u32,
     /// Seconds with the camera still, then as many orbiting.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = crate::cli::parse_seconds)]
     pub navigate_seconds: f64,
     /// The view shown while orbiting (the feature views show the object level).
     #[arg(long, value_enum, default_value = "rgb")]
@@ -106,14 +106,6 @@ fn parse_image_size(text: &str) -> Result<u32, String> {
 }
 
 /// Extra channels: a multiple of 4 up to 256 (clap value parser).
-fn parse_channels(text: &str) -> Result<usize, String> {
-    match text.parse::<usize>() {
-        Ok(n) if n % 4 == 0 && n <= 256 => Ok(n),
-        Ok(n) => Err(format!("{n} is not a multiple of 4 up to 256 (the rasterizer blends channels four at a time)")),
-        Err(e) => Err(format!("{text}: {e}")),
-    }
-}
-
 pub fn bench_cloud(n: usize, extra_channels: usize, seed: u64) -> GaussianCloud {
     let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
     let scale = (0.02 * (10_000.0 / n as f32).cbrt()).ln();

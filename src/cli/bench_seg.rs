@@ -41,8 +41,9 @@ pub struct BenchSegArgs {
     /// Keep the RGB-only reference run of an earlier bench in the same folder.
     #[arg(long)]
     pub keep_reference: bool,
-    /// Reuse finished runs of an earlier bench in the same folder (same iteration count): only
-    /// render and score them again, e.g. after changing `--min-usage`.
+    /// Reuse finished runs of an earlier bench in the same folder (same iterations, seed, max
+    /// side and codebook settings; others train again, with the reason): only render and score
+    /// them again, e.g. after changing `--min-usage`.
     #[arg(long)]
     pub reuse_runs: bool,
     /// Inference leaves out codes whose training usage is below this (`min_code_usage`;

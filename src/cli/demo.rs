@@ -28,7 +28,8 @@ pub struct DemoArgs {
     /// Run folder.
     #[arg(long, default_value = "demo-run")]
     pub out: PathBuf,
-    /// Where the generated scene is kept [default: ~/.cache/unilift/demo-<preset>].
+    /// Where the generated scene is kept [default: $XDG_CACHE_HOME/unilift/demo-<preset>, else
+    /// ~/.cache/unilift/demo-<preset>].
     #[arg(long)]
     pub scene: Option<PathBuf>,
     /// GPU adapter: index or part of the name (see `unilift adapters`).

@@ -28,6 +28,16 @@ pub fn parse_training_side(text: &str) -> Result<u32, String> {
     }
 }
 
+/// A count of extra per-Gaussian channels (`TrainConfig::extra_channels`).
+pub fn parse_channels(text: &str) -> Result<usize, String> {
+    let max = crate::train::config::MAX_EXTRA_CHANNELS;
+    match text.parse::<usize>() {
+        Ok(n) if n % 4 == 0 && n <= max => Ok(n),
+        Ok(n) => Err(format!("{n} is not a multiple of 4 up to {max} (the rasterizer blends channels four at a time)")),
+        Err(e) => Err(format!("{text}: {e}")),
+    }
+}
+
 /// A duration in seconds: finite and above zero.
 pub fn parse_seconds(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
@@ -106,7 +116,7 @@ pub struct SceneArgs {
     #[arg(long)]
     pub images: Option<String>,
     /// Without splits.json or transforms_test.json, every N-th view is held out for testing
-    /// (0 = none: every view trains) [default: 8; a resumed run: the run's].
+    /// (0 = none: every view trains) [default: 8; a resumed run, or a render of a run: the run's].
     #[arg(long)]
     pub eval_every: Option<usize>,
 }

@@ -25,7 +25,8 @@ pub enum Mode {
     /// Accumulated opacity.
     Alpha,
     /// Codebook ids (argmax of the rendered feature against the level's codebook); `render`
-    /// writes them as 16-bit PNG (a palette image with `--colorize`) and needs a run folder
+    /// writes them as 16-bit PNG (with `--colorize`, an RGB picture of them, which `eval` does
+    /// not read) and needs a run folder
     /// (or its model file) with codebook.json.
     Ids,
     /// First three principal components of the rendered features (fitted on the Gaussians'
@@ -77,10 +78,11 @@ pub struct RenderArgs {
     /// What to write per pixel.
     #[arg(long, value_enum, default_value_t = Mode::Rgb)]
     pub mode: Mode,
-    /// Mask level for `ids` and `pca` (the levels the run was trained with).
+    /// Mask level for `ids`, `pca` and `uncertainty` (the levels the run was trained with).
     #[arg(long, value_enum, default_value_t = LevelArg::Object)]
     pub level: LevelArg,
-    /// With `--mode ids`, write a colour palette PNG instead of 16-bit ids.
+    /// With `--mode ids`, write an RGB picture of the ids (the viewer's palette) instead of
+    /// 16-bit ids; `eval` reads only the 16-bit ones.
     #[arg(long)]
     pub colorize: bool,
     /// With `--mode ids`, leave out codes whose training usage (share of pixels assigned to
@@ -149,6 +151,15 @@ pub fn parse_share(text: &str) -> Result<f32, String> {
     }
 }
 
+/// The default reading of `scene` for a render of `model`: where the model is a run trained on
+/// that scene, the run's own held-out views (its `--eval-every`; a scene's splits.json or
+/// transforms_test.json decides anyway). Resolution stays the scene's: renders are full size.
+fn run_split(model: &Path, scene: &Path) -> scene::LoadOptions {
+    let run = if model.is_dir() { Some(model) } else { model.parent() };
+    let source = run.and_then(|r| super::train::RunSource::of_run(r).ok().flatten()).filter(|s| super::same_path(&s.scene, scene));
+    scene::LoadOptions { eval_every: source.map_or(scene::LoadOptions::default().eval_every, |s| s.options.eval_every), ..Default::default() }
+}
+
 pub fn run(args: &RenderArgs) -> anyhow::Result<()> {
     run_on(args, &mut super::SharedGpu::default())
 }
@@ -158,7 +169,7 @@ pub fn run_on(args: &RenderArgs, gpu: &mut super::SharedGpu) -> anyhow::Result<(
     let cloud = load_model(&args.model)?;
     // Only the uncertainty map reads masks (its level's): other masks cannot stop a render.
     let mask_levels = Some(if args.mode == Mode::Uncertainty { vec![args.level.level()] } else { Vec::new() });
-    let scene = scene::load_scene(&args.scene, &scene::LoadOptions { mask_levels, ..args.scene_args.load_options() })?;
+    let scene = scene::load_scene(&args.scene, &scene::LoadOptions { mask_levels, ..args.scene_args.load_options_over(&run_split(&args.model, &args.scene)).0 })?;
     // The renders must not land on what the scene is made of (its photos, masks or ground truth).
     let inputs = scene.all_views().flat_map(|v| std::iter::once(v.image_path.clone()).chain(v.masks.iter().map(|(_, p)| p.clone())));
     // Also the mask levels this render does not read (the scene was loaded without them).

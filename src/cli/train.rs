@@ -35,14 +35,15 @@ pub struct TrainArgs {
     /// JSON file with `TrainConfig` fields (any subset; see config.json of a run for all).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Extra per-Gaussian channels to blend when the scene has no masks (with masks: 16 per
-    /// mask level, set automatically).
-    #[arg(long)]
+    /// Extra per-Gaussian channels to blend when the scene has no masks, a multiple of 4 up to
+    /// 256 (with masks: 16 per mask level, set automatically).
+    #[arg(long, value_parser = crate::cli::parse_channels)]
     pub channels: Option<usize>,
     /// Segmentation method or ablation (used when the scene has `object_mask*/`).
     #[arg(long, value_enum)]
     pub method: Option<crate::train::config::Method>,
-    /// Codes per mask level (L); must exceed the number of objects in a view.
+    /// Codes per mask level (L, 2 to 65536); should exceed the number of masks in a view (the
+    /// masks beyond it share a code, with a warning).
     #[arg(long)]
     pub codebook_size: Option<usize>,
     /// Train RGB only, even when the scene has masks.
@@ -230,7 +231,7 @@ pub fn read_config(path: &Path) -> anyhow::Result<TrainConfig> {
 
 /// The fields of configuration file `path` laid over `base` (for `--config` on a resume, the
 /// run's configuration): the fields it does not name keep `base`'s values.
-fn read_config_over(base: &TrainConfig, path: &Path) -> anyhow::Result<TrainConfig> {
+pub fn read_config_over(base: &TrainConfig, path: &Path) -> anyhow::Result<TrainConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     // serde would also read a JSON array into the struct, field by field in order.
     let value: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))?;

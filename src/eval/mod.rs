@@ -291,8 +291,34 @@ pub fn format_table(r: &EvalReport) -> String {
     s
 }
 
+/// Refuses an `--out` that would replace an input (checked before any work, so a long
+/// evaluation does not end in a refusal).
+fn check_out(args: &EvalArgs) -> anyhow::Result<()> {
+    let Some(out) = &args.out else { return Ok(()) };
+    let rgb_dir = args.rgb.clone().unwrap_or_else(|| args.pred.join("rgb"));
+    // The scene is the evaluation's input: its splits.json or ground truth are not replaced.
+    if crate::cli::lies_within(out, &args.scene) {
+        bail!("{}: --out is inside the scene folder {}; write the metrics elsewhere", out.display(), args.scene.display());
+    }
+    // Nor over a prediction or a render: a PNG in their folders is one of the inputs.
+    let is_png = out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    let folder = out.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p });
+    for (input, what) in [(Some(&args.pred), "--pred"), (Some(&rgb_dir), "RGB render")] {
+        if let (true, Some(dir), Some(folder)) = (is_png, input, folder) {
+            if crate::cli::same_path(folder, dir) {
+                bail!("{}: --out would replace a PNG of the {what} folder {}, which eval reads; write the metrics (JSON) elsewhere", out.display(), dir.display());
+            }
+        }
+    }
+    if out.is_dir() {
+        bail!("{}: --out is a folder; name the JSON file to write (e.g. {})", out.display(), out.join("metrics.json").display());
+    }
+    Ok(())
+}
+
 /// `unilift eval`.
 pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
+    check_out(args)?;
     let opts = EvalOptions { gt_dir: args.gt.clone(), rgb_dir: args.rgb.clone() };
     let r = evaluate(&args.pred, &args.scene, &opts)?;
     println!(
@@ -307,23 +333,6 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     }
     print!("{}", format_table(&r));
     if let Some(out) = &args.out {
-        // The scene is the evaluation's input: its splits.json or ground truth are not replaced.
-        if crate::cli::lies_within(out, &args.scene) {
-            bail!("{}: --out is inside the scene folder {}; write the metrics elsewhere", out.display(), args.scene.display());
-        }
-        // Nor over a prediction or a render: a PNG in their folders is one of the inputs.
-        let is_png = out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
-        let folder = out.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p });
-        for (input, what) in [(Some(&args.pred), "--pred"), (r.image.as_ref().map(|i| &i.rgb_dir), "RGB render")] {
-            if let (true, Some(dir), Some(folder)) = (is_png, input, folder) {
-                if crate::cli::same_path(folder, dir) {
-                    bail!("{}: --out would replace a PNG of the {what} folder {}, which eval reads; write the metrics (JSON) elsewhere", out.display(), dir.display());
-                }
-            }
-        }
-        if out.is_dir() {
-            bail!("{}: --out is a folder; name the JSON file to write (e.g. {})", out.display(), out.join("metrics.json").display());
-        }
         if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
             crate::model::ply::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }

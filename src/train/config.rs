@@ -174,6 +174,9 @@ impl Default for TrainConfig {
 /// The most codes a codebook may have: ids are written as 16-bit PNGs (`render --mode ids`).
 pub const MAX_CODEBOOK_SIZE: usize = 65_536;
 
+/// The most extra channels a Gaussian carries (16 per mask level; `--channels` without masks).
+pub const MAX_EXTRA_CHANNELS: usize = 256;
+
 /// Segmentation methods and ablations (`--method`), as changes to the configuration.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -279,7 +282,8 @@ impl TrainConfig {
             return Ok(available.to_vec());
         }
         if let Some(missing) = self.mask_levels.iter().find(|l| !available.contains(l)) {
-            return Err(format!("no {} folder for the requested {missing:?} level (the scene has {available:?})", missing.folder()));
+            // `available` holds only the requested levels that loaded, not every folder there is.
+            return Err(format!("the scene has no {} folder for the requested {missing:?} level (--levels)", missing.folder()));
         }
         Ok(available.iter().copied().filter(|l| self.mask_levels.contains(l)).collect())
     }
@@ -317,6 +321,9 @@ impl TrainConfig {
         // The position rate decays log-linearly: both ends must be positive.
         if !(self.position_lr_init > 0.0 && self.position_lr_final > 0.0) {
             return Err("position_lr_init and position_lr_final must be positive (the rate decays log-linearly between them)".into());
+        }
+        if !self.extra_channels.is_multiple_of(4) || self.extra_channels > MAX_EXTRA_CHANNELS {
+            return Err(format!("extra_channels is {}; it must be a multiple of 4 up to {MAX_EXTRA_CHANNELS} (the rasterizer blends channels four at a time)", self.extra_channels));
         }
         if !(2..=MAX_CODEBOOK_SIZE).contains(&self.codebook_size) {
             return Err(format!("codebook_size is {}; it must be 2 to {MAX_CODEBOOK_SIZE} (ids are written as 16-bit images)", self.codebook_size));
@@ -371,6 +378,17 @@ mod tests {
             assert!(err.contains(named), "{named}: {err}");
         }
         assert!(TrainConfig { codebook_size: MAX_CODEBOOK_SIZE, adam_beta1: 0.0, ..Default::default() }.validate().is_ok());
+    }
+
+    #[test]
+    fn extra_channels_are_whole_vec4s_up_to_the_cap() {
+        for ok in [0, 4, 48, MAX_EXTRA_CHANNELS] {
+            assert!(TrainConfig { extra_channels: ok, ..Default::default() }.validate().is_ok(), "{ok}");
+        }
+        for bad in [3, 6, MAX_EXTRA_CHANNELS + 4, 1000] {
+            let err = TrainConfig { extra_channels: bad, ..Default::default() }.validate().unwrap_err();
+            assert!(err.contains("multiple of 4"), "{bad}: {err}");
+        }
     }
 
     #[test]
