@@ -845,12 +845,55 @@ fn a_path_typed_in_place_of_a_file_dialog_saves_the_run() {
     h.app.open(source);
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| s.state == RunState::Finished)), "{:?}", state(&h));
     let run = dir.join("typed-run");
-    h.app.typed_path = Some(TypedPath { pick: Pick::SaveRun, text: format!("  {}  ", run.display()) });
+    h.app.typed_path = Some(TypedPath::new(Pick::SaveRun, format!("  {}  ", run.display())));
     h.step();
     assert!(h.app.typed_path.is_some(), "the field waits for OK");
     h.app.answer_typed_path();
     assert!(h.run_until(TIMEOUT, TICK, |app| app.session.as_ref().is_some_and(|s| !s.has_unsaved_work())), "{:?}", h.app.status);
     assert!(run.join("checkpoint.bin").exists() && run.join("point_cloud.ply").exists());
     assert!(h.app.typed_path.is_none());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_typed_export_path_asks_before_replacing_a_file_and_makes_its_folder() {
+    use unilift::app::editor::ClickMode;
+    use unilift::app::window::{EditAction, ExportKind, Pick, TypedPath};
+    let Some(gpu) = common::gpu::context() else { return };
+    let dir = temp_dir("typed-export");
+    let (mut h, cloud) = open_cubes(gpu, &dir, options(10));
+    h.app.edit_with_status(EditAction::SelectObject(1, ClickMode::Replace));
+    h.app.edit_with_status(EditAction::Delete);
+    let edited = cloud.len() - 216;
+
+    // Into folders that do not exist yet: they are made.
+    let nested = dir.join("new/sub/edited.ply");
+    h.app.typed_path = Some(TypedPath::new(Pick::Export(ExportKind::Scene), nested.to_str().unwrap()));
+    h.app.answer_typed_path();
+    assert!(h.run_until(TIMEOUT, TICK, |app| !app.exporting()), "{:?}", h.app.status);
+    assert_eq!(unilift::model::ply::read_ply(&nested).map(|c| c.len()).ok(), Some(edited), "{:?}", h.app.status);
+
+    // Over an existing file: the first OK says so and writes nothing, the second replaces it.
+    let existing = dir.join("existing.ply");
+    std::fs::write(&existing, b"the user's file").unwrap();
+    h.app.typed_path = Some(TypedPath::new(Pick::Export(ExportKind::Scene), existing.to_str().unwrap()));
+    h.app.answer_typed_path();
+    h.step();
+    assert!(h.app.typed_path.as_ref().is_some_and(|t| t.replaces.as_deref() == Some(existing.as_path())), "{:?}", h.app.status);
+    assert!(!h.app.exporting());
+    assert_eq!(std::fs::read(&existing).unwrap(), b"the user's file");
+    h.app.answer_typed_path();
+    assert!(h.run_until(TIMEOUT, TICK, |app| !app.exporting()), "{:?}", h.app.status);
+    assert_eq!(unilift::model::ply::read_ply(&existing).unwrap().len(), edited);
+
+    // While a dialog is open the editing keys do nothing behind it.
+    h.app.edit_with_status(EditAction::SelectObject(0, ClickMode::Replace));
+    h.app.confirm = Some(Confirm::Quit);
+    key(&mut h, egui::Key::Delete, egui::Modifiers::NONE);
+    key(&mut h, egui::Key::Z, egui::Modifiers::COMMAND);
+    assert_eq!(editor_len(&h), edited, "a key behind the dialog edited the model");
+    h.app.confirm = None;
+    key(&mut h, egui::Key::Delete, egui::Modifiers::NONE);
+    assert_eq!(editor_len(&h), edited - 216, "without the dialog Delete deletes");
     let _ = std::fs::remove_dir_all(&dir);
 }

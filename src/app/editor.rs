@@ -238,7 +238,8 @@ impl Editor {
             ClickMode::Remove => (self.selection.subtract(&object), "removed"),
         };
         self.set_selection(sel);
-        format!("{verb} {level} object {id} ({} Gaussians); {} selected", object.len(), self.selection.len())
+        let which = if self.level == crate::scene::MaskLevel::Object { format!("object {id}") } else { format!("{level}-level object {id}") };
+        format!("{verb} {which} ({} Gaussians); {} selected", object.len(), self.selection.len())
     }
 
     /// Changes the selection as one undo step (no step when nothing changes).

@@ -377,7 +377,9 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                 // No lower bound at the current iteration: a range that moves with training would
                 // clamp (and so "change") the value every frame. The thread clamps instead.
                 let mut target = session.target_iterations;
-                let r = ui.add(egui::DragValue::new(&mut target).range(1..=10_000_000).speed(50));
+                // Typed digits apply when the field is left (Enter): "1000" must not pass through
+                // "1", which would end the run at the current iteration.
+                let r = ui.add(egui::DragValue::new(&mut target).range(1..=10_000_000).speed(50).update_while_editing(false));
                 if r.changed() && target != session.target_iterations {
                     session.set_iterations(target);
                 }

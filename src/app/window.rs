@@ -714,6 +714,9 @@ pub struct ViewerApp {
     /// The window asked to close while an export was being written: it closes once written.
     close_when_written: bool,
     quit_confirmed: bool,
+    /// The quit dialog's "Save run…" or "Export edited PLY…" was chosen: the window closes once
+    /// that is written (a cancelled dialog or a failed write keeps it open).
+    quit_when_saved: bool,
     /// Set by `end_on_signal`: a termination signal saves the unsaved work, then closes.
     termination: Option<Termination>,
 }
@@ -744,6 +747,7 @@ impl ViewerApp {
             exports: Vec::new(),
             close_when_written: false,
             quit_confirmed: false,
+            quit_when_saved: false,
             termination: None,
         }
     }
@@ -967,7 +971,9 @@ impl ViewerApp {
         let ctx = self.egui_ctx.clone();
         let target = path.clone();
         let write = move || {
-            let written = crate::model::write_model_file(&target, &cloud).map_err(|e| e.to_string());
+            let folder = target.parent().filter(|d| !d.as_os_str().is_empty());
+            let made = folder.map_or(Ok(()), |d| crate::cli::create_dir_all(d).map_err(|e| format!("creating {}: {e}", d.display())));
+            let written = made.and_then(|_| crate::model::write_model_file(&target, &cloud).map_err(|e| e.to_string()));
             let written = written.and_then(|_| crate::edit::names::write_names(&target, &names));
             let _ = tx.send(written.map(|_| target.clone()));
             ctx.request_repaint();
@@ -1023,6 +1029,7 @@ impl ViewerApp {
     }
 
     fn error(&mut self, message: String) {
+        self.quit_when_saved = false;
         self.status = (message.lines().next().unwrap_or_default().to_string(), true);
         self.error_popup = Some(message);
     }
@@ -1364,7 +1371,9 @@ impl ViewerApp {
     /// Ctrl+Z / Ctrl+Shift+Z (or Ctrl+Y) undo / redo, Delete deletes, Ctrl+C / Ctrl+V copy and
     /// paste (egui turns those two into copy / paste events), unless a text field has the keys.
     fn shortcuts(&mut self, ctx: &egui::Context) {
-        if ctx.egui_wants_keyboard_input() || self.session.is_none() {
+        // A dialog blocks the editing keys as it blocks the mouse.
+        let dialog_open = self.confirm.is_some() || self.error_popup.is_some() || self.typed_path.is_some();
+        if ctx.egui_wants_keyboard_input() || self.session.is_none() || dialog_open {
             return;
         }
         let mut actions = Vec::new();
@@ -1394,6 +1403,12 @@ impl ViewerApp {
     }
 
     fn handle_close(&mut self, ctx: &egui::Context) {
+        let saved = !self.session.as_ref().is_some_and(Session::has_unsaved_work);
+        if self.quit_when_saved && saved && self.dialog.is_none() && self.typed_path.is_none() && !self.exporting() {
+            self.quit_when_saved = false;
+            self.quit_confirmed = true;
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
         if self.close_when_written && !self.exporting() {
             self.close_when_written = false;
             ctx.send_viewport_cmd(egui::ViewportCommand::Close);
@@ -1439,11 +1454,14 @@ impl ViewerApp {
                     answer = Some(true);
                 }
                 let edits = self.session.as_ref().is_some_and(Session::has_unsaved_edits);
+                let quitting = matches!(confirm, Confirm::Quit);
                 if edits && ui.button("Export edited PLY…").clicked() {
                     answer = Some(false);
+                    self.quit_when_saved = quitting;
                     self.pick(Pick::Export(ExportKind::Scene));
                 } else if !edits && ui.button("Save run…").clicked() {
                     answer = Some(false);
+                    self.quit_when_saved = quitting;
                     self.pick(Pick::SaveRun);
                 }
                 if ui.button("Cancel").clicked() {
@@ -1529,10 +1547,11 @@ impl ViewerApp {
             // An answer this fast came from no dialog at all (no file-dialog service on this
             // desktop, as under a bare X server): ask for the path in the window instead.
             if opened.is_some_and(|t| t.elapsed() < NO_DIALOG_WITHIN) {
-                self.typed_path = Some(TypedPath { pick, text: pick.default_name().unwrap_or_default().to_string() });
+                self.typed_path = Some(TypedPath::new(pick, pick.default_name().unwrap_or_default()));
                 self.status = ("this desktop shows no file dialog: type the path".into(), false);
             } else {
                 self.status = ("no file chosen".into(), false);
+                self.quit_when_saved = false;
             }
             return;
         };
@@ -1552,10 +1571,11 @@ impl ViewerApp {
 
     /// Takes the path typed in place of a file dialog (`~/` is the home folder).
     pub fn answer_typed_path(&mut self) {
-        let Some(typed) = self.typed_path.take() else { return };
+        let Some(mut typed) = self.typed_path.take() else { return };
         let text = typed.text.trim();
         if text.is_empty() {
             self.status = ("no path typed".into(), false);
+            self.quit_when_saved = false;
             return;
         }
         let home = std::env::var_os("HOME").filter(|h| !h.is_empty());
@@ -1563,6 +1583,14 @@ impl ViewerApp {
             (Some(rest), Some(home)) => PathBuf::from(home).join(rest),
             _ => PathBuf::from(text),
         };
+        // A file dialog asks before it replaces a file; so does the typed path, once.
+        let writes_file = matches!(typed.pick, Pick::ExportPly | Pick::Export(_));
+        if writes_file && path.is_file() && typed.replaces.as_ref() != Some(&path) {
+            self.status = (format!("{} exists: OK again replaces it", path.display()), false);
+            typed.replaces = Some(path);
+            self.typed_path = Some(typed);
+            return;
+        }
         self.answer_pick(typed.pick, path);
     }
 
@@ -1573,11 +1601,14 @@ impl ViewerApp {
             ui.heading(typed.pick.title());
             ui.label("No file dialog opened on this desktop (no file-dialog service). Type the path:");
             let field = ui.add(egui::TextEdit::singleline(&mut typed.text).desired_width(480.0));
-            if ui.memory(|m| m.focused().is_none()) {
-                field.request_focus();
-            }
+            // Enter gives up the focus: read that before the focus is asked for again.
             if field.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter)) {
                 answer = Some(true);
+            } else if ui.memory(|m| m.focused().is_none()) {
+                field.request_focus();
+            }
+            if let Some(existing) = &typed.replaces {
+                ui.colored_label(ui.visuals().warn_fg_color, format!("{} exists: OK replaces it", existing.display()));
             }
             ui.horizontal(|ui| {
                 if ui.button("OK").clicked() {
@@ -1593,7 +1624,10 @@ impl ViewerApp {
         }
         match answer {
             Some(true) => self.answer_typed_path(),
-            Some(false) => self.typed_path = None,
+            Some(false) => {
+                self.typed_path = None;
+                self.quit_when_saved = false;
+            }
             None => {}
         }
     }
@@ -1607,6 +1641,14 @@ const NO_DIALOG_WITHIN: Duration = Duration::from_millis(400);
 pub struct TypedPath {
     pub pick: Pick,
     pub text: String,
+    /// An existing file the user was told this export replaces (a second OK goes ahead).
+    pub replaces: Option<PathBuf>,
+}
+
+impl TypedPath {
+    pub fn new(pick: Pick, text: impl Into<String>) -> TypedPath {
+        TypedPath { pick, text: text.into(), replaces: None }
+    }
 }
 
 impl Pick {
