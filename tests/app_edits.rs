@@ -419,10 +419,15 @@ fn export_errors_say_what_went_wrong() {
     h.app.export(ExportKind::Selection, dir.join("sel.ply"));
     assert!(h.app.error_popup.as_deref().is_some_and(|e| e.contains("nothing selected")), "{:?}", h.app.error_popup);
     h.app.error_popup = None;
-    // An unwritable place: a folder that does not exist, a path under a file.
+    // A folder that does not exist yet is made.
+    let nested = dir.join("missing").join("x.ply");
+    h.app.export(ExportKind::Scene, nested.clone());
+    assert!(h.run_until(TIMEOUT, TICK, |app| !app.exporting()));
+    assert!(nested.is_file(), "{:?}", h.app.status);
+    // An unwritable place: a path under a file, a place nobody may write.
     let blocker = dir.join("a-file");
     std::fs::write(&blocker, b"x").unwrap();
-    for bad in [dir.join("missing").join("x.ply"), blocker.join("x.ply"), PathBuf::from("/proc/unilift-probe.ply")] {
+    for bad in [blocker.join("x.ply"), PathBuf::from("/proc/unilift-probe.ply")] {
         h.app.export(ExportKind::Scene, bad.clone());
         assert!(h.run_until(TIMEOUT, TICK, |app| !app.exporting()));
         h.step();

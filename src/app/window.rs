@@ -972,7 +972,7 @@ impl ViewerApp {
         let target = path.clone();
         let write = move || {
             let folder = target.parent().filter(|d| !d.as_os_str().is_empty());
-            let made = folder.map_or(Ok(()), |d| crate::cli::create_dir_all(d).map_err(|e| format!("creating {}: {e}", d.display())));
+            let made = folder.map_or(Ok(()), |d| crate::cli::create_dir_all(d).map_err(|e| format!("{}: cannot create its folder {}: {e}", target.display(), d.display())));
             let written = made.and_then(|_| crate::model::write_model_file(&target, &cloud).map_err(|e| e.to_string()));
             let written = written.and_then(|_| crate::edit::names::write_names(&target, &names));
             let _ = tx.send(written.map(|_| target.clone()));
