@@ -253,7 +253,8 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                 ui.add(egui::DragValue::new(&mut editor.gizmo.scale).speed(0.01).range(0.01..=100.0));
                 ui.end_row();
             });
-            ui.horizontal(|ui| {
+            // Wrapped: "Paste copy (N copied)" would push the row past the fixed-width panel.
+            ui.horizontal_wrapped(|ui| {
                 let paste = match editor.copied() {
                     Some(n) => format!("Paste copy ({n} copied)"),
                     None => "Paste copy".to_string(),
@@ -287,8 +288,9 @@ fn edit_contents(ui: &mut egui::Ui, session: &mut Session, options: &mut AppOpti
                     if ui.add_sized([110.0, 18.0], egui::TextEdit::singleline(&mut name)).changed() {
                         editor.names.insert(key, name);
                     }
-                    let text = if row.selected > 0 { format!("{} ({} sel.)", row.count, row.selected) } else { row.count.to_string() };
-                    if ui.selectable_label(row.selected == row.count, text).on_hover_text(format!("id {}: click selects, shift adds, ctrl removes", row.id)).clicked() {
+                    // Short enough for the fixed-width panel: "selected/count" when partly selected.
+                    let text = if row.selected > 0 && row.selected < row.count { format!("{}/{}", row.selected, row.count) } else { row.count.to_string() };
+                    if ui.selectable_label(row.selected == row.count, text).on_hover_text(format!("id {}: {} Gaussians, {} selected; click selects, shift adds, ctrl removes", row.id, row.count, row.selected)).clicked() {
                         let m = ui.input(|i| i.modifiers);
                         let mode = if m.shift { ClickMode::Add } else if m.command || m.ctrl { ClickMode::Remove } else { ClickMode::Replace };
                         actions.push(EditAction::SelectObject(row.id, mode));
@@ -396,10 +398,14 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                 row(ui, "it/s", rate);
                 let stats = session.stats.unwrap_or_default();
                 let gaussians = session.snapshot.as_ref().map(|s| s.params.count).unwrap_or(0).max(stats.num_gaussians);
-                row(ui, "Gaussians", gaussians.to_string());
+                // Edits not yet handed to training change the count the next step trains.
+                let edited = session.editor.as_ref().filter(|e| e.has_edits()).map(|e| e.cloud().len()).filter(|&n| n != gaussians);
+                row(ui, "Gaussians", edited.map_or(gaussians.to_string(), |n| format!("{gaussians} ({n} edited)")));
                 row(ui, "loss", measured(&|s| format!("{:.4}", s.loss)));
                 row(ui, "train PSNR", measured(&|s| format!("{:.2} dB", s.psnr)));
-                let test = session.last_eval.map(|(i, m)| format!("{:.2} dB (it {i})", m.psnr)).unwrap_or_else(|| "–".into());
+                // The last evaluation, or a reopened run's last one in its history.
+                let last = session.last_eval.map(|(i, m)| (i as f64, m.psnr)).or(session.test_psnr.last().map(|p| (p[0], p[1])));
+                let test = last.map(|(i, psnr)| format!("{psnr:.2} dB (it {i})")).unwrap_or_else(|| "–".into());
                 row(ui, "test PSNR", test);
                 if stats.gpu_memory > 0 {
                     row(ui, "GPU memory", crate::gpu::context::format_memory(stats.gpu_memory));
