@@ -1525,6 +1525,14 @@ impl ViewerApp {
             let _ = tx.send((pick, path));
             ctx.request_repaint();
         };
+        // macOS dialogs must run on the main thread (they block the UI there, and a desktop
+        // without a dialog does not occur); elsewhere a helper thread keeps the viewport drawing
+        // while the dialog is open.
+        if cfg!(target_os = "macos") {
+            ask();
+            self.dialog = Some(rx);
+            return;
+        }
         match std::thread::Builder::new().name("unilift-file-dialog".into()).spawn(ask) {
             Ok(_) => {
                 self.dialog = Some(rx);
