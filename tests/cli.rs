@@ -23,6 +23,19 @@ fn ok(out: &std::process::Output) -> String {
     text
 }
 
+/// A path as a command-line argument.
+fn s(p: &Path) -> String {
+    p.to_str().unwrap().to_string()
+}
+
+/// A fresh temporary folder `name` holding the generated `tiny` scene: (folder, scene).
+fn tiny_scene(name: &str) -> (PathBuf, PathBuf) {
+    let dir = temp_dir(name);
+    let scene = dir.join("scene");
+    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
+    (dir, scene)
+}
+
 fn metrics(run: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json")).unwrap()).unwrap()
 }
@@ -32,11 +45,8 @@ fn synth_train_resume_render() {
     if common::gpu::context().is_none() {
         return;
     }
-    let dir = temp_dir("pipeline");
-    let scene = dir.join("scene");
+    let (dir, scene) = tiny_scene("pipeline");
     let run = dir.join("run");
-    let s = |p: &Path| p.to_str().unwrap().to_string();
-    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
     let text = ok(&unilift(&["train", &s(&scene), "--out", &s(&run), "--iters", "40", "--save-every", "20", "--quiet"]));
     assert!(text.contains("test views: PSNR"), "{text}");
     for f in ["config.json", "point_cloud.ply", "metrics.json", "checkpoint.bin", "source.json"] {
@@ -201,7 +211,6 @@ fn a_terminated_run_is_saved_whole_and_resumes_as_it_was_trained() {
     }
     let dir = temp_dir("terminated");
     let (scene, run) = (dir.join("scene"), dir.join("run"));
-    let s = |p: &Path| p.to_str().unwrap().to_string();
     ok(&unilift(&["synth", &s(&scene), "--preset", "tiny", "--res", "96"]));
     // SIGTERM (what `timeout`, `kill` and service managers send) saves as Ctrl-C does.
     let mut child = Command::new(env!("CARGO_BIN_EXE_unilift"))
@@ -262,10 +271,7 @@ fn a_finished_run_extended_densifies_as_one_longer_run() {
     if common::gpu::context().is_none() {
         return;
     }
-    let dir = temp_dir("extended");
-    let scene = dir.join("scene");
-    let s = |p: &Path| p.to_str().unwrap().to_string();
-    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
+    let (dir, scene) = tiny_scene("extended");
     // Densification every 30 steps: the 60-step run ends on one, which it skips (its model is
     // the result); extended to 120 steps it does it first, with the statistics it saved.
     let config = dir.join("densify.json");
@@ -315,7 +321,6 @@ fn output_into_a_closed_pipe_ends_the_command_without_a_panic() {
 #[test]
 fn bad_input_gives_clear_errors() {
     let dir = temp_dir("errors");
-    let s = |p: &Path| p.to_str().unwrap().to_string();
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
     let out = unilift(&["train", &s(&empty), "--out", &s(&dir.join("run")), "--iters", "1"]);
@@ -345,10 +350,7 @@ fn a_render_of_a_run_holds_out_the_views_the_run_held_out() {
     if common::gpu::context().is_none() {
         return;
     }
-    let dir = temp_dir("render-split");
-    let scene = dir.join("scene");
-    let s = |p: &Path| p.to_str().unwrap().to_string();
-    ok(&unilift(&["synth", &s(&scene), "--preset", "tiny"]));
+    let (dir, scene) = tiny_scene("render-split");
     // Without splits.json the run's --eval-every decides which views are test views.
     std::fs::remove_file(scene.join("splits.json")).unwrap();
     let run = dir.join("run");

@@ -403,9 +403,8 @@ pub fn training_panel(ui: &mut egui::Ui, session: &mut Session) -> Vec<Action> {
                 row(ui, "Gaussians", edited.map_or(gaussians.to_string(), |n| format!("{gaussians} ({n} edited)")));
                 row(ui, "loss", measured(&|s| format!("{:.4}", s.loss)));
                 row(ui, "train PSNR", measured(&|s| format!("{:.2} dB", s.psnr)));
-                // The last evaluation, or a reopened run's last one in its history.
-                let last = session.last_eval.map(|(i, m)| (i as f64, m.psnr)).or(session.test_psnr.last().map(|p| (p[0], p[1])));
-                let test = last.map(|(i, psnr)| format!("{psnr:.2} dB (it {i})")).unwrap_or_else(|| "–".into());
+                // The last evaluation (also a reopened run's last one, from its history).
+                let test = session.test_psnr.last().map(|p| format!("{:.2} dB (it {})", p[1], p[0])).unwrap_or_else(|| "–".into());
                 row(ui, "test PSNR", test);
                 if stats.gpu_memory > 0 {
                     row(ui, "GPU memory", crate::gpu::context::format_memory(stats.gpu_memory));

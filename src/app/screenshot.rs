@@ -38,7 +38,7 @@ pub struct ScreenshotArgs {
     pub masks: bool,
     /// Longer side of the free-camera render in pixels (as the viewer's viewport; the training
     /// images are resized by `--image-max-side`; 16 to 8192).
-    #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(16..=8192))]
+    #[arg(long, default_value_t = 512, value_parser = crate::cli::parse_image_size)]
     pub max_side: u32,
     /// Resize training images so the longer side is at most this many pixels.
     #[arg(long, value_parser = crate::cli::parse_training_side)]

@@ -17,13 +17,7 @@ pub const EXIT_STATUS: i32 = 130;
 /// `$XDG_DATA_HOME/unilift/recovered`, `~/.local/share/unilift/recovered`, or
 /// `./unilift-recovered` without a home.
 pub fn recovery_root() -> PathBuf {
-    if let Some(dir) = std::env::var_os("XDG_DATA_HOME").filter(|d| !d.is_empty()) {
-        return PathBuf::from(dir).join("unilift").join("recovered");
-    }
-    match std::env::var_os("HOME").filter(|d| !d.is_empty()) {
-        Some(home) => PathBuf::from(home).join(".local/share/unilift/recovered"),
-        None => PathBuf::from("unilift-recovered"),
-    }
+    crate::cli::user_dir("XDG_DATA_HOME", ".local/share").map_or_else(|| PathBuf::from("unilift-recovered"), |d| d.join("recovered"))
 }
 
 /// A folder under `root` that does not exist yet, named after what was open and when.

@@ -352,12 +352,19 @@ fn load(gpu: &GpuContext, source: &Source, out: &Outbox) -> anyhow::Result<Worke
     };
     out.send(Message::Loaded(Arc::new(loaded)));
     if let (Source::Model { path }, Some(step)) = (source, job_step(&job)) {
-        // The curves so far: a reopened run's plots show its whole training.
-        let (history, warning) = crate::train::history::TrainingHistory::read(path);
-        if let Some(w) = warning {
-            out.send(Message::Warning(w));
-        }
-        out.send(Message::History(Arc::new(history.until(step))));
+        // The curves so far: a reopened run's plots show its whole training (a resumed trainer
+        // read them already).
+        let history = match &job {
+            Job::Train { trainer, .. } => trainer.history.clone(),
+            _ => {
+                let (history, warning) = crate::train::history::TrainingHistory::read(path);
+                if let Some(w) = warning {
+                    out.send(Message::Warning(w));
+                }
+                history.until(step)
+            }
+        };
+        out.send(Message::History(Arc::new(history)));
         // A reopened run shows the test metrics `train` recorded at its checkpoint's iteration.
         if let Some(metrics) = recorded_test_metrics(path, step) {
             out.send(Message::Eval { iteration: step, metrics });
@@ -759,7 +766,6 @@ fn set_yielding(yielding: &mut bool, rate: &mut RateMeter, on: bool) {
     }
     *yielding = on;
 }
-
 
 /// Iterations per second over roughly the last second.
 #[derive(Default)]

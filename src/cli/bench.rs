@@ -19,7 +19,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "10000,100000,500000", value_parser = parse_gaussians)]
     pub gaussians: Vec<usize>,
     /// Square image sizes (16 to 8192).
-    #[arg(long, value_delimiter = ',', default_value = "256,512", value_parser = parse_image_size)]
+    #[arg(long, value_delimiter = ',', default_value = "256,512", value_parser = crate::cli::parse_image_size)]
     pub sizes: Vec<u32>,
     /// Extra channel counts (multiples of 4, as the rasterizer blends them four at a time).
     #[arg(long, value_delimiter = ',', default_value = "0,16", value_parser = crate::cli::parse_channels)]
@@ -50,7 +50,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 100_000, value_parser = parse_gaussians)]
     pub click_gaussians: usize,
     /// Longer side of the `--click` viewport in pixels (16 to 8192).
-    #[arg(long, default_value_t = 512, value_parser = parse_image_size)]
+    #[arg(long, default_value_t = 512, value_parser = crate::cli::parse_image_size)]
     pub click_size: u32,
     /// Only time the viewport while training runs (needs the `gui` feature): the app trains the
     /// demo scene from `--navigate-gaussians` points while the mouse orbits the camera at max
@@ -85,7 +85,6 @@ pub fn bench_camera(size: u32) -> Camera {
     }
 }
 
-/// `n` random Gaussians in a unit-radius ball, sized so the scene is covered several times.
 /// A count of at least 1 (Gaussians, repetitions), at most 50 million (clap value parser).
 fn parse_gaussians(text: &str) -> Result<usize, String> {
     match text.parse::<usize>() {
@@ -95,17 +94,7 @@ fn parse_gaussians(text: &str) -> Result<usize, String> {
     }
 }
 
-/// An image side from 16 to 8192 pixels (clap value parser): a frame's buffers are allocated
-/// up front, so a huge one would exhaust memory rather than fail.
-fn parse_image_size(text: &str) -> Result<u32, String> {
-    match text.parse::<u32>() {
-        Ok(n) if (16..=8192).contains(&n) => Ok(n),
-        Ok(n) => Err(format!("{n} px is outside 16 to 8192")),
-        Err(e) => Err(format!("{text}: {e}")),
-    }
-}
-
-/// Extra channels: a multiple of 4 up to 256 (clap value parser).
+/// `n` random Gaussians in a unit-radius ball, sized so the scene is covered several times.
 pub fn bench_cloud(n: usize, extra_channels: usize, seed: u64) -> GaussianCloud {
     let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
     let scale = (0.02 * (10_000.0 / n as f32).cbrt()).ln();

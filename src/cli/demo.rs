@@ -39,13 +39,7 @@ pub struct DemoArgs {
 
 /// `$XDG_CACHE_HOME/unilift`, `~/.cache/unilift`, or `./.unilift-cache` without a home.
 pub fn cache_dir() -> PathBuf {
-    if let Some(dir) = std::env::var_os("XDG_CACHE_HOME").filter(|d| !d.is_empty()) {
-        return PathBuf::from(dir).join("unilift");
-    }
-    match std::env::var_os("HOME").filter(|d| !d.is_empty()) {
-        Some(home) => PathBuf::from(home).join(".cache").join("unilift"),
-        None => PathBuf::from(".unilift-cache"),
-    }
+    super::user_dir("XDG_CACHE_HOME", ".cache").unwrap_or_else(|| PathBuf::from(".unilift-cache"))
 }
 
 /// The demo scene folder, generated on first use.

@@ -285,16 +285,20 @@ fn without_strays(cloud: &GaussianCloud, selection: Selection, level: LevelArg, 
 /// and codebooks would no longer match its model): `model` is what the user named, `input` the
 /// model file read from it.
 fn refuse_input_as_output(out: &Path, model: &Path, input: &Path, overwrite: bool) -> anyhow::Result<()> {
-    // However the run is named (its folder, its model file) and whichever model is written there.
-    let run = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    if run.join(crate::cli::train::CHECKPOINT_FILE).is_file() && super::same_path(out, &crate::model::model_path(run)) {
+    // However the run is named (its folder, its model file) and whichever model is written there;
+    // or the model of the folder read, run or not.
+    let parent = out.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let is_input = super::same_path(out, input);
+    let run = if parent.join(crate::cli::train::CHECKPOINT_FILE).is_file() && super::same_path(out, &crate::model::model_path(parent)) {
+        Some(parent)
+    } else {
+        (is_input && model.is_dir()).then_some(model)
+    };
+    if let Some(run) = run {
         bail!("{}: --out is the model of the run {}; write the edit elsewhere (the run's checkpoint and codebooks would no longer match it)", out.display(), run.display());
     }
-    if !super::same_path(out, input) {
+    if !is_input {
         return Ok(());
-    }
-    if model.is_dir() {
-        bail!("{}: --out is the model of the run {}; write the edit elsewhere (the run's checkpoint and codebooks would no longer match it)", out.display(), model.display());
     }
     if !overwrite {
         bail!("{}: --out is the input model; write the result to another file, or pass --overwrite to replace the input", out.display());

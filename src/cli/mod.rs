@@ -17,6 +17,13 @@ pub fn gpu(adapter: Option<&str>) -> anyhow::Result<crate::gpu::GpuContext> {
     Ok(ctx)
 }
 
+/// `$<xdg_var>/unilift`, else `~/<under_home>/unilift` (the XDG base-directory rule); `None`
+/// without either.
+pub fn user_dir(xdg_var: &str, under_home: &str) -> Option<std::path::PathBuf> {
+    let set = |v: &str| std::env::var_os(v).filter(|d| !d.is_empty()).map(std::path::PathBuf::from);
+    set(xdg_var).or_else(|| set("HOME").map(|home| home.join(under_home))).map(|d| d.join("unilift"))
+}
+
 /// A longer image side in pixels, at least [`crate::scene::MIN_TRAINING_SIDE`] (clap value
 /// parser of the `--max-side` flags).
 pub fn parse_training_side(text: &str) -> Result<u32, String> {
@@ -25,6 +32,16 @@ pub fn parse_training_side(text: &str) -> Result<u32, String> {
         Ok(v) if v >= min => Ok(v),
         Ok(v) => Err(format!("{v} px is below the {min} px minimum")),
         Err(e) => Err(format!("{text} is not a number of pixels ({e})")),
+    }
+}
+
+/// An image side from 16 to 8192 pixels (clap value parser): a frame's buffers are allocated
+/// up front, so a huge one would exhaust memory rather than fail.
+pub fn parse_image_size(text: &str) -> Result<u32, String> {
+    match text.parse::<u32>() {
+        Ok(n) if (16..=8192).contains(&n) => Ok(n),
+        Ok(n) => Err(format!("{n} px is outside 16 to 8192")),
+        Err(e) => Err(format!("{text}: {e}")),
     }
 }
 

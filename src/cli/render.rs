@@ -155,8 +155,8 @@ pub fn parse_share(text: &str) -> Result<f32, String> {
 /// that scene, the run's own held-out views (its `--eval-every`; a scene's splits.json or
 /// transforms_test.json decides anyway). Resolution stays the scene's: renders are full size.
 fn run_split(model: &Path, scene: &Path) -> scene::LoadOptions {
-    let run = if model.is_dir() { Some(model) } else { model.parent() };
-    let source = run.and_then(|r| super::train::RunSource::of_run(r).ok().flatten()).filter(|s| super::same_path(&s.scene, scene));
+    let run = crate::model::run_folder_of(model);
+    let source = super::train::RunSource::of_run(&run).ok().flatten().filter(|s| super::same_path(&s.scene, scene));
     scene::LoadOptions { eval_every: source.map_or(scene::LoadOptions::default().eval_every, |s| s.options.eval_every), ..Default::default() }
 }
 

@@ -207,8 +207,7 @@ pub fn evaluate(pred_dir: &Path, scene_dir: &Path, opts: &EvalOptions) -> anyhow
         pred.push(p);
     }
 
-    let rgb_dir = opts.rgb_dir.clone().or_else(|| Some(pred_dir.join("rgb")).filter(|d| d.is_dir()));
-    let image = match rgb_dir {
+    let image = match rgb_render_dir(pred_dir, opts.rgb_dir.as_deref()) {
         None => None,
         Some(dir) => Some(image_metrics(&dir, scene_dir, &stems)?),
     };
@@ -291,11 +290,16 @@ pub fn format_table(r: &EvalReport) -> String {
     s
 }
 
+/// The RGB renders scored with the predictions: `--rgb`, else `<pred>/rgb` when it exists.
+fn rgb_render_dir(pred_dir: &Path, rgb: Option<&Path>) -> Option<PathBuf> {
+    rgb.map(Path::to_path_buf).or_else(|| Some(pred_dir.join("rgb")).filter(|d| d.is_dir()))
+}
+
 /// Refuses an `--out` that would replace an input (checked before any work, so a long
 /// evaluation does not end in a refusal).
 fn check_out(args: &EvalArgs) -> anyhow::Result<()> {
     let Some(out) = &args.out else { return Ok(()) };
-    let rgb_dir = args.rgb.clone().unwrap_or_else(|| args.pred.join("rgb"));
+    let rgb_dir = rgb_render_dir(&args.pred, args.rgb.as_deref());
     // The scene is the evaluation's input: its splits.json or ground truth are not replaced.
     if crate::cli::lies_within(out, &args.scene) {
         bail!("{}: --out is inside the scene folder {}; write the metrics elsewhere", out.display(), args.scene.display());
@@ -303,7 +307,7 @@ fn check_out(args: &EvalArgs) -> anyhow::Result<()> {
     // Nor over a prediction or a render: a PNG in their folders is one of the inputs.
     let is_png = out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
     let folder = out.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p });
-    for (input, what) in [(Some(&args.pred), "--pred"), (Some(&rgb_dir), "RGB render")] {
+    for (input, what) in [(Some(&args.pred), "--pred"), (rgb_dir.as_ref(), "RGB render")] {
         if let (true, Some(dir), Some(folder)) = (is_png, input, folder) {
             if crate::cli::same_path(folder, dir) {
                 bail!("{}: --out would replace a PNG of the {what} folder {}, which eval reads; write the metrics (JSON) elsewhere", out.display(), dir.display());

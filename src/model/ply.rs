@@ -410,10 +410,8 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(Format, Vec<Element>, usiz
         }
         lines.push(line);
     }
-    let mut it = lines.into_iter();
-    if it.next() != Some("ply") {
-        return Err(invalid(path, "not a PLY file (first line is not `ply`)"));
-    }
+    // The first line is `ply` (checked before the loop).
+    let it = lines.into_iter().skip(1);
     let mut format = None;
     let mut elements: Vec<Element> = Vec::new();
     for line in it {

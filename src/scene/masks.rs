@@ -99,12 +99,12 @@ pub(crate) fn attach(root: &Path, views: &mut [View], sizes: &[ViewSizes], wante
     Ok(levels)
 }
 
-/// The palette (PLTE) of a PNG, if it has one; chunk lengths are bounds-checked.
 /// The PLTE chunk of the PNG at `path` (`None` when it has none or cannot be read).
 pub fn palette_of(path: &Path) -> Option<Vec<u8>> {
     palette(&std::fs::read(path).ok()?).map(<[u8]>::to_vec)
 }
 
+/// The palette (PLTE) of a PNG, if it has one; chunk lengths are bounds-checked.
 fn palette(bytes: &[u8]) -> Option<&[u8]> {
     let mut pos = 8;
     while pos + 8 <= bytes.len() {
@@ -150,14 +150,14 @@ pub fn load_mask(path: &Path, width: u32, height: u32) -> Result<Vec<u16>, Scene
     let bytes = std::fs::read(path).map_err(|e| SceneError::io(path, e))?;
     let header = parse_ihdr(&bytes, path)?;
     check_single_channel(&header, path)?;
-    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
-        .map_err(|e| SceneError::invalid(path, format!("cannot decode mask: {e}")))?;
-    let (sw, sh) = (img.width(), img.height());
+    let undecodable = |e: String| SceneError::invalid(path, format!("cannot decode mask: {e}"));
+    let (sw, sh) = (header.width, header.height);
     let ids: Vec<u16> = match header.color_type {
         // The indices themselves: two entries may share a colour (image would expand them to
         // colours and merge them).
-        3 => palette_indices(&bytes).map_err(|e| SceneError::invalid(path, format!("cannot decode mask: {e}")))?,
+        3 => palette_indices(&bytes).map_err(undecodable)?,
         _ => {
+            let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png).map_err(|e| undecodable(e.to_string()))?;
             // The decoder scales 1/2/4-bit gray up to 8 bits; undo that so ids stay ids.
             let unscale = if header.bit_depth < 8 { 255 / ((1u16 << header.bit_depth) - 1) } else { 1 };
             match img {

@@ -2,7 +2,6 @@
 //! `densify_interval` iterations: the model and its Adam moments come back once, are edited as
 //! flat arrays, and go up again.
 
-
 use super::config::TrainConfig;
 use crate::model::gaussians::{inverse_sigmoid, sigmoid};
 use crate::render::{FlatParams, ParamGroup};

@@ -4,7 +4,6 @@
 
 use std::path::PathBuf;
 
-
 use super::adam::AdamJob;
 use super::codebook::{assign_codes, Codebook, CodebookKernels, CodebookLossWeights, MaskLayout, LOSS_PARTS};
 use super::config::TrainConfig;
